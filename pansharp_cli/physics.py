@@ -1,0 +1,328 @@
+"""Forward physics of pansharpening: MTF kernels, ``A_SR`` and its adjoint, SRF, Poisson noise.
+
+Pure functions on ``torch`` tensors (``SPEC.md`` §1). Shapes: ``x`` is the HR multispectral
+image ``(B, C, H, W)``, ``y_ms = A_SR x`` is ``(B, C, h, w)`` with ``h = ceil(H / r)``.
+
+Convention: decimation keeps every r-th pixel **starting at index 0**, so LR pixel ``i`` is
+centred on HR pixel ``r·i`` (the interpolation partner is :func:`pansharp_cli.resample.upsample`).
+Blur is a correlation with a normalised, symmetric kernel over a padded image; ``padding`` is a
+named choice: ``"reflect"`` (default, for real tiles; mirrors about the edge pixel, no repeat) or
+``"circular"`` (the authors' code).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .errors import PansharpError, check_shape
+
+PADDINGS = ("reflect", "circular")
+SRF_MODES = ("average", "fixed", "regress")
+
+
+@dataclass(frozen=True)
+class SensorPreset:
+    """Nyquist MTF gains of a sensor: per MS band (by band count) and for the pan."""
+
+    ms_gains: dict[int, tuple[float, ...]]
+    pan_gain: float
+    bands: dict[int, tuple[str, ...]]
+
+
+# Nyquist gains as listed in SPEC.md §1 (Vivone et al.'s toolbox values). Band order for the
+# 4-band products is blue, green, red, NIR; for 8-band WorldView it is the sensor's own order
+# (coastal, blue, green, yellow, red, red edge, NIR1, NIR2). A 4-band WorldView product is
+# bands blue, green, red, NIR1 of the 8.
+_BGRN = ("blue", "green", "red", "nir")
+_WV8 = ("coastal", "blue", "green", "yellow", "red", "rededge", "nir1", "nir2")
+SENSORS: dict[str, SensorPreset] = {
+    "QB": SensorPreset({4: (0.34, 0.32, 0.30, 0.22)}, 0.15, {4: _BGRN}),
+    "IKONOS": SensorPreset({4: (0.26, 0.28, 0.29, 0.28)}, 0.17, {4: _BGRN}),
+    "GE1": SensorPreset({4: (0.23, 0.23, 0.23, 0.23)}, 0.16, {4: _BGRN}),
+    "WV2": SensorPreset({8: (0.35,) * 7 + (0.27,), 4: (0.35,) * 4}, 0.11, {8: _WV8, 4: _BGRN}),
+    "WV3": SensorPreset(
+        {8: (0.325, 0.355, 0.360, 0.350, 0.365, 0.360, 0.335, 0.315),
+         4: (0.355, 0.360, 0.365, 0.335)},
+        0.14, {8: _WV8, 4: _BGRN}),
+    "Pleiades": SensorPreset({4: (0.3, 0.3, 0.3, 0.3)}, 0.15, {4: _BGRN}),
+}
+
+
+def sigma_from_gain(gain: float, ratio: int) -> float:
+    """Std (HR pixels) of the Gaussian whose MTF equals ``gain`` at the LR Nyquist frequency.
+
+    ``σ = r·sqrt(−2 ln G)/π``: a Gaussian's MTF is ``exp(−2π²σ²f²)``; setting it to ``G`` at
+    ``f = 1/(2r)`` cycles per HR pixel gives the formula (``SPEC.md`` §1).
+    """
+    if not 0.0 < gain < 1.0:
+        raise PansharpError(f"MTF gain must be in (0, 1), got {gain}")
+    return ratio * math.sqrt(-2.0 * math.log(gain)) / math.pi
+
+
+def kernel_radius(sigma: float) -> int:
+    """Kernel radius used by the authors' code: ``int(σ/0.3 + 1)`` (14, i.e. 29×29, for σ = 4)."""
+    return int(sigma / 0.3 + 1)
+
+
+def gaussian_kernel(sigmas: tuple[float, ...], radius: int | None = None) -> torch.Tensor:
+    """Isotropic Gaussian kernels, one per band, each normalised to sum 1.
+
+    Args:
+        sigmas: one std per band, in HR pixels.
+        radius: half-width; default :func:`kernel_radius` of the largest sigma.
+
+    Returns:
+        ``(C, 2·radius + 1, 2·radius + 1)`` float32.
+    """
+    if any(s <= 0 for s in sigmas):
+        raise PansharpError(f"MTF sigma must be positive, got {sigmas}")
+    radius = kernel_radius(max(sigmas)) if radius is None else radius
+    grid = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    kernels = []
+    for s in sigmas:
+        g = torch.exp(-(grid**2) / (2 * s * s))
+        k2 = torch.outer(g, g)
+        kernels.append(k2 / k2.sum())
+    return torch.stack(kernels).to(torch.float32)
+
+
+@dataclass(frozen=True)
+class MTF:
+    """The degradation settings shared by ``prepare``, the classical methods and the metrics.
+
+    Exactly one of ``sigma`` (HR pixels, all bands; default ``ratio`` as in the paper) or
+    ``sensor`` (a key of :data:`SENSORS`) determines the kernels.
+    """
+
+    ratio: int = 4
+    sigma: float | None = None
+    sensor: str | None = None
+    padding: str = "reflect"
+
+    def __post_init__(self) -> None:
+        if self.ratio < 1 or int(self.ratio) != self.ratio:
+            raise PansharpError(f"ratio must be a positive integer, got {self.ratio}")
+        if self.sigma is not None and self.sensor is not None:
+            raise PansharpError("give either an MTF sigma or a sensor preset, not both")
+        if self.sensor is not None and self.sensor not in SENSORS:
+            raise PansharpError(f"unknown sensor {self.sensor!r}; choose from {', '.join(SENSORS)}")
+        if self.sigma is not None and self.sigma <= 0:
+            raise PansharpError(f"MTF sigma must be positive, got {self.sigma}")
+        if self.padding not in PADDINGS:
+            raise PansharpError(f"unknown padding {self.padding!r}; choose from {PADDINGS}")
+
+    def ms_sigmas(self, bands: int) -> tuple[float, ...]:
+        """Gaussian std per MS band, HR pixels."""
+        if self.sensor is None:
+            return (float(self.sigma if self.sigma is not None else self.ratio),) * bands
+        preset = SENSORS[self.sensor]
+        if bands not in preset.ms_gains:
+            raise PansharpError(
+                f"sensor {self.sensor} has presets for {sorted(preset.ms_gains)} bands, not for {bands} bands")
+        return tuple(sigma_from_gain(g, self.ratio) for g in preset.ms_gains[bands])
+
+    def pan_sigma(self) -> float:
+        """Gaussian std of the pan MTF (used to degrade the pan for ``D_s``), HR pixels."""
+        if self.sensor is None:
+            return float(self.sigma if self.sigma is not None else self.ratio)
+        return sigma_from_gain(SENSORS[self.sensor].pan_gain, self.ratio)
+
+    def ms_kernel(self, bands: int) -> torch.Tensor:
+        """``(C, k, k)`` MS kernels."""
+        return gaussian_kernel(self.ms_sigmas(bands))
+
+    def pan_kernel(self) -> torch.Tensor:
+        """``(1, k, k)`` pan kernel."""
+        return gaussian_kernel((self.pan_sigma(),))
+
+    def describe(self, bands: int) -> dict:
+        """Everything needed to rebuild the kernels, for output metadata."""
+        d = asdict(self)
+        d["ms_sigmas"] = [round(s, 6) for s in self.ms_sigmas(bands)]
+        d["pan_sigma"] = round(self.pan_sigma(), 6)
+        d["kernel_radius"] = kernel_radius(max(self.ms_sigmas(bands)))
+        if self.sensor is not None:
+            d["ms_gains"] = list(SENSORS[self.sensor].ms_gains[bands])
+            d["pan_gain"] = SENSORS[self.sensor].pan_gain
+        return d
+
+
+def _pad(x: torch.Tensor, p: int, padding: str) -> torch.Tensor:
+    h, w = x.shape[-2:]
+    if padding == "reflect" and p >= min(h, w):
+        raise PansharpError(f"image {h}×{w} is too small for reflect padding of {p} pixels")
+    if padding == "circular" and p > min(h, w):
+        raise PansharpError(f"image {h}×{w} is too small for circular padding of {p} pixels")
+    return F.pad(x, (p, p, p, p), mode=padding)
+
+
+def _pad_adjoint_last(g: torch.Tensor, p: int, padding: str) -> torch.Tensor:
+    """Adjoint of padding the last axis by ``p`` on both sides: ``(..., n+2p)`` → ``(..., n)``."""
+    n = g.shape[-1] - 2 * p
+    core = g[..., p: p + n].clone()
+    if p == 0:
+        return core
+    left, right = g[..., :p], g[..., p + n:]
+    if padding == "reflect":
+        # padded[k] = x[p−k] (k < p); padded[p+n+k] = x[n−2−k].
+        core[..., 1: p + 1] += left.flip(-1)
+        core[..., n - 1 - p: n - 1] += right.flip(-1)
+    elif padding == "circular":
+        # padded[k] = x[n−p+k]; padded[p+n+k] = x[k].
+        core[..., n - p:] += left
+        core[..., :p] += right
+    else:
+        raise ValueError(padding)
+    return core
+
+
+def _pad_adjoint(g: torch.Tensor, p: int, padding: str) -> torch.Tensor:
+    out = _pad_adjoint_last(g, p, padding)
+    return _pad_adjoint_last(out.transpose(-1, -2), p, padding).transpose(-1, -2)
+
+
+def _expand_kernel(kernel: torch.Tensor, channels: int, like: torch.Tensor) -> torch.Tensor:
+    check_shape(kernel, ["K", "k", "k"], "kernel")
+    if kernel.shape[0] not in (1, channels):
+        raise PansharpError(f"kernel has {kernel.shape[0]} bands, image has {channels}")
+    if kernel.shape[-1] % 2 != 1:
+        raise PansharpError(f"kernel size must be odd, got {kernel.shape[-1]}")
+    return kernel.expand(channels, -1, -1)[:, None].to(dtype=like.dtype, device=like.device)
+
+
+def blur(x: torch.Tensor, kernel: torch.Tensor, padding: str = "reflect") -> torch.Tensor:
+    """Per-band correlation of ``x`` with ``kernel`` (the MTF), same size out.
+
+    Args:
+        x: ``(B, C, H, W)``.
+        kernel: ``(C, k, k)`` or ``(1, k, k)`` (shared), ``k`` odd.
+        padding: ``"reflect"`` or ``"circular"``.
+
+    Returns:
+        ``(B, C, H, W)``.
+    """
+    c = check_shape(x, ["B", "C", "H", "W"], "x")["C"]
+    weight = _expand_kernel(kernel, c, x)
+    p = weight.shape[-1] // 2
+    return F.conv2d(_pad(x, p, padding), weight, groups=c)
+
+
+def blur_adjoint(y: torch.Tensor, kernel: torch.Tensor, padding: str = "reflect") -> torch.Tensor:
+    """Exact adjoint of :func:`blur`: ``<blur(x), y> = <x, blur_adjoint(y)>``. Shapes as :func:`blur`."""
+    c = check_shape(y, ["B", "C", "H", "W"], "y")["C"]
+    weight = _expand_kernel(kernel, c, y)
+    p = weight.shape[-1] // 2
+    if padding not in PADDINGS:
+        raise PansharpError(f"unknown padding {padding!r}")
+    _pad(y, p, padding)  # same size checks as the forward operator
+    return _pad_adjoint(F.conv_transpose2d(y, weight, groups=c), p, padding)
+
+
+def decimate(x: torch.Tensor, ratio: int) -> torch.Tensor:
+    """Keep every ``ratio``-th pixel starting at index 0: ``(B, C, H, W)`` → ``(B, C, ceil(H/r), ceil(W/r))``."""
+    check_shape(x, ["B", "C", "H", "W"], "x")
+    return x[..., ::ratio, ::ratio]
+
+
+def decimate_adjoint(y: torch.Tensor, ratio: int, size: tuple[int, int]) -> torch.Tensor:
+    """Adjoint of :func:`decimate`: zero-filled ``(B, C, H, W)`` with ``y`` at pixels ``(r·i, r·j)``.
+
+    Not an upsampler (it divides mean intensity by ``r²``): use :func:`resample.upsample`.
+    """
+    c = check_shape(y, ["B", "C", "h", "w"], "y")["C"]
+    h, w = size
+    if (h + ratio - 1) // ratio != y.shape[-2] or (w + ratio - 1) // ratio != y.shape[-1]:
+        raise PansharpError(f"HR size {size} does not decimate by {ratio} to {tuple(y.shape[-2:])}")
+    out = y.new_zeros(y.shape[0], c, h, w)
+    out[..., ::ratio, ::ratio] = y
+    return out
+
+
+def a_sr(x: torch.Tensor, kernel: torch.Tensor, ratio: int, padding: str = "reflect") -> torch.Tensor:
+    """``A_SR x = (k * x)↓r``: blur by the MTF, then decimate (``SPEC.md`` §1).
+
+    Args:
+        x: ``(B, C, H, W)``; kernel: ``(C|1, k, k)``.
+
+    Returns:
+        ``(B, C, ceil(H/r), ceil(W/r))``.
+    """
+    return decimate(blur(x, kernel, padding), ratio)
+
+
+def a_sr_adjoint(y: torch.Tensor, kernel: torch.Tensor, ratio: int, size: tuple[int, int],
+                 padding: str = "reflect") -> torch.Tensor:
+    """Exact adjoint of :func:`a_sr`; ``y``: ``(B, C, h, w)`` → ``(B, C, H, W)`` with ``(H, W) = size``."""
+    return blur_adjoint(decimate_adjoint(y, ratio, size), kernel, padding)
+
+
+def apply_srf(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Synthetic pan ``R_pan x = Σ_c w_c x_c``: ``(B, C, H, W)``, ``(C,)`` → ``(B, 1, H, W)``."""
+    c = check_shape(x, ["B", "C", "H", "W"], "x")["C"]
+    check_shape(weights, [c], "srf weights")
+    return torch.einsum("bchw,c->bhw", x, weights.to(x.dtype)).unsqueeze(1)
+
+
+def srf_average(bands: int) -> torch.Tensor:
+    """Flat SRF ``w_c = 1/C`` (the paper's default), ``(C,)`` float64."""
+    return torch.full((bands,), 1.0 / bands, dtype=torch.float64)
+
+
+def srf_fixed(weights: list[float] | tuple[float, ...], bands: int) -> torch.Tensor:
+    """User-given SRF weights, used as given (not renormalised), ``(C,)`` float64."""
+    if len(weights) != bands:
+        raise PansharpError(f"{len(weights)} SRF weights given for {bands} bands")
+    return torch.tensor(list(weights), dtype=torch.float64)
+
+
+def solve_normal_equations(xtx: torch.Tensor, xty: torch.Tensor) -> torch.Tensor:
+    """Least-squares coefficients from accumulated normal equations ``XᵀX β = Xᵀy``.
+
+    Args:
+        xtx: ``(P, P)``; xty: ``(P,)``; both float64 (accumulated over windows).
+
+    Returns:
+        ``(P,)`` float64. Uses ``lstsq`` so that collinear bands still give an answer.
+    """
+    check_shape(xtx, ["P", "P"], "XtX")
+    return torch.linalg.lstsq(xtx, xty.unsqueeze(-1)).solution.squeeze(-1)
+
+
+def srf_regress(ms_lr: torch.Tensor, pan_lr: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """SRF by least squares of the pan on the MS at reduced resolution, no intercept.
+
+    Args:
+        ms_lr: ``(B, C, h, w)`` the LR-MS; pan_lr: ``(B, 1, h, w)`` the pan degraded by ``A_SR``.
+        mask: optional ``(B, 1, h, w)`` bool, True where valid.
+
+    Returns:
+        ``(C,)`` float64 weights minimising ``‖pan_lr − Σ w_c ms_c‖²``.
+    """
+    c = check_shape(ms_lr, ["B", "C", "h", "w"], "ms_lr")["C"]
+    check_shape(pan_lr, [ms_lr.shape[0], 1, ms_lr.shape[2], ms_lr.shape[3]], "pan_lr")
+    x = ms_lr.permute(0, 2, 3, 1).reshape(-1, c).double()
+    y = pan_lr.reshape(-1).double()
+    if mask is not None:
+        keep = mask.reshape(-1)
+        x, y = x[keep], y[keep]
+    return solve_normal_equations(x.T @ x, x.T @ y)
+
+
+def poisson_noise(y: torch.Tensor, gain: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Photon-limited noise ``γ · Poisson(y / γ)``; ``γ = 0`` returns a copy of ``y`` (noiseless).
+
+    Args:
+        y: any shape, non-negative intensities in [0, 1] units (negatives are clamped to 0).
+        gain: ``γ >= 0``; the paper's noisy experiments use 0.02.
+        generator: seeded ``torch.Generator`` so a run can be repeated.
+    """
+    if gain < 0:
+        raise PansharpError(f"noise gain must be >= 0, got {gain}")
+    if gain == 0:
+        return y.clone()
+    rate = (y.clamp(min=0) / gain).double()
+    return (torch.poisson(rate, generator=generator) * gain).to(y.dtype)
