@@ -1,0 +1,349 @@
+"""The ``pansharp`` command line: parse, call one library function, map errors to exit codes.
+
+Exit codes: 0 success; 1 a data or runtime error (one line on stderr); 2 a usage error.
+Data goes to stdout, progress and messages to stderr.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from contextlib import contextmanager
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rasterio.errors import RasterioError
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from . import __version__
+from .errors import PansharpError
+
+app = typer.Typer(
+    name="pansharp", no_args_is_help=True, pretty_exceptions_show_locals=False,
+    help="Unsupervised pansharpening of satellite tiles: prepare tiles, fuse scenes, score results.",
+)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
+out = Console(highlight=False, soft_wrap=True)
+
+
+class Method(str, Enum):
+    interp = "interp"
+    brovey = "brovey"
+    gs = "gs"
+    hcs = "hcs"
+
+
+class Padding(str, Enum):
+    reflect = "reflect"
+    circular = "circular"
+
+
+class Sensor(str, Enum):
+    QB = "QB"
+    IKONOS = "IKONOS"
+    GE1 = "GE1"
+    WV2 = "WV2"
+    WV3 = "WV3"
+    Pleiades = "Pleiades"
+
+
+class Srf(str, Enum):
+    average = "average"
+    fixed = "fixed"
+    regress = "regress"
+
+
+class HcsMode(str, Enum):
+    smart = "smart"
+    naive = "naive"
+
+
+class Format(str, Enum):
+    table = "table"
+    json = "json"
+    csv = "csv"
+
+
+class PrepMode(str, Enum):
+    simulate = "simulate"
+    full = "full"
+
+
+# Options defined once, reused by every subcommand that takes them.
+OutputFile = Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF.", show_default=False)]
+Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing output.")]
+CreationOpt = Annotated[list[str] | None, typer.Option("--co", metavar="NAME=VALUE",
+                                                        help="GDAL creation option (repeatable).")]
+Quiet = Annotated[bool, typer.Option("-q", "--quiet", help="No progress bar or summary on stderr.")]
+Ratio = Annotated[int | None, typer.Option("--ratio", min=1, help="Resolution ratio (default: inferred).")]
+Sigma = Annotated[float | None, typer.Option("--sigma", min=0.0, help="Gaussian MTF std in pan pixels (default: the ratio).")]
+SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains.")]
+PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling of the MTF blur.")]
+Scale = Annotated[float | None, typer.Option("--scale", min=0.0,
+                                             help="Value that maps to 1.0 (default: from bit depth).")]
+Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
+PanOpt = Annotated[Path | None, typer.Option("--pan", help="The pan GeoTIFF (default: found by SpaceNet conventions).")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        out.print(f"pansharp {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                               help="Print the version and exit.")] = False) -> None:
+    """pansharp: unsupervised pansharpening of satellite tiles."""
+
+
+def _fail(message: str) -> typer.Exit:
+    err.print(f"[bold red]error:[/] {escape(' '.join(str(message).split()))}")
+    return typer.Exit(1)
+
+
+@contextmanager
+def _errors():
+    """Turn data/runtime errors into one line on stderr and exit code 1."""
+    try:
+        yield
+    except PansharpError as e:
+        raise _fail(str(e)) from None
+    except RasterioError as e:
+        raise _fail(f"raster error: {e}") from None
+    except KeyboardInterrupt:
+        err.print("[bold red]interrupted[/]")
+        raise typer.Exit(130) from None
+
+
+@contextmanager
+def _progress(quiet: bool, what: str):
+    """A rich progress bar on stderr; yields a ``(stage, done, total)`` callback."""
+    if quiet:
+        yield None
+        return
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=err, transient=True) as bar:
+        tasks: dict[str, int] = {}
+
+        def update(stage: str, done: int, total: int) -> None:
+            label = f"{what} {stage}" if stage in ("statistics", "fusing") else what
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=total)
+            bar.update(tasks[label], completed=done)
+        yield update
+
+
+def _mtf(ratio: int, sigma: float | None, sensor: Sensor | None, padding: Padding):
+    from .physics import MTF
+    if sigma is not None and sensor is not None:
+        raise typer.BadParameter("give --sigma or --sensor, not both")
+    return MTF(ratio=ratio, sigma=sigma, sensor=sensor.value if sensor else None, padding=padding.value)
+
+
+def _warn(notes: list[str], quiet: bool) -> None:
+    if not quiet:
+        for n in notes:
+            err.print(f"[yellow]note:[/] {escape(n)}")
+
+
+def _bidx(value: str | None) -> tuple[int, ...] | None:
+    if value is None:
+        return None
+    try:
+        bands = tuple(int(v) for v in value.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"--bidx {value!r} is not a comma-separated list of band numbers") from None
+    if len(set(bands)) != len(bands):
+        raise typer.BadParameter(f"--bidx {value!r} repeats a band")
+    return bands
+
+
+# ---------------------------------------------------------------- prepare
+
+
+@app.command()
+def prepare(
+    src: Annotated[Path, typer.Argument(help="SpaceNet-style folder (or, with --mode full, an MS GeoTIFF).")],
+    out_dir: Annotated[Path, typer.Argument(metavar="OUT", help="Output folder (created).")],
+    mode: Annotated[PrepMode, typer.Option("--mode", help="simulate: the paper's protocol; full: real pairs, no reference.")] = PrepMode.simulate,
+    pan: PanOpt = None,
+    size: Annotated[int, typer.Option("--size", min=0, help="Simulate: resize tiles to SIZE pan pixels (0 keeps native).")] = 1024,
+    ratio: Annotated[int, typer.Option("--ratio", min=1, help="Resolution ratio.")] = 4,
+    sigma: Sigma = None,
+    sensor: SensorOpt = None,
+    padding: PaddingOpt = Padding.reflect,
+    gain: Annotated[float, typer.Option("--gain", min=0.0, help="Poisson gain γ (0: noiseless; the paper's noisy runs: 0.02).")] = 0.0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the noise and of the split.")] = 0,
+    split: Annotated[Path | None, typer.Option("--split", help='JSON {"train": [...], "test": [...]} of keys.')] = None,
+    test_fraction: Annotated[float, typer.Option("--test-fraction", min=0.0, max=0.99, help="Test share without --split.")] = 0.1,
+    tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full mode: tile side in pan pixels.")] = 256,
+    scale: Scale = None,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
+) -> None:
+    """Make training/evaluation tiles: simulate LR-MS from pan-sharpened products, or cut real pairs."""
+    from .tiles import PrepareOptions
+    from .tiles import prepare as run
+
+    with _errors():
+        opts = PrepareOptions(mode=mode.value, size=size, mtf=_mtf(ratio, sigma, sensor, padding), gain=gain,
+                              seed=seed, test_fraction=test_fraction, split_file=split, tile_size=tile_size,
+                              scale=scale)
+        with _progress(quiet, "tiles") as cb:
+            report = run(src, out_dir, opts, pan=pan, overwrite=overwrite, progress=cb)
+        _warn(report.warnings, quiet)
+        if not quiet:
+            _prepare_summary(report)
+        for row in report.errors:
+            err.print(f"[bold red]error:[/] {escape(row.status)}")
+        if report.errors:
+            raise typer.Exit(1)
+
+
+def _prepare_summary(report) -> None:
+    ok = [r for r in report.rows if r.status == "ok"]
+    table = Table(title=f"prepare → {escape(str(report.output))}", title_justify="left")
+    for col in ("split", "tiles", "size (pan px)"):
+        table.add_column(col)
+    for name in sorted({r.split for r in ok}):
+        rows = [r for r in ok if r.split == name]
+        sizes = sorted({f"{r.shape[0]}x{r.shape[1]}" for r in rows})
+        table.add_row(name, str(len(rows)), ", ".join(sizes))
+    if report.errors:
+        table.add_row("[red]failed[/]", str(len(report.errors)), "")
+    err.print(table)
+    err.print(f"{len(ok)} tiles and manifest.json written in {report.seconds:.1f} s")
+
+
+# ---------------------------------------------------------------- infer
+
+
+@app.command()
+def infer(
+    scene: Annotated[Path, typer.Argument(help="MS GeoTIFF, or a tile folder holding MS.tif and PAN.tif.")],
+    output: OutputFile,
+    pan: PanOpt = None,
+    bidx: Bidx = None,
+    method: Annotated[Method, typer.Option("--method", help="Fusion method.")] = Method.hcs,
+    ratio: Ratio = None,
+    sigma: Sigma = None,
+    sensor: SensorOpt = None,
+    padding: PaddingOpt = Padding.reflect,
+    srf: Annotated[Srf, typer.Option("--srf", help="Brovey band weights.")] = Srf.average,
+    srf_weights: Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")] = None,
+    hcs_mode: Annotated[HcsMode, typer.Option("--hcs-mode", help="HCS variant (Padwick 2010).")] = HcsMode.smart,
+    hcs_smooth: Annotated[int, typer.Option("--hcs-smooth", min=1, help="HCS smart: smoothing box, pan pixels (odd).")] = 7,
+    window: Annotated[int, typer.Option("--window", min=16, help="Window side in pan pixels (memory bound).")] = 1024,
+    co: CreationOpt = None,
+    nodata: Annotated[float | None, typer.Option("--nodata", help="Nodata value of the output.")] = None,
+    scale: Scale = None,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")] = False,
+) -> None:
+    """Pansharpen a scene into a GeoTIFF on the pan grid (window by window, bounded memory)."""
+    from .classical import ClassicalOptions
+    from .infer import fuse_scene
+    from .layouts import resolve_scene
+    from .fsutil import check_output_file
+    from .rasters import pair_scene, parse_creation_options
+
+    bands = _bidx(bidx)
+    weights = None
+    if srf_weights:
+        try:
+            weights = tuple(float(v) for v in srf_weights.split(","))
+        except ValueError:
+            raise typer.BadParameter(f"--srf-weights {srf_weights!r} is not a comma-separated list of numbers") from None
+    with _errors():
+        check_output_file(output, overwrite)
+        files = resolve_scene(scene, pan)
+        opts = ClassicalOptions(method=method.value, srf=srf.value, srf_weights=weights, hcs_mode=hcs_mode.value,
+                                hcs_smooth=hcs_smooth)
+        creation = parse_creation_options(co)
+        pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bands)
+        _warn(pair.notes, quiet)
+        mtf = _mtf(pair.ratio, sigma, sensor, padding)
+        with _progress(quiet, method.value) as cb:
+            report = fuse_scene(pair, output, opts, mtf, window=window, overwrite=overwrite,
+                                creation_options=creation, nodata=nodata, ref=files.ref, progress=cb)
+        _warn(report.notes[len(pair.notes):], quiet)
+        c, h, w = report.shape
+        if not quiet:
+            err.print(f"wrote {escape(str(output))}: {c}x{h}x{w} {report.dtype}, method {report.method}, "
+                      f"{report.windows} window(s), {report.seconds:.1f} s")
+        if as_json:
+            out.print_json(json.dumps({"output": str(output), "method": report.method, "shape": list(report.shape),
+                                       "dtype": report.dtype, "windows": report.windows,
+                                       "invalid_pixels": report.invalid_pixels, "nodata": report.nodata,
+                                       "seconds": round(report.seconds, 3), "notes": report.notes}))
+
+
+# ---------------------------------------------------------------- score
+
+
+@app.command()
+def score(
+    fused: Annotated[list[str], typer.Argument(help="Fused GeoTIFFs ('-' reads paths from stdin).")],
+    ms: Annotated[Path | None, typer.Option("--ms", help="The MS the fused file was made from.")] = None,
+    pan: Annotated[Path | None, typer.Option("--pan", help="The pan the fused file was made from.")] = None,
+    ref: Annotated[Path | None, typer.Option("--ref", help="Reference HRMS (enables PSNR, SSIM, ERGAS, SAM, Q).")] = None,
+    tiles: Annotated[Path | None, typer.Option("--tiles", help="A prepare folder: inputs and reference by key.")] = None,
+    fmt: Annotated[Format, typer.Option("--format", help="Output format on stdout.")] = Format.table,
+    sigma: Sigma = None,
+    sensor: SensorOpt = None,
+    padding: PaddingOpt = Padding.reflect,
+) -> None:
+    """Score fused images: QNR family (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q."""
+    from .score import METRIC_ORDER, MTFSettings, resolve_job, score_job
+
+    paths = []
+    for p in fused:
+        paths += [line.strip() for line in sys.stdin if line.strip()] if p == "-" else [p]
+    if not paths:
+        raise typer.BadParameter("no fused files given")
+    if sigma is not None and sensor is not None:
+        raise typer.BadParameter("give --sigma or --sensor, not both")
+    override = None
+    if sigma is not None or sensor is not None or padding != Padding.reflect:
+        override = MTFSettings(sigma, sensor.value if sensor else None, padding.value)
+    records, failed = [], 0
+    writer = csv.writer(sys.stdout) if fmt == Format.csv else None
+    if writer:
+        writer.writerow(["path", *METRIC_ORDER])
+    for p in paths:
+        try:
+            with _errors():
+                rec = score_job(resolve_job(Path(p), ms, pan, ref, tiles, override))
+        except typer.Exit:
+            failed += 1
+            continue
+        records.append(rec)
+        if fmt == Format.json:
+            sys.stdout.write(json.dumps(rec) + "\n")
+            sys.stdout.flush()
+        elif writer:
+            writer.writerow([rec["path"], *("" if rec.get(k) is None else f"{rec[k]:.6g}" for k in METRIC_ORDER)])
+    if fmt == Format.table and records:
+        cols = [k for k in METRIC_ORDER if any(k in r for r in records)]
+        table = Table(title="pansharp score (standard QNR: UIQI blocks, α=β=1; paper: SSIM, β=1.5; SAM in degrees)",
+                      title_justify="left")
+        table.add_column("file")
+        for k in cols:
+            table.add_column(k, justify="right")
+        for r in records:
+            table.add_row(escape(r["path"]), *("-" if r.get(k) is None else f"{r[k]:.4f}" for k in cols))
+        out.print(table)
+    if failed:
+        raise typer.Exit(1)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

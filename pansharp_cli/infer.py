@@ -1,0 +1,200 @@
+"""The pipeline behind ``pansharp infer``: fuse a scene window by window into a GeoTIFF.
+
+Memory is bounded by the window size, not the scene: each window is read from disk with a
+halo wide enough for every operator (:meth:`ClassicalOptions.halo`), fused, cropped to its
+core and written. Methods that need scene statistics make a first streaming pass
+(:class:`classical.Moments`) before the writing pass, so the result does not depend on the
+window size (tested).
+
+``--method model`` (a trained network) arrives with ``pansharp train``; it will plug in here as
+one more method with the same window/halo path.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import __version__, classical, physics
+from .classical import ClassicalOptions, Moments
+from .errors import PansharpError
+from .physics import MTF
+from .rasters import TAG_PREFIX, RasterWriter, SceneReader, ScenePair, output_profile
+from .resample import upsample
+from .windows import SceneWindow, count_windows, iter_scene_windows
+
+Progress = Callable[[str, int, int], None]  # (stage, windows done, windows total)
+DEFAULT_WINDOW = 1024
+
+
+@dataclass
+class WindowTensors:
+    """One window's inputs as ``(1, ·, ·, ·)`` float32 tensors plus validity masks."""
+
+    ms_lr: torch.Tensor  # (1, C, h, w)
+    ms_up: torch.Tensor  # (1, C, H, W)
+    pan: torch.Tensor  # (1, 1, H, W)
+    valid: torch.Tensor  # (H, W) bool: pan valid and MS valid under the interpolation
+    ms_valid: torch.Tensor  # (h, w) bool
+    pan_valid: torch.Tensor  # (H, W) bool
+    pan_smooth: torch.Tensor | None = None
+
+
+def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
+                    ratio: int, opts: ClassicalOptions, mtf: MTF) -> WindowTensors:
+    """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs."""
+    ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
+    pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
+    H, W = pan_t.shape[-2:]
+    ms_up = upsample(ms_t, ratio, opts.upsample, size=(H, W))
+    lr_ok = torch.from_numpy(ms_valid)[None, None].float()
+    ms_ok_up = upsample(lr_ok, ratio, "bilinear", size=(H, W))[0, 0] > 1 - 1e-6
+    pan_ok = torch.from_numpy(pan_valid)
+    ps = classical.box_smooth(pan_t, opts.hcs_smooth) if opts.needs_smooth_pan else None
+    return WindowTensors(ms_t, ms_up, pan_t, pan_ok & ms_ok_up, torch.from_numpy(ms_valid), pan_ok, ps)
+
+
+def accumulate(m: Moments, t: WindowTensors, opts: ClassicalOptions, mtf: MTF, ratio: int,
+               inner: tuple[slice, slice], inner_lr: tuple[slice, slice]) -> None:
+    """Add the core region of one window to the scene moments.
+
+    LR pixels count for the regression only where the MS is valid and the pan's MTF footprint
+    holds no invalid pan pixel.
+    """
+    rs, cs = inner
+    lrs, lcs = inner_lr
+    kernel = mtf.pan_kernel()
+    pan_lr = physics.a_sr(t.pan, kernel, ratio, mtf.padding)
+    pan_bad_lr = physics.a_sr((~t.pan_valid).float()[None, None], kernel, ratio, mtf.padding)[0, 0]
+    valid_lr = t.ms_valid & (pan_bad_lr < 1e-6)
+    m.add(t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
+          t.ms_lr[0][:, lrs, lcs], pan_lr[0][:, lrs, lcs], valid_lr[lrs, lcs],
+          None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs])
+
+
+def fuse_tensors(t: WindowTensors, opts: ClassicalOptions, params) -> torch.Tensor:
+    """Apply a fitted method to one window: ``(1, C, H, W)`` in [0, 1] units."""
+    return classical.apply(opts, params, t.ms_up, t.pan, t.pan_smooth)
+
+
+def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
+               ratio: int, opts: ClassicalOptions, mtf: MTF) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fuse a whole image held in memory (the reference the windowed path must equal).
+
+    Returns ``(fused (1, C, H, W), valid (H, W))``.
+    """
+    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, ratio, opts, mtf)
+    m = None
+    if opts.needs_stats:
+        m = Moments(ms_lr.shape[0])
+        accumulate(m, t, opts, mtf, ratio, (slice(None), slice(None)), (slice(None), slice(None)))
+    params = classical.fit(opts, m, ms_lr.shape[0])
+    return fuse_tensors(t, opts, params), t.valid
+
+
+@dataclass
+class FuseReport:
+    """What :func:`fuse_scene` did."""
+
+    output: Path
+    method: str
+    shape: tuple[int, int, int]
+    dtype: str
+    windows: int
+    invalid_pixels: int
+    nodata: float | None
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _windows(pair: ScenePair, opts: ClassicalOptions, mtf: MTF, window: int) -> list[SceneWindow]:
+    halo = opts.halo(pair.ratio, mtf.pan_kernel().shape[-1] // 2)
+    return list(iter_scene_windows(pair.pan_shape, pair.ratio, window, halo))
+
+
+def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, opts: ClassicalOptions, mtf: MTF) -> WindowTensors:
+    pan, pan_valid = reader.read_pan(sw.read)
+    ms, ms_valid = reader.read_ms(sw.read_lr)
+    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.ratio, opts, mtf)
+
+
+def output_tags(pair: ScenePair, opts: ClassicalOptions, mtf: MTF, params, ref: Path | None) -> dict[str, str]:
+    """The tags ``infer`` writes; ``score`` reads them back to find the inputs."""
+    tags = {
+        "METHOD": opts.method,
+        "OPTIONS": json.dumps({k: v for k, v in opts.__dict__.items()}),
+        "PARAMS": json.dumps(classical.describe_params(params)),
+        "MS": str(pair.ms_path.resolve()),
+        "PAN": str(pair.pan_path.resolve()),
+        "RATIO": str(pair.ratio),
+        "MTF": json.dumps(mtf.describe(pair.bands)),
+        "SCALE": f"{pair.ms_radiometry.scale:g}",
+        "RADIOMETRY": pair.ms_radiometry.rule,
+        "GEOREFERENCED": "yes" if pair.georeferenced else "no",
+        "VERSION": __version__,
+    }
+    if pair.ms_bands:
+        tags["BIDX"] = ",".join(str(b) for b in pair.ms_bands)
+    if ref is not None:
+        tags["REF"] = str(Path(ref).resolve())
+    return {TAG_PREFIX + k: v for k, v in tags.items()}
+
+
+def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, *,
+               window: int = DEFAULT_WINDOW, overwrite: bool = False,
+               creation_options: dict[str, str] | None = None, nodata: float | None = None,
+               ref: Path | None = None, progress: Progress | None = None) -> FuseReport:
+    """Fuse an aligned pair into a GeoTIFF on the pan grid, window by window.
+
+    The output takes the pan's CRS, transform and size, the MS band count, dtype, scale,
+    descriptions and nodata (``nodata`` overrides; else the MS's, else the pan's). Invalid
+    pixels are written as nodata; if none is defined they are written as 0 and reported.
+    """
+    if mtf.ratio != pair.ratio:
+        raise PansharpError(f"MTF ratio {mtf.ratio} differs from the pair's ratio {pair.ratio}")
+    start = time.perf_counter()
+    wins = _windows(pair, opts, mtf, window)
+    total = count_windows(pair.pan_shape, pair.ratio, window)
+    ms_rad = pair.ms_radiometry
+    out_nodata = nodata if nodata is not None else (ms_rad.nodata if ms_rad.nodata is not None
+                                                    else pair.pan_radiometry.nodata)
+    with SceneReader(pair) as reader:
+        m = None
+        if opts.needs_stats:
+            m = Moments(pair.bands)
+            for k, sw in enumerate(wins, 1):
+                accumulate(m, _read(reader, sw, pair, opts, mtf), opts, mtf, pair.ratio, sw.inner, sw.inner_lr)
+                if progress:
+                    progress("statistics", k, total)
+        params = classical.fit(opts, m, pair.bands)
+        H, W = pair.pan_shape
+        prof = output_profile(W, H, pair.bands, ms_rad.dtype, pair.crs, pair.pan_transform,
+                              out_nodata, creation_options)
+        invalid = 0
+        tags = output_tags(pair, opts, mtf, params, ref)
+        with RasterWriter(output, prof, overwrite, tags, pair.descriptions) as w:
+            for k, sw in enumerate(wins, 1):
+                t = _read(reader, sw, pair, opts, mtf)
+                fused = fuse_tensors(t, opts, params)[0].numpy()
+                rs, cs = sw.inner
+                core = fused[:, rs, cs]
+                ok = t.valid[rs, cs].numpy()
+                dn = ms_rad.to_dn(core)
+                if not ok.all():
+                    invalid += int((~ok).sum())
+                    dn[:, ~ok] = out_nodata if out_nodata is not None else 0
+                w.write(dn, sw.core)
+                if progress:
+                    progress("fusing", k, total)
+    notes = list(pair.notes)
+    if invalid and out_nodata is None:
+        notes.append(f"{invalid} pixels have no valid input and were written as 0 (no nodata value; "
+                     "pass --nodata to mark them)")
+    return FuseReport(Path(output), opts.method, (pair.bands, H, W), ms_rad.dtype, total, invalid,
+                      out_nodata, time.perf_counter() - start, notes)

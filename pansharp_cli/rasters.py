@@ -1,0 +1,438 @@
+"""GeoTIFF reading and writing with the georeferencing kept, and MS/pan pairing.
+
+Conventions:
+
+* **Radiometry.** Files are mapped to float [0, 1] by dividing by a scale: ``--scale`` if given,
+  else a ``PANSHARP_SCALE`` tag (our own outputs), else ``NBITS`` metadata (``2^n − 1``), else
+  by dtype: uint8 → 255; uint16/int16 → 2047 when every value is ≤ 2047 (11-bit sensors),
+  otherwise the dtype maximum; float → 1 (already in [0, 1]). An MS/pan pair of the same
+  integer dtype without metadata shares one scale (decided on the maximum of both). Outputs
+  are written back in the MS dtype and scale, clipped to [0, 1]·scale.
+* **Grids.** The LR-MS grid is derived from the pan grid: LR pixel ``i`` is centred on pan
+  pixel ``r·i`` (the decimation convention of :mod:`physics`), so its geotransform is
+  ``pan.transform · translate(−(r−1)/2) · scale(r)``. An MS on exactly that grid (or an integer
+  LR-pixel offset from it) is read directly; any other MS is resampled onto it by its
+  geotransform (GDAL cubic), provided the CRS is the same and the inferred ratio is within
+  :data:`RATIO_TOLERANCE` of an integer.
+* **Validity.** A pixel is invalid where any band equals the file's nodata, is NaN, or lies
+  outside the MS coverage after alignment.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.enums import Resampling
+from rasterio.errors import NotGeoreferencedWarning, RasterioError, RasterioIOError
+from rasterio.transform import Affine
+from rasterio.vrt import WarpedVRT
+from rasterio.windows import Window
+
+from .errors import PansharpError
+from .fsutil import atomic_file
+
+RATIO_TOLERANCE = 0.02  # relative deviation of the inferred ratio from an integer
+ALIGN_TOLERANCE = 1e-3  # in MS pixels, for "already on the LR grid"
+DEFAULT_CREATION_OPTIONS = {"TILED": "YES", "BLOCKXSIZE": "256", "BLOCKYSIZE": "256",
+                            "COMPRESS": "DEFLATE", "BIGTIFF": "IF_SAFER"}
+TAG_PREFIX = "PANSHARP_"
+
+
+def open_raster(path: Path | str) -> rasterio.io.DatasetReader:
+    """Open a raster for reading, turning every failure into a one-line :class:`PansharpError`."""
+    path = Path(path)
+    if not path.exists():
+        raise PansharpError(f"{path}: no such file")
+    if path.is_dir():
+        raise PansharpError(f"{path}: is a folder, expected a raster file")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            return rasterio.open(path)
+    except RasterioIOError as e:
+        raise PansharpError(f"{path}: not a readable raster ({_first_line(e)})") from None
+
+
+def _first_line(e: Exception) -> str:
+    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+
+
+def read_window(ds, window: Window | None = None, path: Path | None = None,
+                indexes: list[int] | None = None) -> np.ndarray:
+    """``ds.read(indexes, window=...)`` with read failures (truncated files...) as :class:`PansharpError`."""
+    try:
+        return ds.read(indexes, window=window)
+    except (RasterioError, RasterioIOError) as e:
+        raise PansharpError(f"{path or ds.name}: read failed ({_first_line(e)})") from None
+
+
+def is_georeferenced(ds) -> bool:
+    """True when the dataset has a CRS or a non-identity geotransform."""
+    return ds.crs is not None or ds.transform != Affine.identity()
+
+
+# ---------------------------------------------------------------- radiometry
+
+
+@dataclass(frozen=True)
+class Radiometry:
+    """How a file's values map to [0, 1]: ``value / scale``. ``rule`` says why."""
+
+    scale: float
+    dtype: str
+    nodata: float | None
+    rule: str
+
+    def to_unit(self, a: np.ndarray) -> np.ndarray:
+        return a.astype(np.float32) / np.float32(self.scale)
+
+    def to_dn(self, x: np.ndarray, dtype: str | None = None) -> np.ndarray:
+        """[0, 1] float → file values in ``dtype`` (default this file's), clipped and rounded."""
+        dtype = dtype or self.dtype
+        v = np.clip(np.nan_to_num(x, nan=0.0), 0.0, 1.0) * self.scale
+        if np.issubdtype(np.dtype(dtype), np.integer):
+            info = np.iinfo(dtype)
+            return np.clip(np.rint(v), info.min, info.max).astype(dtype)
+        return v.astype(dtype)
+
+
+def _nbits(ds) -> int | None:
+    for tags in (ds.tags(1, ns="IMAGE_STRUCTURE"), ds.tags(ns="IMAGE_STRUCTURE")):
+        if "NBITS" in tags:
+            return int(tags["NBITS"])
+    return None
+
+
+def scan_max(ds, path: Path | None = None) -> float:
+    """Largest valid value in the file (nodata and NaN excluded), read block by block."""
+    best = -math.inf
+    for _, win in ds.block_windows(1):
+        a = read_window(ds, win, path).astype(np.float64)
+        if ds.nodata is not None:
+            a = a[a != ds.nodata]
+        a = a[np.isfinite(a)]
+        if a.size:
+            best = max(best, float(a.max()))
+    return best
+
+
+def _rule_for(ds, path: Path, max_value: float | None) -> Radiometry:
+    dtype = ds.dtypes[0]
+    tag = ds.tags().get(TAG_PREFIX + "SCALE")
+    if tag is not None:
+        return Radiometry(float(tag), dtype, ds.nodata, f"{TAG_PREFIX}SCALE tag = {tag}")
+    kind = np.dtype(dtype)
+    if np.issubdtype(kind, np.floating):
+        return Radiometry(1.0, dtype, ds.nodata, "float: values taken as [0, 1]")
+    if not np.issubdtype(kind, np.integer):
+        raise PansharpError(f"{path}: unsupported data type {dtype}")
+    nb = _nbits(ds)
+    if nb is not None:
+        return Radiometry(float(2**nb - 1), dtype, ds.nodata, f"NBITS={nb}")
+    if kind == np.uint8:
+        return Radiometry(255.0, dtype, ds.nodata, "uint8")
+    if kind.itemsize == 2:
+        top = float(np.iinfo(kind).max)
+        mx = scan_max(ds, path) if max_value is None else max_value
+        if mx <= 2047:
+            return Radiometry(2047.0, dtype, ds.nodata, f"{dtype} with values <= 2047 (11-bit)")
+        return Radiometry(top, dtype, ds.nodata, f"{dtype} full range")
+    return Radiometry(float(np.iinfo(kind).max), dtype, ds.nodata, f"{dtype} full range")
+
+
+def radiometry(ds, path: Path, scale: float | None = None) -> Radiometry:
+    """Radiometry of one file (see the module docstring)."""
+    if scale is not None:
+        if scale <= 0:
+            raise PansharpError(f"--scale must be positive, got {scale}")
+        return Radiometry(float(scale), ds.dtypes[0], ds.nodata, f"--scale {scale:g}")
+    return _rule_for(ds, path, None)
+
+
+def pair_radiometry(ms, pan, ms_path: Path, pan_path: Path, scale: float | None) -> tuple[Radiometry, Radiometry]:
+    """Radiometry of an MS/pan pair; one shared scale for same-dtype integer files without metadata."""
+    if scale is not None:
+        return radiometry(ms, ms_path, scale), radiometry(pan, pan_path, scale)
+    same_int = (ms.dtypes[0] == pan.dtypes[0] and np.issubdtype(np.dtype(ms.dtypes[0]), np.integer)
+                and np.dtype(ms.dtypes[0]).itemsize == 2)
+    plain = all(TAG_PREFIX + "SCALE" not in d.tags() and _nbits(d) is None for d in (ms, pan))
+    if same_int and plain:
+        mx = max(scan_max(ms, ms_path), scan_max(pan, pan_path))
+        return _rule_for(ms, ms_path, mx), _rule_for(pan, pan_path, mx)
+    return _rule_for(ms, ms_path, None), _rule_for(pan, pan_path, None)
+
+
+# ---------------------------------------------------------------- pairing
+
+
+@dataclass
+class ScenePair:
+    """An MS/pan pair checked and aligned onto the LR grid derived from the pan grid."""
+
+    ms_path: Path
+    pan_path: Path
+    ratio: int
+    pan_shape: tuple[int, int]
+    lr_shape: tuple[int, int]
+    bands: int
+    crs: object
+    pan_transform: Affine | None
+    lr_transform: Affine | None
+    georeferenced: bool
+    ms_offset: tuple[int, int] | None  # (row, col) of the LR grid in the MS file; None: warp
+    ms_radiometry: Radiometry
+    pan_radiometry: Radiometry
+    descriptions: tuple[str | None, ...]
+    notes: list[str] = field(default_factory=list)
+    ms_bands: tuple[int, ...] | None = None  # 1-based MS bands used; None: all
+
+    def describe(self) -> dict:
+        """Plain-JSON summary for metadata and manifests."""
+        return {"ms": str(self.ms_path), "pan": str(self.pan_path), "ratio": self.ratio,
+                "pan_shape": list(self.pan_shape), "lr_shape": list(self.lr_shape),
+                "bands": self.bands, "georeferenced": self.georeferenced,
+                "crs": self.crs.to_string() if self.crs else None,
+                "ms_bands": list(self.ms_bands) if self.ms_bands else None,
+                "ms_resampled": self.ms_offset is None,
+                "ms_scale": self.ms_radiometry.scale, "pan_scale": self.pan_radiometry.scale,
+                "notes": list(self.notes)}
+
+
+def lr_grid_transform(pan_transform: Affine, ratio: int) -> Affine:
+    """Geotransform of the LR grid whose pixel ``i`` is centred on pan pixel ``r·i``."""
+    return pan_transform * Affine.translation(-(ratio - 1) / 2, -(ratio - 1) / 2) * Affine.scale(ratio)
+
+
+def _check_axis_aligned(t: Affine, path: Path) -> None:
+    if abs(t.b) > 1e-12 or abs(t.d) > 1e-12:
+        raise PansharpError(f"{path}: rotated or sheared geotransforms are not supported")
+
+
+def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: float | None = None,
+               tolerance: float = RATIO_TOLERANCE, bidx: tuple[int, ...] | None = None) -> ScenePair:
+    """Check an MS/pan pair and work out how the MS maps onto the LR grid.
+
+    Refuses (one-line :class:`PansharpError` naming both files) a pan with more than one band,
+    an MS with fewer than two, different CRSs, a ratio further than ``tolerance`` from an
+    integer (or from ``ratio`` when given), grids that do not overlap, and a pair where only one
+    file is georeferenced. ``bidx`` selects MS bands (1-based).
+    """
+    ms_path, pan_path = Path(ms_path), Path(pan_path)
+    both = f"{ms_path} vs {pan_path}"
+    with open_raster(ms_path) as ms, open_raster(pan_path) as pan:
+        if pan.count != 1:
+            raise PansharpError(f"{pan_path}: pan has {pan.count} bands, expected 1")
+        if bidx is not None:
+            bad = [b for b in bidx if not 1 <= b <= ms.count]
+            if bad:
+                raise PansharpError(f"{ms_path}: band {bad[0]} requested, the MS has bands 1..{ms.count}")
+        n_bands = len(bidx) if bidx is not None else ms.count
+        if n_bands < 2:
+            raise PansharpError(f"{ms_path}: MS has {n_bands} band, expected at least 2")
+        notes: list[str] = []
+        geo_ms, geo_pan = is_georeferenced(ms), is_georeferenced(pan)
+        H, W = pan.height, pan.width
+        if geo_ms != geo_pan:
+            which = ms_path if geo_ms else pan_path
+            raise PansharpError(f"{both}: only {which.name} is georeferenced; cannot align the pair")
+        if geo_ms:
+            if ms.crs != pan.crs:
+                raise PansharpError(f"{both}: CRS differ ({ms.crs} vs {pan.crs})")
+            _check_axis_aligned(ms.transform, ms_path)
+            _check_axis_aligned(pan.transform, pan_path)
+            rx, ry = abs(ms.transform.a / pan.transform.a), abs(ms.transform.e / pan.transform.e)
+        else:
+            rx, ry = W / ms.width, H / ms.height
+        r = ratio if ratio is not None else round((rx + ry) / 2)
+        if r < 1 or abs(rx - r) / r > tolerance or abs(ry - r) / r > tolerance:
+            raise PansharpError(
+                f"{both}: resolution ratio {rx:.4f} x {ry:.4f} is not within {tolerance:.0%} of "
+                f"{'the integer ' + str(r) if ratio is None else 'the requested ratio ' + str(r)}")
+        h, w = math.ceil(H / r), math.ceil(W / r)
+        offset: tuple[int, int] | None
+        if geo_ms:
+            lr_t = lr_grid_transform(pan.transform, r)
+            ms_b, pan_b = ms.bounds, pan.bounds
+            ix = min(max(ms_b.left, ms_b.right), max(pan_b.left, pan_b.right)) - max(min(ms_b.left, ms_b.right), min(pan_b.left, pan_b.right))
+            iy = min(max(ms_b.top, ms_b.bottom), max(pan_b.top, pan_b.bottom)) - max(min(ms_b.top, ms_b.bottom), min(pan_b.top, pan_b.bottom))
+            if ix <= 0 or iy <= 0:
+                raise PansharpError(f"{both}: the extents do not overlap")
+            cover = ix * iy / abs((pan_b.right - pan_b.left) * (pan_b.top - pan_b.bottom))
+            if cover < 0.99:
+                notes.append(f"the MS covers {cover:.0%} of the pan extent; the rest is nodata")
+            col, row = ~ms.transform * (lr_t.c, lr_t.f)
+            same_scale = (math.isclose(ms.transform.a, lr_t.a, rel_tol=1e-6)
+                          and math.isclose(ms.transform.e, lr_t.e, rel_tol=1e-6))
+            on_grid = (abs(col - round(col)) < ALIGN_TOLERANCE and abs(row - round(row)) < ALIGN_TOLERANCE)
+            inside = (round(row) >= 0 and round(col) >= 0 and round(row) + h <= ms.height
+                      and round(col) + w <= ms.width)
+            offset = (round(row), round(col)) if same_scale and on_grid and inside else None
+            if offset is None:
+                notes.append("MS resampled onto the LR grid derived from the pan (GDAL cubic): "
+                             f"ratio {rx:.4f} x {ry:.4f}, offset ({row:+.3f}, {col:+.3f}) MS pixels")
+            crs, pan_t = pan.crs, pan.transform
+        else:
+            if (ms.height, ms.width) != (h, w):
+                raise PansharpError(f"{both}: MS is {ms.height}x{ms.width}, expected {h}x{w} for a "
+                                    f"{H}x{W} pan at ratio {r} (files without georeferencing must match exactly)")
+            lr_t, offset, crs, pan_t = None, (0, 0), None, None
+            notes.append("not georeferenced: assuming LR pixel i is centred on pan pixel ratio*i; "
+                         "outputs are not georeferenced")
+        ms_rad, pan_rad = pair_radiometry(ms, pan, ms_path, pan_path, scale)
+        desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
+        return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
+                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None)
+
+
+class SceneReader:
+    """Windowed reads of an aligned pair, in [0, 1] units, with validity masks.
+
+    Use as a context manager. ``read_pan(win)`` takes a pan-grid window, ``read_ms(win)`` an
+    LR-grid window; both return ``(array (bands, h, w) float32, valid (h, w) bool)``.
+    """
+
+    def __init__(self, pair: ScenePair):
+        self.pair = pair
+        self._pan = open_raster(pair.pan_path)
+        self._ms = open_raster(pair.ms_path)
+        self._vrt = None
+        if pair.ms_offset is None:
+            h, w = pair.lr_shape
+            self._vrt = WarpedVRT(self._ms, crs=pair.crs, transform=pair.lr_transform, width=w, height=h,
+                                  resampling=Resampling.cubic, dtype="float32",
+                                  src_nodata=self._ms.nodata, nodata=np.nan)
+
+    def __enter__(self) -> SceneReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for ds in (self._vrt, self._ms, self._pan):
+            if ds is not None:
+                ds.close()
+
+    @staticmethod
+    def _valid(a: np.ndarray, nodata: float | None) -> np.ndarray:
+        bad = np.isnan(a).any(0) if np.issubdtype(a.dtype, np.floating) else np.zeros(a.shape[1:], bool)
+        if nodata is not None and not (isinstance(nodata, float) and math.isnan(nodata)):
+            bad |= (a == nodata).any(0)
+        return ~bad
+
+    def read_pan(self, win: Window) -> tuple[np.ndarray, np.ndarray]:
+        a = read_window(self._pan, win, self.pair.pan_path)
+        valid = self._valid(a, self._pan.nodata)
+        return np.where(valid, self.pair.pan_radiometry.to_unit(a), 0).astype(np.float32), valid
+
+    def read_ms(self, win: Window) -> tuple[np.ndarray, np.ndarray]:
+        bands = list(self.pair.ms_bands) if self.pair.ms_bands else None
+        if self._vrt is not None:
+            a = read_window(self._vrt, win, self.pair.ms_path, bands)
+            valid = self._valid(a, None)
+        else:
+            r0, c0 = self.pair.ms_offset
+            a = read_window(self._ms, Window(win.col_off + c0, win.row_off + r0, win.width, win.height),
+                            self.pair.ms_path, bands)
+            valid = self._valid(a, self._ms.nodata)
+        out = self.pair.ms_radiometry.to_unit(a)
+        out[:, ~valid] = 0
+        return out, valid
+
+
+# ---------------------------------------------------------------- writing
+
+
+def parse_creation_options(items: list[str] | None) -> dict[str, str]:
+    """``["COMPRESS=ZSTD", ...]`` → ``{"COMPRESS": "ZSTD"}``; raises on a malformed item."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        if "=" not in item or not item.split("=", 1)[0].strip():
+            raise PansharpError(f"creation option {item!r} is not NAME=VALUE")
+        k, v = item.split("=", 1)
+        out[k.strip().upper()] = v.strip()
+    return out
+
+
+def output_profile(width: int, height: int, count: int, dtype: str, crs, transform: Affine | None,
+                   nodata: float | None, creation_options: dict[str, str] | None = None) -> dict:
+    """A fresh GTiff profile (no input block sizes carried over) plus defaults and ``--co``."""
+    prof: dict = {"driver": "GTiff", "width": width, "height": height, "count": count, "dtype": dtype}
+    if transform is not None:
+        prof["transform"] = transform
+    if crs is not None:
+        prof["crs"] = crs
+    if nodata is not None:
+        prof["nodata"] = nodata
+    co = dict(DEFAULT_CREATION_OPTIONS)
+    co["PREDICTOR"] = "3" if np.issubdtype(np.dtype(dtype), np.floating) else "2"
+    if max(width, height) < 256:
+        co.pop("TILED"), co.pop("BLOCKXSIZE"), co.pop("BLOCKYSIZE")
+    co.update(creation_options or {})
+    prof.update({k.lower(): v for k, v in co.items()})
+    return prof
+
+
+class RasterWriter:
+    """Write a GeoTIFF window by window into a temporary file; rename into place on success.
+
+    ``with RasterWriter(path, profile, overwrite, tags, descriptions) as w: w.write(arr, window)``
+    """
+
+    def __init__(self, path: Path, profile: dict, overwrite: bool = False,
+                 tags: dict[str, str] | None = None, descriptions: tuple[str | None, ...] | None = None):
+        self.path, self.profile, self.overwrite = Path(path), profile, overwrite
+        self.tags, self.descriptions = tags or {}, descriptions
+        self._ctx = None
+        self._ds = None
+
+    def __enter__(self) -> RasterWriter:
+        self._ctx = atomic_file(self.path, self.overwrite)
+        tmp = self._ctx.__enter__()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", NotGeoreferencedWarning)
+                self._ds = rasterio.open(tmp, "w", **self.profile)
+        except (RasterioError, RasterioIOError) as e:
+            self._ctx.__exit__(type(e), e, None)
+            raise PansharpError(f"{self.path}: cannot create ({_first_line(e)})") from None
+        if self.tags:
+            self._ds.update_tags(**{k: str(v) for k, v in self.tags.items()})
+        for i, d in enumerate(self.descriptions or (), start=1):
+            if d:
+                self._ds.set_band_description(i, d)
+        return self
+
+    def write(self, arr: np.ndarray, window: Window | None = None) -> None:
+        """Write ``(bands, h, w)`` values already in the output dtype."""
+        self._ds.write(arr, window=window)
+
+    def __exit__(self, et, ev, tb) -> bool:
+        try:
+            self._ds.close()
+        finally:
+            self._ctx.__exit__(et, ev, tb)
+        return False
+
+
+def write_array(path: Path, arr: np.ndarray, crs, transform: Affine | None, overwrite: bool = False,
+                nodata: float | None = None, tags: dict | None = None,
+                descriptions: tuple | None = None, creation_options: dict | None = None) -> None:
+    """Write a whole ``(bands, h, w)`` array as a GeoTIFF, atomically."""
+    prof = output_profile(arr.shape[2], arr.shape[1], arr.shape[0], arr.dtype.name, crs, transform,
+                          nodata, creation_options)
+    with RasterWriter(path, prof, overwrite, tags, descriptions) as w:
+        w.write(arr)
+
+
+def iter_blocks(height: int, width: int, size: int) -> Iterator[Window]:
+    """Row-major windows of at most ``size``×``size`` covering a raster."""
+    for r in range(0, height, size):
+        for c in range(0, width, size):
+            yield Window(c, r, min(size, width - c), min(size, height - r))

@@ -1,0 +1,328 @@
+"""The pipeline behind ``pansharp prepare``: training/evaluation tiles from real GeoTIFFs.
+
+Modes:
+
+* ``simulate`` (the paper's protocol, Wald-style): the pan-sharpened product is the reference
+  HRMS; it and the pan are resized (antialiased bicubic) to ``size``; the LR-MS is
+  ``A_SR(ref)`` (Gaussian MTF, decimation keeping index 0); Poisson noise of gain γ on LR-MS
+  and pan.
+* ``full``: real MS + pan pairs, aligned onto the LR grid of the pan, cut into tiles with no
+  reference, for training on one's own scenes.
+
+Output layout: ``OUT/<key>/lrms.tif``, ``pan.tif`` (and ``ref.tif`` when simulated), float32 in
+[0, 1] (``PANSHARP_SCALE=1``), plus ``OUT/manifest.json`` (every parameter, the tool version,
+the source paths, the sha256 of every file, the split). ``OUT`` appears only when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from rasterio.transform import Affine
+from rasterio.windows import Window
+
+from . import __version__, physics
+from .errors import PansharpError
+from .fsutil import sha256, staged_dir, write_json
+from .layouts import SceneFiles, find_pan_for, find_scenes
+from .physics import MTF
+from .rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transform, open_raster,
+                      pair_radiometry, pair_scene, read_window, write_array)
+from .resample import resize
+
+MODES = ("simulate", "full")
+MANIFEST = "manifest.json"
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class PrepareOptions:
+    """Settings of ``prepare`` (all recorded in the manifest)."""
+
+    mode: str = "simulate"
+    size: int = 1024  # simulate: output side in pan pixels; 0 keeps the native size
+    mtf: MTF = field(default_factory=MTF)
+    gain: float = 0.0
+    seed: int = 0
+    test_fraction: float = 0.1
+    split_file: Path | None = None
+    tile_size: int = 256  # full mode, pan pixels
+    scale: float | None = None
+
+    def __post_init__(self) -> None:
+        r = self.mtf.ratio
+        if self.mode not in MODES:
+            raise PansharpError(f"unknown mode {self.mode!r}; choose from {', '.join(MODES)}")
+        if self.size < 0 or (self.size and self.size % r):
+            raise PansharpError(f"--size {self.size} must be 0 or a positive multiple of the ratio {r}")
+        if self.tile_size <= 0 or self.tile_size % r:
+            raise PansharpError(f"--tile-size {self.tile_size} must be a positive multiple of the ratio {r}")
+        if not 0 <= self.test_fraction < 1:
+            raise PansharpError(f"--test-fraction must be in [0, 1), got {self.test_fraction}")
+        if self.gain < 0:
+            raise PansharpError(f"--gain must be >= 0, got {self.gain}")
+
+
+@dataclass
+class TileRow:
+    key: str
+    split: str
+    status: str  # "ok" or the error message
+    shape: tuple[int, int] | None = None
+
+
+@dataclass
+class PrepareReport:
+    output: Path
+    rows: list[TileRow]
+    warnings: list[str]
+    seconds: float
+
+    @property
+    def errors(self) -> list[TileRow]:
+        return [r for r in self.rows if r.status != "ok"]
+
+
+def make_split(keys: list[str], split_file: Path | None, test_fraction: float, seed: int) -> tuple[dict[str, str], list[str]]:
+    """Assign each key to ``train`` or ``test``.
+
+    From ``split_file`` (JSON ``{"train": [...], "test": [...]}``; unlisted keys go to
+    ``unassigned``) or else a seeded shuffle with ``round(test_fraction · n)`` test keys (at
+    least one when the fraction is positive and there are two or more keys).
+    """
+    warnings: list[str] = []
+    if split_file is not None:
+        try:
+            spec = json.loads(Path(split_file).read_text())
+        except FileNotFoundError:
+            raise PansharpError(f"{split_file}: no such split file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise PansharpError(f"{split_file}: not valid JSON ({e})") from None
+        if not isinstance(spec, dict) or not all(isinstance(v, list) for v in spec.values()):
+            raise PansharpError(f"{split_file}: expected {{\"train\": [...], \"test\": [...]}}")
+        where = {k: name for name, ks in spec.items() for k in ks}
+        missing = sorted(set(where) - set(keys))
+        if missing:
+            warnings.append(f"{len(missing)} keys of the split file were not found: {', '.join(missing[:5])}")
+        out = {k: where.get(k, "unassigned") for k in keys}
+        if any(v == "unassigned" for v in out.values()):
+            warnings.append(f"{sum(v == 'unassigned' for v in out.values())} keys are not in the split file")
+        return out, warnings
+    n_test = round(test_fraction * len(keys))
+    if test_fraction > 0 and len(keys) >= 2:
+        n_test = max(1, n_test)
+    order = sorted(keys)
+    random.Random(seed).shuffle(order)
+    test = set(order[:n_test])
+    return {k: ("test" if k in test else "train") for k in keys}, warnings
+
+
+def _key_generator(seed: int, key: str) -> torch.Generator:
+    """A generator seeded from the run seed and the key, so each tile's noise is repeatable."""
+    return torch.Generator().manual_seed((seed * 1_000_003 + zlib.crc32(key.encode())) % (2**63))
+
+
+def _file_tags(role: str, key: str, source_scale: float, georef: bool) -> dict[str, str]:
+    return {TAG_PREFIX + "SCALE": "1", TAG_PREFIX + "ROLE": role, TAG_PREFIX + "KEY": key,
+            TAG_PREFIX + "SOURCE_SCALE": f"{source_scale:g}",
+            TAG_PREFIX + "GEOREFERENCED": "yes" if georef else "no", TAG_PREFIX + "VERSION": __version__}
+
+
+def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tuple[dict, tuple[int, int]]:
+    if scene.ref is None or scene.pan is None:
+        missing = "pan-sharpened reference" if scene.ref is None else "pan"
+        raise PansharpError(f"{scene.key}: no {missing} file for this key")
+    r = opts.mtf.ratio
+    with open_raster(scene.ref) as ref_ds, open_raster(scene.pan) as pan_ds:
+        if pan_ds.count != 1:
+            raise PansharpError(f"{scene.pan}: pan has {pan_ds.count} bands, expected 1")
+        if (ref_ds.height, ref_ds.width) != (pan_ds.height, pan_ds.width):
+            raise PansharpError(f"{scene.ref} vs {scene.pan}: sizes differ "
+                                f"({ref_ds.height}x{ref_ds.width} vs {pan_ds.height}x{pan_ds.width})")
+        georef = is_georeferenced(pan_ds)
+        if georef and (ref_ds.crs != pan_ds.crs or not ref_ds.transform.almost_equals(pan_ds.transform)):
+            raise PansharpError(f"{scene.ref} vs {scene.pan}: the grids differ (CRS or geotransform)")
+        ref_rad, pan_rad = pair_radiometry(ref_ds, pan_ds, scene.ref, scene.pan, opts.scale)
+        ref = torch.from_numpy(ref_rad.to_unit(read_window(ref_ds, None, scene.ref)))[None]
+        pan = torch.from_numpy(pan_rad.to_unit(read_window(pan_ds, None, scene.pan)))[None]
+        crs, src_t, descriptions = pan_ds.crs, pan_ds.transform, tuple(ref_ds.descriptions)
+        nodata = [d for d in (ref_ds.nodata, pan_ds.nodata) if d is not None]
+    if not torch.isfinite(ref).all() or not torch.isfinite(pan).all():
+        raise PansharpError(f"{scene.key}: the source holds NaN or infinite values")
+    if nodata:
+        raise PansharpError(f"{scene.key}: simulation needs tiles without nodata (nodata value {nodata[0]} set)")
+    H0, W0 = ref.shape[-2:]
+    if opts.size:
+        H = opts.size
+        W = max(r, round(W0 * opts.size / H0 / r) * r)
+    else:
+        H, W = H0 - H0 % r, W0 - W0 % r
+    ref = (resize(ref, (H, W)) if opts.size else ref[..., :H, :W]).clamp(0, 1)
+    pan = (resize(pan, (H, W)) if opts.size else pan[..., :H, :W]).clamp(0, 1)
+    lrms = physics.a_sr(ref, opts.mtf.ms_kernel(ref.shape[1]), r, opts.mtf.padding)
+    g = _key_generator(opts.seed, scene.key)
+    lrms = physics.poisson_noise(lrms, opts.gain, g)
+    pan = physics.poisson_noise(pan, opts.gain, g)
+    hr_t = lr_t = None
+    if georef:
+        hr_t = src_t * Affine.scale(W0 / W if opts.size else 1, H0 / H if opts.size else 1)
+        lr_t = lr_grid_transform(hr_t, r)
+    tile_dir.mkdir()
+    files = {}
+    for role, arr, t in (("lrms", lrms, lr_t), ("pan", pan, hr_t), ("ref", ref, hr_t)):
+        path = tile_dir / f"{role}.tif"
+        write_array(path, arr[0].numpy().astype(np.float32), crs if georef else None, t,
+                    tags=_file_tags(role, scene.key, ref_rad.scale if role != "pan" else pan_rad.scale, georef),
+                    descriptions=descriptions if role != "pan" else ("pan",))
+        files[role] = {"path": f"{tile_dir.name}/{path.name}", "sha256": sha256(path),
+                       "shape": list(arr.shape[1:])}
+    entry = {"sources": {"ref": str(scene.ref.resolve()), "pan": str(scene.pan.resolve())},
+             "files": files, "georeferenced": georef,
+             "radiometry": {"ref": ref_rad.rule, "pan": pan_rad.rule,
+                            "ref_scale": ref_rad.scale, "pan_scale": pan_rad.scale}}
+    return entry, (H, W)
+
+
+def _full_pairs(src: Path, pan: Path | None) -> list[SceneFiles]:
+    if src.is_file():
+        return [SceneFiles(src.stem, pan=Path(pan) if pan else find_pan_for(src), ms=src)]
+    scenes = [s for s in find_scenes(src) if s.ms is not None and s.pan is not None]
+    if not scenes:
+        raise PansharpError(f"{src}: no MS + pan pairs found for --mode full")
+    return scenes
+
+
+def _full_one(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: list[str]) -> list[tuple[str, dict, tuple[int, int]]]:
+    pair = pair_scene(scene.ms, scene.pan, opts.mtf.ratio, opts.scale)
+    warnings += [f"{scene.key}: {n}" for n in pair.notes]
+    r, ts = pair.ratio, opts.tile_size
+    H, W = pair.pan_shape
+    out, skipped = [], 0
+    with SceneReader(pair) as reader:
+        for r0 in range(0, H - ts + 1, ts):
+            for c0 in range(0, W - ts + 1, ts):
+                pan, pv = reader.read_pan(Window(c0, r0, ts, ts))
+                ms, mv = reader.read_ms(Window(c0 // r, r0 // r, ts // r, ts // r))
+                if not (pv.all() and mv.all()):
+                    skipped += 1
+                    continue
+                key = f"{scene.key}_r{r0:05d}_c{c0:05d}"
+                tile_dir = stage / key
+                tile_dir.mkdir()
+                files = {}
+                pan_t = pair.pan_transform * Affine.translation(c0, r0) if pair.georeferenced else None
+                lr_t = lr_grid_transform(pan_t, r) if pan_t is not None else None
+                for role, arr, t, scale in (("lrms", ms, lr_t, pair.ms_radiometry.scale),
+                                            ("pan", pan, pan_t, pair.pan_radiometry.scale)):
+                    path = tile_dir / f"{role}.tif"
+                    write_array(path, arr.astype(np.float32), pair.crs, t,
+                                tags=_file_tags(role, key, scale, pair.georeferenced),
+                                descriptions=pair.descriptions if role == "lrms" else ("pan",))
+                    files[role] = {"path": f"{key}/{path.name}", "sha256": sha256(path), "shape": list(arr.shape[1:])}
+                out.append((key, {"sources": {"ms": str(scene.ms.resolve()), "pan": str(scene.pan.resolve()),
+                                              "window": [r0, c0, ts, ts]},
+                                  "files": files, "georeferenced": pair.georeferenced,
+                                  "radiometry": {"ms": pair.ms_radiometry.rule, "pan": pair.pan_radiometry.rule,
+                                                 "ms_scale": pair.ms_radiometry.scale,
+                                                 "pan_scale": pair.pan_radiometry.scale},
+                                  "pairing": pair.describe()}, (ts, ts)))
+    if skipped:
+        warnings.append(f"{scene.key}: {skipped} tiles skipped for holding nodata or NaN pixels")
+    if not out:
+        raise PansharpError(f"{scene.key}: no complete {ts}x{ts} tile without nodata fits the scene")
+    return out
+
+
+def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = None,
+            overwrite: bool = False, progress: Progress | None = None) -> PrepareReport:
+    """Write a ``prepare`` folder (layout in the module docstring).
+
+    A key that fails (missing file, bad raster...) is reported in the returned rows and the
+    others are still written; the manifest records both.
+    """
+    start = time.perf_counter()
+    src, out = Path(src), Path(out)
+    if not src.exists():
+        raise PansharpError(f"{src}: no such file or folder")
+    warnings: list[str] = []
+    rows: list[TileRow] = []
+    tiles: dict[str, dict] = {}
+    with staged_dir(out, overwrite) as stage:
+        if opts.mode == "simulate":
+            if src.is_file():
+                raise PansharpError(f"{src}: simulation mode needs a folder of SpaceNet-style tiles")
+            scenes = find_scenes(src)
+            split, w = make_split([s.key for s in scenes], opts.split_file, opts.test_fraction, opts.seed)
+            warnings += w
+            for k, scene in enumerate(scenes, 1):
+                try:
+                    entry, shape = _simulate_one(scene, stage / scene.key, opts)
+                    entry["split"] = split[scene.key]
+                    tiles[scene.key] = entry
+                    rows.append(TileRow(scene.key, split[scene.key], "ok", shape))
+                except PansharpError as e:
+                    rows.append(TileRow(scene.key, split[scene.key], str(e)))
+                if progress:
+                    progress(scene.key, k, len(scenes))
+        else:
+            pairs = _full_pairs(src, pan)
+            made: list[tuple[str, dict, tuple[int, int]]] = []
+            for k, scene in enumerate(pairs, 1):
+                try:
+                    made += _full_one(scene, opts, stage, warnings)
+                except PansharpError as e:
+                    rows.append(TileRow(scene.key, "-", str(e)))
+                if progress:
+                    progress(scene.key, k, len(pairs))
+            split, w = make_split([m[0] for m in made], opts.split_file, opts.test_fraction, opts.seed)
+            warnings += w
+            for key, entry, shape in made:
+                entry["split"] = split[key]
+                tiles[key] = entry
+                rows.append(TileRow(key, split[key], "ok", shape))
+        if not tiles:
+            raise PansharpError(f"{src}: no tile could be prepared ({rows[0].status if rows else 'nothing found'})")
+        mtf = opts.mtf
+        manifest = {
+            "tool": "pansharp", "version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "mode": opts.mode, "source": str(src.resolve()),
+            "parameters": {"size": opts.size, "tile_size": opts.tile_size if opts.mode == "full" else None,
+                           "ratio": mtf.ratio, "mtf": mtf.describe(_bands_of(stage, tiles)), "gain": opts.gain, "seed": opts.seed,
+                           "test_fraction": opts.test_fraction,
+                           "split_file": str(Path(opts.split_file).resolve()) if opts.split_file else None,
+                           "scale": opts.scale, "dtype": "float32", "units": "[0, 1] = source value / source scale",
+                           "resize": "antialiased bicubic, align_corners=False" if opts.mode == "simulate" else None,
+                           "decimation": "keep every ratio-th pixel from index 0 (LR pixel i centred on pan pixel ratio*i)"},
+            "split": {name: sorted(k for k, e in tiles.items() if e["split"] == name)
+                      for name in sorted({e["split"] for e in tiles.values()})},
+            "tiles": tiles,
+            "errors": {r.key: r.status for r in rows if r.status != "ok"},
+            "warnings": warnings,
+        }
+        write_json(stage / MANIFEST, manifest)
+    return PrepareReport(out, rows, warnings, time.perf_counter() - start)
+
+
+def _bands_of(stage: Path, tiles: dict[str, dict]) -> int:
+    first = next(iter(tiles.values()))["files"]["lrms"]["path"]
+    with open_raster(stage / first) as ds:
+        return ds.count
+
+
+def read_manifest(folder: Path) -> dict:
+    """The manifest of a ``prepare`` folder, or a :class:`PansharpError` saying what is wrong."""
+    path = Path(folder) / MANIFEST
+    if not path.is_file():
+        raise PansharpError(f"{folder}: not a prepare folder (no {MANIFEST})")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise PansharpError(f"{path}: not valid JSON ({e})") from None
