@@ -47,7 +47,10 @@ def check_output_dir(path: Path, overwrite: bool) -> None:
 
 def temp_path_for(path: Path) -> Path:
     """A fresh temporary file name in ``path``'s folder (hidden, same suffix)."""
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent or ".")
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent or ".")
+    except OSError as e:
+        raise PansharpError(f"{path.parent}: output folder is not writable ({e.strerror})") from None
     os.close(fd)
     return Path(name)
 
@@ -80,7 +83,10 @@ def staged_dir(path: Path, overwrite: bool) -> Iterator[Path]:
     """
     check_output_dir(path, overwrite)
     path = path.absolute()
-    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    except OSError as e:
+        raise PansharpError(f"{path.parent}: folder is not writable ({e.strerror})") from None
     try:
         yield stage
         if path.exists():

@@ -25,7 +25,7 @@ from . import __version__, classical, physics
 from .classical import ClassicalOptions, Moments
 from .errors import PansharpError
 from .physics import MTF
-from .rasters import TAG_PREFIX, RasterWriter, SceneReader, ScenePair, output_profile
+from .rasters import TAG_PREFIX, RasterWriter, SceneReader, ScenePair, iter_blocks, output_profile
 from .resample import upsample
 from .windows import SceneWindow, count_windows, iter_scene_windows
 
@@ -146,6 +146,25 @@ def output_tags(pair: ScenePair, opts: ClassicalOptions, mtf: MTF, params, ref: 
     return {TAG_PREFIX + k: v for k, v in tags.items()}
 
 
+def _check_ms_has_data(reader: SceneReader, pair: ScenePair) -> None:
+    """Refuse an MS without a single valid pixel over the pan extent (reads the LR grid only)."""
+    h, w = pair.lr_shape
+    for win in iter_blocks(h, w, 1024):
+        if reader.read_ms(win)[1].any():
+            return
+    raise PansharpError(f"{pair.ms_path}: no valid pixel over the pan extent (all nodata or NaN)")
+
+
+def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:
+    """Move valid values that equal ``nodata`` one step away (integers), so they stay data."""
+    if not np.issubdtype(dn.dtype, np.integer):
+        return
+    top = np.iinfo(dn.dtype).max
+    hit = (dn == nodata) & valid[None]
+    if hit.any():
+        dn[hit] = nodata + 1 if nodata < top else nodata - 1
+
+
 def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, *,
                window: int = DEFAULT_WINDOW, overwrite: bool = False,
                creation_options: dict[str, str] | None = None, nodata: float | None = None,
@@ -165,6 +184,7 @@ def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, 
     out_nodata = nodata if nodata is not None else (ms_rad.nodata if ms_rad.nodata is not None
                                                     else pair.pan_radiometry.nodata)
     with SceneReader(pair) as reader:
+        _check_ms_has_data(reader, pair)
         m = None
         if opts.needs_stats:
             m = Moments(pair.bands)
@@ -172,6 +192,8 @@ def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, 
                 accumulate(m, _read(reader, sw, pair, opts, mtf), opts, mtf, pair.ratio, sw.inner, sw.inner_lr)
                 if progress:
                     progress("statistics", k, total)
+            if m.n < 2:
+                raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
         params = classical.fit(opts, m, pair.bands)
         H, W = pair.pan_shape
         prof = output_profile(W, H, pair.bands, ms_rad.dtype, pair.crs, pair.pan_transform,
@@ -186,12 +208,16 @@ def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, 
                 core = fused[:, rs, cs]
                 ok = t.valid[rs, cs].numpy()
                 dn = ms_rad.to_dn(core)
+                if out_nodata is not None:
+                    _keep_off_nodata(dn, ok, out_nodata)
                 if not ok.all():
                     invalid += int((~ok).sum())
                     dn[:, ~ok] = out_nodata if out_nodata is not None else 0
                 w.write(dn, sw.core)
                 if progress:
                     progress("fusing", k, total)
+            if invalid == H * W:
+                raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
     notes = list(pair.notes)
     if invalid and out_nodata is None:
         notes.append(f"{invalid} pixels have no valid input and were written as 0 (no nodata value; "

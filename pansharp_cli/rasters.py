@@ -206,12 +206,21 @@ class ScenePair:
 
 def lr_grid_transform(pan_transform: Affine, ratio: int) -> Affine:
     """Geotransform of the LR grid whose pixel ``i`` is centred on pan pixel ``r·i``."""
-    return pan_transform * Affine.translation(-(ratio - 1) / 2, -(ratio - 1) / 2) * Affine.scale(ratio)
+    return pan_transform @ Affine.translation(-(ratio - 1) / 2, -(ratio - 1) / 2) @ Affine.scale(ratio)
 
 
 def _check_axis_aligned(t: Affine, path: Path) -> None:
     if abs(t.b) > 1e-12 or abs(t.d) > 1e-12:
         raise PansharpError(f"{path}: rotated or sheared geotransforms are not supported")
+
+
+def _centre_coverage(lr_t: Affine, h: int, w: int, bounds) -> float:
+    """Fraction of the LR grid's pixel centres that fall inside ``bounds``."""
+    xs = lr_t.c + (np.arange(w) + 0.5) * lr_t.a
+    ys = lr_t.f + (np.arange(h) + 0.5) * lr_t.e
+    fx = np.mean((xs >= min(bounds.left, bounds.right)) & (xs <= max(bounds.left, bounds.right)))
+    fy = np.mean((ys >= min(bounds.top, bounds.bottom)) & (ys <= max(bounds.top, bounds.bottom)))
+    return float(fx * fy)
 
 
 def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: float | None = None,
@@ -263,10 +272,10 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
             iy = min(max(ms_b.top, ms_b.bottom), max(pan_b.top, pan_b.bottom)) - max(min(ms_b.top, ms_b.bottom), min(pan_b.top, pan_b.bottom))
             if ix <= 0 or iy <= 0:
                 raise PansharpError(f"{both}: the extents do not overlap")
-            cover = ix * iy / abs((pan_b.right - pan_b.left) * (pan_b.top - pan_b.bottom))
-            if cover < 0.99:
-                notes.append(f"the MS covers {cover:.0%} of the pan extent; the rest is nodata")
-            col, row = ~ms.transform * (lr_t.c, lr_t.f)
+            cover = _centre_coverage(lr_t, h, w, ms_b)
+            if cover < 0.999:
+                notes.append(f"the MS covers {cover:.0%} of the LR grid over the pan; the rest is nodata")
+            col, row = ~ms.transform @ (lr_t.c, lr_t.f)
             same_scale = (math.isclose(ms.transform.a, lr_t.a, rel_tol=1e-6)
                           and math.isclose(ms.transform.e, lr_t.e, rel_tol=1e-6))
             on_grid = (abs(col - round(col)) < ALIGN_TOLERANCE and abs(row - round(row)) < ALIGN_TOLERANCE)

@@ -62,7 +62,10 @@ def _tags(path: Path) -> dict[str, str]:
 
 
 def _match_tile(tiles: Path, fused: Path) -> Path:
-    """The tile folder in a prepare output whose key the fused file's name holds (longest match)."""
+    """The tile folder in a prepare output whose key the fused file's name holds (longest match),
+    or the folder the fused file sits in when that is one of the tiles."""
+    if fused.resolve().parent.parent == Path(tiles).resolve():
+        return fused.resolve().parent
     stem = fused.name
     for suffix in (".tiff", ".tif"):
         if stem.lower().endswith(suffix):
@@ -172,14 +175,24 @@ def score_job(job: ScoreJob) -> dict:
     inputs = metrics.MetricInputs(
         ms=torch.from_numpy(ms.astype(np.float64))[None], pan=pan_t, pan_lr=pan_lr, ratio=pair.ratio,
         ref=ref_t, mask_hr=torch.from_numpy(mask_hr)[None, None], mask_lr=mask_lr[None, None])
-    values = metrics.evaluate(torch.from_numpy(fused)[None], inputs)
-    record: dict = {"path": str(job.fused)}
+    fused_t = torch.from_numpy(fused)[None]
+    values: dict[str, torch.Tensor] = {}
     notes = []
+    groups = [("d_lambda", "d_s", "qnr"), ("d_lambda_paper", "d_s_paper", "qnr_paper")]
+    if ref_t is not None:
+        groups += [(name,) for name in metrics.REFERENCE_METRICS]
+    for group in groups:
+        try:
+            values.update(metrics.evaluate(fused_t, inputs, group))
+        except PansharpError as e:  # e.g. a tile smaller than a Q block or the SSIM window
+            values.update({name: torch.tensor([math.nan]) for name in group})
+            notes.append(f"{', '.join(group)} not computed: {e}")
+    record: dict = {"path": str(job.fused)}
     for name in METRIC_ORDER:
         if name in values:
             v = float(values[name][0])
             record[name] = _clean(v)
-            if record[name] is None:
+            if record[name] is None and not any(name in n and "not computed" in n for n in notes):
                 notes.append(f"{name} is null ({'infinite: identical to the reference' if math.isinf(v) else 'undefined: no valid block or pixel'})")
     record["inputs"] = {"ms": str(job.ms), "pan": str(job.pan), "ref": str(job.ref) if job.ref else None,
                         "found_by": job.found_by, "ratio": pair.ratio}

@@ -173,7 +173,7 @@ def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tu
     pan = physics.poisson_noise(pan, opts.gain, g)
     hr_t = lr_t = None
     if georef:
-        hr_t = src_t * Affine.scale(W0 / W if opts.size else 1, H0 / H if opts.size else 1)
+        hr_t = src_t @ Affine.scale(W0 / W if opts.size else 1, H0 / H if opts.size else 1)
         lr_t = lr_grid_transform(hr_t, r)
     tile_dir.mkdir()
     files = {}
@@ -218,7 +218,7 @@ def _full_one(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: li
                 tile_dir = stage / key
                 tile_dir.mkdir()
                 files = {}
-                pan_t = pair.pan_transform * Affine.translation(c0, r0) if pair.georeferenced else None
+                pan_t = pair.pan_transform @ Affine.translation(c0, r0) if pair.georeferenced else None
                 lr_t = lr_grid_transform(pan_t, r) if pan_t is not None else None
                 for role, arr, t, scale in (("lrms", ms, lr_t, pair.ms_radiometry.scale),
                                             ("pan", pan, pan_t, pair.pan_radiometry.scale)):

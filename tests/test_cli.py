@@ -1,0 +1,185 @@
+"""The CLI through typer's CliRunner: exit codes, one-line messages, written files."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from rasterio.crs import CRS
+from typer.testing import CliRunner
+
+from pansharp_cli import __version__
+from pansharp_cli.cli import app
+
+from conftest import PAN_T, make_pair, write_tif
+
+runner = CliRunner()
+
+
+def run(*args, input=None):
+    return runner.invoke(app, [str(a) for a in args], input=input)
+
+
+def _one_line_error(result, *needles):
+    assert result.exit_code == 1, (result.exit_code, result.stdout, result.stderr)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("error:")]
+    assert errors, result.stderr
+    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
+    for n in needles:
+        assert n in errors[-1], (n, errors[-1])
+
+
+def test_version():
+    r = run("--version")
+    assert r.exit_code == 0 and r.stdout.strip() == f"pansharp {__version__}"
+
+
+def test_infer_then_score_json(pair, tmp_path):
+    ms, pan = pair
+    out = tmp_path / "fused.tif"
+    r = run("infer", ms, "--pan", pan, "--method", "gs", "-o", out, "--co", "COMPRESS=LZW", "-q")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(out) as ds:
+        assert ds.count == 4 and ds.shape == (64, 64) and ds.compression.name == "lzw"
+    r = run("score", out, "--format", "json")
+    assert r.exit_code == 0, r.stderr
+    rec = json.loads(r.stdout.strip())
+    assert rec["path"] == str(out) and 0 < rec["qnr"] <= 1 and "qnr_paper" in rec and "psnr" not in rec
+    assert rec["inputs"]["found_by"] == "tags"
+
+
+def test_infer_refuses_to_overwrite_without_flag(pair, tmp_path):
+    out = tmp_path / "fused.tif"
+    assert run("infer", pair[0], "-o", out, "-q").exit_code == 0
+    before = out.stat().st_mtime_ns
+    _one_line_error(run("infer", pair[0], "-o", out), "fused.tif", "already exists", "--overwrite")
+    assert out.stat().st_mtime_ns == before
+    assert run("infer", pair[0], "-o", out, "--overwrite", "-q").exit_code == 0
+
+
+def test_score_many_files_one_bad_still_scores_the_rest(pair, tmp_path):
+    a, b = tmp_path / "a.tif", tmp_path / "b.tif"
+    for f, m in ((a, "interp"), (b, "hcs")):
+        assert run("infer", pair[0], "-o", f, "--method", m, "-q").exit_code == 0
+    r = run("score", a, tmp_path / "missing.tif", b, "--format", "csv")
+    assert r.exit_code == 1 and "missing.tif" in r.stderr
+    rows = r.stdout.strip().splitlines()
+    assert rows[0].startswith("path,qnr,") and len(rows) == 3
+    r = run("score", "-", "--format", "json", input=f"{a}\n{b}\n")
+    assert r.exit_code == 0 and len(r.stdout.strip().splitlines()) == 2
+
+
+def test_score_table_names_the_conventions(pair, tmp_path):
+    out = tmp_path / "f.tif"
+    run("infer", pair[0], "-o", out, "-q")
+    r = run("score", out)
+    assert r.exit_code == 0 and "UIQI" in r.stdout and "SAM in degrees" in r.stdout
+
+
+def test_prepare_then_score_tiles(synthetic_root, tmp_path):
+    out = tmp_path / "prep"
+    r = run("prepare", synthetic_root, out, "--size", 32, "--gain", 0.02)
+    assert r.exit_code == 0, r.stderr
+    assert "2 tiles and manifest.json written" in r.stderr
+    fused = tmp_path / "tileA.tif"
+    assert run("infer", out / "tileA", "-o", fused, "-q").exit_code == 0
+    r = run("score", fused, "--tiles", out, "--format", "json")
+    rec = json.loads(r.stdout)
+    assert r.exit_code == 0 and rec["ergas"] > 0 and rec["inputs"]["ref"].endswith("ref.tif")
+
+
+# ---------------------------------------------------------------- bad input (issue §7)
+
+
+def test_missing_file(tmp_path):
+    _one_line_error(run("infer", tmp_path / "nope.tif", "-o", tmp_path / "o.tif"), "nope.tif", "no such file")
+    _one_line_error(run("score", tmp_path / "nope.tif"), "nope.tif", "no such file")
+    assert not (tmp_path / "o.tif").exists()
+
+
+def test_not_a_raster(pair, tmp_path):
+    junk = tmp_path / "junk.tif"
+    junk.write_text("hello")
+    _one_line_error(run("infer", junk, "--pan", pair[1], "-o", tmp_path / "o.tif"), "junk.tif", "not a readable raster")
+    assert not (tmp_path / "o.tif").exists()
+
+
+def test_truncated_tiff(tmp_path):
+    ms, pan = make_pair(tmp_path / "s", size=256)
+    pan.write_bytes(pan.read_bytes()[:2000])
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "pan.tif")
+    assert not (tmp_path / "o.tif").exists()
+
+
+def test_crs_mismatch(tmp_path):
+    ms, pan = make_pair(tmp_path / "s", ms_crs=CRS.from_epsg(4326))
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "pan.tif", "CRS differ")
+
+
+def test_non_integer_ratio(tmp_path):
+    from rasterio.transform import Affine
+    ms, pan = make_pair(tmp_path / "s", ms_transform=Affine(1.25, 0, 500000.0, 0, -1.25, 4000000.0))
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "ratio 2.5")
+
+
+def test_wrong_band_count(tmp_path):
+    ms, pan = make_pair(tmp_path / "s")
+    write_tif(pan, np.ones((3, 64, 64), np.uint16), transform=PAN_T)
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "pan.tif", "3 bands")
+
+
+def test_all_nodata(tmp_path):
+    ms, pan = make_pair(tmp_path / "s", ms_nodata=0)
+    with rasterio.open(ms, "r+") as ds:
+        ds.write(np.zeros((4, 16, 16), np.uint16))
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "no valid pixel")
+    assert not (tmp_path / "o.tif").exists()
+
+
+def test_nan_data(tmp_path):
+    from pansharp_cli.rasters import lr_grid_transform
+    d = tmp_path / "s"
+    d.mkdir()
+    pan = write_tif(d / "pan.tif", np.full((1, 64, 64), 0.5, np.float32), transform=PAN_T)
+    ms = write_tif(d / "ms.tif", np.full((4, 16, 16), np.nan, np.float32), transform=lr_grid_transform(PAN_T, 4))
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "NaN")
+    nan_pan = write_tif(d / "nan_pan.tif", np.full((1, 64, 64), np.nan, np.float32), transform=PAN_T)
+    write_tif(ms, np.full((4, 16, 16), 0.3, np.float32), transform=lr_grid_transform(PAN_T, 4))
+    _one_line_error(run("infer", ms, "--pan", nan_pan, "-o", tmp_path / "o.tif"), "nan_pan.tif", "NaN")
+    assert not (tmp_path / "o.tif").exists()
+
+
+def _unwritable(tmp_path) -> Path:
+    if os.geteuid() != 0:
+        d = tmp_path / "ro"
+        d.mkdir()
+        d.chmod(0o555)
+        return d
+    if not Path("/sys").is_dir():
+        pytest.skip("running as root without /sys: no folder is unwritable")
+    return Path("/sys")  # root may write anywhere else; /sys refuses new files even to root
+
+
+def test_output_folder_not_writable(pair, synthetic_root, tmp_path):
+    d = _unwritable(tmp_path)
+    _one_line_error(run("infer", pair[0], "-o", d / "o.tif"), str(d), "not writable")
+    _one_line_error(run("prepare", synthetic_root, d / "prep", "--size", 32), str(d), "not writable")
+    _one_line_error(run("infer", pair[0], "-o", tmp_path / "nodir" / "o.tif"), "nodir", "does not exist")
+
+
+def test_prepare_errors(tmp_path):
+    _one_line_error(run("prepare", tmp_path / "nope", tmp_path / "out"), "nope", "no such file")
+    (tmp_path / "empty").mkdir()
+    _one_line_error(run("prepare", tmp_path / "empty", tmp_path / "out"), "empty", "no SpaceNet-style tiles")
+    assert not (tmp_path / "out").exists()
+
+
+def test_usage_errors_exit_2(pair, tmp_path):
+    assert run("infer", pair[0]).exit_code == 2  # -o missing
+    assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--method", "magic").exit_code == 2
+    assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--bidx", "a,b").exit_code == 2
+    assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--sigma", 2, "--sensor", "WV2").exit_code == 2
+    assert run("score", pair[0], "--format", "xml").exit_code == 2

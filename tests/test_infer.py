@@ -1,0 +1,117 @@
+"""Tests of pansharp_cli.infer: the windowed scene pipeline."""
+
+import json
+
+import numpy as np
+import pytest
+import rasterio
+from rasterio.transform import Affine
+from rasterio.windows import Window
+
+from pansharp_cli.classical import ClassicalOptions
+from pansharp_cli.errors import PansharpError
+from pansharp_cli.infer import fuse_scene, fuse_whole
+from pansharp_cli.physics import MTF
+from pansharp_cli.rasters import SceneReader, pair_scene
+from pansharp_cli.synthetic import write_synthetic_scene
+
+from conftest import PAN_T, make_pair
+
+
+@pytest.fixture
+def scene(tmp_path):
+    files = write_synthetic_scene(tmp_path / "sn", size=96, seed=4, key="s")
+    return pair_scene(files["ms"], files["pan"])
+
+
+OPTIONS = [ClassicalOptions(method="interp"), ClassicalOptions(method="brovey", srf="regress"),
+           ClassicalOptions(method="gs"), ClassicalOptions(method="hcs"),
+           ClassicalOptions(method="hcs", hcs_mode="naive")]
+
+
+@pytest.mark.parametrize("opts", OPTIONS, ids=lambda o: f"{o.method}-{o.srf}-{o.hcs_mode}")
+def test_windowed_equals_whole_image(scene, tmp_path, opts):
+    mtf = MTF(ratio=4)
+    with SceneReader(scene) as r:
+        ms, mv = r.read_ms(Window(0, 0, 24, 24))
+        pan, pv = r.read_pan(Window(0, 0, 96, 96))
+    whole, _ = fuse_whole(ms, mv, pan, pv, 4, opts, mtf)
+    expected = scene.ms_radiometry.to_dn(whole[0].numpy())
+    for window in (32, 48, 1024):
+        out = tmp_path / f"w{window}.tif"
+        rep = fuse_scene(scene, out, opts, mtf, window=window)
+        with rasterio.open(out) as ds:
+            got = ds.read()
+        assert np.abs(got.astype(int) - expected.astype(int)).max() <= 1, window  # ≤ 1 DN rounding
+        assert rep.windows == (9 if window == 32 else 4 if window == 48 else 1)
+
+
+def test_output_takes_the_pan_grid_ms_bands_dtype_and_tags(scene, tmp_path):
+    out = tmp_path / "o.tif"
+    fuse_scene(scene, out, ClassicalOptions(method="gs"), MTF(ratio=4), creation_options={"COMPRESS": "LZW"})
+    with rasterio.open(out) as ds, rasterio.open(scene.pan_path) as pan, rasterio.open(scene.ms_path) as ms:
+        assert (ds.width, ds.height, ds.count) == (pan.width, pan.height, ms.count)
+        assert ds.crs == pan.crs and ds.transform == pan.transform and ds.dtypes[0] == "uint16"
+        assert ds.descriptions == ms.descriptions and ds.compression.name == "lzw"
+        tags = ds.tags()
+    assert tags["PANSHARP_METHOD"] == "gs" and tags["PANSHARP_SCALE"] == "2047"
+    assert json.loads(tags["PANSHARP_MTF"])["pan_sigma"] == 4.0
+    assert tags["PANSHARP_MS"] == str(scene.ms_path.resolve())
+    assert "alpha" in json.loads(tags["PANSHARP_PARAMS"])
+
+
+def test_nodata_is_carried_and_stays_nodata(tmp_path):
+    ms_p, pan_p = make_pair(tmp_path, size=64, ms_nodata=0)
+    with rasterio.open(ms_p, "r+") as ds:
+        a = ds.read()
+        a[:, :4, :] = 0  # top quarter of the MS is nodata
+        ds.write(a)
+    out = tmp_path / "o.tif"
+    rep = fuse_scene(pair_scene(ms_p, pan_p), out, ClassicalOptions(method="hcs"), MTF(ratio=4))
+    with rasterio.open(out) as ds:
+        assert ds.nodata == 0
+        f = ds.read()
+    assert (f[:, :12, :] == 0).all()  # LR rows 0..3 -> pan rows 0..12 (interpolation support)
+    assert (f[:, 20:, :] > 0).all()
+    assert rep.invalid_pixels >= 12 * 64
+
+
+def test_uncovered_pixels_without_nodata_are_reported(tmp_path):
+    # The MS covers only the left half of the pan.
+    ms_p, pan_p = make_pair(tmp_path, size=64)
+    lr = PAN_T @ Affine.translation(-1.5, -1.5) @ Affine.scale(4)
+    with rasterio.open(ms_p) as ds:
+        half = ds.read()[:, :, :8]
+        prof = ds.profile | {"width": 8, "transform": lr}
+    with rasterio.open(ms_p, "w", **prof) as ds:
+        ds.write(half)
+    pair = pair_scene(ms_p, pan_p)
+    rep = fuse_scene(pair, tmp_path / "o.tif", ClassicalOptions(method="interp"), MTF(ratio=4))
+    assert rep.invalid_pixels > 0 and any("--nodata" in n for n in rep.notes)
+    rep = fuse_scene(pair, tmp_path / "o2.tif", ClassicalOptions(method="interp"), MTF(ratio=4), nodata=65535)
+    with rasterio.open(tmp_path / "o2.tif") as ds:
+        assert ds.nodata == 65535 and (ds.read()[:, :, -8:] == 65535).all()
+
+
+def test_failure_half_way_leaves_nothing_at_the_output(tmp_path):
+    ms_p, pan_p = make_pair(tmp_path, size=512)
+    pair = pair_scene(ms_p, pan_p)
+    data = pan_p.read_bytes()
+    pan_p.write_bytes(data[: len(data) * 3 // 4])  # truncated after pairing: reads fail later
+    out = tmp_path / "o.tif"
+    with pytest.raises(PansharpError, match="pan.tif"):
+        fuse_scene(pair, out, ClassicalOptions(method="interp"), MTF(ratio=4), window=128)
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".o.tif")]
+
+
+def test_real_pair_fuses_onto_the_pan_grid(shared_data, tmp_path):
+    d = shared_data / "osman-urban"
+    out = tmp_path / "fused.tif"
+    rep = fuse_scene(pair_scene(d / "ms.tif", d / "pan.tif"), out, ClassicalOptions(method="hcs"), MTF(ratio=4))
+    with rasterio.open(out) as ds:
+        assert (ds.count, ds.height, ds.width) == (4, 800, 800) and ds.dtypes[0] == "uint16"
+        assert ds.crs.to_epsg() == 32649
+        with rasterio.open(d / "pan.tif") as pan:
+            assert ds.transform == pan.transform
+        assert ds.read().max() <= 2047
+    assert rep.invalid_pixels == 0

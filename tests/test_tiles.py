@@ -1,0 +1,126 @@
+"""Tests of pansharp_cli.tiles: the prepare pipeline on real GeoTIFFs."""
+
+import json
+
+import numpy as np
+import pytest
+import rasterio
+import torch
+
+from pansharp_cli import physics
+from pansharp_cli.errors import PansharpError
+from pansharp_cli.fsutil import sha256
+from pansharp_cli.physics import MTF
+from pansharp_cli.rasters import lr_grid_transform
+from pansharp_cli.tiles import PrepareOptions, make_split, prepare
+
+from conftest import make_pair
+
+
+def test_split_from_fraction_is_seeded_and_from_file_is_exact(tmp_path):
+    keys = [f"k{i}" for i in range(20)]
+    a, _ = make_split(keys, None, 0.1, seed=1)
+    b, _ = make_split(list(reversed(keys)), None, 0.1, seed=1)
+    assert a == b and sum(v == "test" for v in a.values()) == 2
+    assert "test" in make_split(["x", "y"], None, 0.1, 0)[0].values()  # at least one test key
+    f = tmp_path / "split.json"
+    f.write_text(json.dumps({"train": ["k1"], "test": ["k2", "zz"]}))
+    s, warnings = make_split(["k1", "k2", "k3"], f, 0.1, 0)
+    assert s == {"k1": "train", "k2": "test", "k3": "unassigned"} and len(warnings) == 2
+    f.write_text("{not json")
+    with pytest.raises(PansharpError, match="not valid JSON"):
+        make_split(keys, f, 0.1, 0)
+
+
+def test_simulation_writes_the_protocol(synthetic_root, tmp_path):
+    out = tmp_path / "out"
+    rep = prepare(synthetic_root, out, PrepareOptions(size=32, test_fraction=0.5, seed=3))
+    assert not rep.errors and {r.key for r in rep.rows} == {"tileA", "tileB"}
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["mode"] == "simulate" and man["parameters"]["size"] == 32 and man["parameters"]["ratio"] == 4
+    assert sorted(man["split"]["test"] + man["split"]["train"]) == ["tileA", "tileB"]
+    for key, entry in man["tiles"].items():
+        for role, f in entry["files"].items():
+            assert sha256(out / f["path"]) == f["sha256"]
+        with rasterio.open(out / key / "ref.tif") as r, rasterio.open(out / key / "lrms.tif") as m, \
+                rasterio.open(out / key / "pan.tif") as p:
+            assert r.shape == p.shape == (32, 32) and m.shape == (8, 8) and m.dtypes[0] == "float32"
+            # geotransforms scaled consistently: 64 -> 32 px doubles the pixel size
+            assert r.transform.a == pytest.approx(1.0) and p.transform == r.transform
+            assert m.transform.almost_equals(lr_grid_transform(r.transform, 4))
+            assert r.crs.to_epsg() == 32616
+            ref = torch.from_numpy(r.read())[None]
+            # noiseless: the LR-MS is exactly A_SR of the reference (σ = ratio, reflect)
+            expect = physics.a_sr(ref, MTF(ratio=4).ms_kernel(4), 4)[0].numpy()
+            np.testing.assert_allclose(m.read(), expect, atol=1e-6)
+            assert r.tags()["PANSHARP_SCALE"] == "1"
+
+
+def test_noise_is_repeatable_by_seed(synthetic_root, tmp_path):
+    opts = PrepareOptions(size=32, gain=0.02, seed=7)
+    prepare(synthetic_root, tmp_path / "a", opts)
+    prepare(synthetic_root, tmp_path / "b", opts)
+    prepare(synthetic_root, tmp_path / "c", PrepareOptions(size=32, gain=0.02, seed=8))
+    read = lambda d: rasterio.open(d / "tileA" / "lrms.tif").read()  # noqa: E731
+    assert np.array_equal(read(tmp_path / "a"), read(tmp_path / "b"))
+    assert not np.array_equal(read(tmp_path / "a"), read(tmp_path / "c"))
+    noiseless = tmp_path / "n"
+    prepare(synthetic_root, noiseless, PrepareOptions(size=32))
+    clean = read(noiseless)
+    diff = read(tmp_path / "a") - clean
+    # γ·Poisson(y/γ) − y has mean 0 and variance γ·y: check over the 256 LR values (±30%).
+    assert abs(diff.mean()) < 0.03
+    assert 0.7 < diff.var() / (0.02 * clean.mean()) < 1.3
+
+
+def test_a_key_without_pan_is_reported_and_the_rest_written(synthetic_root, tmp_path):
+    (synthetic_root / "PAN" / "PAN_tileB.tif").unlink()
+    rep = prepare(synthetic_root, tmp_path / "out", PrepareOptions(size=32))
+    assert [r.key for r in rep.errors] == ["tileB"] and "no pan" in rep.errors[0].status
+    man = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert list(man["tiles"]) == ["tileA"] and "tileB" in man["errors"]
+
+
+def test_existing_output_is_refused_and_overwrite_replaces(synthetic_root, tmp_path):
+    out = tmp_path / "out"
+    prepare(synthetic_root, out, PrepareOptions(size=32))
+    with pytest.raises(PansharpError, match="not empty"):
+        prepare(synthetic_root, out, PrepareOptions(size=32))
+    prepare(synthetic_root, out, PrepareOptions(size=16), overwrite=True)
+    assert json.loads((out / "manifest.json").read_text())["parameters"]["size"] == 16
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]  # no staging left
+
+
+def test_full_mode_cuts_aligned_tiles_without_reference(tmp_path):
+    ms, pan = make_pair(tmp_path / "scene", size=128)
+    rep = prepare(ms, tmp_path / "out", PrepareOptions(mode="full", tile_size=64), pan=pan)
+    keys = sorted(r.key for r in rep.rows)
+    assert len(keys) == 4 and keys[1] == "ms_r00000_c00064"
+    with rasterio.open(tmp_path / "out" / keys[1] / "pan.tif") as p, \
+            rasterio.open(tmp_path / "out" / keys[1] / "lrms.tif") as m, rasterio.open(pan) as src:
+        assert p.transform.c == pytest.approx(src.transform.c + 64 * 0.5)
+        assert m.shape == (16, 16) and m.transform.almost_equals(lr_grid_transform(p.transform, 4))
+        np.testing.assert_allclose(p.read(1), src.read(1)[:64, 64:] / 2047, rtol=1e-6)
+    assert not (tmp_path / "out" / keys[1] / "ref.tif").exists()
+
+
+def test_options_are_validated():
+    with pytest.raises(PansharpError, match="multiple of the ratio"):
+        PrepareOptions(size=30)
+    with pytest.raises(PansharpError, match="tile-size"):
+        PrepareOptions(tile_size=10)
+
+
+@pytest.mark.realdata
+def test_spacenet_subset_done_when(shared_data, tmp_path):
+    src = shared_data / "spacenet4-subset"
+    rep = prepare(src, tmp_path / "out", PrepareOptions(size=256, split_file=src / "split.json"))
+    man = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert len(man["tiles"]) == 15 and not rep.errors
+    assert len(man["split"]["train"]) == 10 and len(man["split"]["test"]) == 5
+    entry = man["tiles"]["Atlanta_nadir42_tile000"]
+    assert entry["georeferenced"] is False and entry["radiometry"]["ref_scale"] == 255
+    with rasterio.open(tmp_path / "out" / "Atlanta_nadir42_tile000" / "lrms.tif") as m:
+        assert m.shape == (64, 64) and m.count == 4 and m.crs is None
+        assert m.tags()["PANSHARP_GEOREFERENCED"] == "no"
+        assert m.descriptions == ("blue", "green", "red", "nir")
