@@ -98,11 +98,57 @@ def q_blocks_mean(a: torch.Tensor, b: torch.Tensor, block: int,
 # ---------------------------------------------------------------- SSIM
 
 
-def _gauss_window(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+def _gauss_1d(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     r = SSIM_WINDOW // 2
     g = torch.exp(-(torch.arange(-r, r + 1, dtype=torch.float64) ** 2) / (2 * SSIM_SIGMA**2))
-    g = g / g.sum()
-    return torch.outer(g, g).to(dtype=dtype, device=device)[None, None]
+    return (g / g.sum()).to(dtype=dtype, device=device)
+
+
+def _gauss_filter_valid(t: torch.Tensor) -> torch.Tensor:
+    """Separable 11×11 Gaussian, "valid" windows only: ``(N, 1, H, W)`` → ``(N, 1, H−10, W−10)``."""
+    g = _gauss_1d(t.dtype, t.device)
+    return F.conv2d(F.conv2d(t, g.view(1, 1, 1, -1)), g.view(1, 1, -1, 1))
+
+
+def ssim_pairs(images: torch.Tensor, pairs: list[tuple[int, int]],
+               mask: torch.Tensor | None = None) -> torch.Tensor:
+    """SSIM of several pairs of images that share a grid, filtering each image's moments once.
+
+    Args:
+        images: ``(B, N, H, W)``, data range 1.
+        pairs: index pairs ``(i, j)`` into the N images.
+        mask: optional ``(B, H, W)`` bool.
+
+    Returns:
+        ``(B, len(pairs))`` float64. Each entry equals :func:`ssim_single` of that pair.
+    """
+    check_shape(images, ["B", "N", "H", "W"], "images")
+    if min(images.shape[-2:]) < SSIM_WINDOW:
+        raise PansharpError(f"image {tuple(images.shape[-2:])} is smaller than the {SSIM_WINDOW}×{SSIM_WINDOW} SSIM window")
+    x = images.double()
+    b, n, h, w = x.shape
+    used = sorted({i for p in pairs for i in p})
+    cross = torch.stack([x[:, i] * x[:, j] for i, j in pairs], 1)
+    stack = torch.cat([x[:, used], x[:, used] ** 2, cross], 1)  # (B, 2U + P, H, W)
+    f = _gauss_filter_valid(stack.reshape(-1, 1, h, w)).reshape(b, stack.shape[1], h - SSIM_WINDOW + 1, -1)
+    u = len(used)
+    pos = {i: k for k, i in enumerate(used)}
+    c1, c2 = SSIM_K1**2, SSIM_K2**2
+    if mask is not None:
+        ok = -F.max_pool2d(-mask.double()[:, None], SSIM_WINDOW, stride=1)[:, 0] > 0.5  # window all valid
+        count = ok.flatten(1).sum(-1)
+    out = []
+    for k, (i, j) in enumerate(pairs):
+        mx, my = f[:, pos[i]], f[:, pos[j]]
+        sxx, syy = f[:, u + pos[i]] - mx * mx, f[:, u + pos[j]] - my * my
+        sxy = f[:, 2 * u + k] - mx * my
+        smap = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
+        if mask is None:
+            out.append(smap.flatten(1).mean(-1))
+        else:
+            total = torch.where(ok, smap, torch.zeros_like(smap)).flatten(1).sum(-1)
+            out.append(torch.where(count > 0, total / count.clamp_min(1), torch.full_like(total, math.nan)))
+    return torch.stack(out, -1)
 
 
 def ssim_single(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -121,23 +167,7 @@ def ssim_single(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = No
     """
     check_shape(a, ["B", "H", "W"], "a")
     check_shape(b, list(a.shape), "b")
-    if min(a.shape[-2:]) < SSIM_WINDOW:
-        raise PansharpError(f"image {tuple(a.shape[-2:])} is smaller than the {SSIM_WINDOW}×{SSIM_WINDOW} SSIM window")
-    x, y = a.double()[:, None], b.double()[:, None]
-    win = _gauss_window(x.dtype, x.device)
-    mx, my = F.conv2d(x, win), F.conv2d(y, win)
-    sxx = F.conv2d(x * x, win) - mx * mx
-    syy = F.conv2d(y * y, win) - my * my
-    sxy = F.conv2d(x * y, win) - mx * my
-    c1, c2 = SSIM_K1**2, SSIM_K2**2
-    smap = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
-    if mask is None:
-        return smap.flatten(1).mean(-1)
-    ones = torch.ones(1, 1, SSIM_WINDOW, SSIM_WINDOW, dtype=x.dtype, device=x.device)
-    ok = F.conv2d(mask.double()[:, None], ones) > SSIM_WINDOW**2 - 0.5
-    n = ok.flatten(1).sum(-1)
-    total = torch.where(ok, smap, torch.zeros_like(smap)).flatten(1).sum(-1)
-    return torch.where(n > 0, total / n.clamp_min(1), torch.full_like(total, math.nan))
+    return ssim_pairs(torch.stack([a, b], 1), [(0, 1)], mask)[:, 0]
 
 
 # ---------------------------------------------------------------- reference metrics
@@ -216,10 +246,6 @@ def _q_standard(scale: int) -> QFn:
     return lambda a, b, m: q_blocks_mean(a, b, scale, m)
 
 
-def _q_paper(a: torch.Tensor, b: torch.Tensor, m: torch.Tensor | None) -> torch.Tensor:
-    return ssim_single(a, b, m)
-
-
 def _mask2(mask: torch.Tensor | None) -> torch.Tensor | None:
     return None if mask is None else mask[:, 0]
 
@@ -275,14 +301,30 @@ def qnr(d_l: torch.Tensor, d_sp: torch.Tensor, alpha: float = 1.0, beta: float =
 
 
 def d_lambda_paper(fused: torch.Tensor, ms: torch.Tensor, mask_hr=None, mask_lr=None) -> torch.Tensor:
-    """The paper's spectral distortion with Q = SSIM (p = 1). ``(B,)``."""
-    return _d_lambda(fused, ms, _q_paper, _q_paper, 1.0, mask_hr, mask_lr)
+    """The paper's spectral distortion with Q = SSIM (p = 1):
+    ``mean_{c<c'} |SSIM(x̂_c, x̂_c') − SSIM(y_c, y_c')|``. ``(B,)``."""
+    c = check_shape(fused, ["B", "C", "H", "W"], "fused")["C"]
+    check_shape(ms, [fused.shape[0], c, "h", "w"], "ms")
+    if c < 2:
+        raise PansharpError("D_lambda needs at least two bands")
+    pairs = [(i, j) for i in range(c) for j in range(i + 1, c)]
+    hr = ssim_pairs(fused, pairs, _mask2(mask_hr))
+    lr = ssim_pairs(ms, pairs, _mask2(mask_lr))
+    return (hr - lr).abs().mean(-1)
 
 
 def d_s_paper(fused: torch.Tensor, ms: torch.Tensor, pan: torch.Tensor, pan_lr: torch.Tensor,
               mask_hr=None, mask_lr=None) -> torch.Tensor:
-    """The paper's spatial distortion with Q = SSIM (q = 1). ``(B,)``."""
-    return _d_s(fused, ms, pan, pan_lr, _q_paper, _q_paper, 1.0, mask_hr, mask_lr)
+    """The paper's spatial distortion with Q = SSIM (q = 1):
+    ``mean_c |SSIM(x̂_c, P) − SSIM(y_c, P_LR)|``. ``(B,)``."""
+    c = check_shape(fused, ["B", "C", "H", "W"], "fused")["C"]
+    check_shape(pan, [fused.shape[0], 1, fused.shape[2], fused.shape[3]], "pan")
+    check_shape(ms, [fused.shape[0], c, "h", "w"], "ms")
+    check_shape(pan_lr, [fused.shape[0], 1, ms.shape[2], ms.shape[3]], "pan_lr")
+    pairs = [(i, c) for i in range(c)]
+    hr = ssim_pairs(torch.cat([fused, pan], 1), pairs, _mask2(mask_hr))
+    lr = ssim_pairs(torch.cat([ms, pan_lr], 1), pairs, _mask2(mask_lr))
+    return (hr - lr).abs().mean(-1)
 
 
 def qnr_paper(d_l: torch.Tensor, d_sp: torch.Tensor) -> torch.Tensor:

@@ -194,6 +194,32 @@ def _expand_kernel(kernel: torch.Tensor, channels: int, like: torch.Tensor) -> t
     return kernel.expand(channels, -1, -1)[:, None].to(dtype=like.dtype, device=like.device)
 
 
+def _separable(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """``(C, 1, k, k)`` → column and row factors ``(C, 1, k, 1)``, ``(C, 1, 1, k)`` when every
+    band's kernel is rank one (true of Gaussians), else None."""
+    col = weight.sum(-1, keepdim=True)  # (C, 1, k, 1)
+    row = weight.sum(-2, keepdim=True) / weight.sum((-1, -2), keepdim=True)  # (C, 1, 1, k)
+    if torch.allclose(col * row, weight, rtol=1e-5, atol=1e-9):
+        return col, row
+    return None
+
+
+def _correlate(x: torch.Tensor, weight: torch.Tensor, c: int) -> torch.Tensor:
+    sep = _separable(weight)
+    if sep is None:
+        return F.conv2d(x, weight, groups=c)
+    col, row = sep
+    return F.conv2d(F.conv2d(x, row, groups=c), col, groups=c)
+
+
+def _correlate_adjoint(y: torch.Tensor, weight: torch.Tensor, c: int) -> torch.Tensor:
+    sep = _separable(weight)
+    if sep is None:
+        return F.conv_transpose2d(y, weight, groups=c)
+    col, row = sep
+    return F.conv_transpose2d(F.conv_transpose2d(y, col, groups=c), row, groups=c)
+
+
 def blur(x: torch.Tensor, kernel: torch.Tensor, padding: str = "reflect") -> torch.Tensor:
     """Per-band correlation of ``x`` with ``kernel`` (the MTF), same size out.
 
@@ -203,12 +229,13 @@ def blur(x: torch.Tensor, kernel: torch.Tensor, padding: str = "reflect") -> tor
         padding: ``"reflect"`` or ``"circular"``.
 
     Returns:
-        ``(B, C, H, W)``.
+        ``(B, C, H, W)``. Rank-one kernels (Gaussians) run as two 1-D passes: same result,
+        ``2k`` instead of ``k²`` multiplications per pixel.
     """
     c = check_shape(x, ["B", "C", "H", "W"], "x")["C"]
     weight = _expand_kernel(kernel, c, x)
     p = weight.shape[-1] // 2
-    return F.conv2d(_pad(x, p, padding), weight, groups=c)
+    return _correlate(_pad(x, p, padding), weight, c)
 
 
 def blur_adjoint(y: torch.Tensor, kernel: torch.Tensor, padding: str = "reflect") -> torch.Tensor:
@@ -219,7 +246,7 @@ def blur_adjoint(y: torch.Tensor, kernel: torch.Tensor, padding: str = "reflect"
     if padding not in PADDINGS:
         raise PansharpError(f"unknown padding {padding!r}")
     _pad(y, p, padding)  # same size checks as the forward operator
-    return _pad_adjoint(F.conv_transpose2d(y, weight, groups=c), p, padding)
+    return _pad_adjoint(_correlate_adjoint(y, weight, c), p, padding)
 
 
 def decimate(x: torch.Tensor, ratio: int) -> torch.Tensor:

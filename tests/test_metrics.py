@@ -185,3 +185,20 @@ def test_evaluate_gives_every_applicable_metric():
 def test_too_small_images_are_refused_clearly():
     with pytest.raises(PansharpError, match="smaller than one 32"):
         M.q_blocks_mean(_rand(1, 16, 16), _rand(1, 16, 16), 32)
+
+
+def test_paper_distortions_match_pairwise_scikit_image_ssim():
+    # The paper's D_lambda / D_s with Q = SSIM, recomputed pair by pair with scikit-image.
+    from skimage.metrics import structural_similarity as sk
+
+    def q(a, b):
+        return sk(a, b, data_range=1.0, gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
+
+    fused, ms = _smooth(1, 3, 48, 48, seed=10), _smooth(1, 3, 12, 12, seed=11)
+    pan = _smooth(1, 1, 48, 48, seed=12)
+    pan_lr = pan[..., ::4, ::4]
+    f, m = fused[0].numpy(), ms[0].numpy()
+    dl = np.mean([abs(q(f[i], f[j]) - q(m[i], m[j])) for i in range(3) for j in range(i + 1, 3)])
+    ds = np.mean([abs(q(f[i], pan[0, 0].numpy()) - q(m[i], pan_lr[0, 0].numpy())) for i in range(3)])
+    assert math.isclose(M.d_lambda_paper(fused, ms).item(), dl, rel_tol=1e-9)
+    assert math.isclose(M.d_s_paper(fused, ms, pan, pan_lr).item(), ds, rel_tol=1e-9)

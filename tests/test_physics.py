@@ -46,7 +46,7 @@ def test_mtf_rejects_contradictions():
 CONFIGS = [
     (padding, kernel, ratio, size)
     for padding in physics.PADDINGS
-    for kernel in ("sigma4", "wv3-per-band", "tiny")
+    for kernel in ("sigma4", "wv3-per-band", "tiny", "non-separable")
     for ratio in (1, 2, 4)
     for size in ((32, 32), (30, 34))
 ]
@@ -59,7 +59,8 @@ def test_a_sr_adjointness(padding, kernel, ratio, size):
     bands = 4
     k = {"sigma4": MTF(ratio=4).ms_kernel(bands),
          "wv3-per-band": MTF(ratio=4, sensor="WV3").ms_kernel(bands),
-         "tiny": physics.gaussian_kernel((0.7,), radius=1)}[kernel].double()
+         "tiny": physics.gaussian_kernel((0.7,), radius=1),
+         "non-separable": torch.rand(4, 5, 5, generator=g)}[kernel].double()
     x = torch.rand(2, bands, *size, generator=g, dtype=torch.float64)
     ax = physics.a_sr(x, k, ratio, padding)
     y = torch.rand(ax.shape, generator=g, dtype=torch.float64)
@@ -135,3 +136,19 @@ def test_poisson_noise_statistics_and_seeding():
     assert torch.equal(physics.poisson_noise(y, 0.0), y)
     with pytest.raises(PansharpError):
         physics.poisson_noise(y, -1.0)
+
+
+def test_separable_path_equals_the_full_2d_correlation():
+    # Gaussian kernels run as two 1-D passes; a non-separable kernel takes the 2-D path.
+    import torch.nn.functional as F
+    g = torch.Generator().manual_seed(5)
+    x = torch.rand(1, 2, 40, 40, generator=g, dtype=torch.float64)
+    k = MTF(ratio=4, sensor="QB").ms_kernel(4)[:2].double()
+    p = k.shape[-1] // 2
+    full = F.conv2d(F.pad(x, (p, p, p, p), mode="reflect"), k[:, None], groups=2)
+    assert torch.allclose(physics.blur(x, k), full, atol=1e-12)
+    ring = torch.zeros(1, 3, 3, dtype=torch.float64)
+    ring[0, 0, 1] = ring[0, 1, 0] = ring[0, 1, 2] = ring[0, 2, 1] = 0.25  # rank 2
+    assert physics._separable(ring[:, None]) is None
+    full = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), ring.expand(2, 3, 3)[:, None], groups=2)
+    assert torch.allclose(physics.blur(x, ring), full, atol=1e-12)
