@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -23,7 +24,9 @@ import numpy as np
 import rasterio
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data"
+# The shared real data sits beside the repository on developer machines and in CI;
+# PANSHARP_DEMO_DATA points elsewhere (a missing folder forces the synthetic scene).
+SHARED = Path(os.environ.get("PANSHARP_DEMO_DATA", ROOT.parent / "shared" / "data"))
 PANSHARP = str(Path(sys.executable).with_name("pansharp"))
 METHODS = ("interp", "brovey", "gs", "hcs")
 
@@ -49,16 +52,17 @@ def synthetic_data(out: Path) -> tuple[Path, list[str], Path, Path]:
 
 
 def quicklook(paths: list[Path], png: Path) -> None:
-    """Side-by-side natural-colour quicklook (bands 3,2,1 = red, green, blue), one 2–98% stretch."""
+    """Side-by-side natural colour (bands 3, 2, 1 = red, green, blue) with one 2–98% stretch
+    per band, shared by every panel so that they compare."""
     from skimage.io import imsave
 
     imgs = []
     for p in paths:
         with rasterio.open(p) as ds:
             a = ds.read().astype(np.float64)
-        rgb = np.stack([a[2], a[1], a[0]], -1) if a.shape[0] >= 3 else np.repeat(a[0][..., None], 3, -1)
-        imgs.append(rgb)
-    lo, hi = np.percentile(np.concatenate([i.ravel() for i in imgs]), (2, 98))
+        imgs.append(np.stack([a[2], a[1], a[0]], -1))
+    allpix = np.concatenate([i.reshape(-1, 3) for i in imgs])
+    lo, hi = np.percentile(allpix, 2, axis=0), np.percentile(allpix, 98, axis=0)
     row = np.concatenate([np.clip((i - lo) / (hi - lo), 0, 1) for i in imgs], 1)
     imsave(png, (row * 255).astype(np.uint8), check_contrast=False)
 

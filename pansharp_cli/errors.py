@@ -45,7 +45,7 @@ def check_shape(t: torch.Tensor, dims: Sequence[str | int], name: str = "tensor"
     if t.ndim != len(dims):
         raise ShapeError(name, tuple(t.shape), expected)
     bound: dict[str, int] = {}
-    for size, dim in zip(t.shape, dims):
+    for size, dim in zip(t.shape, dims, strict=True):
         if isinstance(dim, int):
             if size != dim:
                 raise ShapeError(name, tuple(t.shape), expected)

@@ -214,6 +214,11 @@ def _check_axis_aligned(t: Affine, path: Path) -> None:
         raise PansharpError(f"{path}: rotated or sheared geotransforms are not supported")
 
 
+def _overlap(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Length of the intersection of two intervals given in either order (≤ 0: disjoint)."""
+    return min(max(a), max(b)) - max(min(a), min(b))
+
+
 def _centre_coverage(lr_t: Affine, h: int, w: int, bounds) -> float:
     """Fraction of the LR grid's pixel centres that fall inside ``bounds``."""
     xs = lr_t.c + (np.arange(w) + 0.5) * lr_t.a
@@ -268,8 +273,8 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
         if geo_ms:
             lr_t = lr_grid_transform(pan.transform, r)
             ms_b, pan_b = ms.bounds, pan.bounds
-            ix = min(max(ms_b.left, ms_b.right), max(pan_b.left, pan_b.right)) - max(min(ms_b.left, ms_b.right), min(pan_b.left, pan_b.right))
-            iy = min(max(ms_b.top, ms_b.bottom), max(pan_b.top, pan_b.bottom)) - max(min(ms_b.top, ms_b.bottom), min(pan_b.top, pan_b.bottom))
+            ix = _overlap((ms_b.left, ms_b.right), (pan_b.left, pan_b.right))
+            iy = _overlap((ms_b.top, ms_b.bottom), (pan_b.top, pan_b.bottom))
             if ix <= 0 or iy <= 0:
                 raise PansharpError(f"{both}: the extents do not overlap")
             cover = _centre_coverage(lr_t, h, w, ms_b)

@@ -193,7 +193,8 @@ def score_job(job: ScoreJob) -> dict:
             v = float(values[name][0])
             record[name] = _clean(v)
             if record[name] is None and not any(name in n and "not computed" in n for n in notes):
-                notes.append(f"{name} is null ({'infinite: identical to the reference' if math.isinf(v) else 'undefined: no valid block or pixel'})")
+                why = "infinite: identical to the reference" if math.isinf(v) else "undefined: no valid block or pixel"
+                notes.append(f"{name} is null ({why})")
     record["inputs"] = {"ms": str(job.ms), "pan": str(job.pan), "ref": str(job.ref) if job.ref else None,
                         "found_by": job.found_by, "ratio": pair.ratio}
     record["conventions"] = {

@@ -40,7 +40,7 @@ def test_simulation_writes_the_protocol(synthetic_root, tmp_path):
     assert man["mode"] == "simulate" and man["parameters"]["size"] == 32 and man["parameters"]["ratio"] == 4
     assert sorted(man["split"]["test"] + man["split"]["train"]) == ["tileA", "tileB"]
     for key, entry in man["tiles"].items():
-        for role, f in entry["files"].items():
+        for f in entry["files"].values():
             assert sha256(out / f["path"]) == f["sha256"]
         with rasterio.open(out / key / "ref.tif") as r, rasterio.open(out / key / "lrms.tif") as m, \
                 rasterio.open(out / key / "pan.tif") as p:
