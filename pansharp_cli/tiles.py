@@ -130,10 +130,13 @@ def _key_generator(seed: int, key: str) -> torch.Generator:
     return torch.Generator().manual_seed((seed * 1_000_003 + zlib.crc32(key.encode())) % (2**63))
 
 
-def _file_tags(role: str, key: str, source_scale: float, georef: bool) -> dict[str, str]:
-    return {TAG_PREFIX + "SCALE": "1", TAG_PREFIX + "ROLE": role, TAG_PREFIX + "KEY": key,
+def _file_tags(role: str, key: str, source_scale: float, georef: bool, mtf: dict | None = None) -> dict[str, str]:
+    tags = {TAG_PREFIX + "SCALE": "1", TAG_PREFIX + "ROLE": role, TAG_PREFIX + "KEY": key,
             TAG_PREFIX + "SOURCE_SCALE": f"{source_scale:g}",
             TAG_PREFIX + "GEOREFERENCED": "yes" if georef else "no", TAG_PREFIX + "VERSION": __version__}
+    if mtf is not None:
+        tags[TAG_PREFIX + "MTF"] = json.dumps(mtf)
+    return tags
 
 
 def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tuple[dict, tuple[int, int]]:
@@ -180,7 +183,8 @@ def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tu
     for role, arr, t in (("lrms", lrms, lr_t), ("pan", pan, hr_t), ("ref", ref, hr_t)):
         path = tile_dir / f"{role}.tif"
         write_array(path, arr[0].numpy().astype(np.float32), crs if georef else None, t,
-                    tags=_file_tags(role, scene.key, ref_rad.scale if role != "pan" else pan_rad.scale, georef),
+                    tags=_file_tags(role, scene.key, ref_rad.scale if role != "pan" else pan_rad.scale, georef,
+                                    opts.mtf.describe(ref.shape[1]) if role == "lrms" else None),
                     descriptions=descriptions if role != "pan" else ("pan",))
         files[role] = {"path": f"{tile_dir.name}/{path.name}", "sha256": sha256(path),
                        "shape": list(arr.shape[1:])}

@@ -124,3 +124,13 @@ def test_spacenet_subset_done_when(shared_data, tmp_path):
         assert m.shape == (64, 64) and m.count == 4 and m.crs is None
         assert m.tags()["PANSHARP_GEOREFERENCED"] == "no"
         assert m.descriptions == ("blue", "green", "red", "nir")
+
+
+def test_native_size_and_recorded_mtf(synthetic_root, tmp_path):
+    prepare(synthetic_root, tmp_path / "out", PrepareOptions(size=0, mtf=MTF(ratio=4, sensor="WV2")))
+    with rasterio.open(tmp_path / "out" / "tileA" / "ref.tif") as r, \
+            rasterio.open(tmp_path / "out" / "tileA" / "lrms.tif") as m:
+        assert r.shape == (64, 64) and m.shape == (16, 16)
+        mtf = json.loads(m.tags()["PANSHARP_MTF"])
+    assert mtf["sensor"] == "WV2" and mtf["ms_gains"] == [0.35] * 4
+    assert mtf["ms_sigmas"][0] == pytest.approx(physics.sigma_from_gain(0.35, 4), abs=1e-6)
