@@ -111,21 +111,22 @@ def _gauss_filter_valid(t: torch.Tensor) -> torch.Tensor:
 
 
 def ssim_pairs(images: torch.Tensor, pairs: list[tuple[int, int]],
-               mask: torch.Tensor | None = None) -> torch.Tensor:
+               mask: torch.Tensor | None = None, dtype: torch.dtype | None = torch.float64) -> torch.Tensor:
     """SSIM of several pairs of images that share a grid, filtering each image's moments once.
 
     Args:
         images: ``(B, N, H, W)``, data range 1.
         pairs: index pairs ``(i, j)`` into the N images.
         mask: optional ``(B, H, W)`` bool.
+        dtype: compute dtype (float64 for metrics; ``None`` keeps the input's, for losses).
 
     Returns:
-        ``(B, len(pairs))`` float64. Each entry equals :func:`ssim_single` of that pair.
+        ``(B, len(pairs))``. Each entry equals :func:`ssim_single` of that pair. Differentiable.
     """
     check_shape(images, ["B", "N", "H", "W"], "images")
     if min(images.shape[-2:]) < SSIM_WINDOW:
         raise PansharpError(f"image {tuple(images.shape[-2:])} is smaller than the {SSIM_WINDOW}×{SSIM_WINDOW} SSIM window")
-    x = images.double()
+    x = images if dtype is None else images.to(dtype)
     b, n, h, w = x.shape
     used = sorted({i for p in pairs for i in p})
     cross = torch.stack([x[:, i] * x[:, j] for i, j in pairs], 1)
@@ -135,7 +136,7 @@ def ssim_pairs(images: torch.Tensor, pairs: list[tuple[int, int]],
     pos = {i: k for k, i in enumerate(used)}
     c1, c2 = SSIM_K1**2, SSIM_K2**2
     if mask is not None:
-        ok = -F.max_pool2d(-mask.double()[:, None], SSIM_WINDOW, stride=1)[:, 0] > 0.5  # window all valid
+        ok = -F.max_pool2d(-mask.to(x.dtype)[:, None], SSIM_WINDOW, stride=1)[:, 0] > 0.5  # window all valid
         count = ok.flatten(1).sum(-1)
     out = []
     for k, (i, j) in enumerate(pairs):
@@ -300,7 +301,8 @@ def qnr(d_l: torch.Tensor, d_sp: torch.Tensor, alpha: float = 1.0, beta: float =
     return _combine(d_l, d_sp, alpha, beta)
 
 
-def d_lambda_paper(fused: torch.Tensor, ms: torch.Tensor, mask_hr=None, mask_lr=None) -> torch.Tensor:
+def d_lambda_paper(fused: torch.Tensor, ms: torch.Tensor, mask_hr=None, mask_lr=None,
+                   dtype: torch.dtype | None = torch.float64) -> torch.Tensor:
     """The paper's spectral distortion with Q = SSIM (p = 1):
     ``mean_{c<c'} |SSIM(x̂_c, x̂_c') − SSIM(y_c, y_c')|``. ``(B,)``."""
     c = check_shape(fused, ["B", "C", "H", "W"], "fused")["C"]
@@ -308,13 +310,13 @@ def d_lambda_paper(fused: torch.Tensor, ms: torch.Tensor, mask_hr=None, mask_lr=
     if c < 2:
         raise PansharpError("D_lambda needs at least two bands")
     pairs = [(i, j) for i in range(c) for j in range(i + 1, c)]
-    hr = ssim_pairs(fused, pairs, _mask2(mask_hr))
-    lr = ssim_pairs(ms, pairs, _mask2(mask_lr))
+    hr = ssim_pairs(fused, pairs, _mask2(mask_hr), dtype)
+    lr = ssim_pairs(ms, pairs, _mask2(mask_lr), dtype)
     return (hr - lr).abs().mean(-1)
 
 
 def d_s_paper(fused: torch.Tensor, ms: torch.Tensor, pan: torch.Tensor, pan_lr: torch.Tensor,
-              mask_hr=None, mask_lr=None) -> torch.Tensor:
+              mask_hr=None, mask_lr=None, dtype: torch.dtype | None = torch.float64) -> torch.Tensor:
     """The paper's spatial distortion with Q = SSIM (q = 1):
     ``mean_c |SSIM(x̂_c, P) − SSIM(y_c, P_LR)|``. ``(B,)``."""
     c = check_shape(fused, ["B", "C", "H", "W"], "fused")["C"]
@@ -322,8 +324,8 @@ def d_s_paper(fused: torch.Tensor, ms: torch.Tensor, pan: torch.Tensor, pan_lr: 
     check_shape(ms, [fused.shape[0], c, "h", "w"], "ms")
     check_shape(pan_lr, [fused.shape[0], 1, ms.shape[2], ms.shape[3]], "pan_lr")
     pairs = [(i, c) for i in range(c)]
-    hr = ssim_pairs(torch.cat([fused, pan], 1), pairs, _mask2(mask_hr))
-    lr = ssim_pairs(torch.cat([ms, pan_lr], 1), pairs, _mask2(mask_lr))
+    hr = ssim_pairs(torch.cat([fused, pan], 1), pairs, _mask2(mask_hr), dtype)
+    lr = ssim_pairs(torch.cat([ms, pan_lr], 1), pairs, _mask2(mask_lr), dtype)
     return (hr - lr).abs().mean(-1)
 
 

@@ -1,0 +1,206 @@
+"""Training losses of perspective-EI (``SPEC.md`` §3), one signature for all.
+
+Every loss is an ``nn.Module`` whose ``forward(ctx)`` takes a :class:`LossContext` and returns
+a dict of named scalar terms (already weighted); the training objective is their sum.
+``ctx.x_hat = f_θ(y)`` is computed once, lazily, and shared by the terms.
+
+Shapes: ``ms`` ``(B, C, h, w)`` (the measured LR-MS), ``pan`` ``(B, 1, H, W)``, ``x_hat``
+``(B, C, H, W)``; [0, 1] units. All MSEs are means over elements.
+
+* spectral MC: ``‖A_SR x̂ − y_ms‖²``;
+* structural MC (GDD, Uezato 2020): ``tv(y_pan − R_pan x̂)``, tv = mean squared finite
+  difference, horizontal plus vertical (the authors' tv);
+* SURE for Poisson noise (Chen et al. 2022), per measurement ``y`` with operator ``h``:
+  ``‖h(y) − y‖² − γ·mean(y) + (2/τ)·mean(b ⊙ γy ⊙ (h(y + τb) − h(y)))``, ±1 probe ``b``,
+  τ = 0.01; one joint probe over (``y_ms``, ``y_pan``) serves both terms (cross terms vanish in
+  expectation);
+* EI: ``x' = T_g x̂`` and ``T_g y_pan`` without gradient; ``y' = (η(A_SR x'), T_g y_pan)`` (η
+  only when the data are noisy); ``‖f_θ(y') − x'‖²``.
+
+Competitor losses live in :mod:`competitors`; :func:`build_loss` assembles any of them with EI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from . import physics
+from .errors import PansharpError
+from .groups import Group, warp
+
+LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc")
+SURE_TAU = 0.01
+
+
+@dataclass
+class TrainPhysics:
+    """The known forward model during training: MTF kernels, ratio, SRF and noise.
+
+    ``srf`` is a ``(C,)`` tensor (``average``/``fixed``/``regress``) or an ``nn.Parameter``
+    (``joint``, learned with the network).
+    """
+
+    ratio: int
+    ms_kernel: torch.Tensor  # (C, k, k)
+    pan_kernel: torch.Tensor  # (1, k, k)
+    srf: torch.Tensor
+    padding: str = "reflect"
+    gain: float = 0.0
+    noisy: bool = False
+
+    def to(self, device: torch.device | str, dtype: torch.dtype = torch.float32) -> TrainPhysics:
+        srf = self.srf if isinstance(self.srf, nn.Parameter) else self.srf.to(device, dtype)
+        return TrainPhysics(self.ratio, self.ms_kernel.to(device, dtype), self.pan_kernel.to(device, dtype),
+                            srf, self.padding, self.gain, self.noisy)
+
+    def A(self, x: torch.Tensor) -> torch.Tensor:
+        """``A_SR``: ``(B, C, H, W)`` → ``(B, C, h, w)``."""
+        return physics.a_sr(x, self.ms_kernel, self.ratio, self.padding)
+
+    def R(self, x: torch.Tensor) -> torch.Tensor:
+        """``R_pan``: ``(B, C, H, W)`` → ``(B, 1, H, W)``."""
+        return physics.apply_srf(x, self.srf)
+
+    def degrade_pan(self, pan: torch.Tensor) -> torch.Tensor:
+        """The pan through its own MTF and decimation: ``(B, 1, H, W)`` → ``(B, 1, h, w)``."""
+        return physics.a_sr(pan, self.pan_kernel, self.ratio, self.padding)
+
+    def noise(self, y: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """η: Poisson noise of the data's gain when the data are noisy, else identity."""
+        return physics.poisson_noise(y, self.gain, generator) if self.noisy and self.gain > 0 else y
+
+
+class LossContext:
+    """One training step's inputs: the network, the batch, the physics and the generators.
+
+    ``gen`` (CPU) draws transform parameters; ``dev_gen`` (on the data's device) draws noise and
+    SURE probes. ``x_hat`` is computed on first use.
+    """
+
+    def __init__(self, net, ms: torch.Tensor, pan: torch.Tensor, phys: TrainPhysics,
+                 gen: torch.Generator, dev_gen: torch.Generator | None = None, ref: torch.Tensor | None = None):
+        self.net, self.ms, self.pan, self.physics, self.ref = net, ms, pan, phys, ref
+        self.gen = gen
+        self.dev_gen = dev_gen if dev_gen is not None else gen
+
+    @cached_property
+    def x_hat(self) -> torch.Tensor:
+        return self.net(self.ms, self.pan)
+
+
+def mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return F.mse_loss(a, b)
+
+
+def tv(z: torch.Tensor) -> torch.Tensor:
+    """Mean squared finite difference, horizontal plus vertical (the authors' tv)."""
+    return ((z[..., :, 1:] - z[..., :, :-1]) ** 2).mean() + ((z[..., 1:, :] - z[..., :-1, :]) ** 2).mean()
+
+
+def sure_poisson(h_y: torch.Tensor, h_yb: torch.Tensor, y: torch.Tensor, b: torch.Tensor,
+                 gain: float, tau: float = SURE_TAU) -> torch.Tensor:
+    """SURE for ``y = γ·Poisson(z/γ)``: an unbiased estimate of ``mean((h(y) − z)²)`` (to first
+    order in γ), from ``h_y = h(y)`` and ``h_yb = h(y + τb)``."""
+    return mse(h_y, y) - gain * y.mean() + (2.0 / tau) * (b * gain * y * (h_yb - h_y)).mean()
+
+
+def rademacher(like: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    return torch.randint(0, 2, like.shape, generator=generator, device=like.device).to(like.dtype) * 2 - 1
+
+
+class Loss(nn.Module):
+    """Base class: ``forward(ctx) -> {name: scalar}``. ``needs_reference`` for oracle losses."""
+
+    needs_reference = False
+
+    def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def aux_loss(self, ctx: LossContext) -> torch.Tensor | None:
+        """The objective of the loss's own networks (PanGan's discriminators), minimised by the
+        trainer with a separate optimiser over ``self.parameters()``; None when there are none."""
+        return None
+
+
+class GDDLoss(Loss):
+    """Spectral MSE + structural TV (GDD); with noise both become SURE."""
+
+    def __init__(self, structural: str = "tv", tau: float = SURE_TAU):
+        super().__init__()
+        if structural not in ("tv", "mse"):
+            raise ValueError(structural)
+        self.structural, self.tau = structural, tau
+
+    def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
+        ph, x = ctx.physics, ctx.x_hat
+        if ph.noisy and ph.gain > 0:
+            b_ms, b_pan = rademacher(ctx.ms, ctx.dev_gen), rademacher(ctx.pan, ctx.dev_gen)
+            x_b = ctx.net(ctx.ms + self.tau * b_ms, ctx.pan + self.tau * b_pan)
+            return {"sure_ms": sure_poisson(ph.A(x), ph.A(x_b), ctx.ms, b_ms, ph.gain, self.tau),
+                    "sure_pan": sure_poisson(ph.R(x), ph.R(x_b), ctx.pan, b_pan, ph.gain, self.tau)}
+        spectral = mse(ph.A(x), ctx.ms)
+        if self.structural == "tv":
+            return {"spectral": spectral, "structural_tv": tv(ctx.pan - ph.R(x))}
+        return {"spectral": spectral, "structural_mse": mse(ph.R(x), ctx.pan)}
+
+
+class EILoss(Loss):
+    """Equivariance under one camera homography per step."""
+
+    def __init__(self, group: Group, weight: float = 1.0):
+        super().__init__()
+        self.group, self.weight = group, weight
+
+    def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
+        h, w = ctx.pan.shape[-2:]
+        t = self.group.sample(h, w, ctx.gen).to(ctx.pan.device)
+        with torch.no_grad():
+            x2 = warp(ctx.x_hat.detach(), t)
+            pan2 = warp(ctx.pan, t)
+            ms2 = ctx.physics.noise(ctx.physics.A(x2), ctx.dev_gen)
+        return {"ei": self.weight * mse(ctx.net(ms2, pan2), x2)}
+
+
+class CompositeLoss(Loss):
+    """The sum of several losses' terms and of their auxiliary objectives."""
+
+    def __init__(self, parts: list[Loss]):
+        super().__init__()
+        self.parts = nn.ModuleList(parts)
+
+    @property
+    def needs_reference(self) -> bool:  # type: ignore[override]
+        return any(p.needs_reference for p in self.parts)
+
+    def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
+        terms: dict[str, torch.Tensor] = {}
+        for p in self.parts:
+            terms.update(p(ctx))
+        return terms
+
+    def aux_loss(self, ctx: LossContext) -> torch.Tensor | None:
+        parts = [a for p in self.parts if (a := p.aux_loss(ctx)) is not None]
+        return sum(parts) if parts else None
+
+
+def build_loss(name: str, group: str | None, range_fraction: float = 0.1, ei_weight: float = 1.0,
+               bands: int = 4) -> CompositeLoss:
+    """``name`` ∈ :data:`LOSSES`, plus EI under ``group`` (None or ``"none"`` for no EI).
+    ``bands`` sizes the networks some losses own (PanGan's discriminators)."""
+    from . import competitors
+
+    makers = {"gdd": lambda: GDDLoss("tv"), "mc": lambda: GDDLoss("mse"),
+              "zpnn": competitors.ZPNNLoss, "ssq": competitors.SSQLoss,
+              "pangan": lambda: competitors.PanGanLoss(bands),
+              "wald": competitors.WaldLoss, "supervised": competitors.SupervisedLoss}
+    if name not in makers:
+        raise PansharpError(f"unknown loss {name!r}; choose from {', '.join(LOSSES)}")
+    parts: list[Loss] = [makers[name]()]
+    if group not in (None, "none"):
+        parts.append(EILoss(Group(group, range_fraction), ei_weight))
+    return CompositeLoss(parts)

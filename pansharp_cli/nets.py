@@ -1,0 +1,115 @@
+"""PanNet (Yang et al. 2017), the common backbone of every loss in the paper (``SPEC.md`` §4).
+
+``x̂ = up(y_ms) + g([hp(pan), up(hp(y_ms))])`` where ``g`` is conv3×3 → ReLU → residual blocks
+(conv-ReLU-conv + skip) → conv3×3 to C bands, ``hp(z) = z − box_k(z)`` and ``up`` is
+:func:`resample.upsample` (bicubic, intensities kept; not the adjoint of decimation).
+
+Shapes: ``ms`` ``(B, C, h, w)``, ``pan`` ``(B, 1, H, W)`` with ``H ≤ r·h``; output ``(B, C, H, W)``.
+Fully convolutional: any tile size works. The high-pass box is ``k`` pan pixels (the paper's
+51 at 1024 px; :func:`highpass_size` scales it with the tile) and ``odd(k / r)`` LR pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .errors import PansharpError, check_shape
+from .resample import upsample
+
+
+def highpass_size(tile: int) -> int:
+    """Odd box size ≈ tile / 20 (51 at 1024 px, 13 at 256 px), at least 3."""
+    k = max(3, round(tile / 20))
+    return k if k % 2 else k + 1
+
+
+def _odd(n: float) -> int:
+    k = max(1, round(n))
+    return k if k % 2 else k + 1
+
+
+@dataclass(frozen=True)
+class PanNetConfig:
+    """Everything needed to rebuild a PanNet (stored beside its weights)."""
+
+    bands: int = 4
+    ratio: int = 4
+    features: int = 32
+    blocks: int = 4
+    batch_norm: bool = False
+    highpass: int = 51  # box side at pan scale, odd
+    upsample: str = "bicubic"
+
+    def __post_init__(self) -> None:
+        if self.highpass < 1 or self.highpass % 2 == 0:
+            raise PansharpError(f"high-pass box size must be odd, got {self.highpass}")
+
+    @property
+    def highpass_lr(self) -> int:
+        return _odd(self.highpass / self.ratio)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def box_highpass(z: torch.Tensor, size: int) -> torch.Tensor:
+    """``z − mean_{size×size}(z)`` with reflect padding (replicate when the image is too small)."""
+    if size == 1:
+        return torch.zeros_like(z)
+    p = size // 2
+    mode = "reflect" if min(z.shape[-2:]) > p else "replicate"
+    return z - F.avg_pool2d(F.pad(z, (p, p, p, p), mode=mode), size, stride=1)
+
+
+class _ResBlock(nn.Module):
+    def __init__(self, n: int, batch_norm: bool):
+        super().__init__()
+        layers: list[nn.Module] = [nn.Conv2d(n, n, 3, padding=1)]
+        if batch_norm:
+            layers.append(nn.BatchNorm2d(n))
+        layers.append(nn.ReLU(inplace=True))
+        layers.append(nn.Conv2d(n, n, 3, padding=1))
+        if batch_norm:
+            layers.append(nn.BatchNorm2d(n))
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.body(x)
+
+
+class PanNet(nn.Module):
+    """PanNet; see the module docstring. About 77k parameters for 4 bands."""
+
+    def __init__(self, config: PanNetConfig):
+        super().__init__()
+        self.config = config
+        c, n = config.bands, config.features
+        self.head = nn.Sequential(nn.Conv2d(c + 1, n, 3, padding=1), nn.ReLU(inplace=True))
+        self.blocks = nn.Sequential(*[_ResBlock(n, config.batch_norm) for _ in range(config.blocks)])
+        self.tail = nn.Conv2d(n, c, 3, padding=1)
+
+    def forward(self, ms: torch.Tensor, pan: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        check_shape(ms, ["B", cfg.bands, "h", "w"], "ms")
+        check_shape(pan, [ms.shape[0], 1, "H", "W"], "pan")
+        size = tuple(pan.shape[-2:])
+        up = upsample(ms, cfg.ratio, cfg.upsample, size=size)
+        hp_ms = upsample(box_highpass(ms, cfg.highpass_lr), cfg.ratio, cfg.upsample, size=size)
+        feats = self.head(torch.cat([box_highpass(pan, cfg.highpass), hp_ms], 1))
+        return up + self.tail(self.blocks(feats))
+
+    def halo(self) -> int:
+        """Pan pixels beyond which a pixel's output does not depend on the input (receptive
+        field of the convolutions plus the high-pass boxes and the bicubic support)."""
+        cfg = self.config
+        convs = 2 + 2 * cfg.blocks
+        lr = (cfg.highpass_lr // 2 + 3) * cfg.ratio
+        return convs + max(cfg.highpass // 2, lr) + cfg.ratio
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
