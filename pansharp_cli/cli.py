@@ -37,6 +37,32 @@ class Method(str, Enum):
     brovey = "brovey"
     gs = "gs"
     hcs = "hcs"
+    model = "model"
+
+
+GroupName = Enum("GroupName", {g.replace("-", "_"): g for g in
+                               ("none", "shift", "rotation", "scale", "similarity", "affine", "pan-tilt",
+                                "perspective", "homography")}, type=str)
+LossName = Enum("LossName", {n: n for n in ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc")}, type=str)
+
+
+class Noise(str, Enum):
+    auto = "auto"
+    none = "none"
+    poisson = "poisson"
+
+
+class Device(str, Enum):
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+class TrainSrf(str, Enum):
+    average = "average"
+    fixed = "fixed"
+    regress = "regress"
+    joint = "joint"
 
 
 class Padding(str, Enum):
@@ -88,6 +114,8 @@ PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling 
 Scale = Annotated[float | None, typer.Option("--scale", min=0.0,
                                              help="Value that maps to 1.0 (default: from bit depth).")]
 Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
+DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]
 PanOpt = Annotated[Path | None, typer.Option("--pan", help="The pan GeoTIFF (default: found by SpaceNet conventions).")]
 
 
@@ -231,7 +259,9 @@ def infer(
     output: OutputFile,
     pan: PanOpt = None,
     bidx: Bidx = None,
-    method: Annotated[Method, typer.Option("--method", help="Fusion method.")] = Method.hcs,
+    method: Annotated[Method, typer.Option("--method", help="Fusion method (model: a trained network, see --model).")] = Method.hcs,
+    model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file.")] = None,
+    device: DeviceOpt = Device.auto,
     ratio: Ratio = None,
     sigma: Sigma = None,
     sensor: SensorOpt = None,
@@ -246,7 +276,7 @@ def infer(
     scale: Scale = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
-    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")] = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Pansharpen a scene into a GeoTIFF on the pan grid (window by window, bounded memory)."""
     from .classical import ClassicalOptions
@@ -256,6 +286,10 @@ def infer(
     from .rasters import pair_scene, parse_creation_options
 
     bands = _bidx(bidx)
+    if method == Method.model and model is None:
+        raise typer.BadParameter("--method model needs --model RUN_OR_WEIGHTS")
+    if model is not None and method not in (Method.model, Method.hcs):
+        raise typer.BadParameter(f"--model runs the network; it cannot be combined with --method {method.value}")
     weights = None
     if srf_weights:
         try:
@@ -270,9 +304,12 @@ def infer(
         creation = parse_creation_options(co)
         pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bands)
         _warn(pair.notes, quiet)
-        mtf = _mtf(pair.ratio, sigma, sensor, padding)
-        with _progress(quiet, method.value) as cb:
-            report = fuse_scene(pair, output, opts, mtf, window=window, overwrite=overwrite,
+        if model is not None:
+            fuser, mtf = _model_fuser(model, pair, sigma, sensor, padding, device)
+        else:
+            fuser, mtf = opts, _mtf(pair.ratio, sigma, sensor, padding)
+        with _progress(quiet, "model" if model is not None else method.value) as cb:
+            report = fuse_scene(pair, output, fuser, mtf, window=window, overwrite=overwrite,
                                 creation_options=creation, nodata=nodata, ref=files.ref, progress=cb)
         _warn(report.notes[len(pair.notes):], quiet)
         c, h, w = report.shape
@@ -284,6 +321,123 @@ def infer(
                                        "dtype": report.dtype, "windows": report.windows,
                                        "invalid_pixels": report.invalid_pixels, "nodata": report.nodata,
                                        "seconds": round(report.seconds, 3), "notes": report.notes}))
+
+
+def _model_fuser(path: Path, pair, sigma, sensor, padding: Padding, device: Device):
+    """A trained network as a fuser, checked against the scene; the MTF of its training."""
+    from .infer import ModelFuser
+    from .physics import MTF
+    from .train import resolve_device
+    from .weights import load_model
+
+    net, info = load_model(path)
+    cfg = net.config
+    if cfg.bands != pair.bands:
+        raise PansharpError(f"{path}: the model expects {cfg.bands} MS bands, {pair.ms_path} has {pair.bands} "
+                            "(select bands with -b/--bidx)")
+    if cfg.ratio != pair.ratio:
+        raise PansharpError(f"{path}: the model was trained at ratio {cfg.ratio}, the scene's ratio is {pair.ratio}")
+    if sigma is not None or sensor is not None:
+        mtf = _mtf(pair.ratio, sigma, sensor, padding)
+    else:
+        m = info.get("physics", {}).get("mtf", {})
+        mtf = MTF(ratio=pair.ratio, sigma=m.get("sigma"), sensor=m.get("sensor"), padding=m.get("padding", "reflect"))
+    return ModelFuser(net, info, resolve_device(device.value)), mtf
+
+
+# ---------------------------------------------------------------- train
+
+
+@app.command()
+def train(
+    tiles: Annotated[Path | None, typer.Option("--tiles", help="A prepare folder (either mode).")] = None,
+    group: Annotated[GroupName, typer.Option("--group", help="EI transformation group (none: no EI).")] = GroupName.pan_tilt,
+    loss: Annotated[LossName, typer.Option("--loss", help="Measurement-consistency or competitor loss.")] = LossName.gdd,
+    noise: Annotated[Noise, typer.Option("--noise", help="auto: SURE when the manifest's gain is above 0.")] = Noise.auto,
+    epochs: Annotated[int | None, typer.Option("--epochs", min=1, help="Epochs (default 100 unless --steps).")] = None,
+    steps: Annotated[int | None, typer.Option("--steps", min=1, help="Optimiser steps instead of epochs.")] = None,
+    batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Tiles per step.")] = 1,
+    lr: Annotated[float, typer.Option("--lr", min=0.0, help="Adam learning rate (× 0.9 every 500 epochs).")] = 1e-3,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of initialisation, order, transforms and noise.")] = 0,
+    device: DeviceOpt = Device.auto,
+    out_dir: Annotated[Path | None, typer.Option("--out", help="Run folder (default runs/LOSS-GROUP-TIME).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,
+    eval_every: Annotated[int, typer.Option("--eval-every", min=1, help="Evaluate the test split every N epochs.")] = 1,
+    checkpoint_every: Annotated[int, typer.Option("--checkpoint-every", min=1, help="Checkpoint every N steps.")] = 100,
+    range_fraction: Annotated[float, typer.Option("--range-fraction", min=0.001, max=1.0, help="Scale of the transform ranges (0.1: the paper's; 1: full).")] = 0.1,
+    ei_weight: Annotated[float, typer.Option("--ei-weight", min=0.0, help="Weight of the EI term.")] = 1.0,
+    srf: Annotated[TrainSrf, typer.Option("--srf", help="R_pan: average, fixed, regress (before training) or joint (learned).")] = TrainSrf.average,
+    srf_weights: Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")] = None,
+    batch_norm: Annotated[bool, typer.Option("--batch-norm", help="Batch normalisation in PanNet's blocks.")] = False,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train PanNet without ground truth: MC loss + perspective-equivariance (SURE in noise)."""
+    import time as _time
+
+    from .train import TrainConfig, TrainingInterrupted
+    from .train import resume as resume_run
+    from .train import train as run_train
+
+    weights = None
+    if srf_weights:
+        try:
+            weights = tuple(float(v) for v in srf_weights.split(","))
+        except ValueError:
+            raise typer.BadParameter(f"--srf-weights {srf_weights!r} is not a comma-separated list of numbers") from None
+    if epochs is not None and steps is not None:
+        raise typer.BadParameter("give --epochs or --steps, not both")
+    if resume and out_dir is None:
+        raise typer.BadParameter("--resume needs --out RUN_FOLDER")
+    if not resume and tiles is None:
+        raise typer.BadParameter("--tiles is required (a prepare folder)")
+    with _errors():
+        bar = None if quiet else Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+                                          TextColumn("{task.fields[terms]}"), TimeElapsedColumn(),
+                                          console=err, transient=True)
+        task = None
+
+        def update(step: int, total: int, rec: dict) -> None:
+            nonlocal task
+            if bar is None:
+                return
+            terms = " ".join(f"{k} {v:.3g}" for k, v in rec.items() if k not in ("kind", "step", "epoch", "lr"))
+            if task is None:
+                task = bar.add_task("train", total=total, terms="")
+            bar.update(task, completed=step, total=total, terms=terms)
+
+        try:
+            if bar is not None:
+                bar.start()
+            if resume:
+                report = resume_run(out_dir, steps=steps, epochs=epochs, device=device.value, progress=update)
+            else:
+                cfg = TrainConfig(tiles=str(tiles), group=group.value, loss=loss.value, noise=noise.value,
+                                  epochs=epochs, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
+                                  eval_every=eval_every, checkpoint_every=checkpoint_every,
+                                  range_fraction=range_fraction, ei_weight=ei_weight, srf=srf.value,
+                                  srf_weights=weights, batch_norm=batch_norm)
+                run = out_dir or Path("runs") / f"{loss.value}-{group.value}-{_time.strftime('%Y%m%d-%H%M%S')}"
+                report = run_train(cfg, run, device=device.value, overwrite=overwrite, progress=update)
+        except TrainingInterrupted as e:
+            if bar is not None:
+                bar.stop()
+            err.print(f"[yellow]{escape(str(e))}[/]")
+            raise typer.Exit(130) from None
+        finally:
+            if bar is not None:
+                bar.stop()
+        if not quiet:
+            ev = report.final_eval or {}
+            shown = ", ".join(f"{k} {ev[k]:.4g}" for k in ("psnr", "ergas", "sam", "qnr", "qnr_paper") if k in ev)
+            err.print(f"trained {report.steps - report.resumed_from} steps (to step {report.steps}) in "
+                      f"{report.seconds:.1f} s; loss {report.first_loss:.4g} -> {report.last_loss:.4g}"
+                      + (f"; test: {shown}" if shown else "") + f"; weights: {report.run / 'model.safetensors'}")
+        if as_json:
+            out.print_json(json.dumps({"run": str(report.run), "steps": report.steps, "seconds": round(report.seconds, 2),
+                                       "first_loss": report.first_loss, "last_loss": report.last_loss,
+                                       "test": report.final_eval}))
 
 
 # ---------------------------------------------------------------- score
@@ -340,7 +494,8 @@ def score(
             table.add_column(k, justify="right")
         for r in records:
             table.add_row(escape(r["path"]), *("-" if r.get(k) is None else f"{r[k]:.4f}" for k in cols))
-        out.print(table)
+        wide = max(len(r["path"]) for r in records) + 15 * len(cols)
+        Console(highlight=False, width=max(out.width, wide)).print(table)
     if failed:
         raise typer.Exit(1)
 

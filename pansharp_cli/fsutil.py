@@ -45,6 +45,12 @@ def check_output_dir(path: Path, overwrite: bool) -> None:
         raise PansharpError(f"{parent}: folder is not writable")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def temp_path_for(path: Path) -> Path:
     """A fresh temporary file name in ``path``'s folder (hidden, same suffix)."""
     try:
@@ -62,6 +68,7 @@ def atomic_file(path: Path, overwrite: bool = False) -> Iterator[Path]:
     tmp = temp_path_for(path)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -89,6 +96,7 @@ def staged_dir(path: Path, overwrite: bool) -> Iterator[Path]:
         raise PansharpError(f"{path.parent}: folder is not writable ({e.strerror})") from None
     try:
         yield stage
+        os.chmod(stage, 0o777 & ~_umask())
         if path.exists():
             old = path.with_name(f".{path.name}.old-{os.getpid()}")
             os.replace(path, old)

@@ -1,13 +1,11 @@
 """The pipeline behind ``pansharp infer``: fuse a scene window by window into a GeoTIFF.
 
 Memory is bounded by the window size, not the scene: each window is read from disk with a
-halo wide enough for every operator (:meth:`ClassicalOptions.halo`), fused, cropped to its
-core and written. Methods that need scene statistics make a first streaming pass
+halo wide enough for every operator (a fuser's :meth:`halo`), fused, cropped to its core and
+written. Methods that need scene statistics make a first streaming pass
 (:class:`classical.Moments`) before the writing pass, so the result does not depend on the
-window size (tested).
-
-``--method model`` (a trained network) arrives with ``pansharp train``; it will plug in here as
-one more method with the same window/halo path.
+window size (tested). A fuser is a classical method (:class:`ClassicalFuser`) or a trained
+network (:class:`ModelFuser`, :mod:`models`); both take the same path.
 """
 
 from __future__ import annotations
@@ -47,7 +45,7 @@ class WindowTensors:
 
 
 def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-                    ratio: int, opts: ClassicalOptions, mtf: MTF) -> WindowTensors:
+                    ratio: int, opts: ClassicalOptions) -> WindowTensors:
     """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs."""
     ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
     pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
@@ -60,7 +58,7 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     return WindowTensors(ms_t, ms_up, pan_t, pan_ok & ms_ok_up, torch.from_numpy(ms_valid), pan_ok, ps)
 
 
-def accumulate(m: Moments, t: WindowTensors, opts: ClassicalOptions, mtf: MTF, ratio: int,
+def accumulate(m: Moments, t: WindowTensors, mtf: MTF, ratio: int,
                inner: tuple[slice, slice], inner_lr: tuple[slice, slice]) -> None:
     """Add the core region of one window to the scene moments.
 
@@ -78,24 +76,73 @@ def accumulate(m: Moments, t: WindowTensors, opts: ClassicalOptions, mtf: MTF, r
           None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs])
 
 
-def fuse_tensors(t: WindowTensors, opts: ClassicalOptions, params) -> torch.Tensor:
-    """Apply a fitted method to one window: ``(1, C, H, W)`` in [0, 1] units."""
-    return classical.apply(opts, params, t.ms_up, t.pan, t.pan_smooth)
+class ClassicalFuser:
+    """A classical method as a fuser: global fit over the scene, local apply per window."""
+
+    def __init__(self, opts: ClassicalOptions, mtf: MTF):
+        self.opts, self.mtf, self.params = opts, mtf, None
+        self.name = opts.method
+
+    @property
+    def needs_stats(self) -> bool:
+        return self.opts.needs_stats
+
+    def halo(self, ratio: int) -> int:
+        return self.opts.halo(ratio, self.mtf.pan_kernel().shape[-1] // 2)
+
+    def fit(self, m: Moments | None, bands: int) -> None:
+        self.params = classical.fit(self.opts, m, bands)
+
+    def apply(self, t: WindowTensors) -> torch.Tensor:
+        return classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth)
+
+    def tags(self) -> dict[str, str]:
+        return {"METHOD": self.opts.method, "OPTIONS": json.dumps(dict(self.opts.__dict__)),
+                "PARAMS": json.dumps(classical.describe_params(self.params))}
+
+
+class ModelFuser:
+    """A trained PanNet as a fuser (no scene statistics); runs on ``device``."""
+
+    needs_stats = False
+    opts = ClassicalOptions(method="interp")  # window tensors need no smoothed pan
+
+    def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu"):
+        self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
+        self.name = "model"
+
+    def halo(self, ratio: int) -> int:
+        return self.model.halo()
+
+    def fit(self, m: Moments | None, bands: int) -> None:
+        return None
+
+    def apply(self, t: WindowTensors) -> torch.Tensor:
+        with torch.no_grad():
+            return self.model(t.ms_lr.to(self.device), t.pan.to(self.device)).float().cpu()
+
+    def tags(self) -> dict[str, str]:
+        return {"METHOD": "model", "MODEL": json.dumps(self.info)}
+
+
+Fuser = ClassicalFuser | ModelFuser
 
 
 def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-               ratio: int, opts: ClassicalOptions, mtf: MTF) -> tuple[torch.Tensor, torch.Tensor]:
+               ratio: int, fuser: Fuser | ClassicalOptions, mtf: MTF) -> tuple[torch.Tensor, torch.Tensor]:
     """Fuse a whole image held in memory (the reference the windowed path must equal).
 
     Returns ``(fused (1, C, H, W), valid (H, W))``.
     """
-    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, ratio, opts, mtf)
+    if isinstance(fuser, ClassicalOptions):
+        fuser = ClassicalFuser(fuser, mtf)
+    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, ratio, fuser.opts)
     m = None
-    if opts.needs_stats:
+    if fuser.needs_stats:
         m = Moments(ms_lr.shape[0])
-        accumulate(m, t, opts, mtf, ratio, (slice(None), slice(None)), (slice(None), slice(None)))
-    params = classical.fit(opts, m, ms_lr.shape[0])
-    return fuse_tensors(t, opts, params), t.valid
+        accumulate(m, t, mtf, ratio, (slice(None), slice(None)), (slice(None), slice(None)))
+    fuser.fit(m, ms_lr.shape[0])
+    return fuser.apply(t), t.valid
 
 
 @dataclass
@@ -113,23 +160,16 @@ class FuseReport:
     notes: list[str] = field(default_factory=list)
 
 
-def _windows(pair: ScenePair, opts: ClassicalOptions, mtf: MTF, window: int) -> list[SceneWindow]:
-    halo = opts.halo(pair.ratio, mtf.pan_kernel().shape[-1] // 2)
-    return list(iter_scene_windows(pair.pan_shape, pair.ratio, window, halo))
-
-
-def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, opts: ClassicalOptions, mtf: MTF) -> WindowTensors:
+def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
-    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.ratio, opts, mtf)
+    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.ratio, fuser.opts)
 
 
-def output_tags(pair: ScenePair, opts: ClassicalOptions, mtf: MTF, params, ref: Path | None) -> dict[str, str]:
+def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None) -> dict[str, str]:
     """The tags ``infer`` writes; ``score`` reads them back to find the inputs."""
     tags = {
-        "METHOD": opts.method,
-        "OPTIONS": json.dumps({k: v for k, v in opts.__dict__.items()}),
-        "PARAMS": json.dumps(classical.describe_params(params)),
+        **fuser.tags(),
         "MS": str(pair.ms_path.resolve()),
         "PAN": str(pair.pan_path.resolve()),
         "RATIO": str(pair.ratio),
@@ -165,7 +205,7 @@ def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:
         dn[hit] = nodata + 1 if nodata < top else nodata - 1
 
 
-def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, *,
+def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, mtf: MTF, *,
                window: int = DEFAULT_WINDOW, overwrite: bool = False,
                creation_options: dict[str, str] | None = None, nodata: float | None = None,
                ref: Path | None = None, progress: Progress | None = None) -> FuseReport:
@@ -177,8 +217,10 @@ def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, 
     """
     if mtf.ratio != pair.ratio:
         raise PansharpError(f"MTF ratio {mtf.ratio} differs from the pair's ratio {pair.ratio}")
+    if isinstance(fuser, ClassicalOptions):
+        fuser = ClassicalFuser(fuser, mtf)
     start = time.perf_counter()
-    wins = _windows(pair, opts, mtf, window)
+    wins = list(iter_scene_windows(pair.pan_shape, pair.ratio, window, fuser.halo(pair.ratio)))
     total = count_windows(pair.pan_shape, pair.ratio, window)
     ms_rad = pair.ms_radiometry
     out_nodata = nodata if nodata is not None else (ms_rad.nodata if ms_rad.nodata is not None
@@ -186,24 +228,24 @@ def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, 
     with SceneReader(pair) as reader:
         _check_ms_has_data(reader, pair)
         m = None
-        if opts.needs_stats:
+        if fuser.needs_stats:
             m = Moments(pair.bands)
             for k, sw in enumerate(wins, 1):
-                accumulate(m, _read(reader, sw, pair, opts, mtf), opts, mtf, pair.ratio, sw.inner, sw.inner_lr)
+                accumulate(m, _read(reader, sw, pair, fuser), mtf, pair.ratio, sw.inner, sw.inner_lr)
                 if progress:
                     progress("statistics", k, total)
             if m.n < 2:
                 raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
-        params = classical.fit(opts, m, pair.bands)
+        fuser.fit(m, pair.bands)
         H, W = pair.pan_shape
         prof = output_profile(W, H, pair.bands, ms_rad.dtype, pair.crs, pair.pan_transform,
                               out_nodata, creation_options)
         invalid = 0
-        tags = output_tags(pair, opts, mtf, params, ref)
+        tags = output_tags(pair, fuser, mtf, ref)
         with RasterWriter(output, prof, overwrite, tags, pair.descriptions) as w:
             for k, sw in enumerate(wins, 1):
-                t = _read(reader, sw, pair, opts, mtf)
-                fused = fuse_tensors(t, opts, params)[0].numpy()
+                t = _read(reader, sw, pair, fuser)
+                fused = fuser.apply(t)[0].numpy()
                 rs, cs = sw.inner
                 core = fused[:, rs, cs]
                 ok = t.valid[rs, cs].numpy()
@@ -222,5 +264,5 @@ def fuse_scene(pair: ScenePair, output: Path, opts: ClassicalOptions, mtf: MTF, 
     if invalid and out_nodata is None:
         notes.append(f"{invalid} pixels have no valid input and were written as 0 (no nodata value; "
                      "pass --nodata to mark them)")
-    return FuseReport(Path(output), opts.method, (pair.bands, H, W), ms_rad.dtype, total, invalid,
+    return FuseReport(Path(output), fuser.name, (pair.bands, H, W), ms_rad.dtype, total, invalid,
                       out_nodata, time.perf_counter() - start, notes)

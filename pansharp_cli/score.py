@@ -89,24 +89,26 @@ def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, re
     found_by = "options"
     settings = None
     ratio = None
-    if ms is None or pan is None:
-        if TAG_PREFIX + "MS" in tags and TAG_PREFIX + "PAN" in tags and tiles is None:
-            ms = ms or Path(tags[TAG_PREFIX + "MS"])
-            pan = pan or Path(tags[TAG_PREFIX + "PAN"])
-            if ref is None and TAG_PREFIX + "REF" in tags:
-                ref = Path(tags[TAG_PREFIX + "REF"])
-            found_by = "tags"
-        elif tiles is not None:
-            manifest = read_manifest(tiles)
-            t = tile_folder(_match_tile(tiles, fused))
-            if t is None or t.ms is None or t.pan is None:
-                raise PansharpError(f"{fused}: the matching tile in {tiles} lacks lrms.tif or pan.tif")
-            ms, pan, ref = ms or t.ms, pan or t.pan, ref or t.ref
+    tagged = TAG_PREFIX + "MS" in tags and TAG_PREFIX + "PAN" in tags
+    if (ms is None or pan is None) and tagged:
+        ms = ms or Path(tags[TAG_PREFIX + "MS"])
+        pan = pan or Path(tags[TAG_PREFIX + "PAN"])
+        found_by = "tags"
+    if ref is None and TAG_PREFIX + "REF" in tags:
+        ref = Path(tags[TAG_PREFIX + "REF"])
+    if tiles is not None and (ms is None or pan is None or ref is None):
+        manifest = read_manifest(tiles)
+        t = tile_folder(_match_tile(tiles, fused))
+        if t is None or t.ms is None or t.pan is None:
+            raise PansharpError(f"{fused}: the matching tile in {tiles} lacks lrms.tif or pan.tif")
+        if ms is None or pan is None:
+            ms, pan = ms or t.ms, pan or t.pan
+            found_by = f"tiles ({Path(tiles) / MANIFEST})"
             settings = _settings_from(manifest["parameters"].get("mtf", {}))
             ratio = manifest["parameters"].get("ratio")
-            found_by = f"tiles ({Path(tiles) / MANIFEST})"
-        else:
-            raise PansharpError(f"{fused}: cannot find its inputs (no PANSHARP tags); pass --ms and --pan, or --tiles DIR")
+        ref = ref or t.ref
+    if ms is None or pan is None:
+        raise PansharpError(f"{fused}: cannot find its inputs (no PANSHARP tags); pass --ms and --pan, or --tiles DIR")
     if TAG_PREFIX + "MTF" in tags and settings is None:
         d = json.loads(tags[TAG_PREFIX + "MTF"])
         settings, ratio = _settings_from(d), d.get("ratio")

@@ -115,3 +115,33 @@ def test_real_pair_fuses_onto_the_pan_grid(shared_data, tmp_path):
             assert ds.transform == pan.transform
         assert ds.read().max() <= 2047
     assert rep.invalid_pixels == 0
+
+
+def test_model_windowed_equals_whole_image(tmp_path):
+    # A (randomly initialised) PanNet through the windowed path: same values as one whole pass,
+    # to 1e-5 in [0, 1] units, everywhere including window borders.
+    import torch
+
+    from pansharp_cli.infer import ModelFuser
+    from pansharp_cli.nets import PanNet, PanNetConfig
+    from pansharp_cli.tiles import PrepareOptions, prepare
+
+    write_synthetic_scene(tmp_path / "sn", size=192, seed=5, key="m")
+    prepare(tmp_path / "sn", tmp_path / "tiles", PrepareOptions(size=0, test_fraction=0))
+    t = tmp_path / "tiles" / "m"
+    pair = pair_scene(t / "lrms.tif", t / "pan.tif")
+    torch.manual_seed(0)
+    fuser = ModelFuser(PanNet(PanNetConfig(bands=4, highpass=9)), {"id": "random-init"})
+    mtf = MTF(ratio=4)
+    with SceneReader(pair) as r:
+        ms, mv = r.read_ms(Window(0, 0, 48, 48))
+        pan, pv = r.read_pan(Window(0, 0, 192, 192))
+    whole, _ = fuse_whole(ms, mv, pan, pv, 4, fuser, mtf)
+    expected = np.clip(whole[0].numpy(), 0, 1)
+    for window in (64, 96):
+        out = tmp_path / f"m{window}.tif"
+        rep = fuse_scene(pair, out, fuser, mtf, window=window)
+        with rasterio.open(out) as ds:
+            got = ds.read()
+            assert json.loads(ds.tags()["PANSHARP_MODEL"])["id"] == "random-init"
+        assert rep.windows > 1 and np.abs(got - expected).max() < 1e-5, window

@@ -201,3 +201,12 @@ def test_creation_options_are_parsed_strictly():
     assert rasters.parse_creation_options(["compress=zstd", "ZLEVEL=9"]) == {"COMPRESS": "zstd", "ZLEVEL": "9"}
     with pytest.raises(PansharpError, match="NAME=VALUE"):
         rasters.parse_creation_options(["COMPRESS"])
+
+
+def test_outputs_get_the_usual_permissions(tmp_path):
+    import os
+    out = tmp_path / "p.tif"
+    rasters.write_array(out, np.ones((1, 8, 8), np.uint8), UTM, PAN_T)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~mask

@@ -40,9 +40,16 @@ def test_inputs_found_from_tags_include_the_reference(prepared, tmp_path):
 
 
 def test_inputs_found_by_key_in_a_prepare_folder(prepared, tmp_path):
-    fused = _fuse(prepared, tmp_path, name="tileB_fused.tif", key="tileB")
-    job = resolve_job(fused, tiles=prepared)
+    import rasterio
+    tagged = _fuse(prepared, tmp_path, name="tagged.tif", key="tileB")
+    plain = tmp_path / "tileB_fused.tif"  # another tool's output: same grid, no PANSHARP tags
+    with rasterio.open(tagged) as src:
+        prof, data = src.profile, src.read()
+    with rasterio.open(plain, "w", **prof) as dst:
+        dst.write(data)
+    job = resolve_job(plain, tiles=prepared)
     assert job.ms.parent.name == "tileB" and job.ref is not None and job.found_by.startswith("tiles")
+    assert resolve_job(tagged, tiles=prepared).found_by == "tags"  # tags win over key matching
 
 
 def test_reference_scored_against_itself_is_perfect(prepared):

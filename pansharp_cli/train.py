@@ -1,0 +1,404 @@
+"""The pipeline behind ``pansharp train``: unsupervised training of PanNet on prepared tiles.
+
+Defaults follow ``SPEC.md`` §5: Adam, lr 1e-3, weight decay 1e-8, lr × 0.9 every 500 epochs,
+batch size 1, one transform per step. The physics (ratio, MTF, padding, gain) comes from the
+``prepare`` manifest; ``noise="auto"`` switches the MC terms to SURE when the gain is above 0.
+
+Run folder: ``config.json`` (everything needed to rebuild the model and repeat the run, with
+the git commit), ``checkpoint.safetensors`` (model, optimisers, generator states, step; written
+atomically every ``checkpoint_every`` steps, at the end and on Ctrl-C), ``model.safetensors``
+(final weights with their config), ``metrics.jsonl`` and ``curve.png`` (:mod:`runlog`).
+
+Determinism: the network is initialised from ``seed``; the order of epoch ``e`` is a
+permutation drawn from a generator seeded by ``(seed, e)``; transforms, noise and SURE probes
+come from generators whose states are checkpointed. A resumed run therefore continues with
+exactly the steps an uninterrupted one would have taken (tested on CPU).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import torch
+
+from . import __version__, checkpoint, metrics, physics, runlog
+from .data import TileSet
+from .errors import PansharpError
+from .fsutil import check_output_dir, write_json
+from .groups import GROUPS
+from .losses import LOSSES, LossContext, TrainPhysics, build_loss
+from .nets import PanNet, PanNetConfig, highpass_size
+from .physics import MTF
+
+NOISE = ("auto", "none", "poisson")
+TRAIN_SRF = ("average", "fixed", "regress", "joint")
+CONFIG_FILE, CHECKPOINT_FILE, WEIGHTS_FILE = "config.json", "checkpoint.safetensors", "model.safetensors"
+DEFAULT_EPOCHS = 100
+Progress = Callable[[int, int, dict], None]  # (step, total, terms)
+
+
+class TrainingInterrupted(PansharpError):
+    """Ctrl-C during training; the checkpoint was saved."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every choice of a run (stored in ``config.json``)."""
+
+    tiles: str
+    group: str = "pan-tilt"
+    loss: str = "gdd"
+    noise: str = "auto"
+    epochs: int | None = None
+    steps: int | None = None
+    batch_size: int = 1
+    lr: float = 1e-3
+    weight_decay: float = 1e-8
+    lr_decay: float = 0.9
+    lr_decay_epochs: int = 500
+    seed: int = 0
+    eval_every: int = 1  # epochs
+    checkpoint_every: int = 100  # steps
+    range_fraction: float = 0.1
+    ei_weight: float = 1.0
+    srf: str = "average"
+    srf_weights: tuple[float, ...] | None = None
+    batch_norm: bool = False
+    features: int = 32
+    blocks: int = 4
+    highpass: int | None = None  # default: scaled with the tile size
+
+    def __post_init__(self) -> None:
+        if self.group not in GROUPS + ("none",):
+            raise PansharpError(f"unknown group {self.group!r}; choose from none, {', '.join(GROUPS)}")
+        if self.loss not in LOSSES:
+            raise PansharpError(f"unknown loss {self.loss!r}; choose from {', '.join(LOSSES)}")
+        if self.noise not in NOISE:
+            raise PansharpError(f"unknown noise model {self.noise!r}; choose from {', '.join(NOISE)}")
+        if self.srf not in TRAIN_SRF:
+            raise PansharpError(f"unknown SRF mode {self.srf!r}; choose from {', '.join(TRAIN_SRF)}")
+        if self.srf == "fixed" and not self.srf_weights:
+            raise PansharpError("--srf fixed needs --srf-weights")
+        if self.epochs is not None and self.steps is not None:
+            raise PansharpError("give --epochs or --steps, not both")
+        for name in ("batch_size", "eval_every", "checkpoint_every", "lr_decay_epochs"):
+            if getattr(self, name) < 1:
+                raise PansharpError(f"{name.replace('_', '-')} must be at least 1")
+
+    @staticmethod
+    def from_dict(d: dict) -> TrainConfig:
+        known = {f.name for f in fields(TrainConfig)}
+        d = {k: v for k, v in d.items() if k in known}
+        if d.get("srf_weights") is not None:
+            d["srf_weights"] = tuple(d["srf_weights"])
+        return TrainConfig(**d)
+
+
+@dataclass
+class TrainReport:
+    run: Path
+    steps: int
+    total_steps: int
+    first_loss: float | None
+    last_loss: float | None
+    final_eval: dict | None
+    seconds: float
+    resumed_from: int = 0
+
+
+def git_commit() -> str:
+    """The commit of the code that runs (``-dirty`` when modified), or ``unknown``."""
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown (not a git checkout)"
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise PansharpError("--device cuda requested but no CUDA device is available")
+    if name not in ("cpu", "cuda"):
+        raise PansharpError(f"unknown device {name!r}; choose auto, cpu or cuda")
+    return torch.device(name)
+
+
+def _mtf(params: dict) -> MTF:
+    m = params.get("mtf", {})
+    return MTF(ratio=int(params.get("ratio", 4)), sigma=m.get("sigma"), sensor=m.get("sensor"),
+               padding=m.get("padding", "reflect"))
+
+
+def _srf(cfg: TrainConfig, tiles: TileSet, mtf: MTF) -> torch.Tensor:
+    bands = tiles.bands
+    if cfg.srf == "fixed":
+        return physics.srf_fixed(list(cfg.srf_weights), bands)
+    if cfg.srf == "regress":
+        xtx, xty = torch.zeros(bands, bands, dtype=torch.float64), torch.zeros(bands, dtype=torch.float64)
+        for i in range(len(tiles)):
+            it = tiles[i]
+            ms = it["ms"].double()
+            pan_lr = physics.a_sr(it["pan"][None].double(), mtf.pan_kernel().double(), mtf.ratio, mtf.padding)[0]
+            x = ms.reshape(bands, -1)
+            xtx += x @ x.T
+            xty += x @ pan_lr.reshape(-1)
+        return physics.solve_normal_equations(xtx, xty)
+    return physics.srf_average(bands)
+
+
+@dataclass
+class _Run:
+    """Everything a training run holds in memory."""
+
+    cfg: TrainConfig
+    run: Path
+    device: torch.device
+    train_set: TileSet
+    test_set: TileSet
+    model: PanNet
+    loss: torch.nn.Module
+    phys: TrainPhysics
+    opt: torch.optim.Optimizer
+    aux_opt: torch.optim.Optimizer | None
+    gen: torch.Generator
+    dev_gen: torch.Generator
+    steps_per_epoch: int
+    total_steps: int
+    step: int = 0
+
+
+def _describe(r: _Run, srf: torch.Tensor, noisy: bool, mtf: MTF) -> dict:
+    return {"config": asdict(r.cfg), "model": r.model.config.to_dict(),
+            "physics": {"ratio": mtf.ratio, "mtf": mtf.describe(r.train_set.bands), "gain": r.phys.gain,
+                        "noisy": noisy, "srf_mode": r.cfg.srf, "srf_initial": [float(v) for v in srf]},
+            "tiles": {"path": str(Path(r.cfg.tiles).resolve()), "manifest_sha256": r.train_set.manifest_sha256(),
+                      "mode": r.train_set.manifest.get("mode"), "bands": r.train_set.bands,
+                      "tile_shape": r.train_set.tile_shape, "train": len(r.train_set), "test": len(r.test_set)},
+            "steps_per_epoch": r.steps_per_epoch, "total_steps": r.total_steps,
+            "git_commit": git_commit(), "version": __version__, "torch": torch.__version__,
+            "device": str(r.device), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+def _build(cfg: TrainConfig, run: Path, device_name: str) -> tuple[_Run, dict]:
+    device = resolve_device(device_name)
+    train_set, test_set = TileSet(Path(cfg.tiles), "train"), TileSet(Path(cfg.tiles), "test")
+    if len(train_set) == 0:
+        raise PansharpError(f"{cfg.tiles}: the train split is empty")
+    if test_set.bands is not None and test_set.bands != train_set.bands:
+        raise PansharpError(f"{cfg.tiles}: train tiles have {train_set.bands} bands, test tiles {test_set.bands}")
+    shape = train_set.tile_shape
+    if shape is None and cfg.batch_size > 1:
+        raise PansharpError(f"{cfg.tiles}: tiles of different sizes need --batch-size 1")
+    loss = build_loss(cfg.loss, cfg.group, cfg.range_fraction, cfg.ei_weight, bands=train_set.bands)
+    if loss.needs_reference and not train_set.has_reference:
+        raise PansharpError(f"{cfg.tiles}: --loss {cfg.loss} needs reference tiles (prepare in simulate mode)")
+    mtf = _mtf(train_set.parameters)
+    noisy = cfg.noise == "poisson" or (cfg.noise == "auto" and train_set.gain > 0)
+    if cfg.noise == "poisson" and train_set.gain <= 0:
+        raise PansharpError(f"{cfg.tiles}: --noise poisson needs the gain of the data, and the manifest says 0")
+    highpass = cfg.highpass or highpass_size(shape[0] if shape else 256)
+    torch.manual_seed(cfg.seed)
+    model = PanNet(PanNetConfig(bands=train_set.bands, ratio=mtf.ratio, features=cfg.features, blocks=cfg.blocks,
+                                batch_norm=cfg.batch_norm, highpass=highpass)).to(device)
+    srf = _srf(cfg, train_set, mtf)
+    srf_t = torch.nn.Parameter(srf.float().to(device)) if cfg.srf == "joint" else srf.float().to(device)
+    phys = TrainPhysics(mtf.ratio, mtf.ms_kernel(train_set.bands), mtf.pan_kernel(), srf_t, mtf.padding,
+                        train_set.gain, noisy).to(device)
+    loss = loss.to(device)
+    params = list(model.parameters()) + ([srf_t] if cfg.srf == "joint" else [])
+    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    aux_params = list(loss.parameters())
+    aux_opt = torch.optim.Adam(aux_params, lr=cfg.lr) if aux_params else None
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    dev_gen = torch.Generator(device=device).manual_seed(cfg.seed + 2)
+    spe = math.ceil(len(train_set) / cfg.batch_size)
+    total = cfg.steps if cfg.steps is not None else (cfg.epochs or DEFAULT_EPOCHS) * spe
+    r = _Run(cfg, run, device, train_set, test_set, model, loss, phys, opt, aux_opt, gen, dev_gen, spe, total)
+    return r, _describe(r, srf, noisy, mtf)
+
+
+def _physics_info(r: _Run) -> dict:
+    return {"ratio": r.phys.ratio, "mtf": _mtf(r.train_set.parameters).describe(r.train_set.bands),
+            "gain": r.phys.gain, "noisy": r.phys.noisy, "srf_mode": r.cfg.srf,
+            "srf": [float(v) for v in r.phys.srf.detach().cpu()]}
+
+
+def _save_checkpoint(r: _Run) -> None:
+    tensors = checkpoint.prefixed("model", r.model.state_dict())
+    t_opt, m_opt = checkpoint.optimizer_tensors(r.opt, "optim")
+    tensors |= t_opt
+    meta = {"kind": "checkpoint", "step": r.step, "model": r.model.config.to_dict(), "optim": m_opt,
+            "config": asdict(r.cfg), "physics": _physics_info(r)}
+    if r.aux_opt is not None:
+        tensors |= checkpoint.prefixed("aux", r.loss.state_dict())
+        t_aux, m_aux = checkpoint.optimizer_tensors(r.aux_opt, "auxoptim")
+        tensors |= t_aux
+        meta["auxoptim"] = m_aux
+    if isinstance(r.phys.srf, torch.nn.Parameter):
+        tensors["srf"] = r.phys.srf.data
+    tensors["rng.gen"] = r.gen.get_state()
+    tensors["rng.dev_gen"] = r.dev_gen.get_state()
+    checkpoint.save(r.run / CHECKPOINT_FILE, tensors, meta)
+
+
+def _load_checkpoint(r: _Run) -> None:
+    tensors, meta = checkpoint.load(r.run / CHECKPOINT_FILE)
+    if meta.get("kind") != "checkpoint":
+        raise PansharpError(f"{r.run / CHECKPOINT_FILE}: not a training checkpoint")
+    if meta.get("model") != r.model.config.to_dict():
+        raise PansharpError(f"{r.run}: the checkpoint's model {meta.get('model')} does not match the tiles and config "
+                            f"{r.model.config.to_dict()}")
+    r.model.load_state_dict(checkpoint.unprefixed("model", tensors))
+    checkpoint.restore_optimizer(r.opt, "optim", tensors, meta["optim"])
+    if r.aux_opt is not None:
+        r.loss.load_state_dict(checkpoint.unprefixed("aux", tensors))
+        checkpoint.restore_optimizer(r.aux_opt, "auxoptim", tensors, meta["auxoptim"])
+    if isinstance(r.phys.srf, torch.nn.Parameter):
+        r.phys.srf.data.copy_(tensors["srf"])
+    r.gen.set_state(tensors["rng.gen"])
+    r.dev_gen.set_state(tensors["rng.dev_gen"])
+    r.step = int(meta["step"])
+
+
+def save_weights(path: Path, model: PanNet, info: dict) -> None:
+    """Final weights with everything needed to rebuild and describe the model."""
+    checkpoint.save(path, checkpoint.prefixed("model", model.state_dict()),
+                    {"kind": "weights", "model": model.config.to_dict(), **info})
+
+
+def evaluate(model: PanNet, tiles: TileSet, phys: TrainPhysics, device: torch.device) -> dict:
+    """Mean of every applicable metric over a split (``metrics.evaluate`` per tile, float64)."""
+    model.eval()
+    sums: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    kernel = phys.pan_kernel.double().cpu()
+    with torch.no_grad():
+        for i in range(len(tiles)):
+            b = tiles.batch([i], device)
+            fused = model(b["ms"], b["pan"]).double().cpu()
+            pan = b["pan"].double().cpu()
+            inputs = metrics.MetricInputs(ms=b["ms"].double().cpu(), pan=pan,
+                                          pan_lr=physics.a_sr(pan, kernel, phys.ratio, phys.padding), ratio=phys.ratio,
+                                          ref=None if b["ref"] is None else b["ref"].double().cpu())
+            for k, v in metrics.evaluate(fused, inputs).items():
+                v = float(v[0])
+                if math.isfinite(v):
+                    sums[k] = sums.get(k, 0.0) + v
+                    counts[k] = counts.get(k, 0) + 1
+    model.train()
+    return {k: sums[k] / counts[k] for k in sums}
+
+
+def _lr(cfg: TrainConfig, epoch: int) -> float:
+    return cfg.lr * cfg.lr_decay ** (epoch // cfg.lr_decay_epochs)
+
+
+def _order(cfg: TrainConfig, epoch: int, n: int) -> list[int]:
+    g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
+    return torch.randperm(n, generator=g).tolist()
+
+
+def _loop(r: _Run, progress: Progress | None) -> TrainReport:
+    start, first, last, final_eval, resumed = time.perf_counter(), None, None, None, r.step
+    try:
+        while r.step < r.total_steps:
+            epoch, within = divmod(r.step, r.steps_per_epoch)
+            order = _order(r.cfg, epoch, len(r.train_set))
+            idx = order[within * r.cfg.batch_size:(within + 1) * r.cfg.batch_size]
+            batch = r.train_set.batch(idx, r.device)
+            lr = _lr(r.cfg, epoch)
+            for g in r.opt.param_groups:
+                g["lr"] = lr
+            ctx = LossContext(r.model, batch["ms"], batch["pan"], r.phys, r.gen, r.dev_gen, batch["ref"])
+            terms = r.loss(ctx)
+            total = sum(terms.values())
+            if not torch.isfinite(total):
+                raise PansharpError(f"training diverged at step {r.step + 1} (loss {float(total)}); "
+                                    "lower --lr or check the tiles")
+            r.opt.zero_grad(set_to_none=True)
+            total.backward()
+            r.opt.step()
+            if r.aux_opt is not None:
+                aux = r.loss.aux_loss(ctx)
+                r.aux_opt.zero_grad(set_to_none=True)
+                aux.backward()
+                r.aux_opt.step()
+                terms = terms | {"aux": aux.detach()}
+            r.step += 1
+            rec = {"kind": "train", "step": r.step, "epoch": epoch, "lr": lr, "loss": float(total.detach())} | \
+                  {k: float(v.detach()) for k, v in terms.items()}
+            runlog.append(r.run, rec)
+            first = rec["loss"] if first is None else first
+            last = rec["loss"]
+            if progress:
+                progress(r.step, r.total_steps, rec)
+            end_of_epoch = r.step % r.steps_per_epoch == 0
+            if (end_of_epoch and (epoch + 1) % r.cfg.eval_every == 0) or r.step == r.total_steps:
+                if len(r.test_set):
+                    final_eval = evaluate(r.model, r.test_set, r.phys, r.device)
+                    runlog.append(r.run, {"kind": "eval", "step": r.step, "epoch": epoch, "split": "test",
+                                          "tiles": len(r.test_set)} | final_eval)
+                runlog.write_curve(r.run)
+            if r.step % r.cfg.checkpoint_every == 0 or r.step == r.total_steps:
+                _save_checkpoint(r)
+    except KeyboardInterrupt:
+        _save_checkpoint(r)
+        runlog.write_curve(r.run)
+        raise TrainingInterrupted(f"{r.run}: interrupted after step {r.step}; checkpoint saved "
+                                  f"(resume with: pansharp train --resume --out {r.run})") from None
+    save_weights(r.run / WEIGHTS_FILE, r.model, {"config": asdict(r.cfg), "step": r.step,
+                                                 "physics": _physics_info(r),
+                                                 "git_commit": git_commit(), "version": __version__})
+    return TrainReport(r.run, r.step, r.total_steps, first, last, final_eval, time.perf_counter() - start, resumed)
+
+
+def train(cfg: TrainConfig, run: Path, *, device: str = "auto", overwrite: bool = False,
+          progress: Progress | None = None) -> TrainReport:
+    """Start a new run in ``run`` (refused if it holds anything, unless ``overwrite``)."""
+    run = Path(run)
+    if not run.absolute().parent.exists():
+        run.absolute().parent.mkdir(parents=True)
+    check_output_dir(run, overwrite)
+    r, info = _build(cfg, run, device)
+    if run.exists() and overwrite:
+        for name in (CONFIG_FILE, CHECKPOINT_FILE, WEIGHTS_FILE, runlog.METRICS_FILE, runlog.CURVE_FILE):
+            (run / name).unlink(missing_ok=True)
+    run.mkdir(parents=True, exist_ok=True)
+    write_json(run / CONFIG_FILE, info)
+    return _loop(r, progress)
+
+
+def resume(run: Path, *, steps: int | None = None, epochs: int | None = None, device: str = "auto",
+           progress: Progress | None = None) -> TrainReport:
+    """Continue the run in ``run`` from its last checkpoint (optionally to a new length)."""
+    run = Path(run)
+    cfg_path = run / CONFIG_FILE
+    if not cfg_path.is_file() or not (run / CHECKPOINT_FILE).is_file():
+        raise PansharpError(f"{run}: nothing to resume (no {CONFIG_FILE} and {CHECKPOINT_FILE})")
+    info = json.loads(cfg_path.read_text())
+    cfg = TrainConfig.from_dict(info["config"])
+    if steps is not None or epochs is not None:
+        cfg = replace(cfg, steps=steps, epochs=epochs)
+    r, new_info = _build(cfg, run, device)
+    if new_info["tiles"]["manifest_sha256"] != info["tiles"]["manifest_sha256"]:
+        raise PansharpError(f"{run}: the tiles in {cfg.tiles} changed since the run started (manifest sha256 differs)")
+    if new_info["model"] != info["model"]:
+        raise PansharpError(f"{run}: model/tile mismatch on resume ({info['model']} vs {new_info['model']})")
+    _load_checkpoint(r)
+    runlog.truncate(run, r.step)
+    if steps is not None or epochs is not None:
+        info["config"], info["total_steps"] = asdict(cfg), r.total_steps
+        write_json(cfg_path, info)
+    return _loop(r, progress)

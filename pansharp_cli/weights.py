@@ -1,0 +1,50 @@
+"""Loading trained models: a run folder or a ``.safetensors`` weights file, never a pickle.
+
+``load_model(path)`` accepts a ``pansharp train`` run folder (uses its ``model.safetensors``,
+else the latest ``checkpoint.safetensors``) or a weights/checkpoint file, rebuilds PanNet from
+the config stored in the file's metadata and loads the tensors strictly.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import checkpoint
+from .errors import PansharpError
+from .nets import PanNet, PanNetConfig
+
+WEIGHTS_FILE, CHECKPOINT_FILE = "model.safetensors", "checkpoint.safetensors"
+
+
+def resolve(path: Path) -> Path:
+    """The weights file a path means."""
+    path = Path(path)
+    if path.is_dir():
+        for name in (WEIGHTS_FILE, CHECKPOINT_FILE):
+            if (path / name).is_file():
+                return path / name
+        raise PansharpError(f"{path}: no {WEIGHTS_FILE} or {CHECKPOINT_FILE} in this folder")
+    if not path.exists():
+        raise PansharpError(f"{path}: no such model file or run folder")
+    if path.suffix != ".safetensors":
+        raise PansharpError(f"{path}: expected a .safetensors file or a run folder (pickles are never loaded)")
+    return path
+
+
+def load_model(path: Path) -> tuple[PanNet, dict]:
+    """``(model, info)``; ``info`` is the file's metadata plus ``"path"``."""
+    file = resolve(path)
+    tensors, meta = checkpoint.load(file)
+    if meta.get("kind") not in ("weights", "checkpoint") or "model" not in meta:
+        raise PansharpError(f"{file}: not a pansharp model (metadata kind {meta.get('kind')!r})")
+    try:
+        cfg = PanNetConfig(**meta["model"])
+    except TypeError as e:
+        raise PansharpError(f"{file}: unknown model configuration ({e})") from None
+    model = PanNet(cfg)
+    state = checkpoint.unprefixed("model", tensors)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise PansharpError(f"{file}: weights do not match the stored configuration ({str(e).splitlines()[0]})") from None
+    return model, {"path": str(file.resolve()), **{k: v for k, v in meta.items() if k != "optim"}}
