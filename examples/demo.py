@@ -1,4 +1,4 @@
-"""End-to-end demo of the pansharp CLI: prepare -> infer (every classical method) -> score.
+"""End-to-end demo of the pansharp CLI: prepare -> train (briefly) -> infer -> score.
 
 Run with ``make demo`` (or ``.venv/bin/python examples/demo.py [OUT]``). Every step is a real
 ``pansharp`` command, printed before it runs, so the demo doubles as a usage example.
@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("PANSHARP_DEMO_DATA", ROOT.parent / "shared" / "data"))
 PANSHARP = str(Path(sys.executable).with_name("pansharp"))
 METHODS = ("interp", "brovey", "gs", "hcs")
+DEMO_EPOCHS = 3
 
 
 def sh(*args: object, capture: bool = False) -> str:
@@ -89,10 +90,18 @@ def main() -> None:
         for key in test_keys:
             sh("infer", tiles / key, "-o", fused_dir / method / f"{key}.tif", "--method", method,
                "--overwrite", "-q")
+    # A short unsupervised run (GDD + pan-tilt EI): a demonstration of the pipeline, far too
+    # short to reach the paper's quality (see examples/compare_ei.py for a longer comparison).
+    run = out / "runs" / "gdd-pan-tilt"
+    sh("train", "--tiles", tiles, "--group", "pan-tilt", "--epochs", DEMO_EPOCHS, "--out", run,
+       "--overwrite", "--eval-every", DEMO_EPOCHS)
+    (fused_dir / "model").mkdir(parents=True, exist_ok=True)
+    for key in test_keys:
+        sh("infer", tiles / key, "-o", fused_dir / "model" / f"{key}.tif", "--model", run, "--overwrite", "-q")
     print("\nSimulated protocol, test split, mean over tiles (reference metrics against the "
           "pan-sharpened product; SAM in degrees; QNR standard = UIQI blocks):")
     rows = []
-    for method in METHODS:
+    for method in METHODS + ("model",):
         text = sh("score", *sorted((fused_dir / method).glob("*.tif")), "--tiles", tiles,
                   "--format", "csv", capture=True)
         recs = list(csv.DictReader(io.StringIO(text)))
@@ -100,6 +109,7 @@ def main() -> None:
         rows.append((method, mean))
     print(f"{'method':8} {'PSNR':>7} {'ERGAS':>7} {'SAM°':>7} {'QNR':>7} {'QNRpaper':>9}")
     for method, m in rows:
+        method = f"EI({DEMO_EPOCHS}ep)" if method == "model" else method
         print(f"{method:8} {m['psnr']:7.2f} {m['ergas']:7.2f} {m['sam']:7.2f} {m['qnr']:7.3f} {m['qnr_paper']:9.3f}")
 
     # 2. A real (or synthetic) full-resolution scene: no reference, QNR family only.

@@ -183,3 +183,22 @@ def test_usage_errors_exit_2(pair, tmp_path):
     assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--bidx", "a,b").exit_code == 2
     assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--sigma", 2, "--sensor", "WV2").exit_code == 2
     assert run("score", pair[0], "--format", "xml").exit_code == 2
+
+
+def test_infer_with_a_model_checks_bands_and_usage(pair, tmp_path):
+    import torch
+
+    from pansharp_cli.nets import PanNet, PanNetConfig
+    from pansharp_cli.train import save_weights
+
+    torch.manual_seed(0)
+    w3 = tmp_path / "three_band.safetensors"
+    save_weights(w3, PanNet(PanNetConfig(bands=3, highpass=5)), {"physics": {"mtf": {"sigma": None}}})
+    _one_line_error(run("infer", pair[0], "-o", tmp_path / "o.tif", "--model", w3), "expects 3 MS bands", "-b/--bidx")
+    r = run("infer", pair[0], "-o", tmp_path / "o.tif", "--model", w3, "-b", "1,2,3", "-q", "--device", "cpu")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(tmp_path / "o.tif") as ds:
+        assert ds.count == 3 and ds.tags()["PANSHARP_METHOD"] == "model"
+    assert run("infer", pair[0], "-o", tmp_path / "p.tif", "--method", "model").exit_code == 2
+    assert run("infer", pair[0], "-o", tmp_path / "p.tif", "--model", w3, "--method", "gs").exit_code == 2
+    _one_line_error(run("infer", pair[0], "-o", tmp_path / "p.tif", "--model", tmp_path / "nope"), "nope")

@@ -109,7 +109,7 @@ def test_gradcheck_pangan_discriminator_objective():
     params = tuple(dict(aux.named_parameters())[n].detach().clone().requires_grad_(True) for n in names)
 
     def objective(b1, b2):
-        return functional_call(aux, dict(zip(names, (b1, b2))), (ctx,))
+        return functional_call(aux, dict(zip(names, (b1, b2), strict=True)), (ctx,))
     assert torch.autograd.gradcheck(objective, params, fast_mode=True)
 
 
