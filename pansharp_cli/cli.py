@@ -22,7 +22,13 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from . import __version__
+from .classical import HCS_MODES, METHODS
 from .errors import PansharpError
+from .groups import GROUPS
+from .losses import LOSSES
+from .physics import PADDINGS, SENSORS, SRF_MODES
+from .tiles import MODES as PREPARE_MODES
+from .train import NOISE, TRAIN_SRF
 
 app = typer.Typer(
     name="pansharp", no_args_is_help=True, pretty_exceptions_show_locals=False,
@@ -32,73 +38,23 @@ err = Console(stderr=True, highlight=False, soft_wrap=True)
 out = Console(highlight=False, soft_wrap=True)
 
 
-class Method(str, Enum):
-    interp = "interp"
-    brovey = "brovey"
-    gs = "gs"
-    hcs = "hcs"
-    model = "model"
+def _choices(name: str, values) -> type[Enum]:
+    """A str Enum of the library's own choice list (so the CLI never disagrees with it)."""
+    return Enum(name, {v.replace("-", "_"): v for v in values}, type=str)
 
 
-GroupName = Enum("GroupName", {g.replace("-", "_"): g for g in
-                               ("none", "shift", "rotation", "scale", "similarity", "affine", "pan-tilt",
-                                "perspective", "homography")}, type=str)
-LossName = Enum("LossName", {n: n for n in ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc")}, type=str)
-
-
-class Noise(str, Enum):
-    auto = "auto"
-    none = "none"
-    poisson = "poisson"
-
-
-class Device(str, Enum):
-    auto = "auto"
-    cpu = "cpu"
-    cuda = "cuda"
-
-
-class TrainSrf(str, Enum):
-    average = "average"
-    fixed = "fixed"
-    regress = "regress"
-    joint = "joint"
-
-
-class Padding(str, Enum):
-    reflect = "reflect"
-    circular = "circular"
-
-
-class Sensor(str, Enum):
-    QB = "QB"
-    IKONOS = "IKONOS"
-    GE1 = "GE1"
-    WV2 = "WV2"
-    WV3 = "WV3"
-    Pleiades = "Pleiades"
-
-
-class Srf(str, Enum):
-    average = "average"
-    fixed = "fixed"
-    regress = "regress"
-
-
-class HcsMode(str, Enum):
-    smart = "smart"
-    naive = "naive"
-
-
-class Format(str, Enum):
-    table = "table"
-    json = "json"
-    csv = "csv"
-
-
-class PrepMode(str, Enum):
-    simulate = "simulate"
-    full = "full"
+Method = _choices("Method", METHODS + ("model",))
+GroupName = _choices("GroupName", ("none",) + GROUPS)
+LossName = _choices("LossName", LOSSES)
+Noise = _choices("Noise", NOISE)
+Device = _choices("Device", ("auto", "cpu", "cuda"))
+TrainSrf = _choices("TrainSrf", TRAIN_SRF)
+Padding = _choices("Padding", PADDINGS)
+Sensor = _choices("Sensor", tuple(SENSORS))
+Srf = _choices("Srf", SRF_MODES)
+HcsMode = _choices("HcsMode", HCS_MODES)
+Format = _choices("Format", ("table", "json", "csv"))
+PrepMode = _choices("PrepMode", PREPARE_MODES)
 
 
 # Options defined once, reused by every subcommand that takes them.
@@ -351,7 +307,7 @@ def _model_fuser(path: Path, pair, sigma, sensor, padding: Padding, device: Devi
 @app.command()
 def train(
     tiles: Annotated[Path | None, typer.Option("--tiles", help="A prepare folder (either mode).")] = None,
-    group: Annotated[GroupName, typer.Option("--group", help="EI transformation group (none: no EI).")] = GroupName.pan_tilt,
+    group: Annotated[GroupName, typer.Option("--group", help="EI transformation group (none: no EI).")] = GroupName("pan-tilt"),
     loss: Annotated[LossName, typer.Option("--loss", help="Measurement-consistency or competitor loss.")] = LossName.gdd,
     noise: Annotated[Noise, typer.Option("--noise", help="auto: SURE when the manifest's gain is above 0.")] = Noise.auto,
     epochs: Annotated[int | None, typer.Option("--epochs", min=1, help="Epochs (default 100 unless --steps).")] = None,
