@@ -279,7 +279,8 @@ def save_weights(path: Path, model: PanNet, info: dict) -> None:
 
 
 def evaluate(model: PanNet, tiles: TileSet, phys: TrainPhysics, device: torch.device) -> dict:
-    """Mean of every applicable metric over a split (``metrics.evaluate`` per tile, float64)."""
+    """Mean of every applicable metric over a split (``metrics.evaluate`` per tile, float64), on
+    outputs clipped to [0, 1] as ``infer`` writes them."""
     model.eval()
     sums: dict[str, float] = {}
     counts: dict[str, int] = {}
@@ -287,7 +288,7 @@ def evaluate(model: PanNet, tiles: TileSet, phys: TrainPhysics, device: torch.de
     with torch.no_grad():
         for i in range(len(tiles)):
             b = tiles.batch([i], device)
-            fused = model(b["ms"], b["pan"]).double().cpu()
+            fused = model(b["ms"], b["pan"]).clamp(0, 1).double().cpu()
             pan = b["pan"].double().cpu()
             inputs = metrics.MetricInputs(ms=b["ms"].double().cpu(), pan=pan,
                                           pan_lr=physics.a_sr(pan, kernel, phys.ratio, phys.padding), ratio=phys.ratio,
