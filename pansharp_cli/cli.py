@@ -154,9 +154,9 @@ def _bidx(value: str | None) -> tuple[int, ...] | None:
 
 @app.command()
 def prepare(
-    src: Annotated[Path, typer.Argument(help="SpaceNet-style folder (or, with --mode full, an MS GeoTIFF).")],
+    src: Annotated[Path, typer.Argument(help="SpaceNet-style folder (or, with --mode full/reduced, an MS GeoTIFF).")],
     out_dir: Annotated[Path, typer.Argument(metavar="OUT", help="Output folder (created).")],
-    mode: Annotated[PrepMode, typer.Option("--mode", help="simulate: the paper's protocol; full: real pairs, no reference.")] = PrepMode.simulate,
+    mode: Annotated[PrepMode, typer.Option("--mode", help="simulate: the paper's protocol; full: real pairs, no reference; reduced: Wald's protocol on real pairs (the MS is the reference).")] = PrepMode.simulate,
     pan: PanOpt = None,
     size: Annotated[int, typer.Option("--size", min=0, help="Simulate: resize tiles to SIZE pan pixels (0 keeps native).")] = 1024,
     ratio: Annotated[int, typer.Option("--ratio", min=1, help="Resolution ratio.")] = 4,
@@ -167,7 +167,7 @@ def prepare(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the noise and of the split.")] = 0,
     split: Annotated[Path | None, typer.Option("--split", help='JSON {"train": [...], "test": [...]} of keys.')] = None,
     test_fraction: Annotated[float, typer.Option("--test-fraction", min=0.0, max=0.99, help="Test share without --split.")] = 0.1,
-    tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full mode: tile side in pan pixels.")] = 256,
+    tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full/reduced mode: tile side in output pan pixels (MS pixels in reduced mode).")] = 256,
     scale: Scale = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,

@@ -8,6 +8,9 @@ Modes:
   and pan.
 * ``full``: real MS + pan pairs, aligned onto the LR grid of the pan, cut into tiles with no
   reference, for training on one's own scenes.
+* ``reduced`` (Wald's reduced-resolution protocol for real pairs): the aligned MS is the
+  reference; the LR-MS is ``A_SR(MS)`` and the pan is degraded by its own MTF to MS scale, so
+  that ``score`` reports PSNR, ERGAS and SAM on real scenes of any sensor.
 
 Output layout: ``OUT/<key>/lrms.tif``, ``pan.tif`` (and ``ref.tif`` when simulated), float32 in
 [0, 1] (``PANSHARP_SCALE=1``), plus ``OUT/manifest.json`` (every parameter, the tool version,
@@ -32,13 +35,13 @@ from rasterio.windows import Window
 from . import __version__, physics
 from .errors import PansharpError
 from .fsutil import sha256, staged_dir, write_json
-from .layouts import SceneFiles, find_pan_for, find_scenes
+from .layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
 from .physics import MTF
 from .rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transform, open_raster,
                       pair_radiometry, pair_scene, read_window, write_array)
 from .resample import resize
 
-MODES = ("simulate", "full")
+MODES = ("simulate", "full", "reduced")
 MANIFEST = "manifest.json"
 Progress = Callable[[str, int, int], None]
 
@@ -195,53 +198,88 @@ def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tu
     return entry, (H, W)
 
 
-def _full_pairs(src: Path, pan: Path | None) -> list[SceneFiles]:
+def _pairs(src: Path, pan: Path | None, mode: str) -> list[SceneFiles]:
     if src.is_file():
-        return [SceneFiles(src.stem, pan=Path(pan) if pan else find_pan_for(src), ms=src)]
+        generic = src.stem.lower() in TILE_NAMES["ms"]  # ms.tif, MS.tif...: name it by its folder
+        key = src.resolve().parent.name if generic else src.stem
+        return [SceneFiles(key, pan=Path(pan) if pan else find_pan_for(src), ms=src)]
     scenes = [s for s in find_scenes(src) if s.ms is not None and s.pan is not None]
     if not scenes:
-        raise PansharpError(f"{src}: no MS + pan pairs found for --mode full")
+        raise PansharpError(f"{src}: no MS + pan pairs found for --mode {mode}")
     return scenes
 
 
-def _full_one(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: list[str]) -> list[tuple[str, dict, tuple[int, int]]]:
+def _tile_origins(shape: tuple[int, int], ts: int, r: int, key: str, warnings: list[str]) -> tuple[list, int, int]:
+    """Origins and size of the tiles cut from an output grid of ``shape``; a scene smaller than
+    one tile becomes a single tile (cropped to a multiple of ``r``)."""
+    H, W = shape
+    if H >= ts and W >= ts:
+        return [(r0, c0) for r0 in range(0, H - ts + 1, ts) for c0 in range(0, W - ts + 1, ts)], ts, ts
+    th, tw = H - H % r, W - W % r
+    if th < r or tw < r:
+        raise PansharpError(f"{key}: scene of {H}x{W} pixels is too small to tile")
+    warnings.append(f"{key}: smaller than one {ts}x{ts} tile; kept whole as one {th}x{tw} tile")
+    return [(0, 0)], th, tw
+
+
+def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: list[str]) -> list[tuple[str, dict, tuple[int, int]]]:
+    """Tiles of a real pair: ``full`` keeps its resolution (no reference); ``reduced`` (Wald's
+    protocol) degrades the MS by ``A_SR`` and the pan by its MTF to MS scale, and keeps the MS as
+    the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode)."""
+    reduced = opts.mode == "reduced"
     pair = pair_scene(scene.ms, scene.pan, opts.mtf.ratio, opts.scale)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
-    r, ts = pair.ratio, opts.tile_size
-    H, W = pair.pan_shape
+    r = pair.ratio
+    grid_t = pair.lr_transform if reduced else pair.pan_transform  # output pan grid
+    origins, th, tw = _tile_origins(pair.lr_shape if reduced else pair.pan_shape, opts.tile_size, r, scene.key, warnings)
+    ms_kernel, pan_kernel = opts.mtf.ms_kernel(pair.bands), opts.mtf.pan_kernel()
     out, skipped = [], 0
     with SceneReader(pair) as reader:
-        for r0 in range(0, H - ts + 1, ts):
-            for c0 in range(0, W - ts + 1, ts):
-                pan, pv = reader.read_pan(Window(c0, r0, ts, ts))
-                ms, mv = reader.read_ms(Window(c0 // r, r0 // r, ts // r, ts // r))
-                if not (pv.all() and mv.all()):
-                    skipped += 1
+        for r0, c0 in origins:
+            if reduced:
+                ref, mv = reader.read_ms(Window(c0, r0, tw, th))
+                pan_hr, pv = reader.read_pan(Window(c0 * r, r0 * r, tw * r, th * r))
+            else:
+                pan, pv = reader.read_pan(Window(c0, r0, tw, th))
+                ms, mv = reader.read_ms(Window(c0 // r, r0 // r, tw // r, th // r))
+            if not (pv.all() and mv.all()):
+                skipped += 1
+                continue
+            if reduced:
+                ref_t = torch.from_numpy(ref)[None]
+                pan_t_hr = torch.from_numpy(pan_hr)[None]
+                if pan_t_hr.shape[-2:] != (th * r, tw * r):
+                    skipped += 1  # the pan does not extend r× beyond this tile
                     continue
-                key = f"{scene.key}_r{r0:05d}_c{c0:05d}"
-                tile_dir = stage / key
-                tile_dir.mkdir()
-                files = {}
-                pan_t = pair.pan_transform @ Affine.translation(c0, r0) if pair.georeferenced else None
-                lr_t = lr_grid_transform(pan_t, r) if pan_t is not None else None
-                for role, arr, t, scale in (("lrms", ms, lr_t, pair.ms_radiometry.scale),
-                                            ("pan", pan, pan_t, pair.pan_radiometry.scale)):
-                    path = tile_dir / f"{role}.tif"
-                    write_array(path, arr.astype(np.float32), pair.crs, t,
-                                tags=_file_tags(role, key, scale, pair.georeferenced),
-                                descriptions=pair.descriptions if role == "lrms" else ("pan",))
-                    files[role] = {"path": f"{key}/{path.name}", "sha256": sha256(path), "shape": list(arr.shape[1:])}
-                out.append((key, {"sources": {"ms": str(scene.ms.resolve()), "pan": str(scene.pan.resolve()),
-                                              "window": [r0, c0, ts, ts]},
-                                  "files": files, "georeferenced": pair.georeferenced,
-                                  "radiometry": {"ms": pair.ms_radiometry.rule, "pan": pair.pan_radiometry.rule,
-                                                 "ms_scale": pair.ms_radiometry.scale,
-                                                 "pan_scale": pair.pan_radiometry.scale},
-                                  "pairing": pair.describe()}, (ts, ts)))
+                ms = physics.a_sr(ref_t, ms_kernel, r, opts.mtf.padding)[0].numpy()
+                pan = physics.a_sr(pan_t_hr, pan_kernel, r, opts.mtf.padding)[0].numpy()
+            key = f"{scene.key}_r{r0:05d}_c{c0:05d}"
+            tile_dir = stage / key
+            tile_dir.mkdir()
+            files = {}
+            pan_t = grid_t @ Affine.translation(c0, r0) if pair.georeferenced else None
+            lr_t = lr_grid_transform(pan_t, r) if pan_t is not None else None
+            roles = [("lrms", ms, lr_t, pair.ms_radiometry.scale), ("pan", pan, pan_t, pair.pan_radiometry.scale)]
+            if reduced:
+                roles.append(("ref", ref, pan_t, pair.ms_radiometry.scale))
+            for role, arr, t, scale in roles:
+                path = tile_dir / f"{role}.tif"
+                write_array(path, arr.astype(np.float32), pair.crs, t,
+                            tags=_file_tags(role, key, scale, pair.georeferenced,
+                                            opts.mtf.describe(pair.bands) if role == "lrms" and reduced else None),
+                            descriptions=pair.descriptions if role != "pan" else ("pan",))
+                files[role] = {"path": f"{key}/{path.name}", "sha256": sha256(path), "shape": list(arr.shape[1:])}
+            out.append((key, {"sources": {"ms": str(scene.ms.resolve()), "pan": str(scene.pan.resolve()),
+                                          "window": [r0, c0, th, tw], "window_grid": "ms" if reduced else "pan"},
+                              "files": files, "georeferenced": pair.georeferenced,
+                              "radiometry": {"ms": pair.ms_radiometry.rule, "pan": pair.pan_radiometry.rule,
+                                             "ms_scale": pair.ms_radiometry.scale,
+                                             "pan_scale": pair.pan_radiometry.scale},
+                              "pairing": pair.describe()}, (th, tw)))
     if skipped:
         warnings.append(f"{scene.key}: {skipped} tiles skipped for holding nodata or NaN pixels")
     if not out:
-        raise PansharpError(f"{scene.key}: no complete {ts}x{ts} tile without nodata fits the scene")
+        raise PansharpError(f"{scene.key}: no complete {th}x{tw} tile without nodata fits the scene")
     return out
 
 
@@ -277,11 +315,11 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                 if progress:
                     progress(scene.key, k, len(scenes))
         else:
-            pairs = _full_pairs(src, pan)
+            pairs = _pairs(src, pan, opts.mode)
             made: list[tuple[str, dict, tuple[int, int]]] = []
             for k, scene in enumerate(pairs, 1):
                 try:
-                    made += _full_one(scene, opts, stage, warnings)
+                    made += _pair_tiles(scene, opts, stage, warnings)
                 except PansharpError as e:
                     rows.append(TileRow(scene.key, "-", str(e)))
                 if progress:
@@ -298,12 +336,14 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
         manifest = {
             "tool": "pansharp", "version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "mode": opts.mode, "source": str(src.resolve()),
-            "parameters": {"size": opts.size, "tile_size": opts.tile_size if opts.mode == "full" else None,
+            "parameters": {"size": opts.size, "tile_size": opts.tile_size if opts.mode != "simulate" else None,
                            "ratio": mtf.ratio, "mtf": mtf.describe(_bands_of(stage, tiles)), "gain": opts.gain, "seed": opts.seed,
                            "test_fraction": opts.test_fraction,
                            "split_file": str(Path(opts.split_file).resolve()) if opts.split_file else None,
                            "scale": opts.scale, "dtype": "float32", "units": "[0, 1] = source value / source scale",
                            "resize": "antialiased bicubic, align_corners=False" if opts.mode == "simulate" else None,
+                           "tile_size_grid": {"simulate": None, "full": "pan pixels",
+                                              "reduced": "MS pixels (the reduced pan grid)"}[opts.mode],
                            "decimation": "keep every ratio-th pixel from index 0 (LR pixel i centred on pan pixel ratio*i)"},
             "split": {name: sorted(k for k, e in tiles.items() if e["split"] == name)
                       for name in sorted({e["split"] for e in tiles.values()})},

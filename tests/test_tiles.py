@@ -95,7 +95,7 @@ def test_full_mode_cuts_aligned_tiles_without_reference(tmp_path):
     ms, pan = make_pair(tmp_path / "scene", size=128)
     rep = prepare(ms, tmp_path / "out", PrepareOptions(mode="full", tile_size=64), pan=pan)
     keys = sorted(r.key for r in rep.rows)
-    assert len(keys) == 4 and keys[1] == "ms_r00000_c00064"
+    assert len(keys) == 4 and keys[1] == "scene_r00000_c00064"
     with rasterio.open(tmp_path / "out" / keys[1] / "pan.tif") as p, \
             rasterio.open(tmp_path / "out" / keys[1] / "lrms.tif") as m, rasterio.open(pan) as src:
         assert p.transform.c == pytest.approx(src.transform.c + 64 * 0.5)
@@ -134,3 +134,44 @@ def test_native_size_and_recorded_mtf(synthetic_root, tmp_path):
         mtf = json.loads(m.tags()["PANSHARP_MTF"])
     assert mtf["sensor"] == "WV2" and mtf["ms_gains"] == [0.35] * 4
     assert mtf["ms_sigmas"][0] == pytest.approx(physics.sigma_from_gain(0.35, 4), abs=1e-6)
+
+
+def test_reduced_mode_keeps_the_ms_as_reference(tmp_path):
+    ms, pan = make_pair(tmp_path / "scene", size=256)
+    rep = prepare(ms, tmp_path / "red", PrepareOptions(mode="reduced", tile_size=32, test_fraction=0.25), pan=pan)
+    keys = sorted(r.key for r in rep.rows)
+    assert len(keys) == 4 and keys[0] == "scene_r00000_c00000"
+    d = tmp_path / "red" / keys[1]  # MS pixels (0..32, 32..64)
+    with rasterio.open(d / "ref.tif") as ref, rasterio.open(d / "pan.tif") as p, rasterio.open(d / "lrms.tif") as m, \
+            rasterio.open(ms) as src_ms:
+        assert ref.shape == p.shape == (32, 32) and m.shape == (8, 8)
+        np.testing.assert_allclose(ref.read(), src_ms.read()[:, :32, 32:64] / 2047, rtol=1e-6)
+        assert ref.transform == p.transform and ref.transform.a == pytest.approx(2.0)
+        assert m.transform.almost_equals(lr_grid_transform(ref.transform, 4))
+        expect = physics.a_sr(torch.from_numpy(ref.read())[None], MTF(ratio=4).ms_kernel(4), 4)[0].numpy()
+        np.testing.assert_allclose(m.read(), expect, atol=1e-6)
+    man = json.loads((tmp_path / "red" / "manifest.json").read_text())
+    assert man["mode"] == "reduced" and man["parameters"]["tile_size_grid"].startswith("MS pixels")
+
+
+def test_small_scene_becomes_one_whole_tile(tmp_path):
+    ms, pan = make_pair(tmp_path / "scene", size=200)
+    rep = prepare(ms, tmp_path / "red", PrepareOptions(mode="reduced", tile_size=256, test_fraction=0), pan=pan)
+    assert [r.shape for r in rep.rows] == [(48, 48)] and any("kept whole" in w for w in rep.warnings)
+
+
+@pytest.mark.realdata
+def test_reduced_osman_pair_scores_reference_metrics(shared_data, tmp_path):
+    from pansharp_cli.classical import ClassicalOptions
+    from pansharp_cli.infer import fuse_scene
+    from pansharp_cli.rasters import pair_scene
+    from pansharp_cli.score import resolve_job, score_job
+
+    d = shared_data / "osman-urban"
+    prepare(d / "ms.tif", tmp_path / "red", PrepareOptions(mode="reduced", test_fraction=0), pan=d / "pan.tif")
+    t = tmp_path / "red" / "osman-urban_r00000_c00000"
+    out = tmp_path / "gs.tif"
+    fuse_scene(pair_scene(t / "lrms.tif", t / "pan.tif"), out, ClassicalOptions(method="gs"), MTF(ratio=4), ref=t / "ref.tif")
+    rec = score_job(resolve_job(out))
+    # regression guard: the values this version measured when the test was written
+    assert rec["ergas"] == pytest.approx(4.75, abs=0.01) and rec["sam"] == pytest.approx(3.04, abs=0.01)
