@@ -211,12 +211,12 @@ def _prepare_summary(report) -> None:
 
 @app.command()
 def infer(
-    scene: Annotated[Path, typer.Argument(help="MS GeoTIFF, or a tile folder holding MS.tif and PAN.tif.")],
-    output: OutputFile,
+    scene: Annotated[Path, typer.Argument(help="MS GeoTIFF or tile folder; or a folder of scenes / a .txt list of them (then -o is a folder).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF (a folder for many scenes).", show_default=False)],
     pan: PanOpt = None,
     bidx: Bidx = None,
-    method: Annotated[Method, typer.Option("--method", help="Fusion method (model: a trained network, see --model).")] = Method.hcs,
-    model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file.")] = None,
+    method: Annotated[Method | None, typer.Option("--method", help="Fusion method (default: the shipped model; model: a trained network).")] = None,
+    model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file (default: the shipped one).")] = None,
     device: DeviceOpt = Device.auto,
     ratio: Ratio = None,
     sigma: Sigma = None,
@@ -230,75 +230,121 @@ def infer(
     co: CreationOpt = None,
     nodata: Annotated[float | None, typer.Option("--nodata", help="Nodata value of the output.")] = None,
     scale: Scale = None,
+    cog: Annotated[bool, typer.Option("--cog", help="Write a Cloud-Optimized GeoTIFF with overviews.")] = False,
+    preview: Annotated[Path | None, typer.Option("--preview", help="Quicklook PNG: interpolated MS | fused | pan (a folder for many scenes).")] = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Pansharpen a scene into a GeoTIFF on the pan grid (window by window, bounded memory)."""
+    """Pansharpen scenes into GeoTIFFs on the pan grid (window by window, bounded memory)."""
     from .classical import ClassicalOptions
-    from .infer import fuse_scene
-    from .layouts import resolve_scene
-    from .fsutil import check_output_file
-    from .rasters import pair_scene, parse_creation_options
+    from .infer import fuse_files, fuse_many, list_scenes
+    from .layouts import resolve_scene, tile_folder
+    from .rasters import parse_creation_options
 
     bands = _bidx(bidx)
-    if method == Method.model and model is None:
-        raise typer.BadParameter("--method model needs --model RUN_OR_WEIGHTS")
-    if model is not None and method not in (Method.model, Method.hcs):
+    if model is not None and method not in (None, Method.model):
         raise typer.BadParameter(f"--model runs the network; it cannot be combined with --method {method.value}")
+    use_model = model is not None or method in (None, Method.model)
     weights = None
     if srf_weights:
         try:
             weights = tuple(float(v) for v in srf_weights.split(","))
         except ValueError:
             raise typer.BadParameter(f"--srf-weights {srf_weights!r} is not a comma-separated list of numbers") from None
+    many = (scene.is_dir() and (tile_folder(scene) is None or tile_folder(scene).ms is None)) or \
+        (scene.is_file() and scene.suffix.lower() in (".txt", ".lst"))
     with _errors():
-        check_output_file(output, overwrite)
-        files = resolve_scene(scene, pan)
-        opts = ClassicalOptions(method=method.value, srf=srf.value, srf_weights=weights, hcs_mode=hcs_mode.value,
-                                hcs_smooth=hcs_smooth)
         creation = parse_creation_options(co)
-        pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bands)
-        _warn(pair.notes, quiet)
-        if model is not None:
-            fuser, mtf = _model_fuser(model, pair, sigma, sensor, padding, device)
+        if use_model:
+            make_fuser = _model_fuser(model, sigma, sensor, padding, device)
         else:
-            fuser, mtf = opts, _mtf(pair.ratio, sigma, sensor, padding)
-        with _progress(quiet, "model" if model is not None else method.value) as cb:
-            report = fuse_scene(pair, output, fuser, mtf, window=window, overwrite=overwrite,
-                                creation_options=creation, nodata=nodata, ref=files.ref, progress=cb)
-        _warn(report.notes[len(pair.notes):], quiet)
+            opts = ClassicalOptions(method=method.value, srf=srf.value, srf_weights=weights, hcs_mode=hcs_mode.value,
+                                    hcs_smooth=hcs_smooth)
+
+            def make_fuser(pair):
+                return opts, _mtf(pair.ratio, sigma, sensor, padding)
+        kwargs = dict(ratio=ratio, scale=scale, bidx=bands, window=window, creation_options=creation,
+                      nodata=nodata, cog=cog)
+        if many:
+            if pan is not None:
+                raise typer.BadParameter("--pan names the pan of one scene; with many scenes each is found by its layout")
+            _infer_many(list_scenes(scene), output, make_fuser, preview, overwrite, quiet, as_json, kwargs)
+            return
+        files = resolve_scene(scene, pan)
+        with _progress(quiet, "model" if use_model else method.value) as cb:
+            report = fuse_files(files, output, make_fuser, overwrite=overwrite, preview=preview, progress=cb, **kwargs)
+        _warn(report.notes, quiet)
         c, h, w = report.shape
         if not quiet:
-            err.print(f"wrote {escape(str(output))}: {c}x{h}x{w} {report.dtype}, method {report.method}, "
-                      f"{report.windows} window(s), {report.seconds:.1f} s")
+            err.print(f"wrote {escape(str(output))}: {c}x{h}x{w} {report.dtype}{' COG' if cog else ''}, "
+                      f"method {report.method}, {report.windows} window(s), {report.seconds:.1f} s"
+                      + (f"; preview {escape(str(preview))}" if preview else ""))
         if as_json:
-            out.print_json(json.dumps({"output": str(output), "method": report.method, "shape": list(report.shape),
-                                       "dtype": report.dtype, "windows": report.windows,
-                                       "invalid_pixels": report.invalid_pixels, "nodata": report.nodata,
-                                       "seconds": round(report.seconds, 3), "notes": report.notes}))
+            out.print_json(json.dumps(_report_json(report)))
 
 
-def _model_fuser(path: Path, pair, sigma, sensor, padding: Padding, device: Device):
-    """A trained network as a fuser, checked against the scene; the MTF of its training."""
+def _report_json(report) -> dict:
+    return {"output": str(report.output), "method": report.method, "shape": list(report.shape),
+            "dtype": report.dtype, "windows": report.windows, "invalid_pixels": report.invalid_pixels,
+            "nodata": report.nodata, "seconds": round(report.seconds, 3), "notes": report.notes}
+
+
+def _infer_many(scenes, outdir: Path, make_fuser, preview: Path | None, overwrite: bool, quiet: bool,
+                as_json: bool, kwargs: dict) -> None:
+    from .infer import fuse_many
+
+    with _progress(quiet, "scenes") as cb:
+        outcomes = fuse_many(scenes, outdir, make_fuser, preview_dir=preview, overwrite=overwrite,
+                             on_scene=(lambda o, k, n: cb(o.key, k, n)) if cb else None, **kwargs)
+    failed = [o for o in outcomes if o.status not in ("ok", "skipped (exists)")]
+    if not quiet:
+        table = Table(title=f"infer → {escape(str(outdir))}", title_justify="left")
+        for col in ("scene", "status", "output"):
+            table.add_column(col)
+        for o in outcomes:
+            status = "[green]ok[/]" if o.status == "ok" else escape(o.status) if o.status.startswith("skipped") \
+                else f"[red]{escape(o.status)}[/]"
+            table.add_row(escape(o.key), status, escape(o.output.name))
+        err.print(table)
+        done = sum(o.status == "ok" for o in outcomes)
+        err.print(f"{done} fused, {len(outcomes) - done - len(failed)} skipped, {len(failed)} failed")
+    for o in failed:
+        err.print(f"[bold red]error:[/] {escape(o.key)}: {escape(' '.join(o.status.split()))}")
+    if as_json:
+        for o in outcomes:
+            sys.stdout.write(json.dumps({"scene": o.key, "status": o.status, "output": str(o.output),
+                                         **({"report": _report_json(o.report)} if o.report else {})}) + "\n")
+    if failed:
+        raise typer.Exit(1)
+
+
+def _model_fuser(path: Path | None, sigma, sensor, padding, device):
+    """A factory of model fusers for pairs: loads the model once (the shipped one when ``path``
+    is None), then checks each scene's bands and ratio. The MTF is the model's training MTF."""
     from .infer import ModelFuser
     from .physics import MTF
     from .train import resolve_device
-    from .weights import load_model
+    from .weights import default_model, load_model
 
+    path = path if path is not None else default_model()
     net, info = load_model(path)
+    dev = resolve_device(device.value)
     cfg = net.config
-    if cfg.bands != pair.bands:
-        raise PansharpError(f"{path}: the model expects {cfg.bands} MS bands, {pair.ms_path} has {pair.bands} "
-                            "(select bands with -b/--bidx)")
-    if cfg.ratio != pair.ratio:
-        raise PansharpError(f"{path}: the model was trained at ratio {cfg.ratio}, the scene's ratio is {pair.ratio}")
-    if sigma is not None or sensor is not None:
-        mtf = _mtf(pair.ratio, sigma, sensor, padding)
-    else:
-        m = info.get("physics", {}).get("mtf", {})
-        mtf = MTF(ratio=pair.ratio, sigma=m.get("sigma"), sensor=m.get("sensor"), padding=m.get("padding", "reflect"))
-    return ModelFuser(net, info, resolve_device(device.value)), mtf
+
+    def make(pair):
+        if cfg.bands != pair.bands:
+            raise PansharpError(f"{path}: the model expects {cfg.bands} MS bands, {pair.ms_path} has {pair.bands} "
+                                "(select bands with -b/--bidx, or name a classical --method)")
+        if cfg.ratio != pair.ratio:
+            raise PansharpError(f"{path}: the model was trained at ratio {cfg.ratio}, the scene's ratio is {pair.ratio}")
+        if sigma is not None or sensor is not None:
+            mtf = _mtf(pair.ratio, sigma, sensor, padding)
+        else:
+            m = info.get("physics", {}).get("mtf", {})
+            mtf = MTF(ratio=pair.ratio, sigma=m.get("sigma"), sensor=m.get("sensor"), padding=m.get("padding", "reflect"))
+        return ModelFuser(net, info, dev), mtf
+    return make
 
 
 # ---------------------------------------------------------------- train

@@ -23,7 +23,8 @@ from . import __version__, classical, physics
 from .classical import ClassicalOptions, Moments
 from .errors import PansharpError
 from .physics import MTF
-from .rasters import TAG_PREFIX, RasterWriter, SceneReader, ScenePair, iter_blocks, output_profile
+from .layouts import SceneFiles
+from .rasters import TAG_PREFIX, RasterWriter, SceneReader, ScenePair, iter_blocks, output_profile, pair_scene
 from .resample import upsample
 from .windows import SceneWindow, count_windows, iter_scene_windows
 
@@ -266,3 +267,103 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                      "pass --nodata to mark them)")
     return FuseReport(Path(output), fuser.name, (pair.bands, H, W), ms_rad.dtype, total, invalid,
                       out_nodata, time.perf_counter() - start, notes)
+
+
+MakeFuser = Callable[[ScenePair], tuple["Fuser", MTF]]
+
+
+def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio: int | None = None,
+               scale: float | None = None, bidx: tuple[int, ...] | None = None, window: int = DEFAULT_WINDOW,
+               overwrite: bool = False, creation_options: dict[str, str] | None = None,
+               nodata: float | None = None, cog: bool = False, preview: Path | None = None,
+               progress: Progress | None = None) -> FuseReport:
+    """Pair one scene's files, fuse it, and optionally write it as a COG and a quicklook PNG.
+
+    ``make_fuser(pair)`` chooses the method for the pair (and checks it fits, e.g. band count).
+    With ``cog`` the creation options go to GDAL's COG driver; the tiled GeoTIFF written first
+    is a temporary file.
+    """
+    from .fsutil import check_output_file, temp_path_for
+    from .outputs import to_cog, write_preview
+
+    output = Path(output)
+    check_output_file(output, overwrite)
+    if preview is not None:
+        check_output_file(Path(preview), overwrite)
+    pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx)
+    fuser, mtf = make_fuser(pair)
+    if cog:
+        tmp = temp_path_for(output)
+        try:
+            report = fuse_scene(pair, tmp, fuser, mtf, window=window, overwrite=True, nodata=nodata,
+                                ref=files.ref, progress=progress)
+            to_cog(tmp, output, overwrite, creation_options)
+        finally:
+            tmp.unlink(missing_ok=True)
+        report.output = output
+    else:
+        report = fuse_scene(pair, output, fuser, mtf, window=window, overwrite=overwrite,
+                            creation_options=creation_options, nodata=nodata, ref=files.ref, progress=progress)
+    if preview is not None:
+        write_preview(pair, output, Path(preview), overwrite)
+    return report
+
+
+def list_scenes(src: Path) -> list[SceneFiles]:
+    """The scenes of a folder (any SpaceNet layout, or a ``prepare`` output) or of a text file
+    listing one MS file or tile folder per line. Keys must be unique (they name the outputs)."""
+    from .layouts import find_scenes, resolve_scene
+
+    src = Path(src)
+    if src.is_file():
+        lines = [ln.strip() for ln in src.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+        scenes = []
+        for ln in lines:
+            p = Path(ln) if Path(ln).is_absolute() else (src.parent / ln)
+            s = resolve_scene(p, None)
+            key = p.name if p.is_dir() else (p.resolve().parent.name if p.stem.lower() in ("ms", "lrms", "mul") else p.stem)
+            scenes.append(SceneFiles(key, s.pan, s.ms, s.ref))
+    else:
+        scenes = [s for s in find_scenes(src) if s.ms is not None and s.pan is not None]
+    if not scenes:
+        raise PansharpError(f"{src}: no scene with both an MS and a pan file")
+    keys = [s.key for s in scenes]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise PansharpError(f"{src}: several scenes share the name {dup[0]!r}; outputs would collide")
+    return scenes
+
+
+@dataclass
+class SceneOutcome:
+    key: str
+    output: Path
+    status: str  # "ok", "skipped (exists)" or the error message
+    report: FuseReport | None = None
+
+
+def fuse_many(scenes: list[SceneFiles], outdir: Path, make_fuser: MakeFuser, *, preview_dir: Path | None = None,
+              overwrite: bool = False, on_scene: Callable[[SceneOutcome, int, int], None] | None = None,
+              **kwargs) -> list[SceneOutcome]:
+    """Fuse every scene into ``outdir/<key>.tif``; finished outputs are skipped (unless
+    ``overwrite``) and a failing scene does not stop the others."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    if preview_dir is not None:
+        Path(preview_dir).mkdir(parents=True, exist_ok=True)
+    outcomes = []
+    for k, s in enumerate(scenes, 1):
+        out = outdir / f"{s.key}.tif"
+        if out.exists() and not overwrite:
+            o = SceneOutcome(s.key, out, "skipped (exists)")
+        else:
+            try:
+                png = Path(preview_dir) / f"{s.key}.png" if preview_dir is not None else None
+                o = SceneOutcome(s.key, out, "ok", fuse_files(s, out, make_fuser, overwrite=overwrite, preview=png,
+                                                               **kwargs))
+            except PansharpError as e:
+                o = SceneOutcome(s.key, out, str(e))
+        outcomes.append(o)
+        if on_scene:
+            on_scene(o, k, len(scenes))
+    return outcomes

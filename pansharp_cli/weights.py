@@ -48,3 +48,19 @@ def load_model(path: Path) -> tuple[PanNet, dict]:
     except RuntimeError as e:
         raise PansharpError(f"{file}: weights do not match the stored configuration ({str(e).splitlines()[0]})") from None
     return model, {"path": str(file.resolve()), **{k: v for k, v in meta.items() if k != "optim"}}
+
+
+DEFAULT_MODEL_NAME = "spacenet4-gdd-pan-tilt"
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+
+
+def default_model() -> Path:
+    """The shipped default model (``models/`` of the source tree, or ``$PANSHARP_DEFAULT_MODEL``)."""
+    import os
+
+    env = os.environ.get("PANSHARP_DEFAULT_MODEL")
+    path = Path(env) if env else MODELS_DIR / f"{DEFAULT_MODEL_NAME}.safetensors"
+    if not path.is_file():
+        raise PansharpError(f"the default model is not installed ({path}); pass --model RUN_OR_WEIGHTS "
+                            "or a classical --method (interp, brovey, gs, hcs)")
+    return path

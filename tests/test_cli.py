@@ -53,11 +53,11 @@ def test_infer_then_score_json(pair, tmp_path):
 
 def test_infer_refuses_to_overwrite_without_flag(pair, tmp_path):
     out = tmp_path / "fused.tif"
-    assert run("infer", pair[0], "-o", out, "-q").exit_code == 0
+    assert run("infer", pair[0], "-o", out, "-q", "--method", "hcs").exit_code == 0
     before = out.stat().st_mtime_ns
-    _one_line_error(run("infer", pair[0], "-o", out), "fused.tif", "already exists", "--overwrite")
+    _one_line_error(run("infer", pair[0], "-o", out, "--method", "hcs"), "fused.tif", "already exists", "--overwrite")
     assert out.stat().st_mtime_ns == before
-    assert run("infer", pair[0], "-o", out, "--overwrite", "-q").exit_code == 0
+    assert run("infer", pair[0], "-o", out, "--overwrite", "-q", "--method", "hcs").exit_code == 0
 
 
 def test_score_many_files_one_bad_still_scores_the_rest(pair, tmp_path):
@@ -74,7 +74,7 @@ def test_score_many_files_one_bad_still_scores_the_rest(pair, tmp_path):
 
 def test_score_table_names_the_conventions(pair, tmp_path):
     out = tmp_path / "f.tif"
-    run("infer", pair[0], "-o", out, "-q")
+    run("infer", pair[0], "-o", out, "-q", "--method", "hcs")
     r = run("score", out)
     assert r.exit_code == 0 and "UIQI" in r.stdout and "SAM in degrees" in r.stdout
 
@@ -85,7 +85,7 @@ def test_prepare_then_score_tiles(synthetic_root, tmp_path):
     assert r.exit_code == 0, r.stderr
     assert "2 tiles and manifest.json written" in r.stderr
     fused = tmp_path / "tileA.tif"
-    assert run("infer", out / "tileA", "-o", fused, "-q").exit_code == 0
+    assert run("infer", out / "tileA", "-o", fused, "-q", "--method", "hcs").exit_code == 0
     r = run("score", fused, "--tiles", out, "--format", "json")
     rec = json.loads(r.stdout)
     assert r.exit_code == 0 and rec["ergas"] > 0 and rec["inputs"]["ref"].endswith("ref.tif")
@@ -95,7 +95,7 @@ def test_prepare_then_score_tiles(synthetic_root, tmp_path):
 
 
 def test_missing_file(tmp_path):
-    _one_line_error(run("infer", tmp_path / "nope.tif", "-o", tmp_path / "o.tif"), "nope.tif", "no such file")
+    _one_line_error(run("infer", tmp_path / "nope.tif", "-o", tmp_path / "o.tif", "--method", "hcs"), "nope.tif", "no such file")
     _one_line_error(run("score", tmp_path / "nope.tif"), "nope.tif", "no such file")
     assert not (tmp_path / "o.tif").exists()
 
@@ -103,39 +103,39 @@ def test_missing_file(tmp_path):
 def test_not_a_raster(pair, tmp_path):
     junk = tmp_path / "junk.tif"
     junk.write_text("hello")
-    _one_line_error(run("infer", junk, "--pan", pair[1], "-o", tmp_path / "o.tif"), "junk.tif", "not a readable raster")
+    _one_line_error(run("infer", junk, "--pan", pair[1], "-o", tmp_path / "o.tif", "--method", "hcs"), "junk.tif", "not a readable raster")
     assert not (tmp_path / "o.tif").exists()
 
 
 def test_truncated_tiff(tmp_path):
     ms, pan = make_pair(tmp_path / "s", size=256)
     pan.write_bytes(pan.read_bytes()[:2000])
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "pan.tif")
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "pan.tif")
     assert not (tmp_path / "o.tif").exists()
 
 
 def test_crs_mismatch(tmp_path):
     ms, pan = make_pair(tmp_path / "s", ms_crs=CRS.from_epsg(4326))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "pan.tif", "CRS differ")
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "pan.tif", "CRS differ")
 
 
 def test_non_integer_ratio(tmp_path):
     from rasterio.transform import Affine
     ms, pan = make_pair(tmp_path / "s", ms_transform=Affine(1.25, 0, 500000.0, 0, -1.25, 4000000.0))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "ratio 2.5")
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "ratio 2.5")
 
 
 def test_wrong_band_count(tmp_path):
     ms, pan = make_pair(tmp_path / "s")
     write_tif(pan, np.ones((3, 64, 64), np.uint16), transform=PAN_T)
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "pan.tif", "3 bands")
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "pan.tif", "3 bands")
 
 
 def test_all_nodata(tmp_path):
     ms, pan = make_pair(tmp_path / "s", ms_nodata=0)
     with rasterio.open(ms, "r+") as ds:
         ds.write(np.zeros((4, 16, 16), np.uint16))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "no valid pixel")
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "no valid pixel")
     assert not (tmp_path / "o.tif").exists()
 
 
@@ -145,10 +145,10 @@ def test_nan_data(tmp_path):
     d.mkdir()
     pan = write_tif(d / "pan.tif", np.full((1, 64, 64), 0.5, np.float32), transform=PAN_T)
     ms = write_tif(d / "ms.tif", np.full((4, 16, 16), np.nan, np.float32), transform=lr_grid_transform(PAN_T, 4))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif"), "ms.tif", "NaN")
+    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "NaN")
     nan_pan = write_tif(d / "nan_pan.tif", np.full((1, 64, 64), np.nan, np.float32), transform=PAN_T)
     write_tif(ms, np.full((4, 16, 16), 0.3, np.float32), transform=lr_grid_transform(PAN_T, 4))
-    _one_line_error(run("infer", ms, "--pan", nan_pan, "-o", tmp_path / "o.tif"), "nan_pan.tif", "NaN")
+    _one_line_error(run("infer", ms, "--pan", nan_pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "nan_pan.tif", "NaN")
     assert not (tmp_path / "o.tif").exists()
 
 
@@ -165,9 +165,9 @@ def _unwritable(tmp_path) -> Path:
 
 def test_output_folder_not_writable(pair, synthetic_root, tmp_path):
     d = _unwritable(tmp_path)
-    _one_line_error(run("infer", pair[0], "-o", d / "o.tif"), str(d), "not writable")
+    _one_line_error(run("infer", pair[0], "-o", d / "o.tif", "--method", "hcs"), str(d), "not writable")
     _one_line_error(run("prepare", synthetic_root, d / "prep", "--size", 32), str(d), "not writable")
-    _one_line_error(run("infer", pair[0], "-o", tmp_path / "nodir" / "o.tif"), "nodir", "does not exist")
+    _one_line_error(run("infer", pair[0], "-o", tmp_path / "nodir" / "o.tif", "--method", "hcs"), "nodir", "does not exist")
 
 
 def test_prepare_errors(tmp_path):
@@ -178,11 +178,67 @@ def test_prepare_errors(tmp_path):
 
 
 def test_usage_errors_exit_2(pair, tmp_path):
-    assert run("infer", pair[0]).exit_code == 2  # -o missing
+    assert run("infer", pair[0], "--method", "hcs").exit_code == 2  # -o missing
     assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--method", "magic").exit_code == 2
-    assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--bidx", "a,b").exit_code == 2
-    assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--sigma", 2, "--sensor", "WV2").exit_code == 2
+    assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--bidx", "a,b", "--method", "hcs").exit_code == 2
+    assert run("infer", pair[0], "-o", tmp_path / "o.tif", "--sigma", 2, "--sensor", "WV2", "--method", "hcs").exit_code == 2
     assert run("score", pair[0], "--format", "xml").exit_code == 2
+
+
+def test_without_a_method_infer_uses_the_default_model(pair, tmp_path, monkeypatch):
+    import torch
+
+    from pansharp_cli.nets import PanNet, PanNetConfig
+    from pansharp_cli.train import save_weights
+
+    monkeypatch.setenv("PANSHARP_DEFAULT_MODEL", str(tmp_path / "missing.safetensors"))
+    _one_line_error(run("infer", pair[0], "-o", tmp_path / "o.tif"), "default model is not installed", "--method")
+    torch.manual_seed(0)
+    w = tmp_path / "default.safetensors"
+    save_weights(w, PanNet(PanNetConfig(bands=4, highpass=5)), {"physics": {"mtf": {"sigma": None}}})
+    monkeypatch.setenv("PANSHARP_DEFAULT_MODEL", str(w))
+    for extra in ([], ["--method", "model"]):
+        out = tmp_path / f"o{len(extra)}.tif"
+        r = run("infer", pair[0], "-o", out, "-q", "--device", "cpu", *extra)
+        assert r.exit_code == 0, r.stderr
+        with rasterio.open(out) as ds:
+            assert ds.tags()["PANSHARP_METHOD"] == "model"
+            assert json.loads(ds.tags()["PANSHARP_MODEL"])["path"] == str(w.resolve())
+    # a scene the model does not fit is refused, unless a classical method is named
+    ms5, pan5 = make_pair(tmp_path / "five", bands=5)
+    _one_line_error(run("infer", ms5, "-o", tmp_path / "f.tif", "--device", "cpu"), "expects 4 MS bands")
+    assert run("infer", ms5, "-o", tmp_path / "f.tif", "--method", "gs", "-q").exit_code == 0
+
+
+def test_many_scenes_skip_finished_and_survive_failures(tmp_path):
+    for k in range(3):
+        make_pair(tmp_path / "scenes" / f"s{k}", seed=k)
+    (tmp_path / "scenes" / "s2" / "pan.tif").write_text("broken")
+    outdir = tmp_path / "out"
+    r = run("infer", tmp_path / "scenes", "-o", outdir, "--method", "gs", "--preview", tmp_path / "png")
+    assert r.exit_code == 1 and "s2" in r.stderr and "2 fused, 0 skipped, 1 failed" in r.stderr
+    assert sorted(p.name for p in outdir.iterdir()) == ["s0.tif", "s1.tif"]
+    assert sorted(p.name for p in (tmp_path / "png").iterdir()) == ["s0.png", "s1.png"]
+    before = (outdir / "s0.tif").stat().st_mtime_ns
+    listing = tmp_path / "list.txt"
+    listing.write_text("scenes/s0\nscenes/s1/ms.tif\n")
+    r = run("infer", listing, "-o", outdir, "--method", "gs", "--json")
+    assert r.exit_code == 0 and "0 fused, 2 skipped" in r.stderr
+    assert [json.loads(x)["status"] for x in r.stdout.splitlines()] == ["skipped (exists)"] * 2
+    assert (outdir / "s0.tif").stat().st_mtime_ns == before
+
+
+def test_cog_and_preview(pair, tmp_path):
+    out, png = tmp_path / "cog.tif", tmp_path / "look.png"
+    r = run("infer", pair[0], "-o", out, "--method", "hcs", "--cog", "--preview", png, "-q")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(out) as ds:
+        assert ds.tags(ns="IMAGE_STRUCTURE").get("LAYOUT") == "COG"
+        assert ds.tags()["PANSHARP_METHOD"] == "hcs" and ds.crs is not None
+    from skimage.io import imread
+    img = imread(png)
+    assert img.shape == (64, 64 * 3 + 8, 3) and img.std() > 0
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
 
 
 def test_infer_with_a_model_checks_bands_and_usage(pair, tmp_path):
@@ -199,6 +255,6 @@ def test_infer_with_a_model_checks_bands_and_usage(pair, tmp_path):
     assert r.exit_code == 0, r.stderr
     with rasterio.open(tmp_path / "o.tif") as ds:
         assert ds.count == 3 and ds.tags()["PANSHARP_METHOD"] == "model"
-    assert run("infer", pair[0], "-o", tmp_path / "p.tif", "--method", "model").exit_code == 2
+
     assert run("infer", pair[0], "-o", tmp_path / "p.tif", "--model", w3, "--method", "gs").exit_code == 2
     _one_line_error(run("infer", pair[0], "-o", tmp_path / "p.tif", "--model", tmp_path / "nope"), "nope")
