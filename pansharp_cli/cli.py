@@ -371,6 +371,7 @@ def train(
     srf: Annotated[TrainSrf, typer.Option("--srf", help="R_pan: average, fixed, regress (before training) or joint (learned).")] = TrainSrf.average,
     srf_weights: Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")] = None,
     batch_norm: Annotated[bool, typer.Option("--batch-norm", help="Batch normalisation in PanNet's blocks.")] = False,
+    init: Annotated[Path | None, typer.Option("--init", help="Start from these weights (fine-tuning): a run folder or .safetensors.")] = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     as_json: JsonOpt = False,
@@ -419,7 +420,8 @@ def train(
                                   epochs=epochs, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
                                   eval_every=eval_every, checkpoint_every=checkpoint_every,
                                   range_fraction=range_fraction, ei_weight=ei_weight, srf=srf.value,
-                                  srf_weights=weights, batch_norm=batch_norm)
+                                  srf_weights=weights, batch_norm=batch_norm,
+                                  init=str(init) if init is not None else None)
                 run = out_dir or Path("runs") / f"{loss.value}-{group.value}-{_time.strftime('%Y%m%d-%H%M%S')}"
                 report = run_train(cfg, run, device=device.value, overwrite=overwrite, progress=update)
         except TrainingInterrupted as e:

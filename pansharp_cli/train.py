@@ -30,11 +30,13 @@ import torch
 from . import __version__, checkpoint, metrics, physics, runlog
 from .data import TileSet
 from .errors import PansharpError
-from .fsutil import check_output_dir, write_json
+from .fsutil import check_output_dir, sha256, write_json
 from .groups import GROUPS
 from .losses import LOSSES, LossContext, TrainPhysics, build_loss
 from .nets import PanNet, PanNetConfig, highpass_size
 from .physics import MTF
+from .weights import load_model
+from .weights import resolve as weights_resolve
 
 NOISE = ("auto", "none", "poisson")
 TRAIN_SRF = ("average", "fixed", "regress", "joint")
@@ -73,6 +75,7 @@ class TrainConfig:
     features: int = 32
     blocks: int = 4
     highpass: int | None = None  # default: scaled with the tile size
+    init: str | None = None  # start from these weights (fine-tuning); the model config is theirs
 
     def __post_init__(self) -> None:
         if self.group not in GROUPS + ("none",):
@@ -186,6 +189,8 @@ def _describe(r: _Run, srf: torch.Tensor, noisy: bool, mtf: MTF) -> dict:
             "tiles": {"path": str(Path(r.cfg.tiles).resolve()), "manifest_sha256": r.train_set.manifest_sha256(),
                       "mode": r.train_set.manifest.get("mode"), "bands": r.train_set.bands,
                       "tile_shape": r.train_set.tile_shape, "train": len(r.train_set), "test": len(r.test_set)},
+            "init": None if r.cfg.init is None else {"path": str(Path(r.cfg.init).resolve()),
+                                                     "sha256": sha256(weights_resolve(Path(r.cfg.init)))},
             "steps_per_epoch": r.steps_per_epoch, "total_steps": r.total_steps,
             "git_commit": git_commit(), "version": __version__, "torch": torch.__version__,
             "device": str(r.device), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -210,8 +215,15 @@ def _build(cfg: TrainConfig, run: Path, device_name: str) -> tuple[_Run, dict]:
         raise PansharpError(f"{cfg.tiles}: --noise poisson needs the gain of the data, and the manifest says 0")
     highpass = cfg.highpass or highpass_size(shape[0] if shape else 256)
     torch.manual_seed(cfg.seed)
-    model = PanNet(PanNetConfig(bands=train_set.bands, ratio=mtf.ratio, features=cfg.features, blocks=cfg.blocks,
-                                batch_norm=cfg.batch_norm, highpass=highpass)).to(device)
+    if cfg.init is not None:
+        model, _ = load_model(Path(cfg.init))
+        if (model.config.bands, model.config.ratio) != (train_set.bands, mtf.ratio):
+            raise PansharpError(f"{cfg.init}: the initial model has {model.config.bands} bands at ratio "
+                                f"{model.config.ratio}; the tiles have {train_set.bands} at ratio {mtf.ratio}")
+        model = model.to(device)
+    else:
+        model = PanNet(PanNetConfig(bands=train_set.bands, ratio=mtf.ratio, features=cfg.features, blocks=cfg.blocks,
+                                    batch_norm=cfg.batch_norm, highpass=highpass)).to(device)
     srf = _srf(cfg, train_set, mtf)
     srf_t = torch.nn.Parameter(srf.float().to(device)) if cfg.srf == "joint" else srf.float().to(device)
     phys = TrainPhysics(mtf.ratio, mtf.ms_kernel(train_set.bands), mtf.pan_kernel(), srf_t, mtf.padding,

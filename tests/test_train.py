@@ -216,3 +216,22 @@ def test_spacenet_subset_pan_tilt_run_done_when(shared_data, tmp_path):
     for name in ("checkpoint.safetensors", "model.safetensors", "curve.png", "config.json"):
         assert (run / name).is_file()
     assert [r["step"] for r in runlog.read(run) if r["kind"] == "eval"] == [10, 20, 30]
+
+
+def test_fine_tuning_starts_from_the_given_weights(tiles, tmp_path, synthetic_root):
+    base = tmp_path / "base"
+    train(TrainConfig(tiles=str(tiles), steps=3, highpass=5), base)
+    # other tiles (bigger), same bands: the model keeps the initial weights' configuration
+    prepare(synthetic_root, tmp_path / "other", PrepareOptions(size=0, test_fraction=0.5))
+    tuned = tmp_path / "tuned"
+    train(TrainConfig(tiles=str(tmp_path / "other"), steps=2, init=str(base)), tuned)
+    cfg = json.loads((tuned / "config.json").read_text())
+    assert cfg["model"]["highpass"] == 5 and cfg["init"]["sha256"]
+    m0, _ = load_model(base)
+    m1, _ = load_model(tuned)
+    assert not torch.equal(m0.tail.weight, m1.tail.weight)  # it trained on from there
+    with pytest.raises(PansharpError, match="initial model has 3 bands"):
+        from pansharp_cli.nets import PanNet, PanNetConfig
+        from pansharp_cli.train import save_weights
+        save_weights(tmp_path / "w3.safetensors", PanNet(PanNetConfig(bands=3, highpass=5)), {})
+        train(TrainConfig(tiles=str(tiles), steps=1, init=str(tmp_path / "w3.safetensors")), tmp_path / "bad")

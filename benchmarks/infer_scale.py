@@ -1,0 +1,134 @@
+"""Peak memory and throughput of `pansharp infer` on scenes of 1k², 4k² and 8k² pan pixels.
+
+    .venv/bin/python benchmarks/infer_scale.py [--sizes 1024,4096,8192] [--methods model,hcs]
+        [--model PATH] [--window 1024] [--device cpu] [--out benchmarks/results]
+
+The scenes are made from the real pair ../shared/data/osman-urban (else a synthetic scene, and
+it says so) by mirror-tiling its pan and its MS (resampled onto the pan-derived LR grid, so the
+large scenes need no warping) to the requested size, written as tiled uint16 GeoTIFFs. Each
+`pansharp infer` runs in a fresh process; its peak resident memory (ru_maxrss of that process)
+and wall time are recorded. Results go to OUT/infer_scale.jsonl and OUT/infer_scale.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.transform import Affine
+from rasterio.windows import Window
+
+from pansharp_cli.rasters import lr_grid_transform, output_profile, pair_scene, SceneReader
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "osman-urban"
+PANSHARP = str(Path(sys.executable).with_name("pansharp"))
+MEASURE = ("import resource, subprocess, sys, time; t = time.perf_counter(); "
+           "r = subprocess.run(sys.argv[1:]); "
+           "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, time.perf_counter() - t, r.returncode)")
+
+
+def source_arrays() -> tuple[np.ndarray, np.ndarray, object, Affine, str]:
+    """The base pan (1, H, W) and LR-grid MS (C, H/4, W/4) as uint16, with CRS and pan transform."""
+    if (SHARED / "ms.tif").is_file():
+        pair = pair_scene(SHARED / "ms.tif", SHARED / "pan.tif")
+        h, w = pair.lr_shape
+        with SceneReader(pair) as r:
+            ms, _ = r.read_ms(Window(0, 0, w, h))
+            pan, _ = r.read_pan(Window(0, 0, *pair.pan_shape[::-1]))
+        to_dn = lambda a: np.round(a * 2047).astype(np.uint16)  # noqa: E731
+        return to_dn(pan), to_dn(ms), pair.crs, pair.pan_transform, "osman-urban (real), mirror-tiled"
+    from pansharp_cli.synthetic import CRS_UTM, synthetic_hrms
+    import torch
+    from pansharp_cli import physics
+    print("../shared/data/osman-urban not found: using a SYNTHETIC scene")
+    x = torch.from_numpy(synthetic_hrms(800, 0))[None]
+    ms = physics.a_sr(x, physics.MTF().ms_kernel(4), 4)[0].numpy()
+    pan = x.mean(1).numpy()
+    return (np.round(pan * 2047).astype(np.uint16), np.round(ms * 2047).astype(np.uint16), CRS_UTM,
+            Affine(0.5, 0, 500000.0, 0, -0.5, 4000000.0), "synthetic, mirror-tiled")
+
+
+def mirror_tile(a: np.ndarray, rows: int, cols: int, r0: int, c0: int) -> np.ndarray:
+    """Rows [r0, r0+rows) and cols [c0, c0+cols) of the infinite mirror tiling of ``a`` (C, h, w)."""
+    h, w = a.shape[-2:]
+    ri = np.arange(r0, r0 + rows) % (2 * h)
+    ci = np.arange(c0, c0 + cols) % (2 * w)
+    ri = np.where(ri < h, ri, 2 * h - 1 - ri)
+    ci = np.where(ci < w, ci, 2 * w - 1 - ci)
+    return a[:, ri][:, :, ci]
+
+
+def make_scene(folder: Path, size: int, base) -> tuple[Path, Path]:
+    pan, ms, crs, pan_t, _ = base
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = folder / "ms.tif", folder / "pan.tif"
+    if all(p.is_file() for p in paths):
+        return paths
+    for path, arr, n, t in ((paths[0], ms, size // 4, lr_grid_transform(pan_t, 4)), (paths[1], pan, size, pan_t)):
+        prof = output_profile(n, n, arr.shape[0], "uint16", crs, t, None, {"NBITS": "11", "PREDICTOR": "1"})
+        with rasterio.open(path, "w", **prof) as ds:
+            for r0 in range(0, n, 1024):
+                rows = min(1024, n - r0)
+                ds.write(mirror_tile(arr, rows, n, r0, 0), window=Window(0, r0, n, rows))
+    return paths
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="1024,4096,8192")
+    ap.add_argument("--methods", default="model,hcs")
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--window", type=int, default=1024)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-bench"))
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    args = ap.parse_args()
+    base = source_arrays()
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for size in map(int, args.sizes.split(",")):
+        ms, pan = make_scene(args.work / f"scene{size}", size, base)
+        for method in args.methods.split(","):
+            out = args.work / f"fused{size}_{method}.tif"
+            cmd = [PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--overwrite", "-q",
+                   "--window", str(args.window), "--device", args.device]
+            cmd += (["--model", args.model] if args.model else []) if method == "model" else ["--method", method]
+            print("$ " + " ".join(cmd[1:]), flush=True)
+            res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
+            rss_kb, secs, rc = res.stdout.split()[-3:]
+            if int(rc) != 0:
+                sys.exit(f"infer failed: {res.stderr[-2000:]}")
+            row = {"size": size, "method": method, "window": args.window, "device": args.device,
+                   "peak_rss_mb": round(int(rss_kb) / 1024, 1), "seconds": round(float(secs), 1),
+                   "mpx_per_s": round(size * size / 1e6 / float(secs), 2)}
+            print(row, flush=True)
+            rows.append(row)
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
+            "source": base[4], "python": platform.python_version()}
+    with open(args.out / "infer_scale.jsonl", "w") as f:
+        for r in rows:
+            f.write(json.dumps(r | meta) + "\n")
+    lines = [f"`pansharp infer` on {meta['source']} scenes, {meta['machine']}, {meta['date']}, "
+             f"window {args.window}, device {args.device}; peak RSS of the infer process.", "",
+             "| pan pixels | method | peak RSS (MB) | time (s) | throughput (Mpx/s) |", "|---|---|---|---|---|"]
+    lines += [f"| {r['size']}² | {r['method']} | {r['peak_rss_mb']} | {r['seconds']} | {r['mpx_per_s']} |" for r in rows]
+    lines += ["", "Command: " + " ".join([Path(sys.executable).name, "benchmarks/infer_scale.py", *sys.argv[1:]])]
+    (args.out / "infer_scale.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def _cpus() -> int:
+    import os
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+if __name__ == "__main__":
+    main()
