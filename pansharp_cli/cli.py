@@ -227,6 +227,7 @@ def infer(
     hcs_mode: Annotated[HcsMode, typer.Option("--hcs-mode", help="HCS variant (Padwick 2010).")] = HcsMode.smart,
     hcs_smooth: Annotated[int, typer.Option("--hcs-smooth", min=1, help="HCS smart: smoothing box, pan pixels (odd).")] = 7,
     window: Annotated[int, typer.Option("--window", min=16, help="Window side in pan pixels (memory bound).")] = 1024,
+    batch_windows: Annotated[int | None, typer.Option("--batch-windows", min=1, help="Windows per network call (default: 4 on a GPU, 1 on the CPU).")] = None,
     co: CreationOpt = None,
     nodata: Annotated[float | None, typer.Option("--nodata", help="Nodata value of the output.")] = None,
     scale: Scale = None,
@@ -264,8 +265,11 @@ def infer(
 
             def make_fuser(pair):
                 return opts, _mtf(pair.ratio, sigma, sensor, padding)
+        if batch_windows is None:
+            from .train import resolve_device
+            batch_windows = 4 if use_model and resolve_device(device.value).type == "cuda" else 1
         kwargs = dict(ratio=ratio, scale=scale, bidx=bands, window=window, creation_options=creation,
-                      nodata=nodata, cog=cog)
+                      nodata=nodata, cog=cog, batch=batch_windows)
         if many:
             if pan is not None:
                 raise typer.BadParameter("--pan names the pan of one scene; with many scenes each is found by its layout")

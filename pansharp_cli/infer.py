@@ -196,6 +196,29 @@ def _check_ms_has_data(reader: SceneReader, pair: ScenePair) -> None:
     raise PansharpError(f"{pair.ms_path}: no valid pixel over the pan extent (all nodata or NaN)")
 
 
+def _batches(wins: list[SceneWindow], size: int) -> list[list[SceneWindow]]:
+    """Consecutive windows with the same read shape, at most ``size`` per group."""
+    groups: list[list[SceneWindow]] = []
+    for sw in wins:
+        shape = (sw.read.height, sw.read.width, sw.read_lr.height, sw.read_lr.width)
+        last = groups[-1] if groups else None
+        if last and len(last) < size and (last[0].read.height, last[0].read.width,
+                                          last[0].read_lr.height, last[0].read_lr.width) == shape:
+            last.append(sw)
+        else:
+            groups.append([sw])
+    return groups
+
+
+def _stack(ts: list[WindowTensors]) -> WindowTensors:
+    """Windows of one shape as one batch (the fields a method reads)."""
+    if len(ts) == 1:
+        return ts[0]
+    ps = None if ts[0].pan_smooth is None else torch.cat([t.pan_smooth for t in ts])
+    return WindowTensors(torch.cat([t.ms_lr for t in ts]), torch.cat([t.ms_up for t in ts]),
+                         torch.cat([t.pan for t in ts]), ts[0].valid, ts[0].ms_valid, ts[0].pan_valid, ps)
+
+
 def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:
     """Move valid values that equal ``nodata`` one step away (integers), so they stay data."""
     if not np.issubdtype(dn.dtype, np.integer):
@@ -209,12 +232,14 @@ def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:
 def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, mtf: MTF, *,
                window: int = DEFAULT_WINDOW, overwrite: bool = False,
                creation_options: dict[str, str] | None = None, nodata: float | None = None,
-               ref: Path | None = None, progress: Progress | None = None) -> FuseReport:
+               ref: Path | None = None, progress: Progress | None = None, batch: int = 1) -> FuseReport:
     """Fuse an aligned pair into a GeoTIFF on the pan grid, window by window.
 
     The output takes the pan's CRS, transform and size, the MS band count, dtype, scale,
     descriptions and nodata (``nodata`` overrides; else the MS's, else the pan's). Invalid
     pixels are written as nodata; if none is defined they are written as 0 and reported.
+    Up to ``batch`` consecutive windows of the same shape go through the method together (one
+    network call on a GPU); memory grows with ``batch``.
     """
     if mtf.ratio != pair.ratio:
         raise PansharpError(f"MTF ratio {mtf.ratio} differs from the pair's ratio {pair.ratio}")
@@ -244,21 +269,23 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         invalid = 0
         tags = output_tags(pair, fuser, mtf, ref)
         with RasterWriter(output, prof, overwrite, tags, pair.descriptions) as w:
-            for k, sw in enumerate(wins, 1):
-                t = _read(reader, sw, pair, fuser)
-                fused = fuser.apply(t)[0].numpy()
-                rs, cs = sw.inner
-                core = fused[:, rs, cs]
-                ok = t.valid[rs, cs].numpy()
-                dn = ms_rad.to_dn(core)
-                if out_nodata is not None:
-                    _keep_off_nodata(dn, ok, out_nodata)
-                if not ok.all():
-                    invalid += int((~ok).sum())
-                    dn[:, ~ok] = out_nodata if out_nodata is not None else 0
-                w.write(dn, sw.core)
+            done = 0
+            for group in _batches(wins, batch):
+                ts = [_read(reader, sw, pair, fuser) for sw in group]
+                fused = fuser.apply(_stack(ts)).numpy()
+                for i, (sw, t) in enumerate(zip(group, ts, strict=True)):
+                    rs, cs = sw.inner
+                    ok = t.valid[rs, cs].numpy()
+                    dn = ms_rad.to_dn(fused[i][:, rs, cs])
+                    if out_nodata is not None:
+                        _keep_off_nodata(dn, ok, out_nodata)
+                    if not ok.all():
+                        invalid += int((~ok).sum())
+                        dn[:, ~ok] = out_nodata if out_nodata is not None else 0
+                    w.write(dn, sw.core)
+                done += len(group)
                 if progress:
-                    progress("fusing", k, total)
+                    progress("fusing", done, total)
             if invalid == H * W:
                 raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
     notes = list(pair.notes)
@@ -276,7 +303,7 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
                scale: float | None = None, bidx: tuple[int, ...] | None = None, window: int = DEFAULT_WINDOW,
                overwrite: bool = False, creation_options: dict[str, str] | None = None,
                nodata: float | None = None, cog: bool = False, preview: Path | None = None,
-               progress: Progress | None = None) -> FuseReport:
+               progress: Progress | None = None, batch: int = 1) -> FuseReport:
     """Pair one scene's files, fuse it, and optionally write it as a COG and a quicklook PNG.
 
     ``make_fuser(pair)`` chooses the method for the pair (and checks it fits, e.g. band count).
@@ -296,14 +323,15 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         tmp = temp_path_for(output)
         try:
             report = fuse_scene(pair, tmp, fuser, mtf, window=window, overwrite=True, nodata=nodata,
-                                ref=files.ref, progress=progress)
+                                ref=files.ref, progress=progress, batch=batch)
             to_cog(tmp, output, overwrite, creation_options)
         finally:
             tmp.unlink(missing_ok=True)
         report.output = output
     else:
         report = fuse_scene(pair, output, fuser, mtf, window=window, overwrite=overwrite,
-                            creation_options=creation_options, nodata=nodata, ref=files.ref, progress=progress)
+                            creation_options=creation_options, nodata=nodata, ref=files.ref, progress=progress,
+                            batch=batch)
     if preview is not None:
         write_preview(pair, output, Path(preview), overwrite)
     return report

@@ -138,10 +138,10 @@ def test_model_windowed_equals_whole_image(tmp_path):
         pan, pv = r.read_pan(Window(0, 0, 192, 192))
     whole, _ = fuse_whole(ms, mv, pan, pv, 4, fuser, mtf)
     expected = np.clip(whole[0].numpy(), 0, 1)
-    for window in (64, 96):
-        out = tmp_path / f"m{window}.tif"
-        rep = fuse_scene(pair, out, fuser, mtf, window=window)
+    for window, batch in ((64, 1), (96, 1), (64, 3)):
+        out = tmp_path / f"m{window}_{batch}.tif"
+        rep = fuse_scene(pair, out, fuser, mtf, window=window, batch=batch)
         with rasterio.open(out) as ds:
             got = ds.read()
             assert json.loads(ds.tags()["PANSHARP_MODEL"])["id"] == "random-init"
-        assert rep.windows > 1 and np.abs(got - expected).max() < 1e-5, window
+        assert rep.windows > 1 and np.abs(got - expected).max() < 1e-5, (window, batch)
