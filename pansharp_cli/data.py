@@ -54,7 +54,7 @@ class TileSet:
             for p in (t.ms, t.pan) + ((t.ref,) if t.ref else ()):
                 if not p.is_file():
                     raise PansharpError(f"{p}: listed in {self.folder / MANIFEST} but missing")
-        self._shapes = [tuple(tiles[k]["files"]["lrms"]["shape"]) for k in keys]
+        self._shapes = [tuple(tiles[k]["files"]["lrms"]["shape"][-2:]) for k in keys]  # (h, w)
         self._bands = sorted({self._band_count(t.ms) for t in self.files})
         if len(self._bands) > 1:
             raise PansharpError(f"{self.folder}: tiles of mixed band counts {self._bands} in split {split!r}")

@@ -190,7 +190,7 @@ def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tu
                                     opts.mtf.describe(ref.shape[1]) if role == "lrms" else None),
                     descriptions=descriptions if role != "pan" else ("pan",))
         files[role] = {"path": f"{tile_dir.name}/{path.name}", "sha256": sha256(path),
-                       "shape": list(arr.shape[1:])}
+                       "shape": list(arr.shape[-2:])}
     entry = {"sources": {"ref": str(scene.ref.resolve()), "pan": str(scene.pan.resolve())},
              "files": files, "georeferenced": georef,
              "radiometry": {"ref": ref_rad.rule, "pan": pan_rad.rule,
@@ -268,7 +268,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                             tags=_file_tags(role, key, scale, pair.georeferenced,
                                             opts.mtf.describe(pair.bands) if role == "lrms" and reduced else None),
                             descriptions=pair.descriptions if role != "pan" else ("pan",))
-                files[role] = {"path": f"{key}/{path.name}", "sha256": sha256(path), "shape": list(arr.shape[1:])}
+                files[role] = {"path": f"{key}/{path.name}", "sha256": sha256(path), "shape": list(arr.shape[-2:])}
             out.append((key, {"sources": {"ms": str(scene.ms.resolve()), "pan": str(scene.pan.resolve()),
                                           "window": [r0, c0, th, tw], "window_grid": "ms" if reduced else "pan"},
                               "files": files, "georeferenced": pair.georeferenced,

@@ -50,7 +50,7 @@ def load_model(path: Path) -> tuple[PanNet, dict]:
     return model, {"path": str(file.resolve()), **{k: v for k, v in meta.items() if k != "optim"}}
 
 
-DEFAULT_MODEL_NAME = "spacenet4-gdd-pan-tilt"
+DEFAULT_MODEL_NAME = "spacenet4-osman-gdd-pan-tilt"
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 
 

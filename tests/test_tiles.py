@@ -175,3 +175,15 @@ def test_reduced_osman_pair_scores_reference_metrics(shared_data, tmp_path):
     rec = score_job(resolve_job(out))
     # regression guard: the values this version measured when the test was written
     assert rec["ergas"] == pytest.approx(4.75, abs=0.01) and rec["sam"] == pytest.approx(3.04, abs=0.01)
+
+
+def test_manifest_shapes_are_height_and_width_in_every_mode(synthetic_root, tmp_path):
+    from pansharp_cli.data import TileSet
+    prepare(synthetic_root, tmp_path / "sim", PrepareOptions(size=32, test_fraction=0))
+    man = json.loads((tmp_path / "sim" / "manifest.json").read_text())
+    assert man["tiles"]["tileA"]["files"]["lrms"]["shape"] == [8, 8]
+    assert man["tiles"]["tileA"]["files"]["ref"]["shape"] == [32, 32]
+    assert TileSet(tmp_path / "sim", "train").tile_shape == (32, 32)
+    ms, pan = make_pair(tmp_path / "scene", size=128)
+    prepare(ms, tmp_path / "full", PrepareOptions(mode="full", tile_size=64, test_fraction=0), pan=pan)
+    assert TileSet(tmp_path / "full", "train").tile_shape == (64, 64)

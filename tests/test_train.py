@@ -58,7 +58,8 @@ def test_short_pan_tilt_run_learns_and_writes_its_run_folder(tiles, tmp_path):
     assert cfg["config"]["group"] == "pan-tilt" and cfg["model"]["bands"] == 4 and cfg["git_commit"]
     assert cfg["tiles"]["manifest_sha256"] and cfg["physics"]["mtf"]["ms_sigmas"] == [4.0] * 4
     model, info = load_model(run)
-    assert info["kind"] == "weights" and info["physics"]["ratio"] == 4 and model.config.highpass == 3
+    assert info["kind"] == "weights" and info["physics"]["ratio"] == 4
+    assert model.config.highpass == 3 and cfg["tiles"]["tile_shape"] == [64, 64]  # 64 px / 20 -> 3
 
 
 def test_same_seed_gives_the_same_loss_curve(tiles, tmp_path):
