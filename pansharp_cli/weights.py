@@ -32,7 +32,8 @@ def resolve(path: Path) -> Path:
 
 
 def load_model(path: Path) -> tuple[PanNet, dict]:
-    """``(model, info)``; ``info`` is the file's metadata plus ``"path"``."""
+    """``(model, info)``; ``info`` is the file's metadata plus ``path``, ``id`` (the file's stem)
+    and ``card`` (a model card ``.md`` beside the weights, when there is one)."""
     file = resolve(path)
     tensors, meta = checkpoint.load(file)
     if meta.get("kind") not in ("weights", "checkpoint") or "model" not in meta:
@@ -47,7 +48,11 @@ def load_model(path: Path) -> tuple[PanNet, dict]:
         model.load_state_dict(state, strict=True)
     except RuntimeError as e:
         raise PansharpError(f"{file}: weights do not match the stored configuration ({str(e).splitlines()[0]})") from None
-    return model, {"path": str(file.resolve()), **{k: v for k, v in meta.items() if k != "optim"}}
+    info = {"path": str(file.resolve()), "id": file.stem}
+    card = file.with_suffix(".md")
+    if card.is_file():
+        info["card"] = str(card.resolve())
+    return model, info | {k: v for k, v in meta.items() if k != "optim"}
 
 
 DEFAULT_MODEL_NAME = "spacenet4-osman-gdd-pan-tilt"
