@@ -94,8 +94,11 @@ def crop_pair(ms: Path, pan: Path, rows: tuple[int, int], out: Path) -> tuple[Pa
     return out / "ms.tif", out / "pan.tif"
 
 
-def card(name: str, run: Path, weights: Path, title: str, data: list[str], rows: dict, tables: str) -> Path:
+def card(name: str, run: Path, weights: Path, title: str, data: list[str], tables: str, extra: list[str]) -> Path:
+    from pansharp_cli.weights import load_model
+
     cfg = json.loads((run / "config.json").read_text())
+    params = sum(p.numel() for p in load_model(weights)[0].parameters())
     lines = [f"# Model card: `{name}`", "", title, "", f"Weights: `models/{weights.name}` (safetensors; the metadata "
              "holds the model and training configuration; loading never unpickles).", "",
              "## Data and radiometry", *data,
@@ -105,11 +108,11 @@ def card(name: str, run: Path, weights: Path, title: str, data: list[str], rows:
              "...; see the README).", "",
              "## Training settings", "```", json.dumps(cfg["config"], indent=1), "```",
              f"Physics: {json.dumps(cfg['physics'])}.",
-             f"Model: {json.dumps(cfg['model'])}; 76,612 parameters.",
+             f"Model: {json.dumps(cfg['model'])}; {params:,} parameters.",
              f"Steps: {cfg['total_steps']} ({cfg['steps_per_epoch']} per epoch); code commit {cfg['git_commit']}; "
              f"torch {cfg['torch']}; device {cfg['device']}."
              + (f" Initialised from {cfg['init']['path']} (sha256 {cfg['init']['sha256'][:16]}…)." if cfg.get("init") else ""),
-             "", "## Scores (measured by the command below)", tables, "", "## Reproduce", "```",
+             "", "## Scores (measured by the command below)", tables, "", *extra, "## Reproduce", "```",
              shlex.join([Path(sys.executable).name, "examples/make_default_model.py", *sys.argv[1:]]), "```",
              "which ran:", "```", *COMMANDS, "```",
              "Training is deterministic for a given seed and thread count on the CPU; scores measured on "
@@ -126,6 +129,7 @@ def train_or_reuse(run: Path, train_args: list) -> None:
     if (run / "model.safetensors").is_file():
         COMMANDS.append(shlex.join(["pansharp", "train", *map(str, train_args)]) + "   # (reused: already finished)")
     elif (run / "checkpoint.safetensors").is_file():
+        COMMANDS.append(shlex.join(["pansharp", "train", *map(str, train_args)]) + "   # (killed, then resumed:)")
         sh("train", "--resume", "--out", run, "-q")
     else:
         sh("train", *train_args)
@@ -209,7 +213,7 @@ def main() -> None:
         f"({args.size // 4}×{args.size // 4}), Gaussian MTF σ = 4 pan px, reflect padding, no noise. The pan as "
         "provided (resized). One pan pixel ≈ " + f"{0.3 * 900 / args.size:.1f} m after the resize.",
         "- The training tiles are 8-bit (the authors clipped SpaceNet's uint16 at 3000 and scaled to 0–254); "
-        "on the real 11-bit pair below this model distorts spectra (see its SAM): prefer the fine-tuned "
+        "on the real 11-bit pair below its SAM is worse than plain interpolation's: prefer the fine-tuned "
         f"`{ft_name}` for real deliveries, or fine-tune on your own scene (`pansharp train --init`)."]
     ft_data = [
         f"- Base: `{base_name}` (SpaceNet-4, simulated, see its card), then fine-tuned **without any reference** "
@@ -217,10 +221,20 @@ def main() -> None:
         "rows of the real pair `../shared/data/osman-urban` (11-bit uint16, 0.5 m pan, 2 m MS, EPSG:32649; the "
         "MS resampled onto the pan-derived grid by the tool). The bottom rows 512–799 are held out.",
         "- This is the default of `pansharp infer` (no `--model`/`--method`)."]
+    b, f = f"**{base_name}**", f"**{ft_name}**"
+    held, sim_ = dict(reduced["bottom"]), dict(sim)
+    measured = [
+        "## What the fine-tuning changed (measured above)",
+        f"- `osman-urban`, held-out rows at reduced resolution: ERGAS {held[b]['ergas']:.2f} → {held[f]['ergas']:.2f}, "
+        f"SAM {held[b]['sam']:.2f}° → {held[f]['sam']:.2f}°, PSNR {held[b]['psnr']:.2f} → {held[f]['psnr']:.2f} dB "
+        "(base → fine-tuned).",
+        f"- SpaceNet-4 test split (simulated, 8-bit): PSNR {sim_[b]['psnr']:.2f} → {sim_[f]['psnr']:.2f} dB, "
+        f"SAM {sim_[b]['sam']:.2f}° → {sim_[f]['sam']:.2f}°: the fine-tuned model is specialised to the real "
+        "11-bit sensor data and is worse on the simulated 8-bit tiles.", ""]
     card(base_name, run, models[base_name], f"PanNet trained without ground truth with GDD + {args.group} "
-         "perspective-EI on simulated SpaceNet-4 tiles.", base_data, {}, tables)
+         "perspective-EI on simulated SpaceNet-4 tiles.", base_data, tables, [])
     path = card(ft_name, ft_run, models[ft_name], f"The default model: `{base_name}` fine-tuned without ground "
-                "truth (GDD + EI) on a real 11-bit WorldView-class pair.", ft_data, {}, tables)
+                "truth (GDD + EI) on a real 11-bit WorldView-class pair.", ft_data, tables, measured)
     print(path.read_text())
 
 
