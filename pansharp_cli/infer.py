@@ -24,7 +24,8 @@ from .classical import ClassicalOptions, Moments
 from .errors import PansharpError
 from .physics import MTF
 from .layouts import SceneFiles
-from .rasters import TAG_PREFIX, RasterWriter, SceneReader, ScenePair, iter_blocks, output_profile, pair_scene
+from .rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, iter_blocks,
+                      output_profile, pair_scene)
 from .resample import upsample
 from .windows import SceneWindow, count_windows, iter_scene_windows
 
@@ -251,7 +252,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     ms_rad = pair.ms_radiometry
     out_nodata = nodata if nodata is not None else (ms_rad.nodata if ms_rad.nodata is not None
                                                     else pair.pan_radiometry.nodata)
-    with SceneReader(pair) as reader:
+    with bounded_gdal_cache(), SceneReader(pair) as reader:
         _check_ms_has_data(reader, pair)
         m = None
         if fuser.needs_stats:

@@ -21,6 +21,7 @@ Conventions:
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -42,6 +43,17 @@ ALIGN_TOLERANCE = 1e-3  # in MS pixels, for "already on the LR grid"
 DEFAULT_CREATION_OPTIONS = {"TILED": "YES", "BLOCKXSIZE": "256", "BLOCKYSIZE": "256",
                             "COMPRESS": "DEFLATE", "BIGTIFF": "IF_SAFER"}
 TAG_PREFIX = "PANSHARP_"
+GDAL_CACHE_MB = 128  # GDAL's block cache while fusing (its default, 5 % of RAM, grows with the scene)
+
+
+def bounded_gdal_cache() -> rasterio.Env:
+    """A rasterio environment whose GDAL block cache is at most ``GDAL_CACHE_MB`` megabytes.
+
+    GDAL keeps read and written blocks in a cache of 5 % of the machine's memory by default, so
+    a scene's memory would grow with its size up to that limit. A ``GDAL_CACHEMAX`` set by the
+    user in the environment is respected.
+    """
+    return rasterio.Env() if "GDAL_CACHEMAX" in os.environ else rasterio.Env(GDAL_CACHEMAX=GDAL_CACHE_MB)
 
 
 def open_raster(path: Path | str) -> rasterio.io.DatasetReader:

@@ -210,3 +210,15 @@ def test_outputs_get_the_usual_permissions(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert out.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_gdal_cache_is_bounded_while_fusing_unless_the_user_set_it(monkeypatch):
+    from rasterio._env import get_gdal_config
+
+    monkeypatch.delenv("GDAL_CACHEMAX", raising=False)
+    with rasters.bounded_gdal_cache():
+        got = int(get_gdal_config("GDAL_CACHEMAX"))
+    assert got in (rasters.GDAL_CACHE_MB, rasters.GDAL_CACHE_MB * 2**20)  # MB or bytes, by GDAL version
+    # A user's GDAL_CACHEMAX (read by GDAL when the process starts) is not overridden.
+    monkeypatch.setenv("GDAL_CACHEMAX", "64")
+    assert "GDAL_CACHEMAX" not in rasters.bounded_gdal_cache().options
