@@ -117,15 +117,18 @@ def main() -> None:
     scene_dir.mkdir(exist_ok=True)
     for method in METHODS:
         sh("infer", ms, "--pan", pan, "-o", scene_dir / f"{method}.tif", "--method", method, "--overwrite", "-q")
+    # No method named: the shipped default model, with its quicklook (interpolated MS | fused | pan).
+    preview = out / "scene_default.png"
+    sh("infer", ms, "--pan", pan, "-o", scene_dir / "default.tif", "--preview", preview, "--overwrite", "-q")
     print("\nFull-resolution scene (no reference):")
-    text = sh("score", *[scene_dir / f"{m}.tif" for m in METHODS], "--format", "json", capture=True)
+    text = sh("score", *[scene_dir / f"{m}.tif" for m in (*METHODS, "default")], "--format", "json", capture=True)
     for line in text.splitlines():
         r = json.loads(line)
         print(f"{Path(r['path']).stem:8} QNR {r['qnr']:.3f}  D_lambda {r['d_lambda']:.3f}  D_s {r['d_s']:.3f}  "
               f"QNR(paper) {r['qnr_paper']:.3f}")
     png = out / "scene_interp_hcs.png"
     quicklook([scene_dir / "interp.tif", scene_dir / "hcs.tif"], png)
-    print(f"\nquicklook (interp | hcs): {png}")
+    print(f"\nquicklook (interp | hcs): {png}\nquicklook (interpolated MS | default model | pan): {preview}")
     print("reminder: QNR alone is weak evidence (SPEC §8); judge on the reference metrics above first.")
 
 
