@@ -7,6 +7,8 @@ the config stored in the file's metadata and loads the tensors strictly.
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 from . import checkpoint
@@ -56,16 +58,23 @@ def load_model(path: Path) -> tuple[PanNet, dict]:
 
 
 DEFAULT_MODEL_NAME = "spacenet4-osman-gdd-pan-tilt"
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"  # in a source checkout
+
+
+def model_dirs() -> list[Path]:
+    """Where shipped models are looked for: ``models/`` of a source checkout (editable installs),
+    then ``<prefix>/share/pansharp/models`` (where a wheel installs them)."""
+    return [MODELS_DIR, Path(sys.prefix) / "share" / "pansharp" / "models"]
 
 
 def default_model() -> Path:
-    """The shipped default model (``models/`` of the source tree, or ``$PANSHARP_DEFAULT_MODEL``)."""
-    import os
-
+    """The shipped default model (the first of :func:`model_dirs` holding it), or
+    ``$PANSHARP_DEFAULT_MODEL``."""
     env = os.environ.get("PANSHARP_DEFAULT_MODEL")
-    path = Path(env) if env else MODELS_DIR / f"{DEFAULT_MODEL_NAME}.safetensors"
-    if not path.is_file():
-        raise PansharpError(f"the default model is not installed ({path}); pass --model RUN_OR_WEIGHTS "
-                            "or a classical --method (interp, brovey, gs, hcs)")
-    return path
+    name = f"{DEFAULT_MODEL_NAME}.safetensors"
+    candidates = [Path(env)] if env else [d / name for d in model_dirs()]
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise PansharpError(f"the default model is not installed (looked for {', '.join(map(str, candidates))}); "
+                        "pass --model RUN_OR_WEIGHTS or a classical --method (interp, brovey, gs, hcs)")

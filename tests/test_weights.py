@@ -33,6 +33,25 @@ def test_default_model_resolves(monkeypatch):
     assert default_model() == MODELS_DIR / f"{DEFAULT_MODEL_NAME}.safetensors"
 
 
+def test_default_model_is_found_where_a_wheel_installs_it(monkeypatch, tmp_path):
+    import shutil
+    import sys
+
+    from pansharp_cli import weights
+    from pansharp_cli.errors import PansharpError
+
+    monkeypatch.delenv("PANSHARP_DEFAULT_MODEL", raising=False)
+    monkeypatch.setattr(weights, "MODELS_DIR", tmp_path / "no-checkout" / "models")
+    monkeypatch.setattr(sys, "prefix", str(tmp_path / "env"))
+    with pytest.raises(PansharpError, match="default model is not installed"):
+        weights.default_model()
+    share = tmp_path / "env" / "share" / "pansharp" / "models"
+    share.mkdir(parents=True)
+    shutil.copy(MODELS_DIR / f"{DEFAULT_MODEL_NAME}.safetensors", share)
+    assert weights.default_model() == share / f"{DEFAULT_MODEL_NAME}.safetensors"
+    assert load_model(weights.default_model())[0].config.bands == 4
+
+
 @pytest.mark.realdata
 def test_infer_with_no_model_option_on_the_real_pair(shared_data, tmp_path):
     d = shared_data / "osman-urban"
