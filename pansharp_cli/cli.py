@@ -72,6 +72,7 @@ Scale = Annotated[float | None, typer.Option("--scale", min=0.0,
 Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
 DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]
+SrfWeights = Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")]
 PanOpt = Annotated[Path | None, typer.Option("--pan", help="The pan GeoTIFF (default: found by SpaceNet conventions).")]
 
 
@@ -223,7 +224,7 @@ def infer(
     sensor: SensorOpt = None,
     padding: PaddingOpt = Padding.reflect,
     srf: Annotated[Srf, typer.Option("--srf", help="Brovey band weights.")] = Srf.average,
-    srf_weights: Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")] = None,
+    srf_weights: SrfWeights = None,
     hcs_mode: Annotated[HcsMode, typer.Option("--hcs-mode", help="HCS variant (Padwick 2010).")] = HcsMode.smart,
     hcs_smooth: Annotated[int, typer.Option("--hcs-smooth", min=1, help="HCS smart: smoothing box, pan pixels (odd).")] = 7,
     window: Annotated[int, typer.Option("--window", min=16, help="Window side in pan pixels (memory bound).")] = 1024,
@@ -373,7 +374,7 @@ def train(
     range_fraction: Annotated[float, typer.Option("--range-fraction", min=0.001, max=1.0, help="Scale of the transform ranges (0.1: the paper's; 1: full).")] = 0.1,
     ei_weight: Annotated[float, typer.Option("--ei-weight", min=0.0, help="Weight of the EI term.")] = 1.0,
     srf: Annotated[TrainSrf, typer.Option("--srf", help="R_pan: average, fixed, regress (before training) or joint (learned).")] = TrainSrf.average,
-    srf_weights: Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")] = None,
+    srf_weights: SrfWeights = None,
     batch_norm: Annotated[bool, typer.Option("--batch-norm", help="Batch normalisation in PanNet's blocks.")] = False,
     init: Annotated[Path | None, typer.Option("--init", help="Start from these weights (fine-tuning): a run folder or .safetensors.")] = None,
     overwrite: Overwrite = False,
