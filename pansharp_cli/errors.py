@@ -1,7 +1,8 @@
 """The exceptions pansharp raises, and the one place that checks tensor shapes.
 
 Every data or runtime problem a user can cause is a :class:`PansharpError`; the CLI prints its
-message on one line and exits with code 1. Programming errors stay ordinary exceptions.
+message on one line and exits with code 1 (2 for a :class:`UsageError`). Programming errors stay
+ordinary exceptions.
 """
 
 from __future__ import annotations
@@ -16,6 +17,13 @@ class PansharpError(Exception):
 
     Convention: the message names the file (when there is one) and the problem, e.g.
     ``"pan.tif: not a raster (TIFFReadDirectory failed)"``.
+    """
+
+
+class UsageError(PansharpError):
+    """An option value that cannot work with the given files, found once they are read (exit
+    code 2, like a parse error): an MTF larger than the image, a nodata value the output dtype
+    cannot hold, an output path that is one of the inputs. The message names the option or file.
     """
 
 
