@@ -417,3 +417,26 @@ def evaluate(fused: torch.Tensor, inputs: MetricInputs, names: tuple[str, ...] |
         else:
             out[name] = METRICS[name].fn(fused, d)
     return out
+
+
+# Metrics computed together: a QNR and its two distortions stand or fall as one.
+QNR_GROUPS = (("d_lambda", "d_s", "qnr"), ("d_lambda_paper", "d_s_paper", "qnr_paper"))
+
+
+def evaluate_what_fits(fused: torch.Tensor, inputs: MetricInputs) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """Every applicable metric (:func:`evaluate`), group by group, leaving out those the image
+    is too small for (a Q block, the SSIM window) instead of failing.
+
+    Returns ``(values, notes)``: each value ``(B,)`` float64 (NaN where left out), and one note
+    per group left out saying why.
+    """
+    groups = list(QNR_GROUPS) + ([(name,) for name in REFERENCE_METRICS] if inputs.ref is not None else [])
+    values: dict[str, torch.Tensor] = {}
+    notes = []
+    for group in groups:
+        try:
+            values.update(evaluate(fused, inputs, group))
+        except PansharpError as e:  # e.g. a tile smaller than a Q block or the SSIM window
+            values.update({name: torch.full((fused.shape[0],), math.nan, dtype=torch.float64) for name in group})
+            notes.append(f"{', '.join(group)} not computed: {e}")
+    return values, notes

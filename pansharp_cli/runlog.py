@@ -11,6 +11,7 @@ import json
 import math
 from pathlib import Path
 
+from .errors import PansharpError
 from .fsutil import atomic_file
 
 METRICS_FILE = "metrics.jsonl"
@@ -23,10 +24,21 @@ def append(run: Path, record: dict) -> None:
 
 
 def read(run: Path) -> list[dict]:
+    """The records of a run. A last line cut short (the process was killed while appending it)
+    is dropped; any other unreadable line is an error naming the file."""
     path = Path(run) / METRICS_FILE
     if not path.is_file():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    records = []
+    for i, line in enumerate(lines):
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            if i == len(lines) - 1:
+                break
+            raise PansharpError(f"{path}: line {i + 1} is not JSON ({e})") from None
+    return records
 
 
 def truncate(run: Path, step: int) -> None:

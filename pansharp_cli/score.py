@@ -147,6 +147,7 @@ def score_job(job: ScoreJob) -> dict:
     """Compute every applicable metric for one job; returns the JSON-ready record."""
     pair = pair_scene(job.ms, job.pan, job.ratio, bidx=job.bidx)
     mtf = job.mtf.build(pair.ratio)
+    mtf.check_fits(pair.pan_shape, pair.bands, job.pan)
     H, W = pair.pan_shape
     h, w = pair.lr_shape
     with SceneReader(pair) as reader:
@@ -178,17 +179,7 @@ def score_job(job: ScoreJob) -> dict:
         ms=torch.from_numpy(ms.astype(np.float64))[None], pan=pan_t, pan_lr=pan_lr, ratio=pair.ratio,
         ref=ref_t, mask_hr=torch.from_numpy(mask_hr)[None, None], mask_lr=mask_lr[None, None])
     fused_t = torch.from_numpy(fused)[None]
-    values: dict[str, torch.Tensor] = {}
-    notes = []
-    groups = [("d_lambda", "d_s", "qnr"), ("d_lambda_paper", "d_s_paper", "qnr_paper")]
-    if ref_t is not None:
-        groups += [(name,) for name in metrics.REFERENCE_METRICS]
-    for group in groups:
-        try:
-            values.update(metrics.evaluate(fused_t, inputs, group))
-        except PansharpError as e:  # e.g. a tile smaller than a Q block or the SSIM window
-            values.update({name: torch.tensor([math.nan]) for name in group})
-            notes.append(f"{', '.join(group)} not computed: {e}")
+    values, notes = metrics.evaluate_what_fits(fused_t, inputs)
     record: dict = {"path": str(job.fused)}
     for name in METRIC_ORDER:
         if name in values:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import time
 from collections.abc import Callable
@@ -27,10 +28,10 @@ from pathlib import Path
 
 import torch
 
-from . import __version__, checkpoint, metrics, physics, runlog
+from . import __version__, checkpoint, metrics, physics, runlog, signals
 from .data import TileSet
-from .errors import PansharpError
-from .fsutil import check_output_dir, sha256, write_json
+from .errors import PansharpError, UsageError
+from .fsutil import check_not_an_input, check_output_dir, sha256, write_json
 from .groups import GROUPS
 from .losses import LOSSES, LossContext, TrainPhysics, build_loss
 from .nets import PanNet, PanNetConfig, highpass_size
@@ -46,7 +47,16 @@ Progress = Callable[[int, int, dict], None]  # (step, total, terms)
 
 
 class TrainingInterrupted(PansharpError):
-    """Ctrl-C during training; the checkpoint was saved."""
+    """Ctrl-C or SIGTERM/SIGHUP during training; ``exit_code`` is ``128 + signal``. The
+    checkpoint holds the last finished step (see :func:`_loop`)."""
+
+    def __init__(self, message: str, exit_code: int = 130):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+class RunComplete(PansharpError):
+    """``resume`` of a run that has already done all its steps (nothing to do; exit code 0)."""
 
 
 @dataclass(frozen=True)
@@ -79,20 +89,20 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.group not in GROUPS + ("none",):
-            raise PansharpError(f"unknown group {self.group!r}; choose from none, {', '.join(GROUPS)}")
+            raise UsageError(f"unknown group {self.group!r}; choose from none, {', '.join(GROUPS)}")
         if self.loss not in LOSSES:
-            raise PansharpError(f"unknown loss {self.loss!r}; choose from {', '.join(LOSSES)}")
+            raise UsageError(f"unknown loss {self.loss!r}; choose from {', '.join(LOSSES)}")
         if self.noise not in NOISE:
-            raise PansharpError(f"unknown noise model {self.noise!r}; choose from {', '.join(NOISE)}")
+            raise UsageError(f"unknown noise model {self.noise!r}; choose from {', '.join(NOISE)}")
         if self.srf not in TRAIN_SRF:
-            raise PansharpError(f"unknown SRF mode {self.srf!r}; choose from {', '.join(TRAIN_SRF)}")
+            raise UsageError(f"unknown SRF mode {self.srf!r}; choose from {', '.join(TRAIN_SRF)}")
         if self.srf == "fixed" and not self.srf_weights:
-            raise PansharpError("--srf fixed needs --srf-weights")
+            raise UsageError("--srf fixed needs --srf-weights")
         if self.epochs is not None and self.steps is not None:
-            raise PansharpError("give --epochs or --steps, not both")
+            raise UsageError("give --epochs or --steps, not both")
         for name in ("batch_size", "eval_every", "checkpoint_every", "lr_decay_epochs"):
             if getattr(self, name) < 1:
-                raise PansharpError(f"{name.replace('_', '-')} must be at least 1")
+                raise UsageError(f"{name.replace('_', '-')} must be at least 1")
 
     @staticmethod
     def from_dict(d: dict) -> TrainConfig:
@@ -305,7 +315,7 @@ def evaluate(model: PanNet, tiles: TileSet, phys: TrainPhysics, device: torch.de
             inputs = metrics.MetricInputs(ms=b["ms"].double().cpu(), pan=pan,
                                           pan_lr=physics.a_sr(pan, kernel, phys.ratio, phys.padding), ratio=phys.ratio,
                                           ref=None if b["ref"] is None else b["ref"].double().cpu())
-            for k, v in metrics.evaluate(fused, inputs).items():
+            for k, v in metrics.evaluate_what_fits(fused, inputs)[0].items():
                 v = float(v[0])
                 if math.isfinite(v):
                     sums[k] = sums.get(k, 0.0) + v
@@ -324,66 +334,96 @@ def _order(cfg: TrainConfig, epoch: int, n: int) -> list[int]:
 
 
 def _loop(r: _Run, progress: Progress | None) -> TrainReport:
+    """Run the remaining steps. A stop signal (SIGINT, SIGTERM, SIGHUP) is deferred to the end of
+    the step it arrives in, then the checkpoint is written and :class:`TrainingInterrupted`
+    raised: the checkpoint then holds a state that an uninterrupted run passes through, so a
+    resumed run takes exactly the same steps. A second signal stops at once, keeping the last
+    periodic checkpoint (a half-done step is never saved)."""
     start, first, last, final_eval, resumed = time.perf_counter(), None, None, None, r.step
+    between_steps = True
     try:
-        while r.step < r.total_steps:
-            epoch, within = divmod(r.step, r.steps_per_epoch)
-            order = _order(r.cfg, epoch, len(r.train_set))
-            idx = order[within * r.cfg.batch_size:(within + 1) * r.cfg.batch_size]
-            batch = r.train_set.batch(idx, r.device)
-            lr = _lr(r.cfg, epoch)
-            for g in r.opt.param_groups:
-                g["lr"] = lr
-            ctx = LossContext(r.model, batch["ms"], batch["pan"], r.phys, r.gen, r.dev_gen, batch["ref"])
-            terms = r.loss(ctx)
-            total = sum(terms.values())
-            if not torch.isfinite(total):
-                raise PansharpError(f"training diverged at step {r.step + 1} (loss {float(total)}); "
-                                    "lower --lr or check the tiles")
-            r.opt.zero_grad(set_to_none=True)
-            total.backward()
-            r.opt.step()
-            if r.aux_opt is not None:
-                aux = r.loss.aux_loss(ctx)
-                r.aux_opt.zero_grad(set_to_none=True)
-                aux.backward()
-                r.aux_opt.step()
-                terms = terms | {"aux": aux.detach()}
-            r.step += 1
-            rec = {"kind": "train", "step": r.step, "epoch": epoch, "lr": lr, "loss": float(total.detach())} | \
-                  {k: float(v.detach()) for k, v in terms.items()}
-            runlog.append(r.run, rec)
-            first = rec["loss"] if first is None else first
-            last = rec["loss"]
-            if progress:
-                progress(r.step, r.total_steps, rec)
-            end_of_epoch = r.step % r.steps_per_epoch == 0
-            if (end_of_epoch and (epoch + 1) % r.cfg.eval_every == 0) or r.step == r.total_steps:
-                if len(r.test_set):
-                    final_eval = evaluate(r.model, r.test_set, r.phys, r.device)
-                    runlog.append(r.run, {"kind": "eval", "step": r.step, "epoch": epoch, "split": "test",
-                                          "tiles": len(r.test_set)} | final_eval)
-                runlog.write_curve(r.run)
-            if r.step % r.cfg.checkpoint_every == 0 or r.step == r.total_steps:
-                _save_checkpoint(r)
-    except KeyboardInterrupt:
-        _save_checkpoint(r)
-        runlog.write_curve(r.run)
-        raise TrainingInterrupted(f"{r.run}: interrupted after step {r.step}; checkpoint saved "
-                                  f"(resume with: pansharp train --resume --out {r.run})") from None
+        with signals.deferred() as stop:
+            while r.step < r.total_steps:
+                stop.check()
+                between_steps = False
+                rec = _step_once(r)
+                between_steps = True
+                first = rec["loss"] if first is None else first
+                last = rec["loss"]
+                if progress:
+                    progress(r.step, r.total_steps, rec)
+                epoch = rec["epoch"]
+                end_of_epoch = r.step % r.steps_per_epoch == 0
+                if (end_of_epoch and (epoch + 1) % r.cfg.eval_every == 0) or r.step == r.total_steps:
+                    if len(r.test_set):
+                        final_eval = evaluate(r.model, r.test_set, r.phys, r.device)
+                        runlog.append(r.run, {"kind": "eval", "step": r.step, "epoch": epoch, "split": "test",
+                                              "tiles": len(r.test_set)} | final_eval)
+                    runlog.write_curve(r.run)
+                if r.step % r.cfg.checkpoint_every == 0 or r.step == r.total_steps:
+                    _save_checkpoint(r)
+    except KeyboardInterrupt as e:
+        code = signals.exit_code(e)
+        how = "interrupted" if code == signals.exit_code(KeyboardInterrupt()) else f"stopped by {e}"
+        if between_steps:
+            _save_checkpoint(r)
+            runlog.write_curve(r.run)
+            raise TrainingInterrupted(f"{r.run}: {how} after step {r.step}; checkpoint saved "
+                                      f"(resume with: pansharp train --resume --out {r.run})", code) from None
+        _, meta = checkpoint.load(r.run / CHECKPOINT_FILE) if (r.run / CHECKPOINT_FILE).is_file() else ({}, {})
+        saved = meta.get("step", 0)
+        raise TrainingInterrupted(f"{r.run}: {how} during step {r.step + 1}; the last checkpoint (step {saved}) "
+                                  f"stands (resume with: pansharp train --resume --out {r.run})", code) from None
+    _save_weights(r)
+    return TrainReport(r.run, r.step, r.total_steps, first, last, final_eval, time.perf_counter() - start, resumed)
+
+
+def _step_once(r: _Run) -> dict:
+    """One optimiser step (and the auxiliary one of adversarial losses); its record, also
+    appended to ``metrics.jsonl``."""
+    epoch, within = divmod(r.step, r.steps_per_epoch)
+    order = _order(r.cfg, epoch, len(r.train_set))
+    idx = order[within * r.cfg.batch_size:(within + 1) * r.cfg.batch_size]
+    batch = r.train_set.batch(idx, r.device)
+    lr = _lr(r.cfg, epoch)
+    for g in r.opt.param_groups:
+        g["lr"] = lr
+    ctx = LossContext(r.model, batch["ms"], batch["pan"], r.phys, r.gen, r.dev_gen, batch["ref"])
+    terms = r.loss(ctx)
+    total = sum(terms.values())
+    if not torch.isfinite(total):
+        raise PansharpError(f"training diverged at step {r.step + 1} (loss {float(total)}); "
+                            "lower --lr or check the tiles")
+    r.opt.zero_grad(set_to_none=True)
+    total.backward()
+    r.opt.step()
+    if r.aux_opt is not None:
+        aux = r.loss.aux_loss(ctx)
+        r.aux_opt.zero_grad(set_to_none=True)
+        aux.backward()
+        r.aux_opt.step()
+        terms = terms | {"aux": aux.detach()}
+    r.step += 1
+    rec = {"kind": "train", "step": r.step, "epoch": epoch, "lr": lr, "loss": float(total.detach())} | \
+          {k: float(v.detach()) for k, v in terms.items()}
+    runlog.append(r.run, rec)
+    return rec
+
+
+def _save_weights(r: _Run) -> None:
     save_weights(r.run / WEIGHTS_FILE, r.model, {"config": asdict(r.cfg), "step": r.step,
                                                  "physics": _physics_info(r),
                                                  "git_commit": git_commit(), "version": __version__})
-    return TrainReport(r.run, r.step, r.total_steps, first, last, final_eval, time.perf_counter() - start, resumed)
 
 
 def train(cfg: TrainConfig, run: Path, *, device: str = "auto", overwrite: bool = False,
           progress: Progress | None = None) -> TrainReport:
-    """Start a new run in ``run`` (refused if it holds anything, unless ``overwrite``)."""
+    """Start a new run in ``run`` (refused if it holds anything, unless ``overwrite``; refused
+    always when it is, holds or lies inside the tiles, or holds the ``init`` weights). The run
+    folder and its parents are created only once the tiles and options have been checked."""
     run = Path(run)
-    if not run.absolute().parent.exists():
-        run.absolute().parent.mkdir(parents=True)
-    check_output_dir(run, overwrite)
+    check_not_an_input(run, (Path(cfg.tiles), Path(cfg.init) if cfg.init else None), folder=True, option="--out")
+    check_output_dir(run, overwrite, make_parents=True)
     r, info = _build(cfg, run, device)
     if run.exists() and overwrite:
         for name in (CONFIG_FILE, CHECKPOINT_FILE, WEIGHTS_FILE, runlog.METRICS_FILE, runlog.CURVE_FILE):
@@ -394,24 +434,49 @@ def train(cfg: TrainConfig, run: Path, *, device: str = "auto", overwrite: bool 
 
 
 def resume(run: Path, *, steps: int | None = None, epochs: int | None = None, device: str = "auto",
-           progress: Progress | None = None) -> TrainReport:
-    """Continue the run in ``run`` from its last checkpoint (optionally to a new length)."""
+           progress: Progress | None = None, tiles: Path | None = None) -> TrainReport:
+    """Continue the run in ``run`` from its last checkpoint (optionally to a new length).
+
+    A run stopped before its first checkpoint starts again from step 0 (the same seed gives the
+    same steps). A run that has done all its steps raises :class:`RunComplete`; a new length
+    shorter than what was done is refused. ``tiles``, when given, must be the run's own tiles.
+    """
     run = Path(run)
     cfg_path = run / CONFIG_FILE
-    if not cfg_path.is_file() or not (run / CHECKPOINT_FILE).is_file():
-        raise PansharpError(f"{run}: nothing to resume (no {CONFIG_FILE} and {CHECKPOINT_FILE})")
-    info = json.loads(cfg_path.read_text())
-    cfg = TrainConfig.from_dict(info["config"])
-    if steps is not None or epochs is not None:
+    if not run.is_dir():
+        raise PansharpError(f"{run}: no such run folder (nothing to resume)")
+    if not cfg_path.is_file():
+        raise PansharpError(f"{run}: not a run folder (no {CONFIG_FILE}); nothing to resume")
+    try:
+        info = json.loads(cfg_path.read_text())
+        cfg = TrainConfig.from_dict(info["config"])
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
+        raise PansharpError(f"{cfg_path}: unreadable run configuration ({e})") from None
+    if tiles is not None and Path(os.path.realpath(tiles)) != Path(os.path.realpath(cfg.tiles)):
+        raise UsageError(f"--tiles {tiles}: the run {run} trains on {cfg.tiles}, and a resumed run keeps its tiles "
+                         f"(to train on other tiles, start a new run with --init {run / WEIGHTS_FILE})")
+    new_length = steps is not None or epochs is not None
+    if new_length:
         cfg = replace(cfg, steps=steps, epochs=epochs)
     r, new_info = _build(cfg, run, device)
     if new_info["tiles"]["manifest_sha256"] != info["tiles"]["manifest_sha256"]:
         raise PansharpError(f"{run}: the tiles in {cfg.tiles} changed since the run started (manifest sha256 differs)")
     if new_info["model"] != info["model"]:
         raise PansharpError(f"{run}: model/tile mismatch on resume ({info['model']} vs {new_info['model']})")
-    _load_checkpoint(r)
+    if (run / CHECKPOINT_FILE).is_file():
+        _load_checkpoint(r)
+    if r.step > r.total_steps:
+        what = f"--steps {steps}" if steps is not None else f"--epochs {epochs}"
+        raise UsageError(f"{what}: that is {r.total_steps} steps, but the run {run} has already done {r.step}; "
+                         "a resumed run can only be extended")
+    if r.step == r.total_steps:
+        if not (run / WEIGHTS_FILE).is_file():
+            _save_weights(r)  # stopped between its last checkpoint and the weights
+        raise RunComplete(f"{run}: the run is complete ({r.step} of {r.total_steps} steps); to train further, "
+                          f"resume with more: pansharp train --resume --out {run} --epochs N "
+                          f"(N above {math.ceil(r.step / r.steps_per_epoch)}) or --steps N (N above {r.step})")
     runlog.truncate(run, r.step)
-    if steps is not None or epochs is not None:
+    if new_length:
         info["config"], info["total_steps"] = asdict(cfg), r.total_steps
         write_json(cfg_path, info)
     return _loop(r, progress)
