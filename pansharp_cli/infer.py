@@ -11,6 +11,7 @@ network (:class:`ModelFuser`, :mod:`models`); both take the same path.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,10 +25,10 @@ from .classical import ClassicalOptions, Moments
 from .errors import PansharpError
 from .physics import MTF
 from .layouts import SceneFiles
-from .rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, iter_blocks,
-                      output_profile, pair_scene)
+from .rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, check_creation_options,
+                      check_nodata, iter_blocks, output_profile, pair_scene)
 from .resample import upsample
-from .windows import SceneWindow, count_windows, iter_scene_windows
+from .windows import SceneWindow, count_windows, iter_scene_windows, round_up
 
 Progress = Callable[[str, int, int], None]  # (stage, windows done, windows total)
 DEFAULT_WINDOW = 1024
@@ -90,7 +91,7 @@ class ClassicalFuser:
         return self.opts.needs_stats
 
     def halo(self, ratio: int) -> int:
-        return self.opts.halo(ratio, self.mtf.pan_kernel().shape[-1] // 2)
+        return self.opts.halo(ratio, physics.kernel_radius(self.mtf.pan_sigma()))
 
     def fit(self, m: Moments | None, bands: int) -> None:
         self.params = classical.fit(self.opts, m, bands)
@@ -244,12 +245,16 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     """
     if mtf.ratio != pair.ratio:
         raise PansharpError(f"MTF ratio {mtf.ratio} differs from the pair's ratio {pair.ratio}")
+    mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)
+    ms_rad = pair.ms_radiometry
+    if nodata is not None:
+        check_nodata(nodata, ms_rad.dtype, pair.ms_path)
+    check_creation_options(creation_options or {}, "GTiff", ms_rad.dtype)
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)
     start = time.perf_counter()
     wins = list(iter_scene_windows(pair.pan_shape, pair.ratio, window, fuser.halo(pair.ratio)))
     total = count_windows(pair.pan_shape, pair.ratio, window)
-    ms_rad = pair.ms_radiometry
     out_nodata = nodata if nodata is not None else (ms_rad.nodata if ms_rad.nodata is not None
                                                     else pair.pan_radiometry.nodata)
     with bounded_gdal_cache(), SceneReader(pair) as reader:
@@ -263,7 +268,10 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                     progress("statistics", k, total)
             if m.n < 2:
                 raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
-        fuser.fit(m, pair.bands)
+        try:
+            fuser.fit(m, pair.bands)
+        except PansharpError as e:  # the method's own words, with the scene they are about
+            raise type(e)(f"{pair.ms_path}: {e}") from None
         H, W = pair.pan_shape
         prof = output_profile(W, H, pair.bands, ms_rad.dtype, pair.crs, pair.pan_transform,
                               out_nodata, creation_options)
@@ -298,28 +306,46 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
 
 
 MakeFuser = Callable[[ScenePair], tuple["Fuser", MTF]]
+WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
 
 
 def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio: int | None = None,
                scale: float | None = None, bidx: tuple[int, ...] | None = None, window: int = DEFAULT_WINDOW,
                overwrite: bool = False, creation_options: dict[str, str] | None = None,
                nodata: float | None = None, cog: bool = False, preview: Path | None = None,
-               progress: Progress | None = None, batch: int = 1) -> FuseReport:
+               progress: Progress | None = None, batch: int = 1, inputs: tuple[Path, ...] = ()) -> FuseReport:
     """Pair one scene's files, fuse it, and optionally write it as a COG and a quicklook PNG.
 
     ``make_fuser(pair)`` chooses the method for the pair (and checks it fits, e.g. band count).
     With ``cog`` the creation options go to GDAL's COG driver; the tiled GeoTIFF written first
-    is a temporary file.
+    is a temporary file. Neither ``output`` nor ``preview`` may be one of the scene's files (or
+    of ``inputs``, the other scenes of a batch). A ``window`` narrower than
+    ``WINDOW_HALO_FACTOR`` halos of the method is raised to that, with a note: below it, the
+    halo read around every window would cost more than the window itself.
     """
-    from .fsutil import check_output_file, temp_path_for
+    from .fsutil import check_not_an_input, check_output_file, temp_path_for
     from .outputs import to_cog, write_preview
 
     output = Path(output)
+    sources = (files.ms, files.pan, files.ref, *inputs)
+    check_not_an_input(output, sources, option="-o")
     check_output_file(output, overwrite)
     if preview is not None:
+        check_not_an_input(Path(preview), (*sources, output), option="--preview")
         check_output_file(Path(preview), overwrite)
+    if cog:
+        check_creation_options(creation_options or {}, "COG")
     pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx)
     fuser, mtf = make_fuser(pair)
+    notes = []
+    mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)
+    if isinstance(fuser, ClassicalOptions):
+        fuser = ClassicalFuser(fuser, mtf)
+    least = round_up(WINDOW_HALO_FACTOR * fuser.halo(pair.ratio), pair.ratio)
+    if window < least:
+        notes.append(f"--window {window} is narrower than twice the {fuser.halo(pair.ratio)}-pixel halo that "
+                     f"{fuser.name} reads around each window; using --window {least}")
+        window = least
     if cog:
         tmp = temp_path_for(output)
         try:
@@ -333,66 +359,137 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         report = fuse_scene(pair, output, fuser, mtf, window=window, overwrite=overwrite,
                             creation_options=creation_options, nodata=nodata, ref=files.ref, progress=progress,
                             batch=batch)
+    report.notes[:0] = notes
     if preview is not None:
         write_preview(pair, output, Path(preview), overwrite)
     return report
 
 
-def list_scenes(src: Path) -> list[SceneFiles]:
+@dataclass(frozen=True)
+class ListedScene:
+    """One scene of a folder or list: its files, or why it cannot be fused (a missing pan...)."""
+
+    key: str
+    files: SceneFiles | None
+    problem: str | None = None
+    folder: Path | None = None  # the tile folder, when a list names one
+
+
+def _missing_role(s: SceneFiles, src: Path) -> str | None:
+    if s.ms is None:
+        return f"{s.pan}: no MS file for this pan in {src}"
+    if s.pan is None:
+        return f"{s.ms}: no pan file for this MS in {src} (by the SpaceNet conventions)"
+    return None
+
+
+def list_scenes(src: Path) -> list[ListedScene]:
     """The scenes of a folder (any SpaceNet layout, or a ``prepare`` output) or of a text file
-    listing one MS file or tile folder per line. Keys must be unique (they name the outputs)."""
+    listing one MS file or tile folder per line (``#`` starts a comment). Keys must be unique
+    (they name the outputs).
+
+    A scene that cannot be fused (an MS without its pan, a pan without its MS, a listed path that
+    does not exist) is kept, with its ``problem``, so that the batch reports it as failed.
+    Raises :class:`PansharpError` only when nothing at all is found.
+    """
     from .layouts import find_scenes, resolve_scene
 
     src = Path(src)
+    listed: list[ListedScene] = []
     if src.is_file():
-        lines = [ln.strip() for ln in src.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-        scenes = []
+        try:
+            text = src.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise PansharpError(f"{src}: cannot read the list of scenes ({e})") from None
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.strip().startswith("#")]
         for ln in lines:
             p = Path(ln) if Path(ln).is_absolute() else (src.parent / ln)
-            s = resolve_scene(p, None)
-            key = p.name if p.is_dir() else (p.resolve().parent.name if p.stem.lower() in ("ms", "lrms", "mul") else p.stem)
-            scenes.append(SceneFiles(key, s.pan, s.ms, s.ref))
+            key = p.name if p.is_dir() else (p.absolute().parent.name if p.stem.lower() in ("ms", "lrms", "mul")
+                                              else p.stem)
+            try:
+                s = resolve_scene(p, None)
+                listed.append(ListedScene(key, SceneFiles(key, s.pan, s.ms, s.ref), folder=p if p.is_dir() else None))
+            except PansharpError as e:
+                listed.append(ListedScene(key, None, f"{e} (listed in {src})"))
     else:
-        scenes = [s for s in find_scenes(src) if s.ms is not None and s.pan is not None]
-    if not scenes:
-        raise PansharpError(f"{src}: no scene with both an MS and a pan file")
-    keys = [s.key for s in scenes]
+        for s in find_scenes(src):
+            if s.ms is None and s.pan is None:
+                continue
+            listed.append(ListedScene(s.key, s, _missing_role(s, src)))
+        if listed and all(x.files.ms is None for x in listed):
+            raise PansharpError(f"{src}: no MS file found (only pans); nothing to fuse")
+    if not listed:
+        raise PansharpError(f"{src}: no scene listed" if src.is_file() else f"{src}: no scene with an MS or a pan file")
+    keys = [x.key for x in listed]
     dup = sorted({k for k in keys if keys.count(k) > 1})
     if dup:
         raise PansharpError(f"{src}: several scenes share the name {dup[0]!r}; outputs would collide")
-    return scenes
+    return listed
+
+
+def scene_inputs(listed: list[ListedScene]) -> tuple[Path, ...]:
+    """Every input file of a batch (none may be overwritten by any output)."""
+    return tuple(p for x in listed if x.files for p in (x.files.ms, x.files.pan, x.files.ref) if p is not None)
 
 
 @dataclass
 class SceneOutcome:
     key: str
-    output: Path
+    output: Path | None  # None when nothing was written (a failed scene)
     status: str  # "ok", "skipped (exists)" or the error message
     report: FuseReport | None = None
 
 
-def fuse_many(scenes: list[SceneFiles], outdir: Path, make_fuser: MakeFuser, *, preview_dir: Path | None = None,
+def _prepare_dir(path: Path, what: str) -> None:
+    """Create an output folder of a batch and check once that it takes files."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise PansharpError(f"{path}: cannot create the {what} folder ({e.strerror})") from None
+    if not path.is_dir():
+        raise PansharpError(f"{path}: exists and is not a folder")
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise PansharpError(f"{path}: {what} folder is not writable")
+
+
+def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *, preview_dir: Path | None = None,
               overwrite: bool = False, on_scene: Callable[[SceneOutcome, int, int], None] | None = None,
-              **kwargs) -> list[SceneOutcome]:
+              source: Path | None = None, inputs: tuple[Path, ...] = (), **kwargs) -> list[SceneOutcome]:
     """Fuse every scene into ``outdir/<key>.tif``; finished outputs are skipped (unless
-    ``overwrite``) and a failing scene does not stop the others."""
+    ``overwrite``), and a failing scene (including one listed with a problem) is reported
+    without stopping the others.
+
+    ``outdir`` and ``preview_dir`` may not be, contain, or lie inside ``source`` (the folder or
+    list the scenes came from) or a listed tile folder; no output file may be a scene's file or
+    one of ``inputs`` (a model's weights). The folders are created and checked for writing once,
+    before any scene runs.
+    """
+    from .fsutil import check_not_an_input
+
     outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
+    inputs = scene_inputs(listed) + tuple(inputs)
+    roots = ((source,) if source is not None else ()) + tuple(x.folder for x in listed if x.folder is not None)
+    for folder, option in ((outdir, "-o"), (preview_dir, "--preview")):
+        if folder is not None:
+            check_not_an_input(Path(folder), roots, folder=True, option=option)
+    _prepare_dir(outdir, "output")
     if preview_dir is not None:
-        Path(preview_dir).mkdir(parents=True, exist_ok=True)
+        _prepare_dir(Path(preview_dir), "preview")
     outcomes = []
-    for k, s in enumerate(scenes, 1):
-        out = outdir / f"{s.key}.tif"
-        if out.exists() and not overwrite:
-            o = SceneOutcome(s.key, out, "skipped (exists)")
+    for k, x in enumerate(listed, 1):
+        out = outdir / f"{x.key}.tif"
+        if x.problem is not None:
+            o = SceneOutcome(x.key, None, x.problem)
+        elif out.exists() and not overwrite:
+            o = SceneOutcome(x.key, out, "skipped (exists)")
         else:
             try:
-                png = Path(preview_dir) / f"{s.key}.png" if preview_dir is not None else None
-                o = SceneOutcome(s.key, out, "ok", fuse_files(s, out, make_fuser, overwrite=overwrite, preview=png,
-                                                               **kwargs))
+                png = Path(preview_dir) / f"{x.key}.png" if preview_dir is not None else None
+                o = SceneOutcome(x.key, out, "ok", fuse_files(x.files, out, make_fuser, overwrite=overwrite,
+                                                               preview=png, inputs=inputs, **kwargs))
             except PansharpError as e:
-                o = SceneOutcome(s.key, out, str(e))
+                o = SceneOutcome(x.key, None, str(e))
         outcomes.append(o)
         if on_scene:
-            on_scene(o, k, len(scenes))
+            on_scene(o, k, len(listed))
     return outcomes

@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
-from .errors import PansharpError, check_shape
+from .errors import PansharpError, UsageError, check_shape
 
 PADDINGS = ("reflect", "circular")
 SRF_MODES = ("average", "fixed", "regress")
@@ -138,6 +139,30 @@ class MTF:
     def pan_kernel(self) -> torch.Tensor:
         """``(1, k, k)`` pan kernel."""
         return gaussian_kernel((self.pan_sigma(),))
+
+    def check_fits(self, shape: tuple[int, int], bands: int | None, where: Path | str) -> None:
+        """Refuse, before any kernel is built, an MTF whose kernel does not fit an image of
+        ``shape = (H, W)`` (the image it blurs: pan-scale tiles or scenes).
+
+        The blur pads by the kernel radius ``int(σ/0.3 + 1)``; reflect padding needs the radius
+        below the shorter side, circular padding at most that side, so σ must stay below
+        ``0.3 · side``. ``bands=None`` checks every band count of a sensor preset. Raises
+        :class:`UsageError` naming ``where``, the option and the bound.
+        """
+        side = min(shape)
+        room = side - 1 if self.padding == "reflect" else side
+        counts = [bands] if bands is not None else (
+            list(SENSORS[self.sensor].ms_gains) if self.sensor is not None else [1])
+        sigma = max([self.pan_sigma()] + [s for b in counts for s in self.ms_sigmas(b)])
+        radius = kernel_radius(sigma)
+        if radius <= room:
+            return
+        option = f"the MTF of --sigma {self.sigma:g}" if self.sigma is not None else (
+            f"the MTF of --sensor {self.sensor}" if self.sensor is not None
+            else f"the default MTF (sigma = the ratio, {self.ratio})")
+        bound = (f"pass --sigma below {0.3 * room:.3g}" if room >= 1 else "it is too small for any MTF")
+        raise UsageError(f"{where}: image {shape[0]}×{shape[1]} is too small for {option}: sigma {sigma:.4g} px "
+                         f"needs a {2 * radius + 1}×{2 * radius + 1} kernel ({self.padding} padding); {bound}")
 
     def describe(self, bands: int) -> dict:
         """Everything needed to rebuild the kernels, for output metadata."""
@@ -299,8 +324,23 @@ def srf_average(bands: int) -> torch.Tensor:
     return torch.full((bands,), 1.0 / bands, dtype=torch.float64)
 
 
+def check_srf_weights(weights: list[float] | tuple[float, ...]) -> None:
+    """Refuse SRF weights that cannot describe a pan (:class:`UsageError` naming
+    ``--srf-weights``): non-finite, negative, or all zero. They need not sum to 1."""
+    text = ",".join(f"{w:g}" for w in weights)
+    if not weights or not all(math.isfinite(w) for w in weights):
+        raise UsageError(f"--srf-weights {text}: every weight must be a finite number")
+    if any(w < 0 for w in weights):
+        raise UsageError(f"--srf-weights {text}: weights must not be negative (a pan is a non-negative "
+                         "combination of the bands)")
+    if not any(w > 0 for w in weights):
+        raise UsageError(f"--srf-weights {text}: at least one weight must be positive")
+
+
 def srf_fixed(weights: list[float] | tuple[float, ...], bands: int) -> torch.Tensor:
-    """User-given SRF weights, used as given (not renormalised), ``(C,)`` float64."""
+    """User-given SRF weights (checked by :func:`check_srf_weights`), used as given (not
+    renormalised), ``(C,)`` float64."""
+    check_srf_weights(weights)
     if len(weights) != bands:
         raise PansharpError(f"{len(weights)} SRF weights given for {bands} bands")
     return torch.tensor(list(weights), dtype=torch.float64)

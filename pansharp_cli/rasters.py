@@ -20,8 +20,11 @@ Conventions:
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 import os
+import re
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -29,13 +32,14 @@ from pathlib import Path
 
 import numpy as np
 import rasterio
+import rasterio.shutil
 from rasterio.enums import Resampling
 from rasterio.errors import NotGeoreferencedWarning, RasterioError, RasterioIOError
 from rasterio.transform import Affine
 from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
-from .errors import PansharpError
+from .errors import PansharpError, UsageError
 from .fsutil import atomic_file
 
 RATIO_TOLERANCE = 0.02  # relative deviation of the inferred ratio from an integer
@@ -384,6 +388,72 @@ def parse_creation_options(items: list[str] | None) -> dict[str, str]:
         k, v = item.split("=", 1)
         out[k.strip().upper()] = v.strip()
     return out
+
+
+def check_nodata(value: float, dtype: str, where: Path | str) -> None:
+    """Refuse a ``--nodata`` value that an output of ``dtype`` cannot hold (:class:`UsageError`):
+    integer dtypes take whole numbers within their range (no NaN); float dtypes take any value."""
+    kind = np.dtype(dtype)
+    if not np.issubdtype(kind, np.integer):
+        return
+    info = np.iinfo(kind)
+    if not math.isfinite(value) or value != int(value) or not info.min <= value <= info.max:
+        raise UsageError(f"--nodata {value:g}: the output of {where} is {dtype}, which holds whole numbers "
+                         f"from {info.min} to {info.max} only")
+
+
+class _GdalWarnings(logging.Handler):
+    """Collects the warnings GDAL sends through rasterio's logger while a check runs."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def check_creation_options(options: dict[str, str], driver: str = "GTiff", dtype: str = "uint16") -> None:
+    """Refuse creation options that GDAL's driver does not declare, or values it does not accept.
+
+    Asks GDAL itself: a 16×16 dataset is created in memory (``/vsimem``) with the options and
+    ``GDAL_VALIDATE_CREATION_OPTIONS=YES``, which checks them against the driver's
+    ``DMD_CREATIONOPTIONLIST`` metadata; any warning it emits (``'NOPE' is an unexpected value
+    for COMPRESS``, ``driver GTiff does not support creation option FOO``) or a refusal to
+    create becomes a :class:`UsageError` naming the option. ``driver="COG"`` checks a copy.
+    """
+    if not options:
+        return
+    logger = logging.getLogger("rasterio._env")
+    catcher = _GdalWarnings()
+    base = {"driver": "GTiff", "width": 16, "height": 16, "count": 1, "dtype": dtype}
+    src, dst = "/vsimem/pansharp-co-check.tif", "/vsimem/pansharp-co-check-cog.tif"
+    level = logger.level
+    logger.addHandler(catcher)
+    logger.setLevel(logging.WARNING if level == logging.NOTSET or level > logging.WARNING else level)
+    opts = ", ".join(f"{k}={v}" for k, v in options.items())
+    try:
+        with rasterio.Env(GDAL_VALIDATE_CREATION_OPTIONS="YES"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            if driver == "COG":
+                with rasterio.open(src, "w", **base) as ds:
+                    ds.write(np.zeros((1, 16, 16), dtype))
+                rasterio.shutil.copy(src, dst, driver="COG", **options)
+            else:
+                with rasterio.open(src, "w", **(base | {"driver": driver}), **{k.lower(): v for k, v in options.items()}) as ds:
+                    ds.write(np.zeros((1, 16, 16), dtype))
+    except (RasterioError, RasterioIOError, ValueError, TypeError) as e:
+        raise UsageError(f"--co {opts}: GDAL's {driver} driver refuses it ({_first_line(e)})") from None
+    finally:
+        logger.removeHandler(catcher)
+        logger.setLevel(level)
+        for path in (src, dst):
+            with contextlib.suppress(Exception):
+                rasterio.shutil.delete(path)
+    relevant = [m for m in catcher.messages if "option" in m.lower() or "not recognised" in m or "not supported" in m]
+    if relevant:
+        why = re.sub(r"^CPLE_\w+ in ", "", relevant[0]).rstrip(".")
+        raise UsageError(f"--co {opts}: GDAL's {driver} driver does not accept it ({why})")
 
 
 def output_profile(width: int, height: int, count: int, dtype: str, crs, transform: Affine | None,

@@ -33,8 +33,8 @@ from rasterio.transform import Affine
 from rasterio.windows import Window
 
 from . import __version__, physics
-from .errors import PansharpError
-from .fsutil import sha256, staged_dir, write_json
+from .errors import PansharpError, UsageError
+from .fsutil import check_not_an_input, sha256, staged_dir, write_json
 from .layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
 from .physics import MTF
 from .rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transform, open_raster,
@@ -63,15 +63,15 @@ class PrepareOptions:
     def __post_init__(self) -> None:
         r = self.mtf.ratio
         if self.mode not in MODES:
-            raise PansharpError(f"unknown mode {self.mode!r}; choose from {', '.join(MODES)}")
+            raise UsageError(f"unknown mode {self.mode!r}; choose from {', '.join(MODES)}")
         if self.size < 0 or (self.size and self.size % r):
-            raise PansharpError(f"--size {self.size} must be 0 or a positive multiple of the ratio {r}")
+            raise UsageError(f"--size {self.size} must be 0 or a positive multiple of the ratio {r}")
         if self.tile_size <= 0 or self.tile_size % r:
-            raise PansharpError(f"--tile-size {self.tile_size} must be a positive multiple of the ratio {r}")
+            raise UsageError(f"--tile-size {self.tile_size} must be a positive multiple of the ratio {r}")
         if not 0 <= self.test_fraction < 1:
-            raise PansharpError(f"--test-fraction must be in [0, 1), got {self.test_fraction}")
+            raise UsageError(f"--test-fraction must be in [0, 1), got {self.test_fraction}")
         if self.gain < 0:
-            raise PansharpError(f"--gain must be >= 0, got {self.gain}")
+            raise UsageError(f"--gain must be >= 0, got {self.gain}")
 
 
 @dataclass
@@ -173,6 +173,7 @@ def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tu
         H, W = H0 - H0 % r, W0 - W0 % r
     ref = (resize(ref, (H, W)) if opts.size else ref[..., :H, :W]).clamp(0, 1)
     pan = (resize(pan, (H, W)) if opts.size else pan[..., :H, :W]).clamp(0, 1)
+    opts.mtf.check_fits((H, W), ref.shape[1], scene.ref)
     lrms = physics.a_sr(ref, opts.mtf.ms_kernel(ref.shape[1]), r, opts.mtf.padding)
     g = _key_generator(opts.seed, scene.key)
     lrms = physics.poisson_noise(lrms, opts.gain, g)
@@ -232,6 +233,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     r = pair.ratio
     grid_t = pair.lr_transform if reduced else pair.pan_transform  # output pan grid
     origins, th, tw = _tile_origins(pair.lr_shape if reduced else pair.pan_shape, opts.tile_size, r, scene.key, warnings)
+    opts.mtf.check_fits((th, tw), pair.bands, scene.ms if reduced else scene.pan)
     ms_kernel, pan_kernel = opts.mtf.ms_kernel(pair.bands), opts.mtf.pan_kernel()
     out, skipped = [], 0
     with SceneReader(pair) as reader:
@@ -294,6 +296,8 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
     src, out = Path(src), Path(out)
     if not src.exists():
         raise PansharpError(f"{src}: no such file or folder")
+    check_not_an_input(out, (src, pan, opts.split_file), folder=True, option="OUT")
+    _check_mtf_fits_tiles(opts)
     warnings: list[str] = []
     rows: list[TileRow] = []
     tiles: dict[str, dict] = {}
@@ -310,6 +314,8 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                     entry["split"] = split[scene.key]
                     tiles[scene.key] = entry
                     rows.append(TileRow(scene.key, split[scene.key], "ok", shape))
+                except UsageError:
+                    raise  # the options' fault, the same for every key: stop with one message
                 except PansharpError as e:
                     rows.append(TileRow(scene.key, split[scene.key], str(e)))
                 if progress:
@@ -320,6 +326,8 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
             for k, scene in enumerate(pairs, 1):
                 try:
                     made += _pair_tiles(scene, opts, stage, warnings)
+                except UsageError:
+                    raise
                 except PansharpError as e:
                     rows.append(TileRow(scene.key, "-", str(e)))
                 if progress:
@@ -355,6 +363,15 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
     return PrepareReport(out, rows, warnings, time.perf_counter() - start)
 
 
+def _check_mtf_fits_tiles(opts: PrepareOptions) -> None:
+    """Refuse once, before any key runs, an MTF larger than every tile will be (each tile is
+    checked again with its exact size). Simulate: tiles are ``--size`` high; full: tiles are
+    ``--tile-size`` pan pixels; reduced: ``--tile-size`` MS pixels."""
+    side = opts.size if opts.mode == "simulate" else opts.tile_size
+    if side:
+        opts.mtf.check_fits((side, side), None, f"--size {side}" if opts.mode == "simulate" else f"--tile-size {side}")
+
+
 def _bands_of(stage: Path, tiles: dict[str, dict]) -> int:
     first = next(iter(tiles.values()))["files"]["lrms"]["path"]
     with open_raster(stage / first) as ds:
@@ -363,9 +380,17 @@ def _bands_of(stage: Path, tiles: dict[str, dict]) -> int:
 
 def read_manifest(folder: Path) -> dict:
     """The manifest of a ``prepare`` folder, or a :class:`PansharpError` saying what is wrong."""
-    path = Path(folder) / MANIFEST
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not folder.exists():
+        raise PansharpError(f"{folder}: does not exist (expected a prepare folder, made by: pansharp prepare SRC {folder})")
+    if not folder.is_dir():
+        raise PansharpError(f"{folder}: is a file, expected a prepare folder (made by: pansharp prepare SRC TILES)")
     if not path.is_file():
-        raise PansharpError(f"{folder}: not a prepare folder (no {MANIFEST})")
+        raise PansharpError(
+            f"{folder}: not a prepare folder (no {MANIFEST}); a prepare folder holds the tiles and manifest that "
+            f"`pansharp prepare` writes: make one with `pansharp prepare {folder} TILES` (SpaceNet-style folders) "
+            f"or `pansharp prepare MS.tif TILES --mode full --pan PAN.tif` (a real pair), then use --tiles TILES")
     try:
         return json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
