@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import sys
 from contextlib import contextmanager
 from enum import Enum
@@ -20,20 +21,71 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from typer.core import TyperCommand, TyperGroup
 
-from . import __version__
+from . import __version__, signals
 from .classical import HCS_MODES, METHODS
-from .errors import PansharpError
+from .errors import PansharpError, UsageError
 from .groups import GROUPS
 from .losses import LOSSES
 from .physics import PADDINGS, SENSORS, SRF_MODES
 from .tiles import MODES as PREPARE_MODES
 from .train import NOISE, TRAIN_SRF
 
+EXIT_BROKEN_PIPE = 128 + 13  # what a shell reports for a tool killed by SIGPIPE (`cat big | head -1`)
+
+
+class _Conventions:
+    """What every pansharp command shares, on top of Typer's command and group classes:
+
+    * flags are shown as flags in ``--help`` (Typer 0.29 prints ``<bool>`` after them, as if
+      they took a value);
+    * SIGTERM and SIGHUP stop a command the way Ctrl-C does, so that its temporary files are
+      removed and a training run checkpoints (:mod:`signals`);
+    * when stdout is closed early (``pansharp score ... | head -1``) the command stops quietly
+      with the exit code of a tool killed by SIGPIPE, as Unix tools do (Typer would exit 1).
+    """
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for p in params:
+            if getattr(p, "is_flag", False) and p.metavar is None:
+                p.metavar = ""
+        return params
+
+    def parse_args(self, ctx, args):
+        flags = {o for p in self.get_params(ctx) if getattr(p, "is_flag", False) for o in p.opts}
+        for flag, value in zip(args, args[1:]):
+            if flag in flags and value.lower() in ("true", "false", "yes", "no", "on", "off", "1", "0"):
+                raise typer.BadParameter(f"{flag} is a flag and takes no value: write {flag} alone "
+                                         f"(or leave it out), not {flag} {value}", ctx=ctx)
+        return super().parse_args(ctx, args)
+
+    def invoke(self, ctx):
+        try:
+            with signals.raising():
+                rv = super().invoke(ctx)
+                sys.stdout.flush()
+                return rv
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # the interpreter's last flush must not fail again
+            raise typer.Exit(EXIT_BROKEN_PIPE) from None
+
+
+class _Command(_Conventions, TyperCommand):
+    pass
+
+
+class _Group(_Conventions, TyperGroup):
+    pass
+
+
 app = typer.Typer(
-    name="pansharp", no_args_is_help=True, pretty_exceptions_show_locals=False,
+    name="pansharp", no_args_is_help=True, pretty_exceptions_show_locals=False, cls=_Group,
     help="Unsupervised pansharpening of satellite tiles: prepare tiles, fuse scenes, score results.",
 )
+command = app.command(cls=_Command)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 out = Console(highlight=False, soft_wrap=True)
 
@@ -63,12 +115,18 @@ Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existin
 CreationOpt = Annotated[list[str] | None, typer.Option("--co", metavar="NAME=VALUE",
                                                         help="GDAL creation option (repeatable).")]
 Quiet = Annotated[bool, typer.Option("-q", "--quiet", help="No progress bar or summary on stderr.")]
+def _positive(value: float | None) -> float | None:
+    if value is not None and not value > 0:
+        raise typer.BadParameter(f"{value:g} is not above 0")
+    return value
+
+
 Ratio = Annotated[int | None, typer.Option("--ratio", min=1, help="Resolution ratio (default: inferred).")]
-Sigma = Annotated[float | None, typer.Option("--sigma", min=0.0, help="Gaussian MTF std in pan pixels (default: the ratio).")]
+Sigma = Annotated[float | None, typer.Option("--sigma", callback=_positive, help="Gaussian MTF std in pan pixels, > 0 (default: the ratio; at most 0.3 × the image side).")]
 SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains.")]
 PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling of the MTF blur.")]
-Scale = Annotated[float | None, typer.Option("--scale", min=0.0,
-                                             help="Value that maps to 1.0 (default: from bit depth).")]
+Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,
+                                             help="Value that maps to 1.0, > 0 (default: from bit depth).")]
 Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
 DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]
@@ -88,29 +146,34 @@ def main(version: Annotated[bool, typer.Option("--version", callback=_version, i
     """pansharp: unsupervised pansharpening of satellite tiles."""
 
 
-def _fail(message: str) -> typer.Exit:
+def _fail(message: str, code: int = 1) -> typer.Exit:
     err.print(f"[bold red]error:[/] {escape(' '.join(str(message).split()))}")
-    return typer.Exit(1)
+    return typer.Exit(code)
 
 
 @contextmanager
 def _errors():
-    """Turn data/runtime errors into one line on stderr and exit code 1."""
+    """Turn data/runtime errors into one line on stderr and exit code 1 (2 for a usage error);
+    an interruption exits with ``128 + signal``."""
     try:
         yield
+    except UsageError as e:
+        raise _fail(str(e), 2) from None
     except PansharpError as e:
         raise _fail(str(e)) from None
     except RasterioError as e:
         raise _fail(f"raster error: {e}") from None
-    except KeyboardInterrupt:
-        err.print("[bold red]interrupted[/]")
-        raise typer.Exit(130) from None
+    except KeyboardInterrupt as e:
+        code = signals.exit_code(e)
+        err.print("[bold red]interrupted[/]" if code == 130 else f"[bold red]stopped by {escape(str(e))}[/]")
+        raise typer.Exit(code) from None
 
 
 @contextmanager
 def _progress(quiet: bool, what: str):
-    """A rich progress bar on stderr; yields a ``(stage, done, total)`` callback."""
-    if quiet:
+    """A rich progress bar on stderr when it is a terminal; yields a ``(stage, done, total)``
+    callback (None when quiet or not a terminal: a bar cannot redraw in a log file)."""
+    if quiet or not err.is_terminal:
         yield None
         return
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -138,6 +201,25 @@ def _warn(notes: list[str], quiet: bool) -> None:
             err.print(f"[yellow]note:[/] {escape(n)}")
 
 
+def _srf_weights(value: str | None, srf: str) -> tuple[float, ...] | None:
+    """``--srf-weights w1,w2,...`` (for ``--srf fixed`` only), checked by the library's rule."""
+    from .physics import check_srf_weights
+
+    if not value:
+        return None
+    if srf != "fixed":
+        raise typer.BadParameter(f"--srf-weights is used by --srf fixed only (got --srf {srf})")
+    try:
+        weights = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"--srf-weights {value!r} is not a comma-separated list of numbers") from None
+    try:
+        check_srf_weights(weights)
+    except UsageError as e:
+        raise typer.BadParameter(str(e)) from None
+    return weights
+
+
 def _bidx(value: str | None) -> tuple[int, ...] | None:
     if value is None:
         return None
@@ -153,7 +235,7 @@ def _bidx(value: str | None) -> tuple[int, ...] | None:
 # ---------------------------------------------------------------- prepare
 
 
-@app.command()
+@command
 def prepare(
     src: Annotated[Path, typer.Argument(help="SpaceNet-style folder (or, with --mode full/reduced, an MS GeoTIFF).")],
     out_dir: Annotated[Path, typer.Argument(metavar="OUT", help="Output folder (created).")],
@@ -210,7 +292,7 @@ def _prepare_summary(report) -> None:
 # ---------------------------------------------------------------- infer
 
 
-@app.command()
+@command
 def infer(
     scene: Annotated[Path, typer.Argument(help="MS GeoTIFF or tile folder; or a folder of scenes / a .txt list of them (then -o is a folder).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF (a folder for many scenes).", show_default=False)],
@@ -240,26 +322,24 @@ def infer(
 ) -> None:
     """Pansharpen scenes into GeoTIFFs on the pan grid (window by window, bounded memory)."""
     from .classical import ClassicalOptions
-    from .infer import fuse_files, fuse_many, list_scenes
+    from .infer import fuse_files
     from .layouts import resolve_scene, tile_folder
-    from .rasters import parse_creation_options
+    from .rasters import check_creation_options, parse_creation_options
 
     bands = _bidx(bidx)
     if model is not None and method not in (None, Method.model):
         raise typer.BadParameter(f"--model runs the network; it cannot be combined with --method {method.value}")
     use_model = model is not None or method in (None, Method.model)
-    weights = None
-    if srf_weights:
-        try:
-            weights = tuple(float(v) for v in srf_weights.split(","))
-        except ValueError:
-            raise typer.BadParameter(f"--srf-weights {srf_weights!r} is not a comma-separated list of numbers") from None
+    weights = _srf_weights(srf_weights, srf.value)
     many = (scene.is_dir() and (tile_folder(scene) is None or tile_folder(scene).ms is None)) or \
         (scene.is_file() and scene.suffix.lower() in (".txt", ".lst"))
     with _errors():
         creation = parse_creation_options(co)
+        check_creation_options(creation, "COG" if cog else "GTiff")
+        inputs: tuple[Path, ...] = ()
         if use_model:
-            make_fuser = _model_fuser(model, sigma, sensor, padding, device)
+            make_fuser, weights_file = _model_fuser(model, sigma, sensor, padding, device)
+            inputs = (weights_file,)
         else:
             opts = ClassicalOptions(method=method.value, srf=srf.value, srf_weights=weights, hcs_mode=hcs_mode.value,
                                     hcs_smooth=hcs_smooth)
@@ -270,16 +350,20 @@ def infer(
             from .train import resolve_device
             batch_windows = 4 if use_model and resolve_device(device.value).type == "cuda" else 1
         kwargs = dict(ratio=ratio, scale=scale, bidx=bands, window=window, creation_options=creation,
-                      nodata=nodata, cog=cog, batch=batch_windows)
+                      nodata=nodata, cog=cog, batch=batch_windows, inputs=inputs)
         if many:
             if pan is not None:
                 raise typer.BadParameter("--pan names the pan of one scene; with many scenes each is found by its layout")
-            _infer_many(list_scenes(scene), output, make_fuser, preview, overwrite, quiet, as_json, kwargs)
+            _infer_many(scene, output, make_fuser, preview, overwrite, quiet, as_json, kwargs)
             return
         files = resolve_scene(scene, pan)
+        found = [] if pan is not None else [
+            f"using the pan {files.pan} (found by the SpaceNet conventions; --pan chooses another)"]
+        _warn(found, quiet)
         with _progress(quiet, "model" if use_model else method.value) as cb:
             report = fuse_files(files, output, make_fuser, overwrite=overwrite, preview=preview, progress=cb, **kwargs)
         _warn(report.notes, quiet)
+        report.notes[:0] = found
         c, h, w = report.shape
         if not quiet:
             err.print(f"wrote {escape(str(output))}: {c}x{h}x{w} {report.dtype}{' COG' if cog else ''}, "
@@ -295,12 +379,13 @@ def _report_json(report) -> dict:
             "nodata": report.nodata, "seconds": round(report.seconds, 3), "notes": report.notes}
 
 
-def _infer_many(scenes, outdir: Path, make_fuser, preview: Path | None, overwrite: bool, quiet: bool,
+def _infer_many(source: Path, outdir: Path, make_fuser, preview: Path | None, overwrite: bool, quiet: bool,
                 as_json: bool, kwargs: dict) -> None:
-    from .infer import fuse_many
+    from .infer import fuse_many, list_scenes
 
+    listed = list_scenes(source)
     with _progress(quiet, "scenes") as cb:
-        outcomes = fuse_many(scenes, outdir, make_fuser, preview_dir=preview, overwrite=overwrite,
+        outcomes = fuse_many(listed, outdir, make_fuser, preview_dir=preview, overwrite=overwrite, source=source,
                              on_scene=(lambda o, k, n: cb(o.key, k, n)) if cb else None, **kwargs)
     failed = [o for o in outcomes if o.status not in ("ok", "skipped (exists)")]
     if not quiet:
@@ -310,7 +395,7 @@ def _infer_many(scenes, outdir: Path, make_fuser, preview: Path | None, overwrit
         for o in outcomes:
             status = "[green]ok[/]" if o.status == "ok" else escape(o.status) if o.status.startswith("skipped") \
                 else f"[red]{escape(o.status)}[/]"
-            table.add_row(escape(o.key), status, escape(o.output.name))
+            table.add_row(escape(o.key), status, escape(o.output.name) if o.output else "-")
         err.print(table)
         done = sum(o.status == "ok" for o in outcomes)
         err.print(f"{done} fused, {len(outcomes) - done - len(failed)} skipped, {len(failed)} failed")
@@ -318,15 +403,17 @@ def _infer_many(scenes, outdir: Path, make_fuser, preview: Path | None, overwrit
         err.print(f"[bold red]error:[/] {escape(o.key)}: {escape(' '.join(o.status.split()))}")
     if as_json:
         for o in outcomes:
-            sys.stdout.write(json.dumps({"scene": o.key, "status": o.status, "output": str(o.output),
+            sys.stdout.write(json.dumps({"scene": o.key, "status": o.status,
+                                         "output": str(o.output) if o.output else None,
                                          **({"report": _report_json(o.report)} if o.report else {})}) + "\n")
     if failed:
         raise typer.Exit(1)
 
 
 def _model_fuser(path: Path | None, sigma, sensor, padding, device):
-    """A factory of model fusers for pairs: loads the model once (the shipped one when ``path``
-    is None), then checks each scene's bands and ratio. The MTF is the model's training MTF."""
+    """A factory of model fusers for pairs, and the weights file it loaded (once; the shipped
+    model when ``path`` is None). Each scene's bands and ratio are checked against the model;
+    the MTF is the model's training MTF."""
     from .infer import ModelFuser
     from .physics import MTF
     from .train import resolve_device
@@ -349,14 +436,20 @@ def _model_fuser(path: Path | None, sigma, sensor, padding, device):
             m = info.get("physics", {}).get("mtf", {})
             mtf = MTF(ratio=pair.ratio, sigma=m.get("sigma"), sensor=m.get("sensor"), padding=m.get("padding", "reflect"))
         return ModelFuser(net, info, dev), mtf
-    return make
+    return make, Path(info["path"])
 
 
 # ---------------------------------------------------------------- train
 
 
-@app.command()
+# Options of a new run; `--resume` continues a run with its own (only its length may change).
+RUN_SETTINGS = ("group", "loss", "noise", "batch_size", "lr", "seed", "eval_every", "checkpoint_every",
+                "range_fraction", "ei_weight", "srf", "srf_weights", "batch_norm", "init", "overwrite")
+
+
+@command
 def train(
+    ctx: typer.Context,
     tiles: Annotated[Path | None, typer.Option("--tiles", help="A prepare folder (either mode).")] = None,
     group: Annotated[GroupName, typer.Option("--group", help="EI transformation group (none: no EI).")] = GroupName("pan-tilt"),
     loss: Annotated[LossName, typer.Option("--loss", help="Measurement-consistency or competitor loss.")] = LossName.gdd,
@@ -384,24 +477,26 @@ def train(
     """Train PanNet without ground truth: MC loss + perspective-equivariance (SURE in noise)."""
     import time as _time
 
-    from .train import TrainConfig, TrainingInterrupted
+    from .train import RunComplete, TrainConfig, TrainingInterrupted
     from .train import resume as resume_run
     from .train import train as run_train
 
-    weights = None
-    if srf_weights:
-        try:
-            weights = tuple(float(v) for v in srf_weights.split(","))
-        except ValueError:
-            raise typer.BadParameter(f"--srf-weights {srf_weights!r} is not a comma-separated list of numbers") from None
+    weights = _srf_weights(srf_weights, srf.value)
     if epochs is not None and steps is not None:
         raise typer.BadParameter("give --epochs or --steps, not both")
     if resume and out_dir is None:
         raise typer.BadParameter("--resume needs --out RUN_FOLDER")
     if not resume and tiles is None:
         raise typer.BadParameter("--tiles is required (a prepare folder)")
+    if resume:
+        given = [n for n in RUN_SETTINGS if ctx.get_parameter_source(n).name not in ("DEFAULT", "DEFAULT_MAP")]
+        if given:
+            flags = ", ".join("--" + n.replace("_", "-") for n in given)
+            raise typer.BadParameter(f"{flags}: a resumed run keeps the settings it started with (only --epochs or "
+                                     f"--steps may extend it); to train with other settings, start a new run with "
+                                     f"--init {out_dir / 'model.safetensors'}")
     with _errors():
-        bar = None if quiet else Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+        bar = None if quiet or not err.is_terminal else Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                                           TextColumn("{task.fields[terms]}"), TimeElapsedColumn(),
                                           console=err, transient=True)
         task = None
@@ -419,7 +514,8 @@ def train(
             if bar is not None:
                 bar.start()
             if resume:
-                report = resume_run(out_dir, steps=steps, epochs=epochs, device=device.value, progress=update)
+                report = resume_run(out_dir, steps=steps, epochs=epochs, device=device.value, progress=update,
+                                    tiles=tiles)
             else:
                 cfg = TrainConfig(tiles=str(tiles), group=group.value, loss=loss.value, noise=noise.value,
                                   epochs=epochs, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
@@ -433,15 +529,22 @@ def train(
             if bar is not None:
                 bar.stop()
             err.print(f"[yellow]{escape(str(e))}[/]")
-            raise typer.Exit(130) from None
+            raise typer.Exit(e.exit_code) from None
+        except RunComplete as e:
+            if bar is not None:
+                bar.stop()
+            _warn([str(e)], False)
+            return
         finally:
             if bar is not None:
                 bar.stop()
         if not quiet:
             ev = report.final_eval or {}
             shown = ", ".join(f"{k} {ev[k]:.4g}" for k in ("psnr", "ergas", "sam", "qnr", "qnr_paper") if k in ev)
+            losses = (f"; loss {report.first_loss:.4g} -> {report.last_loss:.4g}"
+                      if report.first_loss is not None else "")
             err.print(f"trained {report.steps - report.resumed_from} steps (to step {report.steps}) in "
-                      f"{report.seconds:.1f} s; loss {report.first_loss:.4g} -> {report.last_loss:.4g}"
+                      f"{report.seconds:.1f} s{losses}"
                       + (f"; test: {shown}" if shown else "") + f"; weights: {report.run / 'model.safetensors'}")
         if as_json:
             out.print_json(json.dumps({"run": str(report.run), "steps": report.steps, "seconds": round(report.seconds, 2),
@@ -452,7 +555,7 @@ def train(
 # ---------------------------------------------------------------- score
 
 
-@app.command()
+@command
 def score(
     fused: Annotated[list[str], typer.Argument(help="Fused GeoTIFFs ('-' reads paths from stdin).")],
     ms: Annotated[Path | None, typer.Option("--ms", help="The MS the fused file was made from.")] = None,
@@ -477,7 +580,7 @@ def score(
     override = None
     if sigma is not None or sensor is not None or padding != Padding.reflect:
         override = MTFSettings(sigma, sensor.value if sensor else None, padding.value)
-    records, failed = [], 0
+    records, failed = [], []
     writer = csv.writer(sys.stdout) if fmt == Format.csv else None
     if writer:
         writer.writerow(["path", *METRIC_ORDER])
@@ -485,8 +588,10 @@ def score(
         try:
             with _errors():
                 rec = score_job(resolve_job(Path(p), ms, pan, ref, tiles, override))
-        except typer.Exit:
-            failed += 1
+        except typer.Exit as e:
+            if e.exit_code not in (1, 2):
+                raise  # interrupted
+            failed.append(e.exit_code)
             continue
         records.append(rec)
         if fmt == Format.json:
@@ -506,7 +611,7 @@ def score(
         wide = max(len(r["path"]) for r in records) + 15 * len(cols)
         Console(highlight=False, width=max(out.width, wide)).print(table)
     if failed:
-        raise typer.Exit(1)
+        raise typer.Exit(max(failed))  # 2 when an option did not fit some file
 
 
 if __name__ == "__main__":  # pragma: no cover
