@@ -1,19 +1,14 @@
 """The CLI through typer's CliRunner: exit codes, one-line messages, written files."""
 
 import json
-import os
-from pathlib import Path
 
-import numpy as np
-import pytest
 import rasterio
-from rasterio.crs import CRS
 from typer.testing import CliRunner
 
 from pansharp_cli import __version__
 from pansharp_cli.cli import app
 
-from conftest import PAN_T, make_pair, write_tif
+from conftest import make_pair
 
 runner = CliRunner()
 
@@ -91,90 +86,10 @@ def test_prepare_then_score_tiles(synthetic_root, tmp_path):
     assert r.exit_code == 0 and rec["ergas"] > 0 and rec["inputs"]["ref"].endswith("ref.tif")
 
 
-# ---------------------------------------------------------------- bad input (issue §7)
-
-
-def test_missing_file(tmp_path):
-    _one_line_error(run("infer", tmp_path / "nope.tif", "-o", tmp_path / "o.tif", "--method", "hcs"), "nope.tif", "no such file")
-    _one_line_error(run("score", tmp_path / "nope.tif"), "nope.tif", "no such file")
-    assert not (tmp_path / "o.tif").exists()
-
-
-def test_not_a_raster(pair, tmp_path):
-    junk = tmp_path / "junk.tif"
-    junk.write_text("hello")
-    _one_line_error(run("infer", junk, "--pan", pair[1], "-o", tmp_path / "o.tif", "--method", "hcs"), "junk.tif", "not a readable raster")
-    assert not (tmp_path / "o.tif").exists()
-
-
-def test_truncated_tiff(tmp_path):
-    ms, pan = make_pair(tmp_path / "s", size=256)
-    pan.write_bytes(pan.read_bytes()[:2000])
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "pan.tif")
-    assert not (tmp_path / "o.tif").exists()
-
-
-def test_crs_mismatch(tmp_path):
-    ms, pan = make_pair(tmp_path / "s", ms_crs=CRS.from_epsg(4326))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "pan.tif", "CRS differ")
-
-
-def test_non_integer_ratio(tmp_path):
-    from rasterio.transform import Affine
-    ms, pan = make_pair(tmp_path / "s", ms_transform=Affine(1.25, 0, 500000.0, 0, -1.25, 4000000.0))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "ratio 2.5")
-
-
-def test_wrong_band_count(tmp_path):
-    ms, pan = make_pair(tmp_path / "s")
-    write_tif(pan, np.ones((3, 64, 64), np.uint16), transform=PAN_T)
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "pan.tif", "3 bands")
-
-
-def test_all_nodata(tmp_path):
-    ms, pan = make_pair(tmp_path / "s", ms_nodata=0)
-    with rasterio.open(ms, "r+") as ds:
-        ds.write(np.zeros((4, 16, 16), np.uint16))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "no valid pixel")
-    assert not (tmp_path / "o.tif").exists()
-
-
-def test_nan_data(tmp_path):
-    from pansharp_cli.rasters import lr_grid_transform
-    d = tmp_path / "s"
-    d.mkdir()
-    pan = write_tif(d / "pan.tif", np.full((1, 64, 64), 0.5, np.float32), transform=PAN_T)
-    ms = write_tif(d / "ms.tif", np.full((4, 16, 16), np.nan, np.float32), transform=lr_grid_transform(PAN_T, 4))
-    _one_line_error(run("infer", ms, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "ms.tif", "NaN")
-    nan_pan = write_tif(d / "nan_pan.tif", np.full((1, 64, 64), np.nan, np.float32), transform=PAN_T)
-    write_tif(ms, np.full((4, 16, 16), 0.3, np.float32), transform=lr_grid_transform(PAN_T, 4))
-    _one_line_error(run("infer", ms, "--pan", nan_pan, "-o", tmp_path / "o.tif", "--method", "hcs"), "nan_pan.tif", "NaN")
-    assert not (tmp_path / "o.tif").exists()
-
-
-def _unwritable(tmp_path) -> Path:
-    if os.geteuid() != 0:
-        d = tmp_path / "ro"
-        d.mkdir()
-        d.chmod(0o555)
-        return d
-    if not Path("/sys").is_dir():
-        pytest.skip("running as root without /sys: no folder is unwritable")
-    return Path("/sys")  # root may write anywhere else; /sys refuses new files even to root
-
-
-def test_output_folder_not_writable(pair, synthetic_root, tmp_path):
-    d = _unwritable(tmp_path)
-    _one_line_error(run("infer", pair[0], "-o", d / "o.tif", "--method", "hcs"), str(d), "not writable")
-    _one_line_error(run("prepare", synthetic_root, d / "prep", "--size", 32), str(d), "not writable")
-    _one_line_error(run("infer", pair[0], "-o", tmp_path / "nodir" / "o.tif", "--method", "hcs"), "nodir", "does not exist")
-
-
-def test_prepare_errors(tmp_path):
-    _one_line_error(run("prepare", tmp_path / "nope", tmp_path / "out"), "nope", "no such file")
-    (tmp_path / "empty").mkdir()
-    _one_line_error(run("prepare", tmp_path / "empty", tmp_path / "out"), "empty", "no SpaceNet-style tiles")
-    assert not (tmp_path / "out").exists()
+# ---------------------------------------------------------------- bad input
+# The matrix of bad inputs and faults (missing, truncated and non-raster files, CRS and ratio
+# mismatches, nodata, unwritable folders, outputs that are inputs, signals...) is
+# tests/test_bad_inputs.py.
 
 
 def test_usage_errors_exit_2(pair, tmp_path):

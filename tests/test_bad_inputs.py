@@ -1,0 +1,568 @@
+"""The bad-input and fault matrix (issue 7): every mistake a user can make gets a clean answer.
+
+One parametrised table runs each case through the real CLI on tiny GeoTIFFs written here, and
+asserts, for every case:
+
+* the exit code (0 success, 1 data error, 2 usage error);
+* one stderr line naming the file or the option (``says``), and no traceback;
+* nothing left at or next to any output path: after a refused command, every file under the
+  test's folder is byte-identical to before and no file appeared (no temporaries either);
+* the inputs unchanged (the same sha256 before and after), also when the command succeeds.
+
+Faults that need a real process (SIGTERM, SIGKILL, a closed stdout) follow the table and send
+real signals to a real ``pansharp`` subprocess. Two cases of the list that opened the issue live
+with their modules: the exact resume after SIGKILL (``test_train``) and the seamless windows
+(``test_infer``, ``test_weights``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from rasterio.crs import CRS
+from rasterio.transform import Affine
+from typer.testing import CliRunner
+
+from pansharp_cli import runlog
+from pansharp_cli.cli import app
+from pansharp_cli.rasters import lr_grid_transform
+from pansharp_cli.synthetic import write_synthetic_scene
+from pansharp_cli.tiles import PrepareOptions, prepare
+from pansharp_cli.train import TrainConfig, train
+
+from conftest import PAN_T, make_pair, write_tif
+
+runner = CliRunner()
+PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
+
+
+# ---------------------------------------------------------------- the world a case runs in
+
+
+class World:
+    """Inputs under ``root/in``, outputs under ``root/out``; the command runs in ``root/work``."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.inp, self.out, self.work = root / "in", root / "out", root / "work"
+        for d in (self.inp, self.out, self.work):
+            d.mkdir()
+        self.ms, self.pan = make_pair(self.inp / "scene", size=64)
+        self.tiny_ms, self.tiny_pan = make_pair(self.inp / "tiny", size=8)
+        self.spacenet = self.inp / "spacenet"
+        for k in range(3):
+            write_synthetic_scene(self.spacenet, size=64, seed=k, key=f"t{k}")
+        self.tiles = self.inp / "tiles"
+        split = self.inp / "split.json"
+        split.write_text(json.dumps({"train": ["t0", "t1"], "test": ["t2"]}))
+        prepare(self.spacenet, self.tiles, PrepareOptions(size=32, split_file=split))
+        self.run = None
+
+    def finished_run(self, steps: int = 2) -> Path:
+        """A run of ``steps`` steps that has completed (inputs of the resume cases)."""
+        self.run = self.inp / "run"
+        train(TrainConfig(tiles=str(self.tiles), steps=steps, eval_every=100), self.run)
+        return self.run
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    """Every file under ``root`` (hidden ones too) and its sha256; every folder as ``<dir>``."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_symlink():
+            out[str(p.relative_to(root))] = f"-> {os.readlink(p)}"
+        elif p.is_file():
+            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+        elif p.is_dir():
+            out[str(p.relative_to(root))] = "<dir>"
+    return out
+
+
+@dataclass
+class Case:
+    id: str
+    argv: Callable[[World], list]
+    code: int
+    says: tuple[str, ...]  # substrings of one stderr line (the file or option named)
+    setup: Callable[[World], None] | None = None
+    outputs: Callable[[World], list[Path]] = field(default=lambda w: [])  # may appear (code 0)
+    stdout: str | None = None  # a substring expected on stdout
+    errors: int = 1  # error lines expected when the exit code is not 0 (one per failed scene)
+
+
+def _ms_copy_with(w: World, name: str, **kw) -> Path:
+    """A copy of the scene's MS with some property changed (written with rasterio directly)."""
+    with rasterio.open(w.ms) as ds:
+        a, prof = ds.read(), ds.profile
+    prof.update(kw)
+    p = w.inp / "scene" / name
+    with rasterio.open(p, "w", **prof) as ds:
+        ds.write(a.astype(prof["dtype"]))
+    return p
+
+
+def _symlink_to_ms(w: World) -> None:
+    (w.out / "link.tif").symlink_to(w.ms)
+
+
+def _hardlink_to_pan(w: World) -> None:
+    os.link(w.pan, w.out / "hard.tif")
+
+
+def _truncated(w: World) -> None:
+    big_ms, big_pan = make_pair(w.inp / "big", size=256)
+    big_pan.write_bytes(big_pan.read_bytes()[:2000])
+
+
+def _junk(w: World) -> None:
+    (w.inp / "junk.tif").write_text("not a raster")
+
+
+def _crs(w: World) -> None:
+    make_pair(w.inp / "crs", ms_crs=CRS.from_epsg(4326))
+
+
+def _ratio(w: World) -> None:
+    make_pair(w.inp / "ratio", ms_transform=Affine(1.25, 0, 500000.0, 0, -1.25, 4000000.0))
+
+
+def _three_band_pan(w: World) -> None:
+    write_tif(w.inp / "pan3.tif", np.ones((3, 64, 64), np.uint16), transform=PAN_T)
+
+
+def _all_nodata(w: World) -> None:
+    ms, _ = make_pair(w.inp / "empty", ms_nodata=0)
+    with rasterio.open(ms, "r+") as ds:
+        ds.write(np.zeros((4, 16, 16), np.uint16))
+
+
+def _nan_ms(w: World) -> None:
+    d = w.inp / "nan"
+    d.mkdir()
+    write_tif(d / "pan.tif", np.full((1, 64, 64), 0.5, np.float32), transform=PAN_T)
+    write_tif(d / "ms.tif", np.full((4, 16, 16), np.nan, np.float32), transform=lr_grid_transform(PAN_T, 4))
+
+
+def _unwritable_dir(w: World) -> Path:
+    """A folder this process cannot write into (root may write anywhere but /sys)."""
+    if os.geteuid() != 0:
+        d = w.root / "ro"
+        d.mkdir(exist_ok=True)
+        d.chmod(0o555)
+        return d
+    if not Path("/sys").is_dir():
+        pytest.skip("running as root without /sys: no folder is unwritable")
+    return Path("/sys")
+
+
+def _batch_without_a_pan(w: World) -> None:
+    for k in "abc":
+        write_synthetic_scene(w.inp / "batch", size=64, seed=ord(k), key=k)
+    (w.inp / "batch" / "PAN" / "PAN_c.tif").unlink()
+
+
+def _list_with_bad_entries(w: World) -> None:
+    for k in range(2):
+        make_pair(w.inp / "many" / f"s{k}", seed=k)
+    (w.inp / "many" / "nopan").mkdir()
+    shutil.copy(w.ms, w.inp / "many" / "nopan" / "ms.tif")
+    (w.inp / "list.txt").write_text("many/s0\nmany/missing/ms.tif\nmany/nopan/ms.tif\nmany/s1/ms.tif\n")
+
+
+def _list_naming_an_input_as_output(w: World) -> None:
+    d = w.inp / "flat"
+    d.mkdir()
+    shutil.copy(w.ms, d / "x_ms.tif")
+    shutil.copy(w.pan, d / "x_pan.tif")
+    (w.inp / "flat.txt").write_text("flat/x_ms.tif\n")
+
+
+def _run_without_checkpoint(w: World) -> None:
+    w.finished_run()
+    (w.run / "checkpoint.safetensors").unlink()
+    (w.run / "model.safetensors").unlink()
+
+
+def _folder_without_config(w: World) -> None:
+    (w.inp / "notarun").mkdir()
+    (w.inp / "notarun" / "notes.txt").write_text("hello")
+
+
+S, P = "scene/ms.tif", "scene/pan.tif"
+infer = ["infer"]
+hcs = ["--method", "hcs"]
+
+
+CASES = [
+    # -- §1 data loss: an output is never an input, whatever --overwrite says
+    Case("infer-o-is-the-ms", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.ms, *hcs, "--overwrite"],
+         2, ("-o", "ms.tif", "is the input")),
+    Case("infer-o-is-the-pan", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.pan, *hcs, "--overwrite"],
+         2, ("-o", "pan.tif", "is the input")),
+    Case("infer-o-spelled-with-dotdot", lambda w: [*infer, w.ms, "--pan", w.pan, "-o",
+                                                   f"{w.inp}/scene/../scene/ms.tif", *hcs, "--overwrite"],
+         2, ("is the input",)),
+    Case("infer-o-is-a-symlink-to-the-ms", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "link.tif", *hcs,
+                                                      "--overwrite"],
+         2, ("link.tif", "is the input"), setup=_symlink_to_ms),
+    Case("infer-o-is-a-hard-link-to-the-pan", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "hard.tif", *hcs,
+                                                         "--overwrite"],
+         2, ("hard.tif", "is the input"), setup=_hardlink_to_pan),
+    Case("infer-preview-is-the-pan", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs,
+                                                "--preview", w.pan, "--overwrite"],
+         2, ("--preview", "pan.tif")),
+    Case("infer-preview-is-the-output", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs,
+                                                   "--preview", w.out / "f.tif"],
+         2, ("--preview", "f.tif")),
+    Case("infer-o-is-the-model", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.inp / "m.safetensors",
+                                            "--model", w.inp / "m.safetensors", "--overwrite"],
+         2, ("m.safetensors", "is the input"),
+         setup=lambda w: shutil.copy(Path(__file__).parents[1] / "models" / "spacenet4-gdd-pan-tilt.safetensors",
+                                     w.inp / "m.safetensors")),
+    Case("infer-many-o-inside-the-source", lambda w: [*infer, w.spacenet, "-o", w.spacenet / "fused", "--method",
+                                                      "interp"],
+         2, ("-o", "inside the input folder")),
+    Case("infer-many-o-is-the-source", lambda w: [*infer, w.spacenet, "-o", w.spacenet, "--method", "interp",
+                                                  "--overwrite"],
+         2, ("-o", "is the input")),
+    Case("infer-many-output-would-be-a-listed-ms", lambda w: [*infer, w.inp / "flat.txt", "-o", w.inp / "flat",
+                                                              "--method", "interp", "--overwrite"],
+         1, ("x_ms.tif", "is the input"), setup=_list_naming_an_input_as_output),
+    Case("prepare-out-is-src", lambda w: ["prepare", w.spacenet, w.spacenet, "--size", 32, "--overwrite"],
+         2, ("OUT", "spacenet", "is the input")),
+    Case("prepare-out-contains-src", lambda w: ["prepare", w.spacenet, w.inp, "--size", 32, "--overwrite"],
+         2, ("OUT", "contains the input")),
+    Case("prepare-out-inside-src", lambda w: ["prepare", w.spacenet, w.spacenet / "PAN" / "tiles", "--size", 32],
+         2, ("OUT", "inside the input folder")),
+    Case("prepare-full-out-holds-the-ms", lambda w: ["prepare", w.ms, w.inp / "scene", "--mode", "full", "--pan",
+                                                     w.pan, "--tile-size", 32, "--overwrite"],
+         2, ("OUT", "contains the input", "ms.tif")),
+    Case("train-out-is-the-tiles", lambda w: ["train", "--tiles", w.tiles, "--out", w.tiles, "--steps", 1,
+                                              "--overwrite"],
+         2, ("--out", "is the input")),
+    Case("train-out-inside-the-tiles", lambda w: ["train", "--tiles", w.tiles, "--out", w.tiles / "run", "--steps", 1],
+         2, ("--out", "inside the input folder")),
+    Case("train-out-holds-the-init-weights", lambda w: ["train", "--tiles", w.tiles, "--out", w.run, "--steps", 1,
+                                                        "--init", w.run / "model.safetensors", "--overwrite"],
+         2, ("--out", "model.safetensors"), setup=lambda w: w.finished_run()),
+    # -- §2 what used to end in a traceback
+    Case("infer-sigma-1e6", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--sigma", "1e6"],
+         2, ("pan.tif", "--sigma 1e+06", "below")),
+    Case("infer-default-model-sigma-1e6", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", "--sigma",
+                                                     "1e6"],
+         2, ("pan.tif", "--sigma 1e+06")),
+    Case("score-sigma-1e6", lambda w: ["score", w.out / "f.tif", "--sigma", "1e6"],
+         2, ("pan.tif", "--sigma 1e+06"),
+         setup=lambda w: runner.invoke(app, [str(a) for a in (*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif",
+                                                              *hcs, "-q")])),
+    Case("prepare-sigma-1e6", lambda w: ["prepare", w.spacenet, w.out / "tiles", "--size", 32, "--sigma", "1e6"],
+         2, ("--size 32", "--sigma 1e+06")),
+    Case("prepare-native-size-sigma-1e6", lambda w: ["prepare", w.spacenet, w.out / "tiles", "--size", 0, "--sigma",
+                                                     "1e6"],
+         2, ("--sigma 1e+06",)),
+    Case("infer-nodata-minus-1", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--nodata",
+                                            "-1"],
+         2, ("--nodata -1", "uint16")),
+    Case("infer-nodata-70000", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--nodata",
+                                          "70000"],
+         2, ("--nodata 70000", "uint16")),
+    Case("infer-nodata-nan", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--nodata", "nan"],
+         2, ("--nodata nan", "uint16")),
+    Case("train-resume-finished-run", lambda w: ["train", "--resume", "--out", w.run],
+         0, ("run is complete", "--epochs N"), setup=lambda w: w.finished_run()),
+    Case("train-resume-finished-run-same-epochs", lambda w: ["train", "--resume", "--out", w.run, "--steps", 2],
+         0, ("run is complete",), setup=lambda w: w.finished_run()),
+    Case("train-resume-finished-run-fewer-epochs", lambda w: ["train", "--resume", "--out", w.run, "--epochs", 1],
+         2, ("--epochs 1", "already done 4", "extend"), setup=lambda w: w.finished_run(steps=4)),
+    # -- §3 faults (the signal cases are below the table)
+    Case("train-resume-with-other-tiles", lambda w: ["train", "--resume", "--out", w.run, "--tiles", w.spacenet],
+         2, ("--tiles", "keeps its tiles"), setup=lambda w: w.finished_run()),
+    Case("train-resume-with-other-settings", lambda w: ["train", "--resume", "--out", w.run, "--lr", "0.1"],
+         2, ("--lr",), setup=lambda w: w.finished_run()),
+    Case("train-resume-before-the-first-checkpoint", lambda w: ["train", "--resume", "--out", w.run, "-q"],
+         0, (), setup=_run_without_checkpoint, outputs=lambda w: [w.run / "checkpoint.safetensors",
+                                                                 w.run / "model.safetensors",
+                                                                 w.run / "metrics.jsonl", w.run / "curve.png"]),
+    Case("train-resume-not-a-run", lambda w: ["train", "--resume", "--out", w.inp / "notarun"],
+         1, ("notarun", "no config.json"), setup=_folder_without_config),
+    Case("train-failing-early-leaves-no-runs-folder", lambda w: ["train", "--tiles", w.spacenet, "--steps", 1],
+         1, ("spacenet", "pansharp prepare")),
+    # -- §4 batch mode
+    Case("infer-many-folder-scene-without-pan", lambda w: [*infer, w.inp / "batch", "-o", w.out / "fused",
+                                                           "--method", "interp", "--json"],
+         1, ("MS_c.tif", "no pan"), setup=_batch_without_a_pan,
+         outputs=lambda w: [w.out / "fused" / "a.tif", w.out / "fused" / "b.tif"], stdout='"output": null'),
+    Case("infer-many-list-with-missing-and-panless-entries",
+         lambda w: [*infer, w.inp / "list.txt", "-o", w.out / "fused", "--method", "interp"],
+         1, ("missing", "list.txt"), setup=_list_with_bad_entries, errors=2,
+         outputs=lambda w: [w.out / "fused" / "s0.tif", w.out / "fused" / "s1.tif"]),
+    Case("infer-many-unwritable-folder-said-once",
+         lambda w: [*infer, w.inp / "list.txt", "-o", _unwritable_dir(w) / "fused", "--method", "interp"],
+         1, ("fused",), setup=_list_with_bad_entries),
+    # -- §5 validation at the edge
+    Case("infer-co-unknown-value", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--co",
+                                              "COMPRESS=NOPE"],
+         2, ("--co COMPRESS=NOPE", "NOPE")),
+    Case("infer-co-unknown-name", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--co",
+                                             "FOO=bar"],
+         2, ("--co FOO=bar",)),
+    Case("infer-cog-co-for-gtiff-only", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--cog",
+                                                   "--co", "TILED=YES"],
+         2, ("--co TILED=YES", "COG")),
+    Case("infer-srf-weights-negative", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", "--method",
+                                                  "brovey", "--srf", "fixed", "--srf-weights", "-1,1,1,1"],
+         2, ("--srf-weights", "negative")),
+    Case("infer-srf-weights-all-zero", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", "--method",
+                                                  "brovey", "--srf", "fixed", "--srf-weights", "0,0,0,0"],
+         2, ("--srf-weights", "positive")),
+    Case("train-srf-weights-negative", lambda w: ["train", "--tiles", w.tiles, "--steps", 1, "--srf", "fixed",
+                                                  "--srf-weights", "1,-1,1,1"],
+         2, ("--srf-weights", "negative")),
+    Case("infer-srf-weights-without-fixed", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif",
+                                                       "--method", "brovey", "--srf-weights", "1,1,1,1"],
+         2, ("--srf-weights", "--srf fixed")),
+    Case("infer-window-below-the-halo-is-raised", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif",
+                                                             *hcs, "--window", 16],
+         0, ("--window 16", "halo", "using --window"), outputs=lambda w: [w.out / "f.tif"]),
+    Case("infer-sigma-0", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--sigma", 0],
+         2, ("--sigma",)),
+    Case("score-sigma-negative", lambda w: ["score", w.ms, "--ms", w.ms, "--pan", w.pan, "--sigma", -1],
+         2, ("--sigma",)),
+    Case("infer-image-too-small-names-the-file", lambda w: [*infer, w.tiny_ms, "--pan", w.tiny_pan, "-o",
+                                                            w.out / "f.tif", *hcs],
+         2, ("tiny/pan.tif", "too small")),
+    Case("infer-flag-given-a-value", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs,
+                                                "--overwrite", "true"],
+         2, ("--overwrite is a flag",)),
+    Case("train-tiles-is-a-raw-spacenet-folder", lambda w: ["train", "--tiles", w.spacenet, "--steps", 1, "--out",
+                                                            w.out / "run"],
+         1, ("spacenet", "not a prepare folder", "pansharp prepare")),
+    Case("train-tiles-missing", lambda w: ["train", "--tiles", w.inp / "nope", "--steps", 1, "--out", w.out / "run"],
+         1, ("nope", "does not exist")),
+    Case("infer-without-pan-names-the-pan-it-chose", lambda w: [*infer, w.ms, "-o", w.out / "f.tif", *hcs],
+         0, ("note:", "scene/pan.tif"), outputs=lambda w: [w.out / "f.tif"]),
+    # -- the list that opened the issue (each held already; kept here so that it stays so)
+    Case("missing-file", lambda w: [*infer, w.inp / "nope.tif", "-o", w.out / "f.tif", *hcs],
+         1, ("nope.tif", "no such file")),
+    Case("missing-file-score", lambda w: ["score", w.inp / "nope.tif"], 1, ("nope.tif", "no such file")),
+    Case("truncated-file", lambda w: [*infer, w.inp / "big" / "ms.tif", "--pan", w.inp / "big" / "pan.tif", "-o",
+                                      w.out / "f.tif", *hcs],
+         1, ("big/pan.tif",), setup=_truncated),
+    Case("not-a-raster", lambda w: [*infer, w.inp / "junk.tif", "--pan", w.pan, "-o", w.out / "f.tif", *hcs],
+         1, ("junk.tif", "not a readable raster"), setup=_junk),
+    Case("crs-mismatch", lambda w: [*infer, w.inp / "crs" / "ms.tif", "--pan", w.inp / "crs" / "pan.tif", "-o",
+                                    w.out / "f.tif", *hcs],
+         1, ("ms.tif", "pan.tif", "CRS differ"), setup=_crs),
+    Case("non-integer-ratio", lambda w: [*infer, w.inp / "ratio" / "ms.tif", "--pan", w.inp / "ratio" / "pan.tif",
+                                         "-o", w.out / "f.tif", *hcs],
+         1, ("ms.tif", "ratio 2.5"), setup=_ratio),
+    Case("pan-with-three-bands", lambda w: [*infer, w.ms, "--pan", w.inp / "pan3.tif", "-o", w.out / "f.tif", *hcs],
+         1, ("pan3.tif", "3 bands"), setup=_three_band_pan),
+    Case("model-expects-other-band-count", lambda w: [*infer, w.ms, "--pan", w.pan, "-b", "1,2,3", "-o",
+                                                      w.out / "f.tif"],
+         1, ("expects 4 MS bands",)),
+    Case("all-nodata", lambda w: [*infer, w.inp / "empty" / "ms.tif", "--pan", w.inp / "empty" / "pan.tif", "-o",
+                                  w.out / "f.tif", *hcs],
+         1, ("ms.tif", "no valid pixel"), setup=_all_nodata),
+    Case("nan-data", lambda w: [*infer, w.inp / "nan" / "ms.tif", "--pan", w.inp / "nan" / "pan.tif", "-o",
+                                w.out / "f.tif", *hcs],
+         1, ("ms.tif", "NaN"), setup=_nan_ms),
+    Case("unwritable-output-folder", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", _unwritable_dir(w) / "f.tif", *hcs],
+         1, ("not writable",)),
+    Case("unwritable-prepare-folder", lambda w: ["prepare", w.spacenet, _unwritable_dir(w) / "tiles", "--size", 32],
+         1, ("not writable",)),
+    Case("output-folder-missing", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "nodir" / "f.tif", *hcs],
+         1, ("nodir", "does not exist")),
+    Case("prepare-source-missing", lambda w: ["prepare", w.inp / "nope", w.out / "tiles"], 1, ("nope", "no such file")),
+    Case("prepare-source-empty", lambda w: ["prepare", w.inp / "emptydir", w.out / "tiles"],
+         1, ("emptydir", "no SpaceNet-style tiles"), setup=lambda w: (w.inp / "emptydir").mkdir()),
+    Case("existing-output-without-overwrite", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "old.tif", *hcs],
+         1, ("old.tif", "already exists", "--overwrite"), setup=lambda w: (w.out / "old.tif").write_text("mine")),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.id)
+def test_bad_input_matrix(case, tmp_path, monkeypatch):
+    w = World(tmp_path)
+    if case.setup is not None:
+        case.setup(w)
+    monkeypatch.chdir(w.work)
+    before = snapshot(tmp_path)
+    r = runner.invoke(app, [str(a) for a in case.argv(w)], env={"COLUMNS": "400"})
+    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
+    assert r.exit_code == case.code, (r.exit_code, r.stdout[-2000:], r.stderr[-2000:])
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    if case.says:
+        assert any(all(s in ln for s in case.says) for ln in lines), (case.says, r.stderr)
+    if case.code != 0:  # one message, not one per window, tile or (working) scene
+        assert len([ln for ln in lines if ln.startswith("error:") or ln.startswith("│ Invalid")]) == case.errors, \
+            r.stderr
+    if case.stdout is not None:
+        assert case.stdout in r.stdout, r.stdout
+    after = snapshot(tmp_path)
+    changed = sorted(k for k in before if after.get(k) != before[k])
+    assert not changed, f"inputs or earlier files changed: {changed}"
+    allowed = {str(q.relative_to(tmp_path)) for p in case.outputs(w) for q in (p, *p.parents)
+               if q != tmp_path and tmp_path in q.parents}
+    new = sorted(set(after) - set(before) - allowed)
+    assert not new, f"left behind: {new}"
+    for p in case.outputs(w):
+        assert p.exists(), p
+
+
+def test_the_matrix_covers_the_issue():
+    """The README states this count; keep them in step."""
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    assert f"{len(CASES)} bad-input and fault cases" in readme
+
+
+# ---------------------------------------------------------------- details the table does not show
+
+
+def test_batch_json_and_summary_report_every_scene(tmp_path, monkeypatch):
+    w = World(tmp_path)
+    _batch_without_a_pan(w)
+    r = runner.invoke(app, ["infer", str(w.inp / "batch"), "-o", str(w.out / "fused"), "--method", "interp", "--json"])
+    rows = [json.loads(x) for x in r.stdout.splitlines()]
+    assert [(x["scene"], x["status"] == "ok") for x in rows] == [("a", True), ("b", True), ("c", False)]
+    assert rows[2]["output"] is None and all(Path(x["output"]).is_file() for x in rows[:2])
+    assert "2 fused, 0 skipped, 1 failed" in r.stderr
+
+
+def test_window_below_the_halo_is_raised_to_twice_the_halo(tmp_path):
+    w = World(tmp_path)
+    r = runner.invoke(app, ["infer", str(w.ms), "--pan", str(w.pan), "-o", str(w.out / "f.tif"), "--method", "hcs",
+                            "--window", "16", "--json"])
+    rep = json.loads(r.stdout)
+    assert r.exit_code == 0 and rep["windows"] == 4  # 64 px in windows of 60, not 16 windows of 16
+
+
+def test_help_shows_flags_as_flags():
+    r = runner.invoke(app, ["infer", "--help"], env={"COLUMNS": "200"})
+    line = next(ln for ln in r.stdout.splitlines() if "--overwrite" in ln)
+    assert "<bool>" not in r.stdout and "<" not in line.split("--overwrite")[1].split("Replace")[0]
+
+
+def test_resume_after_a_lost_first_checkpoint_starts_again_and_matches(tmp_path):
+    w = World(tmp_path)
+    ref = tmp_path / "ref"
+    train(TrainConfig(tiles=str(w.tiles), steps=2, eval_every=100), ref)
+    _run_without_checkpoint(w)
+    assert runner.invoke(app, ["train", "--resume", "--out", str(w.run), "-q"]).exit_code == 0
+    assert _losses(w.run) == _losses(ref)
+
+
+# ---------------------------------------------------------------- real signals, real processes
+
+
+def _losses(run: Path) -> list[float]:
+    return [r["loss"] for r in runlog.read(run) if r["kind"] == "train"]
+
+
+def _wait_for(predicate, proc, seconds=120.0):
+    deadline = time.time() + seconds
+    while time.time() < deadline and proc.poll() is None:
+        if predicate():
+            return
+        time.sleep(0.05)
+    out = proc.stderr.read().decode()[-2000:] if proc.stderr else ""
+    raise AssertionError(f"the process ended or timed out first: {out}")
+
+
+def test_sigterm_checkpoints_training_and_resume_continues_exactly(tmp_path):
+    w = World(tmp_path)
+    ref, run = tmp_path / "ref", tmp_path / "termed"
+    train(TrainConfig(tiles=str(w.tiles), steps=100, checkpoint_every=1000, eval_every=100), ref)
+    proc = subprocess.Popen([*PANSHARP, "train", "--tiles", str(w.tiles), "--steps", "100", "--checkpoint-every",
+                             "1000", "--eval-every", "100", "--out", str(run), "-q", "--device", "cpu"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _wait_for(lambda: (run / "metrics.jsonl").is_file() and len(_losses(run)) >= 5, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err.decode()
+    assert "checkpoint saved" in err.decode() and "--resume" in err.decode() and "Traceback" not in err.decode()
+    done = len(_losses(run))
+    assert 5 <= done < 100 and (run / "checkpoint.safetensors").is_file()
+    r = runner.invoke(app, ["train", "--resume", "--out", str(run), "-q"])
+    assert r.exit_code == 0, r.stderr
+    assert _losses(run) == _losses(ref)  # no step lost, none taken twice, the same numbers
+
+
+def _slow_infer(w: World, out: Path) -> subprocess.Popen:
+    """A fusion that takes a few seconds: the shipped model on a 768² scene in small windows."""
+    ms, pan = make_pair(w.inp / "large", size=768)
+    return subprocess.Popen([*PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--window", "128",
+                             "-q", "--device", "cpu"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _temporaries(folder: Path) -> list[Path]:
+    return [p for p in folder.iterdir() if p.name.startswith(".")]
+
+
+def test_sigterm_during_infer_removes_the_temporary(tmp_path):
+    w = World(tmp_path)
+    out = w.out / "fused.tif"
+    proc = _slow_infer(w, out)
+    _wait_for(lambda: bool(_temporaries(w.out)), proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err.decode()
+    assert "Traceback" not in err.decode()
+    assert not out.exists() and not _temporaries(w.out)
+
+
+def test_sigkilled_infer_temporary_is_removed_by_the_next_run(tmp_path):
+    w = World(tmp_path)
+    out = w.out / "fused.tif"
+    proc = _slow_infer(w, out)
+    _wait_for(lambda: bool(_temporaries(w.out)), proc)
+    proc.kill()
+    proc.wait()
+    assert _temporaries(w.out) and not out.exists()  # SIGKILL cannot be cleaned up after...
+    r = runner.invoke(app, ["infer", str(w.ms), "--pan", str(w.pan), "-o", str(out), "--method", "hcs", "-q"])
+    assert r.exit_code == 0, r.stderr
+    assert out.is_file() and not _temporaries(w.out)  # ...so the next write to the target does
+
+
+def test_a_live_writers_temporary_is_never_removed(tmp_path):
+    from pansharp_cli.fsutil import remove_stale_temporaries, temp_path_for
+
+    target = tmp_path / "f.tif"
+    mine = temp_path_for(target)
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        other = tmp_path / mine.name.replace(f"~{os.getpid()}~", f"~{sleeper.pid}~")
+        other.write_text("another process is writing this")
+        assert remove_stale_temporaries(target) == [] and mine.exists() and other.exists()
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    assert remove_stale_temporaries(target) == [other] and mine.exists()
+
+
+def test_closed_stdout_exits_quietly(tmp_path):
+    w = World(tmp_path)
+    fused = [w.out / f"f{k}.tif" for k in range(2)]
+    for f in fused:
+        assert runner.invoke(app, ["infer", str(w.ms), "--pan", str(w.pan), "-o", str(f), "--method", "hcs",
+                                   "-q"]).exit_code == 0
+    read, write = os.pipe()
+    proc = subprocess.Popen([*PANSHARP, "score", *map(str, fused), "--format", "json"], stdout=write,
+                            stderr=subprocess.PIPE)
+    os.close(write)
+    os.close(read)  # like `| head -0`: the reader is gone before the first line
+    _, err = proc.communicate(timeout=120)
+    assert err.decode() == "" and proc.returncode == 128 + signal.SIGPIPE
