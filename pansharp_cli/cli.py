@@ -109,18 +109,19 @@ Format = _choices("Format", ("table", "json", "csv"))
 PrepMode = _choices("PrepMode", PREPARE_MODES)
 
 
+def _positive(value: float | None) -> float | None:
+    """Option callback: a strictly positive number (Typer's ``min`` cannot exclude 0)."""
+    if value is not None and not value > 0:
+        raise typer.BadParameter(f"{value:g} is not above 0")
+    return value
+
+
 # Options defined once, reused by every subcommand that takes them.
 OutputFile = Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF.", show_default=False)]
 Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing output.")]
 CreationOpt = Annotated[list[str] | None, typer.Option("--co", metavar="NAME=VALUE",
                                                         help="GDAL creation option (repeatable).")]
 Quiet = Annotated[bool, typer.Option("-q", "--quiet", help="No progress bar or summary on stderr.")]
-def _positive(value: float | None) -> float | None:
-    if value is not None and not value > 0:
-        raise typer.BadParameter(f"{value:g} is not above 0")
-    return value
-
-
 Ratio = Annotated[int | None, typer.Option("--ratio", min=1, help="Resolution ratio (default: inferred).")]
 Sigma = Annotated[float | None, typer.Option("--sigma", callback=_positive, help="Gaussian MTF std in pan pixels, > 0 (default: the ratio; at most 0.3 × the image side).")]
 SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains.")]
@@ -496,9 +497,9 @@ def train(
                                      f"--steps may extend it); to train with other settings, start a new run with "
                                      f"--init {out_dir / 'model.safetensors'}")
     with _errors():
-        bar = None if quiet or not err.is_terminal else Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
-                                          TextColumn("{task.fields[terms]}"), TimeElapsedColumn(),
-                                          console=err, transient=True)
+        bar = None if quiet or not err.is_terminal else Progress(
+            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[terms]}"),
+            TimeElapsedColumn(), console=err, transient=True)
         task = None
 
         def update(step: int, total: int, rec: dict) -> None:

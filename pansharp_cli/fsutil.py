@@ -102,12 +102,14 @@ def _inside(inner: Path, outer: Path) -> bool:
 
 
 def check_not_an_input(output: Path, inputs: Iterable[Path | None], *, folder: bool = False,
-                       option: str = "-o") -> None:
+                       may_hold_inputs: bool = False, option: str = "-o") -> None:
     """Refuse an output that would replace or delete an input; ``--overwrite`` does not override.
 
-    A file output may not be any input file. A ``folder`` output (one that ``--overwrite`` may
-    replace or fill: ``prepare OUT``, ``train --out``, ``infer -o DIR``) may not be an input,
-    contain one, or lie inside an input folder. Raises :class:`UsageError` naming both paths.
+    A file output may not be any input file. A ``folder`` output may not be an input or lie
+    inside an input folder, and, unless ``may_hold_inputs``, may not contain an input either:
+    ``--overwrite`` replaces the whole of ``prepare OUT`` and the files of ``train --out``,
+    while ``infer -o DIR`` only adds ``<key>.tif`` files (each checked as a file output).
+    Raises :class:`UsageError` naming both paths.
     """
     output = Path(output)
     for inp in inputs:
@@ -119,7 +121,7 @@ def check_not_an_input(output: Path, inputs: Iterable[Path | None], *, folder: b
                              "(--overwrite does not change this); choose another path")
         if not folder:
             continue
-        if _inside(inp, output):
+        if not may_hold_inputs and _inside(inp, output):
             raise UsageError(f"{option} {output}: contains the input {inp}; an output folder may not hold "
                              "inputs (--overwrite would replace them), choose one outside the inputs")
         if inp.is_dir() and _inside(output, inp):

@@ -318,8 +318,8 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
 
     ``make_fuser(pair)`` chooses the method for the pair (and checks it fits, e.g. band count).
     With ``cog`` the creation options go to GDAL's COG driver; the tiled GeoTIFF written first
-    is a temporary file. Neither ``output`` nor ``preview`` may be one of the scene's files (or
-    of ``inputs``, the other scenes of a batch). A ``window`` narrower than
+    is a temporary file. Neither ``output`` nor ``preview`` may be one of the scene's files or
+    of ``inputs`` (the model's weights, the other scenes of a batch). A ``window`` narrower than
     ``WINDOW_HALO_FACTOR`` halos of the method is raised to that, with a note: below it, the
     halo read around every window would cost more than the window itself.
     """
@@ -459,19 +459,19 @@ def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *,
     ``overwrite``), and a failing scene (including one listed with a problem) is reported
     without stopping the others.
 
-    ``outdir`` and ``preview_dir`` may not be, contain, or lie inside ``source`` (the folder or
-    list the scenes came from) or a listed tile folder; no output file may be a scene's file or
+    ``outdir`` and ``preview_dir`` may not be or lie inside ``source`` (the folder or list the
+    scenes came from) or a listed tile folder; no output file may be the list, a scene's file or
     one of ``inputs`` (a model's weights). The folders are created and checked for writing once,
     before any scene runs.
     """
     from .fsutil import check_not_an_input
 
     outdir = Path(outdir)
-    inputs = scene_inputs(listed) + tuple(inputs)
+    inputs = scene_inputs(listed) + tuple(inputs) + ((source,) if source is not None and source.is_file() else ())
     roots = ((source,) if source is not None else ()) + tuple(x.folder for x in listed if x.folder is not None)
     for folder, option in ((outdir, "-o"), (preview_dir, "--preview")):
         if folder is not None:
-            check_not_an_input(Path(folder), roots, folder=True, option=option)
+            check_not_an_input(Path(folder), roots, folder=True, may_hold_inputs=True, option=option)
     _prepare_dir(outdir, "output")
     if preview_dir is not None:
         _prepare_dir(Path(preview_dir), "preview")

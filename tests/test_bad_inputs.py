@@ -182,6 +182,12 @@ def _list_with_bad_entries(w: World) -> None:
     (w.inp / "list.txt").write_text("many/s0\nmany/missing/ms.tif\nmany/nopan/ms.tif\nmany/s1/ms.tif\n")
 
 
+def _list_of_two(w: World) -> None:
+    for k in range(2):
+        make_pair(w.inp / "many" / f"s{k}", seed=k)
+    (w.inp / "two.txt").write_text("many/s0\nmany/s1/ms.tif\n")
+
+
 def _list_naming_an_input_as_output(w: World) -> None:
     d = w.inp / "flat"
     d.mkdir()
@@ -238,6 +244,9 @@ CASES = [
     Case("infer-many-o-is-the-source", lambda w: [*infer, w.spacenet, "-o", w.spacenet, "--method", "interp",
                                                   "--overwrite"],
          2, ("-o", "is the input")),
+    Case("infer-many-o-may-hold-the-list-and-scenes", lambda w: [*infer, w.inp / "two.txt", "-o", w.inp,
+                                                                 "--method", "interp", "-q"],
+         0, (), setup=_list_of_two, outputs=lambda w: [w.inp / "s0.tif", w.inp / "s1.tif"]),
     Case("infer-many-output-would-be-a-listed-ms", lambda w: [*infer, w.inp / "flat.txt", "-o", w.inp / "flat",
                                                               "--method", "interp", "--overwrite"],
          1, ("x_ms.tif", "is the input"), setup=_list_naming_an_input_as_output),
