@@ -465,16 +465,16 @@ def resume(run: Path, *, steps: int | None = None, epochs: int | None = None, de
         raise PansharpError(f"{run}: model/tile mismatch on resume ({info['model']} vs {new_info['model']})")
     if (run / CHECKPOINT_FILE).is_file():
         _load_checkpoint(r)
+    extend = (f"to train further, resume with more: pansharp train --resume --out {run} --epochs N "
+              f"(N above {math.ceil(r.step / r.steps_per_epoch)}) or --steps N (N above {r.step})")
     if r.step > r.total_steps:
         what = f"--steps {steps}" if steps is not None else f"--epochs {epochs}"
-        raise UsageError(f"{what}: that is {r.total_steps} steps, but the run {run} has already done {r.step}; "
-                         "a resumed run can only be extended")
+        raise UsageError(f"{what}: that is {r.total_steps} steps, but the run {run} has already done {r.step} "
+                         f"(a resumed run can only be extended); {extend}")
     if r.step == r.total_steps:
         if not (run / WEIGHTS_FILE).is_file():
             _save_weights(r)  # stopped between its last checkpoint and the weights
-        raise RunComplete(f"{run}: the run is complete ({r.step} of {r.total_steps} steps); to train further, "
-                          f"resume with more: pansharp train --resume --out {run} --epochs N "
-                          f"(N above {math.ceil(r.step / r.steps_per_epoch)}) or --steps N (N above {r.step})")
+        raise RunComplete(f"{run}: the run is complete ({r.step} of {r.total_steps} steps); {extend}")
     runlog.truncate(run, r.step)
     if new_length:
         info["config"], info["total_steps"] = asdict(cfg), r.total_steps

@@ -295,7 +295,7 @@ CASES = [
     Case("train-resume-finished-run-same-epochs", lambda w: ["train", "--resume", "--out", w.run, "--steps", 2],
          0, ("run is complete",), setup=lambda w: w.finished_run()),
     Case("train-resume-finished-run-fewer-epochs", lambda w: ["train", "--resume", "--out", w.run, "--epochs", 1],
-         2, ("--epochs 1", "already done 4", "extend"), setup=lambda w: w.finished_run(steps=4)),
+         2, ("--epochs 1", "already done 4", "--epochs N (N above 2)"), setup=lambda w: w.finished_run(steps=4)),
     # -- §3 faults (the signal cases are below the table)
     Case("train-resume-with-other-tiles", lambda w: ["train", "--resume", "--out", w.run, "--tiles", w.spacenet],
          2, ("--tiles", "keeps its tiles"), setup=lambda w: w.finished_run()),
