@@ -6,7 +6,8 @@ batch size 1, one transform per step. The physics (ratio, MTF, padding, gain) co
 
 Run folder: ``config.json`` (everything needed to rebuild the model and repeat the run, with
 the git commit), ``checkpoint.safetensors`` (model, optimisers, generator states, step; written
-atomically every ``checkpoint_every`` steps, at the end and on Ctrl-C), ``model.safetensors``
+atomically every ``checkpoint_every`` steps, at the end and when stopped by
+Ctrl-C, SIGTERM or SIGHUP at the end of the step in progress), ``model.safetensors``
 (final weights with their config), ``metrics.jsonl`` and ``curve.png`` (:mod:`runlog`).
 
 Determinism: the network is initialised from ``seed``; the order of epoch ``e`` is a
