@@ -27,7 +27,7 @@ from . import __version__, signals
 from .classical import HCS_MODES, METHODS
 from .errors import PansharpError, UsageError
 from .groups import GROUPS
-from .losses import LOSSES
+from .objectives import LOSSES
 from .physics import PADDINGS, SENSORS, SRF_MODES
 from .tiles import MODES as PREPARE_MODES
 from .train import NOISE, TRAIN_SRF
@@ -189,11 +189,15 @@ def _progress(quiet: bool, what: str):
         yield update
 
 
-def _mtf(ratio: int, sigma: float | None, sensor: Sensor | None, padding: Padding):
-    from .physics import MTF
+def _mtf_settings(sigma: float | None, sensor: Sensor | None, padding: Padding):
+    from .physics import MTFSettings
     if sigma is not None and sensor is not None:
         raise typer.BadParameter("give --sigma or --sensor, not both")
-    return MTF(ratio=ratio, sigma=sigma, sensor=sensor.value if sensor else None, padding=padding.value)
+    return MTFSettings(sigma, sensor.value if sensor else None, padding.value)
+
+
+def _mtf(ratio: int, sigma: float | None, sensor: Sensor | None, padding: Padding):
+    return _mtf_settings(sigma, sensor, padding).build(ratio)
 
 
 def _warn(notes: list[str], quiet: bool) -> None:
@@ -323,7 +327,7 @@ def infer(
 ) -> None:
     """Pansharpen scenes into GeoTIFFs on the pan grid (window by window, bounded memory)."""
     from .classical import ClassicalOptions
-    from .infer import fuse_files
+    from .infer import classical_fuser, fuse_files, model_fuser
     from .layouts import resolve_scene, tile_folder
     from .rasters import check_creation_options, parse_creation_options
 
@@ -337,16 +341,14 @@ def infer(
     with _errors():
         creation = parse_creation_options(co)
         check_creation_options(creation, "COG" if cog else "GTiff")
+        settings = _mtf_settings(sigma, sensor, padding)
         inputs: tuple[Path, ...] = ()
         if use_model:
-            make_fuser, weights_file = _model_fuser(model, sigma, sensor, padding, device)
+            make_fuser, weights_file = model_fuser(model, settings, device.value)
             inputs = (weights_file,)
         else:
-            opts = ClassicalOptions(method=method.value, srf=srf.value, srf_weights=weights, hcs_mode=hcs_mode.value,
-                                    hcs_smooth=hcs_smooth)
-
-            def make_fuser(pair):
-                return opts, _mtf(pair.ratio, sigma, sensor, padding)
+            make_fuser = classical_fuser(ClassicalOptions(method=method.value, srf=srf.value, srf_weights=weights,
+                                                          hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth), settings)
         if batch_windows is None:
             from .train import resolve_device
             batch_windows = 4 if use_model and resolve_device(device.value).type == "cuda" else 1
@@ -409,35 +411,6 @@ def _infer_many(source: Path, outdir: Path, make_fuser, preview: Path | None, ov
                                          **({"report": _report_json(o.report)} if o.report else {})}) + "\n")
     if failed:
         raise typer.Exit(1)
-
-
-def _model_fuser(path: Path | None, sigma, sensor, padding, device):
-    """A factory of model fusers for pairs, and the weights file it loaded (once; the shipped
-    model when ``path`` is None). Each scene's bands and ratio are checked against the model;
-    the MTF is the model's training MTF."""
-    from .infer import ModelFuser
-    from .physics import MTF
-    from .train import resolve_device
-    from .weights import default_model, load_model
-
-    path = path if path is not None else default_model()
-    net, info = load_model(path)
-    dev = resolve_device(device.value)
-    cfg = net.config
-
-    def make(pair):
-        if cfg.bands != pair.bands:
-            raise PansharpError(f"{path}: the model expects {cfg.bands} MS bands, {pair.ms_path} has {pair.bands} "
-                                "(select bands with -b/--bidx, or name a classical --method)")
-        if cfg.ratio != pair.ratio:
-            raise PansharpError(f"{path}: the model was trained at ratio {cfg.ratio}, the scene's ratio is {pair.ratio}")
-        if sigma is not None or sensor is not None:
-            mtf = _mtf(pair.ratio, sigma, sensor, padding)
-        else:
-            m = info.get("physics", {}).get("mtf", {})
-            mtf = MTF(ratio=pair.ratio, sigma=m.get("sigma"), sensor=m.get("sensor"), padding=m.get("padding", "reflect"))
-        return ModelFuser(net, info, dev), mtf
-    return make, Path(info["path"])
 
 
 # ---------------------------------------------------------------- train
@@ -569,18 +542,16 @@ def score(
     padding: PaddingOpt = Padding.reflect,
 ) -> None:
     """Score fused images: QNR family (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q."""
-    from .score import METRIC_ORDER, MTFSettings, resolve_job, score_job
+    from .score import METRIC_ORDER, resolve_job, score_job
 
     paths = []
     for p in fused:
         paths += [line.strip() for line in sys.stdin if line.strip()] if p == "-" else [p]
     if not paths:
         raise typer.BadParameter("no fused files given")
-    if sigma is not None and sensor is not None:
-        raise typer.BadParameter("give --sigma or --sensor, not both")
-    override = None
-    if sigma is not None or sensor is not None or padding != Padding.reflect:
-        override = MTFSettings(sigma, sensor.value if sensor else None, padding.value)
+    override = _mtf_settings(sigma, sensor, padding)
+    if not override.given and padding == Padding.reflect:
+        override = None
     records, failed = [], []
     writer = csv.writer(sys.stdout) if fmt == Format.csv else None
     if writer:

@@ -2,8 +2,10 @@
 
 ``T_g = K' R K⁻¹`` in homogeneous pixel coordinates (Wang & Davies 2024, Theorem 1), with
 ``K = [[f·m_x, s, u0], [0, f·m_y, v0], [0, 0, 1]]`` and ``R = R_z(θz) R_y(θy) R_x(θx)``. The
-principal point is the image centre; ``f = 100 · H / 1024`` (the paper's f = 100 px at 1024 px,
-scaled so a given angle means the same on any tile).
+principal point is the image centre; ``f = 100 · max(H, W) / 1024`` (the paper's f = 100 px at
+1024 px, scaled so a given angle means the same on any tile; ``SPEC.md`` §2). Scaling with the
+larger side makes a non-square tile a crop of the square one: a wide tile does not see past the
+horizon where the square tile of its larger side would not.
 
 Convention: pixel ``(u, v)`` = (column, row) with pixel centres at integers (``u = 0`` is the
 centre of the first column). ``T_g`` maps **source to destination**: the warped image is
@@ -40,9 +42,9 @@ FREE: dict[str, frozenset[str]] = {
 DEFAULT_RANGE_FRACTION = 0.1
 
 
-def focal_length(height: int) -> float:
-    """The paper's f = 100 px at 1024 px, scaled with the tile height."""
-    return 100.0 * height / 1024.0
+def focal_length(height: int, width: int | None = None) -> float:
+    """The paper's f = 100 px at 1024 px, scaled with the larger side of the tile."""
+    return 100.0 * max(height, width if width is not None else height) / 1024.0
 
 
 @dataclass(frozen=True)
@@ -82,7 +84,7 @@ def rotation(theta_x: float, theta_y: float, theta_z: float) -> torch.Tensor:
 def homography(p: CameraParams, height: int, width: int) -> torch.Tensor:
     """``T_g = K' R K⁻¹`` for an image of ``height × width``, ``(3, 3)`` float64, normalised so
     that ``T[2, 2] = 1``."""
-    f = focal_length(height)
+    f = focal_length(height, width)
     u0, v0 = (width - 1) / 2.0, (height - 1) / 2.0
     k = intrinsics(f, u0, v0)
     k2 = intrinsics(f * p.zoom, u0 + p.du, v0 + p.dv, p.mx, p.my, p.skew)
@@ -111,7 +113,7 @@ class Group:
         """
         u = torch.rand(9, generator=generator, dtype=torch.float64).tolist()
         sym = lambda v, half: (2 * v - 1) * half  # noqa: E731
-        free, a, f = FREE[self.name], self.range_fraction, focal_length(height)
+        free, a, f = FREE[self.name], self.range_fraction, focal_length(height, width)
         kw: dict[str, float] = {}
         if "shift" in free:
             kw |= {"du": sym(u[0], a * width), "dv": sym(u[1], a * height)}

@@ -23,7 +23,7 @@ import torch
 from . import __version__, classical, physics
 from .classical import ClassicalOptions, Moments
 from .errors import PansharpError
-from .physics import MTF
+from .physics import MTF, MTFSettings
 from .layouts import SceneFiles
 from .rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, check_creation_options,
                       check_nodata, iter_blocks, output_profile, pair_scene)
@@ -306,6 +306,43 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
 
 
 MakeFuser = Callable[[ScenePair], tuple["Fuser", MTF]]
+
+
+def classical_fuser(opts: ClassicalOptions, mtf: MTFSettings) -> MakeFuser:
+    """A factory of classical fusers: the method of ``opts`` with the MTF of ``mtf`` at each
+    pair's ratio."""
+    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
+        m = mtf.build(pair.ratio)
+        return ClassicalFuser(opts, m), m
+    return make
+
+
+def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str = "auto") -> tuple[MakeFuser, Path]:
+    """A factory of network fusers, and the weights file it loaded (once; the shipped default
+    model when ``path`` is None). Each pair's band count and ratio are checked against the
+    model. The MTF recorded with the output is ``mtf`` when it was chosen, else the model's
+    training MTF."""
+    from .train import resolve_device
+    from .weights import default_model, load_model
+
+    path = Path(path) if path is not None else default_model()
+    net, info = load_model(path)
+    dev = resolve_device(device)
+    cfg = net.config
+
+    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
+        if cfg.bands != pair.bands:
+            raise PansharpError(f"{path}: the model expects {cfg.bands} MS bands, {pair.ms_path} has {pair.bands} "
+                                "(select bands with -b/--bidx, or name a classical --method)")
+        if cfg.ratio != pair.ratio:
+            raise PansharpError(f"{path}: the model was trained at ratio {cfg.ratio}, the scene's ratio is {pair.ratio}")
+        if mtf.given:
+            m = mtf.build(pair.ratio)
+        else:
+            d = info.get("physics", {}).get("mtf", {})
+            m = MTF(ratio=pair.ratio, sigma=d.get("sigma"), sensor=d.get("sensor"), padding=d.get("padding", "reflect"))
+        return ModelFuser(net, info, dev), m
+    return make, Path(info["path"])
 WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
 
 

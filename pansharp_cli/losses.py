@@ -17,7 +17,8 @@ Shapes: ``ms`` ``(B, C, h, w)`` (the measured LR-MS), ``pan`` ``(B, 1, H, W)``, 
 * EI: ``x' = T_g x̂`` and ``T_g y_pan`` without gradient; ``y' = (η(A_SR x'), T_g y_pan)`` (η
   only when the data are noisy); ``‖f_θ(y') − x'‖²``.
 
-Competitor losses live in :mod:`competitors`; :func:`build_loss` assembles any of them with EI.
+Competitor losses live in :mod:`competitors` (which imports this module, never the reverse);
+:func:`objectives.build_loss` assembles any of them with EI.
 """
 
 from __future__ import annotations
@@ -30,10 +31,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from . import physics
-from .errors import PansharpError
 from .groups import Group, warp
 
-LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc")
 SURE_TAU = 0.01
 
 
@@ -186,21 +185,3 @@ class CompositeLoss(Loss):
     def aux_loss(self, ctx: LossContext) -> torch.Tensor | None:
         parts = [a for p in self.parts if (a := p.aux_loss(ctx)) is not None]
         return sum(parts) if parts else None
-
-
-def build_loss(name: str, group: str | None, range_fraction: float = 0.1, ei_weight: float = 1.0,
-               bands: int = 4) -> CompositeLoss:
-    """``name`` ∈ :data:`LOSSES`, plus EI under ``group`` (None or ``"none"`` for no EI).
-    ``bands`` sizes the networks some losses own (PanGan's discriminators)."""
-    from . import competitors
-
-    makers = {"gdd": lambda: GDDLoss("tv"), "mc": lambda: GDDLoss("mse"),
-              "zpnn": competitors.ZPNNLoss, "ssq": competitors.SSQLoss,
-              "pangan": lambda: competitors.PanGanLoss(bands),
-              "wald": competitors.WaldLoss, "supervised": competitors.SupervisedLoss}
-    if name not in makers:
-        raise PansharpError(f"unknown loss {name!r}; choose from {', '.join(LOSSES)}")
-    parts: list[Loss] = [makers[name]()]
-    if group not in (None, "none"):
-        parts.append(EILoss(Group(group, range_fraction), ei_weight))
-    return CompositeLoss(parts)

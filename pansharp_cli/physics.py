@@ -176,6 +176,24 @@ class MTF:
         return d
 
 
+@dataclass(frozen=True)
+class MTFSettings:
+    """The MTF choices of a command line (``--sigma``, ``--sensor``, ``--padding``) before the
+    ratio is known; :meth:`build` makes the :class:`MTF` of a pair."""
+
+    sigma: float | None = None
+    sensor: str | None = None
+    padding: str = "reflect"
+
+    @property
+    def given(self) -> bool:
+        """True when ``--sigma`` or ``--sensor`` was chosen (else a model's own MTF applies)."""
+        return self.sigma is not None or self.sensor is not None
+
+    def build(self, ratio: int) -> MTF:
+        return MTF(ratio=ratio, sigma=self.sigma, sensor=self.sensor, padding=self.padding)
+
+
 def _pad(x: torch.Tensor, p: int, padding: str) -> torch.Tensor:
     h, w = x.shape[-2:]
     if padding == "reflect" and p >= min(h, w):

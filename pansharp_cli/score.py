@@ -24,24 +24,12 @@ from rasterio.windows import Window
 from . import metrics, physics
 from .errors import PansharpError
 from .layouts import tile_folder
-from .physics import MTF
+from .physics import MTFSettings
 from .rasters import TAG_PREFIX, SceneReader, is_georeferenced, open_raster, pair_scene, radiometry, read_window
 from .tiles import MANIFEST, read_manifest
 
 METRIC_ORDER = ("qnr", "d_lambda", "d_s", "qnr_paper", "d_lambda_paper", "d_s_paper",
                 "psnr", "ssim", "ergas", "sam", "sam_rad", "q")
-
-
-@dataclass(frozen=True)
-class MTFSettings:
-    """MTF choices without the ratio (which comes from the pair)."""
-
-    sigma: float | None = None
-    sensor: str | None = None
-    padding: str = "reflect"
-
-    def build(self, ratio: int) -> MTF:
-        return MTF(ratio=ratio, sigma=self.sigma, sensor=self.sensor, padding=self.padding)
 
 
 @dataclass(frozen=True)

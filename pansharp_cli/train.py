@@ -34,7 +34,8 @@ from .data import TileSet
 from .errors import PansharpError, UsageError
 from .fsutil import check_not_an_input, check_output_dir, sha256, write_json
 from .groups import GROUPS
-from .losses import LOSSES, LossContext, TrainPhysics, build_loss
+from .losses import LossContext, TrainPhysics
+from .objectives import LOSSES, build_loss
 from .nets import PanNet, PanNetConfig, highpass_size
 from .physics import MTF
 from .weights import load_model

@@ -491,7 +491,10 @@ def _wait_for(predicate, proc, seconds=120.0):
     raise AssertionError(f"the process ended or timed out first: {out}")
 
 
-def test_sigterm_checkpoints_training_and_resume_continues_exactly(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stop_signal_checkpoints_training_at_a_step_boundary_and_resume_continues_exactly(tmp_path, signum):
+    # The signal lands inside a step nearly always (steps take all the time); the step is
+    # finished before the checkpoint, so the resumed run replays the uninterrupted losses.
     w = World(tmp_path)
     ref, run = tmp_path / "ref", tmp_path / "termed"
     train(TrainConfig(tiles=str(w.tiles), steps=100, checkpoint_every=1000, eval_every=100), ref)
@@ -499,9 +502,9 @@ def test_sigterm_checkpoints_training_and_resume_continues_exactly(tmp_path):
                              "1000", "--eval-every", "100", "--out", str(run), "-q", "--device", "cpu"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _wait_for(lambda: (run / "metrics.jsonl").is_file() and len(_losses(run)) >= 5, proc)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(signum)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signal.SIGTERM, err.decode()
+    assert proc.returncode == 128 + signum, err.decode()
     assert "checkpoint saved" in err.decode() and "--resume" in err.decode() and "Traceback" not in err.decode()
     done = len(_losses(run))
     assert 5 <= done < 100 and (run / "checkpoint.safetensors").is_file()

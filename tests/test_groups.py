@@ -102,3 +102,21 @@ def test_sampling_is_seeded_and_range_fraction_scales():
         Group("mirror")
     with pytest.raises(PansharpError, match="range fraction"):
         Group("shift", 0.0)
+
+
+def _past_horizon(t: torch.Tensor, height: int, width: int) -> float:
+    """Fraction of destination pixels whose source lies behind the camera (w <= 0)."""
+    v, u = torch.meshgrid(torch.arange(height, dtype=torch.float64), torch.arange(width, dtype=torch.float64),
+                          indexing="ij")
+    p = torch.stack([u.flatten(), v.flatten(), torch.ones(height * width, dtype=torch.float64)])
+    return float(((torch.linalg.inv(t) @ p)[2] <= 0).double().mean())
+
+
+def test_a_wide_tile_is_a_crop_of_the_square_one():
+    # f scales with the larger side (SPEC §2), so a 256×512 tile under the largest pan/tilt of
+    # the paper's range sees past the horizon no more than the 512×512 tile it is cut from
+    # (1.8 % of its pixels, against 7.5 % for the square; with f from the height it was 19 %).
+    p = CameraParams(theta_x=math.pi / 20, theta_y=math.pi / 20)  # ±9°: the range's corner
+    wide, square = groups.homography(p, 256, 512), groups.homography(p, 512, 512)
+    assert groups.focal_length(256, 512) == groups.focal_length(512, 512) == 50.0
+    assert _past_horizon(wide, 256, 512) <= _past_horizon(square, 512, 512)

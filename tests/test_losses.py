@@ -8,7 +8,8 @@ from torch.func import functional_call
 from pansharp_cli import competitors, losses, physics
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.groups import Group
-from pansharp_cli.losses import LossContext, TrainPhysics, build_loss
+from pansharp_cli.losses import LossContext, TrainPhysics
+from pansharp_cli.objectives import LOSSES, build_loss
 from pansharp_cli.nets import box_highpass
 from pansharp_cli.resample import upsample
 
@@ -159,7 +160,7 @@ def test_ei_target_has_no_gradient_and_uses_the_measured_pan():
 
 
 def test_registry_and_reference_requirement():
-    assert set(losses.LOSSES) == {"gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc"}
+    assert set(LOSSES) == {"gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc"}
     assert build_loss("supervised", None).needs_reference and not build_loss("gdd", "pan-tilt").needs_reference
     with pytest.raises(PansharpError, match="unknown loss"):
         build_loss("l2", None)

@@ -10,7 +10,8 @@ from pansharp_cli.infer import fuse_scene
 from pansharp_cli.layouts import resolve_scene
 from pansharp_cli.physics import MTF
 from pansharp_cli.rasters import pair_scene
-from pansharp_cli.score import MTFSettings, resolve_job, score_job
+from pansharp_cli.physics import MTFSettings
+from pansharp_cli.score import resolve_job, score_job
 from pansharp_cli.tiles import PrepareOptions, prepare
 
 

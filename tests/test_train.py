@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 import torch
 
-from pansharp_cli import checkpoint, groups, losses, runlog
+from pansharp_cli import checkpoint, groups, objectives, runlog
 from pansharp_cli.cli import app
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.synthetic import write_synthetic_scene
@@ -114,7 +114,7 @@ def test_every_group_trains_a_few_steps(tiles, tmp_path, group):
     assert rep.steps == 2 and np.isfinite(_losses(tmp_path / "run")).all()
 
 
-@pytest.mark.parametrize("loss", losses.LOSSES)
+@pytest.mark.parametrize("loss", objectives.LOSSES)
 def test_every_loss_trains_a_few_steps(tiles, tmp_path, loss):
     rep = train(TrainConfig(tiles=str(tiles), loss=loss, group="none", steps=2), tmp_path / "run")
     recs = runlog.read(tmp_path / "run")
