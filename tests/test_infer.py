@@ -145,3 +145,27 @@ def test_model_windowed_equals_whole_image(tmp_path):
             got = ds.read()
             assert json.loads(ds.tags()["PANSHARP_MODEL"])["id"] == "random-init"
         assert rep.windows > 1 and np.abs(got - expected).max() < 1e-5, (window, batch)
+
+
+def test_the_python_api_fuses_with_a_model_as_infer_does(tmp_path):
+    # infer's model wiring lives in the library: a weights file in, a fused GeoTIFF out.
+    import torch
+
+    from pansharp_cli.infer import classical_fuser, fuse_files, model_fuser
+    from pansharp_cli.layouts import SceneFiles
+    from pansharp_cli.nets import PanNet, PanNetConfig
+    from pansharp_cli.physics import MTFSettings
+    from pansharp_cli.train import save_weights
+
+    ms, pan = make_pair(tmp_path / "s")
+    torch.manual_seed(0)
+    w = tmp_path / "m.safetensors"
+    save_weights(w, PanNet(PanNetConfig(bands=4, highpass=5)), {"physics": {"mtf": {"sigma": 3.0}}})
+    make, loaded = model_fuser(w, device="cpu")
+    rep = fuse_files(SceneFiles("s", pan, ms), tmp_path / "m.tif", make)
+    assert loaded == w.resolve() and rep.method == "model"
+    with rasterio.open(tmp_path / "m.tif") as ds:
+        assert json.loads(ds.tags()["PANSHARP_MTF"])["sigma"] == 3.0  # the model's training MTF
+    rep = fuse_files(SceneFiles("s", pan, ms), tmp_path / "g.tif", classical_fuser(ClassicalOptions("gs"), MTFSettings(2.0)))
+    with rasterio.open(tmp_path / "g.tif") as ds:
+        assert ds.tags()["PANSHARP_METHOD"] == "gs" and json.loads(ds.tags()["PANSHARP_MTF"])["sigma"] == 2.0
