@@ -222,13 +222,19 @@ def _stack(ts: list[WindowTensors]) -> WindowTensors:
 
 
 def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:
-    """Move valid values that equal ``nodata`` one step away (integers), so they stay data."""
-    if not np.issubdtype(dn.dtype, np.integer):
-        return
-    top = np.iinfo(dn.dtype).max
+    """Move valid values that equal ``nodata`` one step away, so they stay data: one DN for
+    integers, the next representable float for floats (a value clipped to 0 beside nodata 0)."""
+    if np.issubdtype(dn.dtype, np.floating) and np.isnan(nodata):
+        return  # NaN equals nothing
     hit = (dn == nodata) & valid[None]
-    if hit.any():
-        dn[hit] = nodata + 1 if nodata < top else nodata - 1
+    if not hit.any():
+        return
+    if np.issubdtype(dn.dtype, np.integer):
+        dn[hit] = nodata + 1 if nodata < np.iinfo(dn.dtype).max else nodata - 1
+    else:
+        nd = dn.dtype.type(nodata)
+        up = np.nextafter(nd, dn.dtype.type(np.inf))
+        dn[hit] = up if np.isfinite(up) else np.nextafter(nd, dn.dtype.type(-np.inf))
 
 
 def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, mtf: MTF, *,

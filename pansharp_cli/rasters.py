@@ -4,10 +4,14 @@ Conventions:
 
 * **Radiometry.** Files are mapped to float [0, 1] by dividing by a scale: ``--scale`` if given,
   else a ``PANSHARP_SCALE`` tag (our own outputs), else ``NBITS`` metadata (``2^n − 1``), else
-  by dtype: uint8 → 255; uint16/int16 → 2047 when every value is ≤ 2047 (11-bit sensors),
-  otherwise the dtype maximum; float → 1 (already in [0, 1]). An MS/pan pair of the same
-  integer dtype without metadata shares one scale (decided on the maximum of both). Outputs
-  are written back in the MS dtype and scale, clipped to [0, 1]·scale.
+  uint8 → 255, else from the values: a float file whose values lie in [0, 1] is taken as is;
+  DN (any other integers, and floats holding values above 1) are read at the smallest
+  ``2^n − 1`` (``n ≥ 11``) that holds the largest valid value: 2047 for 11-bit sensors, 4095
+  for 12-bit ones (SPOT-6/7, Pléiades), 65535 for 16-bit Landsat DN. An MS/pan pair of DN
+  without metadata shares one scale, decided on the largest value of both, whatever their
+  dtypes (a float32 MS holding DN beside a uint16 pan); a pair of DN beside [0, 1] floats is
+  refused. Outputs are written back in the MS dtype and scale (its units), clipped to
+  [0, 1]·scale.
 * **Grids.** The LR-MS grid is derived from the pan grid: LR pixel ``i`` is centred on pan
   pixel ``r·i`` (the decimation convention of :mod:`physics`), so its geotransform is
   ``pan.transform · translate(−(r−1)/2) · scale(r)``. An MS on exactly that grid (or an integer
@@ -138,28 +142,50 @@ def scan_max(ds, path: Path | None = None) -> float:
     return best
 
 
-def _rule_for(ds, path: Path, max_value: float | None) -> Radiometry:
+DN_MIN_BITS = 11  # DN scales start at 11 bits (2047), the shallowest of the sensors served
+
+
+def dn_scale(max_value: float) -> tuple[float, int]:
+    """The smallest ``2^n − 1`` holding ``max_value``, with ``n ≥ DN_MIN_BITS``: ``(scale, n)``."""
+    n = max(DN_MIN_BITS, math.ceil(math.log2(max(max_value, 1.0) + 1)))
+    return float(2**n - 1), n
+
+
+def _explicit(ds, path: Path) -> Radiometry | None:
+    """The scale a file states (our tag, NBITS) or its type fixes (uint8); None when it must be
+    inferred from the values."""
     dtype = ds.dtypes[0]
     tag = ds.tags().get(TAG_PREFIX + "SCALE")
     if tag is not None:
         return Radiometry(float(tag), dtype, ds.nodata, f"{TAG_PREFIX}SCALE tag = {tag}")
     kind = np.dtype(dtype)
-    if np.issubdtype(kind, np.floating):
-        return Radiometry(1.0, dtype, ds.nodata, "float: values taken as [0, 1]")
-    if not np.issubdtype(kind, np.integer):
+    if not (np.issubdtype(kind, np.integer) or np.issubdtype(kind, np.floating)):
         raise PansharpError(f"{path}: unsupported data type {dtype}")
     nb = _nbits(ds)
     if nb is not None:
         return Radiometry(float(2**nb - 1), dtype, ds.nodata, f"NBITS={nb}")
     if kind == np.uint8:
         return Radiometry(255.0, dtype, ds.nodata, "uint8")
-    if kind.itemsize == 2:
-        top = float(np.iinfo(kind).max)
-        mx = scan_max(ds, path) if max_value is None else max_value
-        if mx <= 2047:
-            return Radiometry(2047.0, dtype, ds.nodata, f"{dtype} with values <= 2047 (11-bit)")
-        return Radiometry(top, dtype, ds.nodata, f"{dtype} full range")
-    return Radiometry(float(np.iinfo(kind).max), dtype, ds.nodata, f"{dtype} full range")
+    return None
+
+
+def _is_unit(ds, max_value: float) -> bool:
+    """A float file whose values lie in [0, 1] (reflectance, or our own [0, 1] tiles)."""
+    return np.issubdtype(np.dtype(ds.dtypes[0]), np.floating) and max_value <= 1.0
+
+
+def _by_value(ds, max_value: float, shared: bool = False) -> Radiometry:
+    dtype = ds.dtypes[0]
+    if _is_unit(ds, max_value):
+        return Radiometry(1.0, dtype, ds.nodata, "float in [0, 1]: taken as is")
+    scale, n = dn_scale(max_value)
+    whose = "the pair's" if shared else "the"
+    return Radiometry(scale, dtype, ds.nodata,
+                      f"{dtype} DN: the smallest 2^n-1 holding {whose} largest value {max_value:g} ({n}-bit)")
+
+
+def _rule_for(ds, path: Path, max_value: float | None) -> Radiometry:
+    return _explicit(ds, path) or _by_value(ds, scan_max(ds, path) if max_value is None else max_value)
 
 
 def radiometry(ds, path: Path, scale: float | None = None) -> Radiometry:
@@ -172,16 +198,28 @@ def radiometry(ds, path: Path, scale: float | None = None) -> Radiometry:
 
 
 def pair_radiometry(ms, pan, ms_path: Path, pan_path: Path, scale: float | None) -> tuple[Radiometry, Radiometry]:
-    """Radiometry of an MS/pan pair; one shared scale for same-dtype integer files without metadata."""
+    """Radiometry of an MS/pan pair (see the module docstring): one shared scale for two files
+    of DN (integers, or floats above 1) that state none; a pair of DN and [0, 1] values is
+    refused, since no single scale reads both."""
     if scale is not None:
         return radiometry(ms, ms_path, scale), radiometry(pan, pan_path, scale)
-    same_int = (ms.dtypes[0] == pan.dtypes[0] and np.issubdtype(np.dtype(ms.dtypes[0]), np.integer)
-                and np.dtype(ms.dtypes[0]).itemsize == 2)
-    plain = all(TAG_PREFIX + "SCALE" not in d.tags() and _nbits(d) is None for d in (ms, pan))
-    if same_int and plain:
-        mx = max(scan_max(ms, ms_path), scan_max(pan, pan_path))
-        return _rule_for(ms, ms_path, mx), _rule_for(pan, pan_path, mx)
-    return _rule_for(ms, ms_path, None), _rule_for(pan, pan_path, None)
+    ex_ms, ex_pan = _explicit(ms, ms_path), _explicit(pan, pan_path)
+    if ex_ms and ex_pan:
+        return ex_ms, ex_pan
+    mx_ms = None if ex_ms else scan_max(ms, ms_path)
+    mx_pan = None if ex_pan else scan_max(pan, pan_path)
+    if ex_ms or ex_pan:
+        return ex_ms or _by_value(ms, mx_ms), ex_pan or _by_value(pan, mx_pan)
+    unit_ms, unit_pan = _is_unit(ms, mx_ms), _is_unit(pan, mx_pan)
+    if unit_ms and unit_pan:
+        return _by_value(ms, mx_ms), _by_value(pan, mx_pan)
+    if unit_ms != unit_pan:
+        unit, dn, dn_max = (ms_path, pan_path, mx_pan) if unit_ms else (pan_path, ms_path, mx_ms)
+        raise UsageError(f"{ms_path} vs {pan_path}: {unit} holds floats in [0, 1] but {dn} holds values up to "
+                         f"{dn_max:g}; no one scale reads both (convert one file to the other's units; "
+                         "--scale sets a single scale for both)")
+    mx = max(mx_ms, mx_pan)
+    return _by_value(ms, mx, shared=True), _by_value(pan, mx, shared=True)
 
 
 # ---------------------------------------------------------------- pairing
@@ -315,6 +353,11 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
             notes.append("not georeferenced: assuming LR pixel i is centred on pan pixel ratio*i; "
                          "outputs are not georeferenced")
         ms_rad, pan_rad = pair_radiometry(ms, pan, ms_path, pan_path, scale)
+        inferred = "largest value" in ms_rad.rule
+        if inferred and (ms_rad.scale != 2**DN_MIN_BITS - 1 or ms.dtypes[0] != pan.dtypes[0]
+                         or np.issubdtype(np.dtype(ms.dtypes[0]), np.floating)):
+            notes.append(f"MS ({ms.dtypes[0]}) and pan ({pan.dtypes[0]}) read as DN at one scale, {ms_rad.scale:g} "
+                         f"({ms_rad.rule.split(': ', 1)[1]}); --scale chooses another")
         desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
         return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
                          offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None)

@@ -169,3 +169,25 @@ def test_the_python_api_fuses_with_a_model_as_infer_does(tmp_path):
     rep = fuse_files(SceneFiles("s", pan, ms), tmp_path / "g.tif", classical_fuser(ClassicalOptions("gs"), MTFSettings(2.0)))
     with rasterio.open(tmp_path / "g.tif") as ds:
         assert ds.tags()["PANSHARP_METHOD"] == "gs" and json.loads(ds.tags()["PANSHARP_MTF"])["sigma"] == 2.0
+
+
+def test_float_output_values_clipped_to_a_zero_nodata_stay_data(tmp_path):
+    # Brovey on a float scene whose pan is 0 in one corner: the fused values there are 0 (valid),
+    # and the output's nodata is 0; they must not become nodata.
+    d = tmp_path / "f"
+    d.mkdir()
+    rng = np.random.default_rng(0)
+    ms = rng.uniform(0.2, 0.8, (4, 16, 16)).astype(np.float32)
+    pan = np.kron(ms.mean(0), np.ones((4, 4))).astype(np.float32)[None]
+    pan[:, :8, :8] = 0.0
+    from conftest import write_tif
+    from pansharp_cli.rasters import lr_grid_transform
+
+    msp = write_tif(d / "ms.tif", ms, transform=lr_grid_transform(PAN_T, 4), nodata=0.0)
+    pp = write_tif(d / "pan.tif", pan, transform=PAN_T)
+    out = tmp_path / "o.tif"
+    fuse_scene(pair_scene(msp, pp), out, ClassicalOptions(method="brovey"), MTF(ratio=4))
+    with rasterio.open(out) as ds:
+        f = ds.read(masked=True)
+        assert ds.nodata == 0 and not f.mask.any()  # every pixel is data
+        assert 0 < float(np.asarray(f)[:, :8, :8].max()) < 1e-30  # moved just off 0

@@ -12,6 +12,8 @@ from pansharp_cli import rasters
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.rasters import SceneReader, pair_scene
 
+from pansharp_cli.rasters import lr_grid_transform
+
 from conftest import PAN_T, UTM, make_pair, write_tif
 
 
@@ -24,8 +26,12 @@ def _rad(tmp_path, arr, **kw):
 def test_radiometry_rules_by_bit_depth(tmp_path):
     assert _rad(tmp_path, np.full((1, 4, 4), 200, np.uint8)).scale == 255
     assert _rad(tmp_path, np.full((1, 4, 4), 2047, np.uint16)).scale == 2047
-    assert _rad(tmp_path, np.full((1, 4, 4), 2048, np.uint16)).scale == 65535
+    # DN: the smallest 2^n - 1 (n >= 11) holding the largest value (12-bit SPOT/Pleiades: 4095)
+    for value, scale in ((2048, 4095), (4095, 4095), (4096, 8191), (50000, 65535)):
+        assert _rad(tmp_path, np.full((1, 4, 4), value, np.uint16)).scale == scale, value
     assert _rad(tmp_path, np.full((1, 4, 4), 0.5, np.float32)).scale == 1.0
+    assert _rad(tmp_path, np.full((1, 4, 4), 118.0, np.float32)).scale == 2047  # float holding DN
+    assert _rad(tmp_path, np.full((1, 4, 4), 3000.0, np.float64)).scale == 4095
     with rasterio.open(write_tif(tmp_path / "n.tif", np.full((1, 4, 4), 9, np.uint16), nbits=12)) as ds:
         rad = rasters.radiometry(ds, Path("n.tif"))
         assert rad.scale == 4095 and "NBITS=12" in rad.rule
@@ -222,3 +228,27 @@ def test_gdal_cache_is_bounded_while_fusing_unless_the_user_set_it(monkeypatch):
     # A user's GDAL_CACHEMAX (read by GDAL when the process starts) is not overridden.
     monkeypatch.setenv("GDAL_CACHEMAX", "64")
     assert "GDAL_CACHEMAX" not in rasters.bounded_gdal_cache().options
+
+
+def test_a_pair_of_dn_shares_one_scale_whatever_the_dtypes(tmp_path):
+    # landsat89-dn: a float32 MS holding DN beside a uint16 pan (values up to ~50,000)
+    ms = write_tif(tmp_path / "ms.tif", np.full((3, 16, 16), 26825.0, np.float32), transform=lr_grid_transform(PAN_T, 2))
+    pan = write_tif(tmp_path / "pan.tif", np.full((1, 32, 32), 50324, np.uint16), transform=PAN_T)
+    p = pair_scene(ms, pan)
+    assert p.ratio == 2 and p.ms_radiometry.scale == p.pan_radiometry.scale == 65535
+    assert "largest value 50324" in p.ms_radiometry.rule
+    # a float64 MS of 11-bit values beside a uint16 11-bit pan: both at 2047
+    write_tif(ms, np.full((3, 16, 16), 1500.0, np.float64), transform=lr_grid_transform(PAN_T, 2))
+    write_tif(pan, np.full((1, 32, 32), 2000, np.uint16), transform=PAN_T)
+    p = pair_scene(ms, pan)
+    assert p.ms_radiometry.scale == p.pan_radiometry.scale == 2047
+
+
+def test_a_pair_of_dn_and_unit_floats_is_refused_naming_scale(tmp_path):
+    from pansharp_cli.errors import UsageError
+
+    ms = write_tif(tmp_path / "ms.tif", np.full((4, 16, 16), 0.3, np.float32), transform=lr_grid_transform(PAN_T, 2))
+    pan = write_tif(tmp_path / "pan.tif", np.full((1, 32, 32), 3000, np.uint16), transform=PAN_T)
+    with pytest.raises(UsageError, match="--scale"):
+        pair_scene(ms, pan)
+    assert pair_scene(ms, pan, scale=1.0).ms_radiometry.scale == 1.0
