@@ -540,6 +540,7 @@ def score(
     sigma: Sigma = None,
     sensor: SensorOpt = None,
     padding: PaddingOpt = Padding.reflect,
+    scale: Scale = None,
 ) -> None:
     """Score fused images: QNR family (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q."""
     from .score import METRIC_ORDER, resolve_job, score_job
@@ -559,7 +560,7 @@ def score(
     for p in paths:
         try:
             with _errors():
-                rec = score_job(resolve_job(Path(p), ms, pan, ref, tiles, override))
+                rec = score_job(resolve_job(Path(p), ms, pan, ref, tiles, override, scale))
         except typer.Exit as e:
             if e.exit_code not in (1, 2):
                 raise  # interrupted

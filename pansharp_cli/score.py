@@ -6,8 +6,10 @@ which also gives the reference and the MTF of the simulation. The MTF used to de
 for ``D_s`` comes from ``--sigma/--sensor`` if given, else the tags, else the manifest, else
 the paper's Gaussian with σ = ratio.
 
-Convention: the whole scene is scored in memory, in float64 on [0, 1] data (each file divided
-by its own scale, see :mod:`rasters`); pixels that are nodata or NaN in any input are masked.
+Convention: the whole scene is scored in memory, in float64 on [0, 1] data: the MS and pan by
+their pair's scale (:mod:`rasters`), the fused and reference files by their ``PANSHARP_SCALE``
+tag, else by the MS's scale (they are in its units); ``--scale`` sets one scale for all. Pixels
+that are nodata or NaN in any input are masked.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from . import metrics, physics
 from .errors import PansharpError
 from .layouts import tile_folder
 from .physics import MTFSettings
-from .rasters import TAG_PREFIX, SceneReader, is_georeferenced, open_raster, pair_scene, radiometry, read_window
+from .rasters import (TAG_PREFIX, Radiometry, SceneReader, is_georeferenced, open_raster, pair_scene, radiometry,
+                      read_window)
 from .tiles import MANIFEST, read_manifest
 
 METRIC_ORDER = ("qnr", "d_lambda", "d_s", "qnr_paper", "d_lambda_paper", "d_s_paper",
@@ -42,6 +45,7 @@ class ScoreJob:
     found_by: str
     ratio: int | None = None
     bidx: tuple[int, ...] | None = None
+    scale: float | None = None  # --scale: one scale for every file (else each file's rule)
 
 
 def _tags(path: Path) -> dict[str, str]:
@@ -70,7 +74,7 @@ def _settings_from(d: dict) -> MTFSettings:
 
 
 def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, ref: Path | None = None,
-                tiles: Path | None = None, mtf: MTFSettings | None = None) -> ScoreJob:
+                tiles: Path | None = None, mtf: MTFSettings | None = None, scale: float | None = None) -> ScoreJob:
     """Work out what ``fused`` is to be scored against (see the module docstring)."""
     fused = Path(fused)
     tags = _tags(fused)
@@ -104,7 +108,7 @@ def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, re
         settings = mtf
     bidx = tuple(int(b) for b in tags[TAG_PREFIX + "BIDX"].split(",")) if TAG_PREFIX + "BIDX" in tags else None
     return ScoreJob(fused, Path(ms), Path(pan), Path(ref) if ref else None, settings or MTFSettings(),
-                    found_by, ratio, bidx)
+                    found_by, ratio, bidx, scale)
 
 
 @dataclass(frozen=True)
@@ -115,10 +119,19 @@ class _Grid:
     rule: str
 
 
-def _read_whole(path: Path) -> tuple[np.ndarray, np.ndarray, _Grid]:
-    """A whole file in [0, 1] float64, its validity ``(H, W)`` and its grid."""
+def _read_whole(path: Path, ms_radiometry: Radiometry, scale: float | None) -> tuple[np.ndarray, np.ndarray, _Grid]:
+    """A whole fused or reference file in [0, 1] float64, its validity ``(H, W)`` and its grid.
+
+    Its scale: ``--scale``, else its own ``PANSHARP_SCALE`` tag (what ``infer`` and ``prepare``
+    write), else the MS's scale: a fused image is in the MS's units, and guessing from its own
+    values would let one bright pixel change every metric.
+    """
     with open_raster(path) as ds:
-        rad = radiometry(ds, path)
+        if scale is not None or TAG_PREFIX + "SCALE" in ds.tags():
+            rad = radiometry(ds, path, scale)
+        else:
+            rad = Radiometry(ms_radiometry.scale, ds.dtypes[0], ds.nodata,
+                             f"the MS's scale ({ms_radiometry.rule}); the file states none")
         a = read_window(ds, None, path)
         valid = ~np.isnan(a).any(0) if np.issubdtype(a.dtype, np.floating) else np.ones(a.shape[1:], bool)
         if ds.nodata is not None and not math.isnan(ds.nodata):
@@ -133,7 +146,7 @@ def _clean(v: float) -> float | None:
 
 def score_job(job: ScoreJob) -> dict:
     """Compute every applicable metric for one job; returns the JSON-ready record."""
-    pair = pair_scene(job.ms, job.pan, job.ratio, bidx=job.bidx)
+    pair = pair_scene(job.ms, job.pan, job.ratio, job.scale, bidx=job.bidx)
     mtf = job.mtf.build(pair.ratio)
     mtf.check_fits(pair.pan_shape, pair.bands, job.pan)
     H, W = pair.pan_shape
@@ -141,7 +154,7 @@ def score_job(job: ScoreJob) -> dict:
     with SceneReader(pair) as reader:
         ms, ms_valid = reader.read_ms(Window(0, 0, w, h))
         pan, pan_valid = reader.read_pan(Window(0, 0, W, H))
-    fused, fused_valid, fgrid = _read_whole(job.fused)
+    fused, fused_valid, fgrid = _read_whole(job.fused, pair.ms_radiometry, job.scale)
     if fused.shape != (pair.bands, H, W):
         raise PansharpError(f"{job.fused}: shape {fused.shape} does not match the pan grid and MS bands "
                             f"{(pair.bands, H, W)}")
@@ -151,7 +164,7 @@ def score_job(job: ScoreJob) -> dict:
     mask_hr = fused_valid & pan_valid
     ref_t = None
     if job.ref is not None:
-        ref, ref_valid, _ = _read_whole(job.ref)
+        ref, ref_valid, _ = _read_whole(job.ref, pair.ms_radiometry, job.scale)
         if ref.shape != fused.shape:
             raise PansharpError(f"{job.ref}: reference shape {ref.shape} differs from the fused {fused.shape}")
         mask_hr &= ref_valid

@@ -79,3 +79,30 @@ def test_a_file_without_inputs_or_on_another_grid_is_refused(prepared, tmp_path)
     other = prepared / "tileB"
     with pytest.raises(PansharpError, match="does not match the pan grid"):
         score_job(resolve_job(prepared / "tileA" / "lrms.tif", ms=other / "lrms.tif", pan=other / "pan.tif"))
+
+
+def test_a_file_without_tags_is_read_at_the_ms_scale_not_its_own_guess(tmp_path):
+    # A Brovey output stripped of its tags, with one pixel at 2100: guessing from its values
+    # would read it at 4095 (then 65535 before), halving every value and wrecking QNR.
+    import numpy as np
+    import rasterio
+
+    from conftest import make_pair
+
+    ms, pan = make_pair(tmp_path / "s")
+    fused = tmp_path / "b.tif"
+    from typer.testing import CliRunner
+
+    from pansharp_cli.cli import app
+    assert CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(fused), "--method", "brovey",
+                                    "-q"]).exit_code == 0
+    tagged = score_job(resolve_job(fused))
+    bare = tmp_path / "bare.tif"
+    with rasterio.open(fused) as ds:
+        prof, a = ds.profile, ds.read()
+    a[0, 0, 0] = 2100
+    with rasterio.open(bare, "w", **prof) as ds:
+        ds.write(a)
+    rec = score_job(resolve_job(bare, ms=ms, pan=pan))
+    assert abs(rec["qnr"] - tagged["qnr"]) < 0.01 and "the MS's scale" in rec["conventions"]["data"]
+    assert score_job(resolve_job(bare, ms=ms, pan=pan, scale=2047))["qnr"] == rec["qnr"]
