@@ -247,7 +247,7 @@ def prepare(
     mode: Annotated[PrepMode, typer.Option("--mode", help="simulate: the paper's protocol; full: real pairs, no reference; reduced: Wald's protocol on real pairs (the MS is the reference).")] = PrepMode.simulate,
     pan: PanOpt = None,
     size: Annotated[int, typer.Option("--size", min=0, help="Simulate: resize tiles to SIZE pan pixels (0 keeps native).")] = 1024,
-    ratio: Annotated[int, typer.Option("--ratio", min=1, help="Resolution ratio.")] = 4,
+    ratio: Annotated[int | None, typer.Option("--ratio", min=1, help="Resolution ratio (simulate: default 4; full/reduced: default from the geotransforms).")] = None,
     sigma: Sigma = None,
     sensor: SensorOpt = None,
     padding: PaddingOpt = Padding.reflect,
@@ -265,7 +265,9 @@ def prepare(
     from .tiles import prepare as run
 
     with _errors():
-        opts = PrepareOptions(mode=mode.value, size=size, mtf=_mtf(ratio, sigma, sensor, padding), gain=gain,
+        infer_ratio = ratio is None and mode != PrepMode.simulate
+        opts = PrepareOptions(mode=mode.value, size=size, mtf=_mtf(ratio or 4, sigma, sensor, padding), gain=gain,
+                              infer_ratio=infer_ratio,
                               seed=seed, test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                               scale=scale)
         with _progress(quiet, "tiles") as cb:

@@ -24,7 +24,7 @@ import random
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -59,14 +59,17 @@ class PrepareOptions:
     split_file: Path | None = None
     tile_size: int = 256  # full mode, pan pixels
     scale: float | None = None
+    infer_ratio: bool = False  # full/reduced: the ratio of each pair from its geotransforms (mtf.ratio unused)
 
     def __post_init__(self) -> None:
         r = self.mtf.ratio
         if self.mode not in MODES:
             raise UsageError(f"unknown mode {self.mode!r}; choose from {', '.join(MODES)}")
+        if self.infer_ratio and self.mode == "simulate":
+            raise UsageError("simulation makes its LR-MS at a chosen ratio (--ratio); it cannot be inferred")
         if self.size < 0 or (self.size and self.size % r):
             raise UsageError(f"--size {self.size} must be 0 or a positive multiple of the ratio {r}")
-        if self.tile_size <= 0 or self.tile_size % r:
+        if self.tile_size <= 0 or (self.tile_size % r and not self.infer_ratio):
             raise UsageError(f"--tile-size {self.tile_size} must be a positive multiple of the ratio {r}")
         if not 0 <= self.test_fraction < 1:
             raise UsageError(f"--test-fraction must be in [0, 1), got {self.test_fraction}")
@@ -228,13 +231,17 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     protocol) degrades the MS by ``A_SR`` and the pan by its MTF to MS scale, and keeps the MS as
     the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode)."""
     reduced = opts.mode == "reduced"
-    pair = pair_scene(scene.ms, scene.pan, opts.mtf.ratio, opts.scale)
+    pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
     r = pair.ratio
+    mtf = replace(opts.mtf, ratio=r)
+    if opts.tile_size % r:
+        raise UsageError(f"--tile-size {opts.tile_size} must be a multiple of the ratio {r} of {scene.ms} "
+                         f"(inferred from the geotransforms)")
     grid_t = pair.lr_transform if reduced else pair.pan_transform  # output pan grid
     origins, th, tw = _tile_origins(pair.lr_shape if reduced else pair.pan_shape, opts.tile_size, r, scene.key, warnings)
-    opts.mtf.check_fits((th, tw), pair.bands, scene.ms if reduced else scene.pan)
-    ms_kernel, pan_kernel = opts.mtf.ms_kernel(pair.bands), opts.mtf.pan_kernel()
+    mtf.check_fits((th, tw), pair.bands, scene.ms if reduced else scene.pan)
+    ms_kernel, pan_kernel = mtf.ms_kernel(pair.bands), mtf.pan_kernel()
     out, skipped = [], 0
     with SceneReader(pair) as reader:
         for r0, c0 in origins:
@@ -253,8 +260,8 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                 if pan_t_hr.shape[-2:] != (th * r, tw * r):
                     skipped += 1  # the pan does not extend r× beyond this tile
                     continue
-                ms = physics.a_sr(ref_t, ms_kernel, r, opts.mtf.padding)[0].numpy()
-                pan = physics.a_sr(pan_t_hr, pan_kernel, r, opts.mtf.padding)[0].numpy()
+                ms = physics.a_sr(ref_t, ms_kernel, r, mtf.padding)[0].numpy()
+                pan = physics.a_sr(pan_t_hr, pan_kernel, r, mtf.padding)[0].numpy()
             key = f"{scene.key}_r{r0:05d}_c{c0:05d}"
             tile_dir = stage / key
             tile_dir.mkdir()
@@ -268,7 +275,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                 path = tile_dir / f"{role}.tif"
                 write_array(path, arr.astype(np.float32), pair.crs, t,
                             tags=_file_tags(role, key, scale, pair.georeferenced,
-                                            opts.mtf.describe(pair.bands) if role == "lrms" and reduced else None),
+                                            mtf.describe(pair.bands) if role == "lrms" and reduced else None),
                             descriptions=pair.descriptions if role != "pan" else ("pan",))
                 files[role] = {"path": f"{key}/{path.name}", "sha256": sha256(path), "shape": list(arr.shape[-2:])}
             out.append((key, {"sources": {"ms": str(scene.ms.resolve()), "pan": str(scene.pan.resolve()),
@@ -323,9 +330,17 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
         else:
             pairs = _pairs(src, pan, opts.mode)
             made: list[tuple[str, dict, tuple[int, int]]] = []
+            ratios: dict[int, str] = {}
             for k, scene in enumerate(pairs, 1):
                 try:
-                    made += _pair_tiles(scene, opts, stage, warnings)
+                    cut = _pair_tiles(scene, opts, stage, warnings)
+                    r = cut[0][1]["pairing"]["ratio"]
+                    if ratios and r not in ratios:
+                        first = next(iter(ratios.items()))
+                        raise PansharpError(f"{scene.ms}: ratio {r}, but {first[1]} has ratio {first[0]}; "
+                                            "one prepare folder holds one ratio")
+                    ratios.setdefault(r, str(scene.ms))
+                    made += cut
                 except UsageError:
                     raise
                 except PansharpError as e:
@@ -340,7 +355,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                 rows.append(TileRow(key, split[key], "ok", shape))
         if not tiles:
             raise PansharpError(f"{src}: no tile could be prepared ({rows[0].status if rows else 'nothing found'})")
-        mtf = opts.mtf
+        mtf = opts.mtf if opts.mode == "simulate" else replace(opts.mtf, ratio=next(iter(ratios)))
         manifest = {
             "tool": "pansharp", "version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "mode": opts.mode, "source": str(src.resolve()),
@@ -368,6 +383,8 @@ def _check_mtf_fits_tiles(opts: PrepareOptions) -> None:
     checked again with its exact size). Simulate: tiles are ``--size`` high; full: tiles are
     ``--tile-size`` pan pixels; reduced: ``--tile-size`` MS pixels."""
     side = opts.size if opts.mode == "simulate" else opts.tile_size
+    if opts.infer_ratio and opts.mtf.sigma is None and opts.mtf.sensor is None:
+        return  # the default sigma is the ratio, not known yet: each pair is checked
     if side:
         opts.mtf.check_fits((side, side), None, f"--size {side}" if opts.mode == "simulate" else f"--tile-size {side}")
 

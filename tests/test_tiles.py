@@ -187,3 +187,29 @@ def test_manifest_shapes_are_height_and_width_in_every_mode(synthetic_root, tmp_
     ms, pan = make_pair(tmp_path / "scene", size=128)
     prepare(ms, tmp_path / "full", PrepareOptions(mode="full", tile_size=64, test_fraction=0), pan=pan)
     assert TileSet(tmp_path / "full", "train").tile_shape == (64, 64)
+
+
+def test_real_pairs_take_their_ratio_from_the_geotransforms(tmp_path):
+    # A ratio-2 pair: prepare used to assume 4 and refuse it ("not within 2% of ... 4").
+    ms, pan = make_pair(tmp_path / "src" / "r2", size=128, ratio=2)
+    for mode in ("full", "reduced"):
+        rep = prepare(ms, tmp_path / mode, PrepareOptions(mode=mode, tile_size=32, test_fraction=0, infer_ratio=True),
+                      pan=pan)
+        m = json.loads((tmp_path / mode / "manifest.json").read_text())
+        assert not rep.errors and m["parameters"]["ratio"] == 2 and m["parameters"]["mtf"]["ms_sigmas"] == [2.0] * 4
+    make_pair(tmp_path / "src" / "r4", size=128, ratio=4)  # a second pair at another ratio
+    rep = prepare(tmp_path / "src", tmp_path / "mixed",
+                  PrepareOptions(mode="full", tile_size=32, test_fraction=0, infer_ratio=True))
+    assert [r.key for r in rep.errors] == ["r4"] and "one prepare folder holds one ratio" in rep.errors[0].status
+
+
+def test_prepare_cli_infers_the_ratio_of_a_real_pair(tmp_path):
+    from typer.testing import CliRunner
+
+    from pansharp_cli.cli import app
+
+    ms, pan = make_pair(tmp_path / "src", size=128, ratio=2)
+    r = CliRunner().invoke(app, ["prepare", str(ms), str(tmp_path / "t"), "--mode", "full", "--pan", str(pan),
+                                 "--tile-size", "32", "-q"])
+    assert r.exit_code == 0, r.stderr
+    assert json.loads((tmp_path / "t" / "manifest.json").read_text())["parameters"]["ratio"] == 2
