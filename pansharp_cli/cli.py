@@ -182,7 +182,7 @@ def _progress(quiet: bool, what: str):
         tasks: dict[str, int] = {}
 
         def update(stage: str, done: int, total: int) -> None:
-            label = f"{what} {stage}" if stage in ("statistics", "fusing") else what
+            label = f"{what} {stage}" if stage in ("statistics", "fusing", "adapting") else what
             if label not in tasks:
                 tasks[label] = bar.add_task(label, total=total)
             bar.update(tasks[label], completed=done)
@@ -312,8 +312,15 @@ def infer(
     sigma: Sigma = None,
     sensor: SensorOpt = None,
     padding: PaddingOpt = Padding.reflect,
-    srf: Annotated[Srf, typer.Option("--srf", help="Brovey band weights.")] = Srf.average,
+    srf: Annotated[Srf | None, typer.Option("--srf", help="SRF of the pan: Brovey's band weights (default average), or what --adapt trains with (default regress).")] = None,
     srf_weights: SrfWeights = None,
+    adapt: Annotated[bool, typer.Option("--adapt", help="Learn on the scene itself first (GDD + pan-tilt EI, no ground truth), then fuse it.", rich_help_panel="Adapting to the scene")] = False,
+    adapt_steps: Annotated[int | None, typer.Option("--adapt-steps", min=1, help="Training steps of --adapt (default 1000: about 2 minutes on 2 CPU cores).", rich_help_panel="Adapting to the scene")] = None,
+    adapt_minutes: Annotated[float | None, typer.Option("--adapt-minutes", callback=_positive, help="Train for this wall time instead of a number of steps (not repeatable).", rich_help_panel="Adapting to the scene")] = None,
+    adapt_save: Annotated[Path | None, typer.Option("--adapt-save", help="Also save the adapted weights (.safetensors), to fuse other scenes with --model.", rich_help_panel="Adapting to the scene")] = None,
+    adapt_shared: Annotated[bool, typer.Option("--adapt-shared", help="Many scenes: learn once on tiles of all of them, instead of once per scene.", rich_help_panel="Adapting to the scene")] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of --adapt (tiles, initialisation, order, transforms).", rich_help_panel="Adapting to the scene")] = 0,
+    gain: Annotated[float, typer.Option("--gain", min=0.0, help="Poisson gain of the data in [0, 1] units: --adapt trains with SURE when above 0.", rich_help_panel="Adapting to the scene")] = 0.0,
     hcs_mode: Annotated[HcsMode, typer.Option("--hcs-mode", help="HCS variant (Padwick 2010).")] = HcsMode.smart,
     hcs_smooth: Annotated[int, typer.Option("--hcs-smooth", min=1, help="HCS smart: smoothing box, pan pixels (odd).")] = 7,
     window: Annotated[int, typer.Option("--window", min=16, help="Window side in pan pixels (memory bound).")] = 1024,
@@ -336,20 +343,45 @@ def infer(
     bands = _bidx(bidx)
     if model is not None and method not in (None, Method.model):
         raise typer.BadParameter(f"--model runs the network; it cannot be combined with --method {method.value}")
-    use_model = model is not None or method in (None, Method.model)
-    weights = _srf_weights(srf_weights, srf.value)
+    if adapt and method not in (None, Method.model):
+        raise typer.BadParameter(f"--adapt trains the network; it cannot be combined with --method {method.value}")
+    adapting_only = [n for n, v in (("--adapt-steps", adapt_steps), ("--adapt-minutes", adapt_minutes),
+                                    ("--adapt-save", adapt_save), ("--adapt-shared", adapt_shared or None),
+                                    ("--gain", gain or None)) if v is not None]
+    if adapting_only and not adapt:
+        raise typer.BadParameter(f"{', '.join(adapting_only)}: only with --adapt")
+    if adapt_steps is not None and adapt_minutes is not None:
+        raise typer.BadParameter("give --adapt-steps or --adapt-minutes, not both")
+    use_model = adapt or model is not None or method in (None, Method.model)
+    srf_mode = (srf.value if srf else ("regress" if adapt else "average"))
+    weights = _srf_weights(srf_weights, srf_mode)
     many = (scene.is_dir() and (tile_folder(scene) is None or tile_folder(scene).ms is None)) or \
         (scene.is_file() and scene.suffix.lower() in (".txt", ".lst"))
+    progress_to: dict = {}
     with _errors():
         creation = parse_creation_options(co)
         check_creation_options(creation, "COG" if cog else "GTiff")
         settings = _mtf_settings(sigma, sensor, padding)
         inputs: tuple[Path, ...] = ()
-        if use_model:
+        if adapt:
+            from .adapt import DEFAULT_STEPS, AdaptOptions
+            from .infer import adapt_fuser
+
+            if adapt_save is not None and many and not adapt_shared:
+                raise typer.BadParameter("--adapt-save with many scenes needs --adapt-shared (one model for all)")
+            opts = AdaptOptions(steps=adapt_steps or DEFAULT_STEPS, minutes=adapt_minutes, seed=seed, srf=srf_mode,
+                                srf_weights=weights, gain=gain, init=str(model) if model is not None else None)
+
+            def adapt_progress(step: int, total: int, loss: float) -> None:
+                if progress_to.get("cb"):
+                    progress_to["cb"]("adapting", step, total)
+            make_fuser = adapt_fuser(settings, opts, device.value, adapt_save, overwrite, adapt_progress)
+            inputs = (Path(model),) if model is not None else ()
+        elif use_model:
             make_fuser, weights_file = model_fuser(model, settings, device.value)
             inputs = (weights_file,)
         else:
-            make_fuser = classical_fuser(ClassicalOptions(method=method.value, srf=srf.value, srf_weights=weights,
+            make_fuser = classical_fuser(ClassicalOptions(method=method.value, srf=srf_mode, srf_weights=weights,
                                                           hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth), settings)
         if batch_windows is None:
             from .train import resolve_device
@@ -359,18 +391,31 @@ def infer(
         if many:
             if pan is not None:
                 raise typer.BadParameter("--pan names the pan of one scene; with many scenes each is found by its layout")
+            if adapt and adapt_shared:
+                make_fuser = _shared_adapter(scene, settings, opts, device.value, adapt_save, overwrite, quiet,
+                                             ratio, scale, bands)
             _infer_many(scene, output, make_fuser, preview, overwrite, quiet, as_json, kwargs)
             return
+        if adapt_shared:
+            raise typer.BadParameter("--adapt-shared is for many scenes (a folder or a list)")
         files = resolve_scene(scene, pan)
         found = [] if pan is not None else [
             f"using the pan {files.pan} (found by the SpaceNet conventions; --pan chooses another)"]
         _warn(found, quiet)
+        if adapt_save is not None:
+            from .fsutil import check_not_an_input, check_output_file
+            check_not_an_input(adapt_save, (files.ms, files.pan, files.ref, output, preview, *inputs),
+                               option="--adapt-save")
+            check_output_file(adapt_save, overwrite)
         with _progress(quiet, "model" if use_model else method.value) as cb:
+            progress_to["cb"] = cb
             report = fuse_files(files, output, make_fuser, overwrite=overwrite, preview=preview, progress=cb, **kwargs)
         _warn(report.notes, quiet)
         report.notes[:0] = found
         c, h, w = report.shape
         if not quiet:
+            if report.adapted:
+                err.print(_adapted_line(report.adapted) + (f"; weights {escape(str(adapt_save))}" if adapt_save else ""))
             err.print(f"wrote {escape(str(output))}: {c}x{h}x{w} {report.dtype}{' COG' if cog else ''}, "
                       f"method {report.method}, {report.windows} window(s), {report.seconds:.1f} s"
                       + (f"; preview {escape(str(preview))}" if preview else ""))
@@ -378,10 +423,41 @@ def infer(
             out.print_json(json.dumps(_report_json(report)))
 
 
+def _shared_adapter(source: Path, settings, opts, device: str, save: Path | None, overwrite: bool, quiet: bool,
+                    ratio, scale, bands):
+    """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
+    from .infer import list_scenes, shared_adapt_fuser
+    from .rasters import pair_scene
+
+    pairs, skipped = [], []
+    for x in list_scenes(source):
+        if x.files is None or x.problem:
+            continue
+        try:
+            pairs.append(pair_scene(x.files.ms, x.files.pan, ratio, scale, bidx=bands))
+        except PansharpError as e:
+            skipped.append(f"{x.key}: not learnt from ({e})")
+    if not pairs:
+        raise PansharpError(f"{source}: no scene to learn from")
+    _warn(skipped, quiet)
+    with _progress(quiet, "shared model") as cb:
+        make = shared_adapt_fuser(pairs, settings, opts, device, save, overwrite,
+                                  (lambda s, n, loss: cb("adapting", s, n)) if cb else None)
+    if not quiet:
+        err.print(f"adapted once on {len(pairs)} scenes" + (f"; weights {escape(str(save))}" if save else ""))
+    return make
+
+
+def _adapted_line(a: dict) -> str:
+    return (f"adapted on the scene: {a['steps']} steps on {a['tiles']} tiles of {a['tile']} px in {a['seconds']:.1f} s, "
+            f"loss {a['first_loss']:.4g} -> {a['last_loss']:.4g}, seed {a['seed']}, from {escape(a['init'])}")
+
+
 def _report_json(report) -> dict:
     return {"output": str(report.output), "method": report.method, "shape": list(report.shape),
             "dtype": report.dtype, "windows": report.windows, "invalid_pixels": report.invalid_pixels,
-            "nodata": report.nodata, "seconds": round(report.seconds, 3), "notes": report.notes}
+            "nodata": report.nodata, "seconds": round(report.seconds, 3), "notes": report.notes,
+            **({"adapted": report.adapted} if report.adapted else {})}
 
 
 def _infer_many(source: Path, outdir: Path, make_fuser, preview: Path | None, overwrite: bool, quiet: bool,

@@ -105,13 +105,20 @@ class ClassicalFuser:
 
 
 class ModelFuser:
-    """A trained PanNet as a fuser (no scene statistics); runs on ``device``."""
+    """A trained PanNet as a fuser (no scene statistics); runs on ``device``.
+
+    ``gain`` multiplies the inputs and divides the output: ``f(g·ms, g·pan)/g``, with
+    ``g = input_level / scene level`` for models that record the level they were trained at
+    (:mod:`adapt`), so that the network sees every scene at that level; 1 for the others.
+    """
 
     needs_stats = False
     opts = ClassicalOptions(method="interp")  # window tensors need no smoothed pan
 
-    def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu"):
+    def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
+                 scene_level: float | None = None):
         self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
+        self.gain, self.scene_level = float(gain), scene_level
         self.name = "model"
 
     def halo(self, ratio: int) -> int:
@@ -121,11 +128,30 @@ class ModelFuser:
         return None
 
     def apply(self, t: WindowTensors) -> torch.Tensor:
+        g = self.gain
         with torch.no_grad():
-            return self.model(t.ms_lr.to(self.device), t.pan.to(self.device)).float().cpu()
+            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g).float().cpu()
+        return out if g == 1.0 else out / g
 
     def tags(self) -> dict[str, str]:
-        return {"METHOD": "model", "MODEL": json.dumps(self.info)}
+        tags = {"METHOD": "model", "MODEL": json.dumps(self.info)}
+        if self.scene_level is not None:
+            tags["NORMALISATION"] = json.dumps({"input_level": self.info.get("input_level"),
+                                                "scene_level": round(self.scene_level, 6), "gain": round(self.gain, 6),
+                                                "rule": "network(gain*ms, gain*pan)/gain, gain = input_level / "
+                                                        "mean valid pan of the scene in [0, 1] units"})
+        return tags
+
+
+def level_gain(info: dict, pair: ScenePair) -> tuple[float, float | None]:
+    """``(gain, scene level)`` for a model: ``input_level / scene level`` when the model records
+    its input level, else ``(1, None)`` (the shipped models fuse their scenes as they were)."""
+    from .adapt import scene_level
+
+    if info.get("input_level") is None:
+        return 1.0, None
+    level = scene_level(pair)
+    return float(info["input_level"]) / level, level
 
 
 Fuser = ClassicalFuser | ModelFuser
@@ -161,6 +187,7 @@ class FuseReport:
     nodata: float | None
     seconds: float
     notes: list[str] = field(default_factory=list)
+    adapted: dict | None = None  # what an adaptation did (steps, time, losses, seed, init)
 
 
 def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
@@ -307,8 +334,9 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     if invalid and out_nodata is None:
         notes.append(f"{invalid} pixels have no valid input and were written as 0 (no nodata value; "
                      "pass --nodata to mark them)")
+    adapted = fuser.info.get("adapt", {}).get("report") if isinstance(fuser, ModelFuser) else None
     return FuseReport(Path(output), fuser.name, (pair.bands, H, W), ms_rad.dtype, total, invalid,
-                      out_nodata, time.perf_counter() - start, notes)
+                      out_nodata, time.perf_counter() - start, notes, adapted)
 
 
 MakeFuser = Callable[[ScenePair], tuple["Fuser", MTF]]
@@ -331,24 +359,67 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
     from .train import resolve_device
     from .weights import default_model, load_model
 
+    shipped = path is None
     path = Path(path) if path is not None else default_model()
     net, info = load_model(path)
     dev = resolve_device(device)
     cfg = net.config
+    ways = ("learn on the scene itself with --adapt, or name a classical --method" if shipped
+            else "name a classical --method, or learn on the scene with --adapt")
 
     def make(pair: ScenePair) -> tuple[Fuser, MTF]:
         if cfg.bands != pair.bands:
-            raise PansharpError(f"{path}: the model expects {cfg.bands} MS bands, {pair.ms_path} has {pair.bands} "
-                                "(select bands with -b/--bidx, or name a classical --method)")
+            raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model expects {cfg.bands} MS bands, "
+                                f"{pair.ms_path} has {pair.bands}: {ways} (or select bands with -b/--bidx)")
         if cfg.ratio != pair.ratio:
-            raise PansharpError(f"{path}: the model was trained at ratio {cfg.ratio}, the scene's ratio is {pair.ratio}")
+            raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model was trained at ratio "
+                                f"{cfg.ratio}, the scene's ratio is {pair.ratio}: {ways}")
         if mtf.given:
             m = mtf.build(pair.ratio)
         else:
             d = info.get("physics", {}).get("mtf", {})
             m = MTF(ratio=pair.ratio, sigma=d.get("sigma"), sensor=d.get("sensor"), padding=d.get("padding", "reflect"))
-        return ModelFuser(net, info, dev), m
+        gain, level = level_gain(info, pair)
+        return ModelFuser(net, info, dev, gain, level), m
     return make, Path(info["path"])
+
+
+def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None, overwrite: bool = False,
+                progress: Callable[[int, int, float], None] | None = None) -> MakeFuser:
+    """A factory of fusers that first learn on each pair (:func:`adapt.adapt`), then fuse it
+    with what they learnt; ``save`` also writes the adapted weights (``--adapt-save``)."""
+    from . import adapt as adapt_mod
+    from .train import resolve_device
+
+    dev = resolve_device(device)
+
+    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
+        net, info, report = adapt_mod.adapt([pair], mtf, opts, str(dev), progress)
+        if save is not None:
+            info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
+            adapt_mod.save(save, net, info, overwrite, inputs=(pair.ms_path, pair.pan_path))
+        level = report.levels[0]
+        return ModelFuser(net, info, dev, report.input_level / level, level), mtf.build(pair.ratio)
+    return make
+
+
+def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None,
+                       overwrite: bool = False, progress: Callable[[int, int, float], None] | None = None) -> MakeFuser:
+    """Learn once on tiles of all ``pairs`` (``--adapt-shared``), then fuse each scene with that
+    model at its own level; ``save`` writes the weights."""
+    from . import adapt as adapt_mod
+    from .train import resolve_device
+
+    dev = resolve_device(device)
+    net, info, report = adapt_mod.adapt(pairs, mtf, opts, str(dev), progress)
+    if save is not None:
+        info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
+        adapt_mod.save(save, net, info, overwrite, inputs=[f for p in pairs for f in (p.ms_path, p.pan_path)])
+
+    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
+        gain, level = level_gain(info, pair)
+        return ModelFuser(net, info, dev, gain, level), mtf.build(pair.ratio)
+    return make
 WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
 
 

@@ -287,7 +287,7 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
     """Check an MS/pan pair and work out how the MS maps onto the LR grid.
 
     Refuses (one-line :class:`PansharpError` naming both files) a pan with more than one band,
-    an MS with fewer than two, different CRSs, a ratio further than ``tolerance`` from an
+    different CRSs, a ratio further than ``tolerance`` from an
     integer (or from ``ratio`` when given), grids that do not overlap, and a pair where only one
     file is georeferenced. ``bidx`` selects MS bands (1-based).
     """
@@ -301,8 +301,8 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
             if bad:
                 raise PansharpError(f"{ms_path}: band {bad[0]} requested, the MS has bands 1..{ms.count}")
         n_bands = len(bidx) if bidx is not None else ms.count
-        if n_bands < 2:
-            raise PansharpError(f"{ms_path}: MS has {n_bands} band, expected at least 2")
+        if n_bands < 1:
+            raise PansharpError(f"{ms_path}: MS has no band")
         notes: list[str] = []
         geo_ms, geo_pan = is_georeferenced(ms), is_georeferenced(pan)
         H, W = pan.height, pan.width

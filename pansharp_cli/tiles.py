@@ -239,10 +239,15 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
         raise UsageError(f"--tile-size {opts.tile_size} must be a multiple of the ratio {r} of {scene.ms} "
                          f"(inferred from the geotransforms)")
     grid_t = pair.lr_transform if reduced else pair.pan_transform  # output pan grid
-    origins, th, tw = _tile_origins(pair.lr_shape if reduced else pair.pan_shape, opts.tile_size, r, scene.key, warnings)
+    # reduced: tiles on the MS grid as far as the pan covers them r times over
+    grid_shape = (pair.pan_shape[0] // r, pair.pan_shape[1] // r) if reduced else pair.pan_shape
+    origins, th, tw = _tile_origins(grid_shape, opts.tile_size, r, scene.key, warnings)
     mtf.check_fits((th, tw), pair.bands, scene.ms if reduced else scene.pan)
     ms_kernel, pan_kernel = mtf.ms_kernel(pair.bands), mtf.pan_kernel()
     out, skipped = [], 0
+    # A reduced scene smaller than one tile is kept whole even with nodata (for scoring; its
+    # invalid pixels, and those whose MTF footprint reaches one, are NaN, the tiles' nodata).
+    whole_with_nodata = reduced and len(origins) == 1 and (th, tw) != (opts.tile_size, opts.tile_size)
     with SceneReader(pair) as reader:
         for r0, c0 in origins:
             if reduced:
@@ -251,7 +256,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
             else:
                 pan, pv = reader.read_pan(Window(c0, r0, tw, th))
                 ms, mv = reader.read_ms(Window(c0 // r, r0 // r, tw // r, th // r))
-            if not (pv.all() and mv.all()):
+            if not (pv.all() and mv.all()) and not whole_with_nodata:
                 skipped += 1
                 continue
             if reduced:
@@ -262,6 +267,13 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                     continue
                 ms = physics.a_sr(ref_t, ms_kernel, r, mtf.padding)[0].numpy()
                 pan = physics.a_sr(pan_t_hr, pan_kernel, r, mtf.padding)[0].numpy()
+                if not (pv.all() and mv.all()):
+                    bad_ms = physics.a_sr(torch.from_numpy(~mv).float()[None, None], ms_kernel[:1], r, mtf.padding)
+                    bad_pan = physics.a_sr(torch.from_numpy(~pv).float()[None, None], pan_kernel, r, mtf.padding)
+                    ms[:, bad_ms[0, 0].numpy() > 1e-6] = np.nan
+                    pan[:, bad_pan[0, 0].numpy() > 1e-6] = np.nan
+                    ref = ref.copy()
+                    ref[:, ~mv] = np.nan
             key = f"{scene.key}_r{r0:05d}_c{c0:05d}"
             tile_dir = stage / key
             tile_dir.mkdir()
@@ -274,6 +286,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
             for role, arr, t, scale in roles:
                 path = tile_dir / f"{role}.tif"
                 write_array(path, arr.astype(np.float32), pair.crs, t,
+                            nodata=float("nan") if whole_with_nodata else None,
                             tags=_file_tags(role, key, scale, pair.georeferenced,
                                             mtf.describe(pair.bands) if role == "lrms" and reduced else None),
                             descriptions=pair.descriptions if role != "pan" else ("pan",))

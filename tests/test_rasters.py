@@ -121,9 +121,8 @@ def test_band_counts_are_checked(tmp_path):
     write_tif(pan, np.ones((3, 64, 64), np.uint16), transform=PAN_T)
     with pytest.raises(PansharpError, match="pan has 3 bands"):
         pair_scene(ms, pan)
-    ms, pan = make_pair(tmp_path / "b", bands=1)
-    with pytest.raises(PansharpError, match="MS has 1 band"):
-        pair_scene(ms, pan)
+    ms, pan = make_pair(tmp_path / "b", bands=1)  # one band is an MS too (issue 11: 1 to 16 bands)
+    assert pair_scene(ms, pan).bands == 1
 
 
 def test_bidx_selects_bands(pair):

@@ -1,0 +1,148 @@
+"""Tests of pansharp_cli.adapt and `infer --adapt`: learning on the scene, any bands and ratio."""
+
+import json
+
+import numpy as np
+import pytest
+import rasterio
+from typer.testing import CliRunner
+
+from pansharp_cli import adapt
+from pansharp_cli.cli import app
+from pansharp_cli.physics import MTFSettings
+from pansharp_cli.rasters import lr_grid_transform, pair_scene
+from pansharp_cli.synthetic import synthetic_hrms
+
+from conftest import PAN_T, write_tif
+
+runner = CliRunner()
+FAST = ["--adapt", "--adapt-steps", "6", "--device", "cpu"]
+
+
+def _scene(folder, bands=8, ratio=2, size=96, dtype="uint16", scale=2047.0, seed=0):
+    """A procedural scene of any band count and ratio: MS = A_SR(x), pan = a mix of the bands."""
+    import torch
+
+    from pansharp_cli import physics
+
+    x = synthetic_hrms(size, seed, bands=4)
+    x = np.concatenate([x, x[::-1]] * (bands // 8 + 1))[:bands] if bands > 4 else x[:bands]
+    xt = torch.from_numpy(np.ascontiguousarray(x))[None]
+    ms = physics.a_sr(xt, physics.MTF(ratio=ratio).ms_kernel(bands), ratio)[0].numpy()
+    pan = x.mean(0, keepdims=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    conv = (lambda a: np.round(a * scale).astype(dtype)) if np.dtype(dtype).kind in "ui" else \
+        (lambda a: (a * scale).astype(dtype))
+    msp = write_tif(folder / "ms.tif", conv(ms), transform=lr_grid_transform(PAN_T, ratio))
+    pp = write_tif(folder / "pan.tif", conv(pan), transform=PAN_T)
+    return msp, pp
+
+
+def _read(path):
+    with rasterio.open(path) as ds:
+        return ds.read(), ds.tags(), ds.count, ds.dtypes[0]
+
+
+@pytest.mark.parametrize("bands,ratio", [(8, 2), (3, 2), (1, 4), (16, 3)])
+def test_any_band_count_and_ratio_is_learnt_and_fused(tmp_path, bands, ratio):
+    ms, pan = _scene(tmp_path / "s", bands=bands, ratio=ratio, size=24 * ratio)
+    out = tmp_path / "f.tif"
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), *FAST, "--json"])
+    assert r.exit_code == 0, r.stderr
+    a, tags, count, dtype = _read(out)
+    assert count == bands and dtype == "uint16" and a.shape[1:] == (24 * ratio, 24 * ratio)
+    rep = json.loads(r.stdout)["adapted"]
+    assert rep["steps"] == 6 and rep["init"].startswith("scratch") and rep["seed"] == 0
+    model = json.loads(tags["PANSHARP_MODEL"])
+    assert model["adapt"]["report"]["steps"] == 6 and model["physics"]["srf_mode"] == "regress"
+    assert "adapted on the scene: 6 steps" in r.stderr
+
+
+def test_four_bands_at_ratio_four_start_from_the_shipped_model(tmp_path):
+    ms, pan = _scene(tmp_path / "s", bands=4, ratio=4, size=96)
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), *FAST, "--json"])
+    assert r.exit_code == 0, r.stderr
+    assert json.loads(r.stdout)["adapted"]["init"].startswith("spacenet4-osman-gdd-pan-tilt")
+
+
+def test_the_same_seed_gives_the_same_output_and_the_saved_model_reproduces_it(tmp_path):
+    ms, pan = _scene(tmp_path / "s", bands=8, ratio=4, size=96)
+    outs = []
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        extra = ["--adapt-save", str(tmp_path / "a.safetensors")] if name == "a" else []
+        r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / f"{name}.tif"), *FAST,
+                                "--seed", str(seed), "-q", *extra])
+        assert r.exit_code == 0, r.stderr
+        outs.append(_read(tmp_path / f"{name}.tif")[0])
+    assert np.array_equal(outs[0], outs[1]) and not np.array_equal(outs[0], outs[2])
+    # the saved weights fuse the scene exactly as the adaptation did, through --model
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "m.tif"), "--model",
+                            str(tmp_path / "a.safetensors"), "-q", "--device", "cpu"])
+    assert r.exit_code == 0, r.stderr
+    assert np.array_equal(_read(tmp_path / "m.tif")[0], outs[0])
+
+
+@pytest.mark.parametrize("dtype,a", [("float32", 1 / 32), ("float32", 0.3), ("uint16", 1 / 32), ("uint16", 1 / 4)])
+def test_the_learned_path_is_invariant_to_the_radiometric_scale(tmp_path, dtype, a):
+    # a·(MS, pan) must give a·fused. The network sees both scenes at the same level
+    # (input_level / scene level). Measured: float32 exactly for powers of two and to 3e-7
+    # relative otherwise; uint16 11-bit data scaled to 6 bits (a = 1/32) to 1.25 DN at most,
+    # the rounding of the scaled inputs. Bounds: 1e-5 relative (float), 2 DN (uint16).
+    top = 1.0 if dtype == "float32" else 2047.0
+    ms1, pan1 = _scene(tmp_path / "one", bands=4, ratio=2, size=64, dtype=dtype, scale=top)
+    msa, pana = _scene(tmp_path / "a", bands=4, ratio=2, size=64, dtype=dtype, scale=top * a)
+    for ms, pan, name in ((ms1, pan1, "f1"), (msa, pana, "fa")):
+        r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / f"{name}.tif"), *FAST, "-q"])
+        assert r.exit_code == 0, r.stderr
+    f1, fa = (_read(tmp_path / f"{n}.tif")[0].astype(np.float64) for n in ("f1", "fa"))
+    err = np.abs(fa - a * f1).max()
+    assert err <= (1e-5 * np.abs(a * f1).max() if dtype == "float32" else 2.0), err
+
+
+def test_a_scene_no_shipped_model_fits_is_refused_naming_both_ways_out(tmp_path):
+    ms, pan = _scene(tmp_path / "s", bands=8, ratio=2, size=48)
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif")])
+    assert r.exit_code == 1 and "--adapt" in r.stderr and "--method" in r.stderr
+    assert not (tmp_path / "f.tif").exists()
+
+
+def test_adapt_options_need_adapt_and_save_is_checked(tmp_path):
+    ms, pan = _scene(tmp_path / "s", bands=3, ratio=2, size=48)
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--adapt-steps", "3"])
+    assert r.exit_code == 2 and "only with --adapt" in r.stderr
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), *FAST,
+                            "--adapt-save", str(ms)])
+    assert r.exit_code == 2 and "is the input" in r.stderr
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), *FAST, "--method", "gs"])
+    assert r.exit_code == 2
+
+
+def test_many_scenes_adapt_each_or_once_for_all(tmp_path):
+    for k in range(2):
+        _scene(tmp_path / "scenes" / f"s{k}", bands=3, ratio=2, size=48, seed=k)
+    r = runner.invoke(app, ["infer", str(tmp_path / "scenes"), "-o", str(tmp_path / "each"), *FAST, "--json"])
+    assert r.exit_code == 0, r.stderr
+    rows = [json.loads(x) for x in r.stdout.splitlines()]
+    assert [x["report"]["adapted"]["levels"].__len__() for x in rows] == [1, 1]
+    r = runner.invoke(app, ["infer", str(tmp_path / "scenes"), "-o", str(tmp_path / "shared"), *FAST, "--json",
+                            "--adapt-shared", "--adapt-save", str(tmp_path / "shared.safetensors")])
+    assert r.exit_code == 0, r.stderr
+    rows = [json.loads(x) for x in r.stdout.splitlines()]
+    assert all(len(x["report"]["adapted"]["levels"]) == 2 for x in rows)
+    assert (tmp_path / "shared.safetensors").is_file() and "adapted once on 2 scenes" in r.stderr
+
+
+def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):
+    ms, pan = _scene(tmp_path / "s", bands=4, ratio=2, size=128)
+    with rasterio.open(pan, "r+") as ds:
+        ds.nodata = 0
+        a = ds.read()
+        a[:, :64, :] = 0  # the top half of the pan is nodata
+        ds.write(a)
+    pair = pair_scene(ms, pan)
+    tiles = adapt.sample_tiles(pair, 1.0, 32, 100, seed=0)
+    assert tiles and len(tiles) <= 12  # only windows of the valid bottom half (and its offset grid)
+    assert all(t["pan"].shape == (1, 32, 32) and t["ms"].shape == (4, 16, 16) and (t["pan"] > 0).all() for t in tiles)
+    assert len(adapt.sample_tiles(pair, 1.0, 32, 3, seed=0)) == 3
+    net, info, rep = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, tiles=4), "cpu")
+    assert rep.tiles == 4 and info["input_level"] == adapt.DEFAULT_LEVEL
