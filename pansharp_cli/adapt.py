@@ -69,7 +69,8 @@ class AdaptOptions:
     srf_weights: tuple[float, ...] | None = None
     gain: float = 0.0  # Poisson gain of the data in [0, 1] units; > 0 trains with SURE
     lr: float = 1e-3
-    init: str | None = None  # weights to start from; None: the shipped model that fits, else scratch
+    init: str | None = None  # weights to start from; None: the shipped model that fits, else scratch; "scratch"
+    detail: str = "mul"  # a model from scratch: multiplicative detail (default) or additive (PanNet)
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -92,8 +93,8 @@ class AdaptReport:
 
     steps: int
     seconds: float
-    first_loss: float
-    last_loss: float
+    first_loss: float  # mean over the first k = clamp(steps/10, 1, 50) steps
+    last_loss: float  # mean over the last k steps
     seed: int
     init: str
     tiles: int
@@ -170,7 +171,7 @@ def _srf(opts: AdaptOptions, tiles: list[dict], mtf: MTF, bands: int) -> torch.T
         y = physics.a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1)
         xtx += x @ x.T
         xty += x @ y
-    return physics.solve_normal_equations(xtx, xty)
+    return physics.solve_nonnegative(xtx, xty)
 
 
 def shipped_init(bands: int, ratio: int) -> Path | None:
@@ -199,10 +200,10 @@ def _initial_model(opts: AdaptOptions, bands: int, ratio: int, side: int) -> tup
     """``(model, what it started from, its input level)``."""
     from .weights import load_model
 
-    path = Path(opts.init) if opts.init else shipped_init(bands, ratio)
+    path = None if opts.init == "scratch" else Path(opts.init) if opts.init else shipped_init(bands, ratio)
     if path is None:
         torch.manual_seed(opts.seed)
-        net = PanNet(PanNetConfig(bands=bands, ratio=ratio, highpass=highpass_size(side)))
+        net = PanNet(PanNetConfig(bands=bands, ratio=ratio, highpass=highpass_size(side), detail=opts.detail))
         return net, f"scratch (seed {opts.seed})", DEFAULT_LEVEL
     net, info = load_model(path)
     if (net.config.bands, net.config.ratio) != (bands, ratio):
@@ -249,7 +250,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     start = time.perf_counter()
     deadline = start + 60 * opts.minutes if opts.minutes is not None else math.inf
     total = opts.steps if opts.minutes is None else 10**9
-    first_loss = last_loss = math.nan
+    losses: list[float] = []
     step, stopped = 0, "steps"
     while step < total:
         if time.perf_counter() >= deadline:
@@ -267,13 +268,13 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
         value.backward()
         optim.step()
         step += 1
-        last_loss = float(value.detach())
-        first_loss = last_loss if step == 1 else first_loss
+        losses.append(float(value.detach()))
         if progress:
-            progress(step, opts.steps if opts.minutes is None else step, last_loss)
+            progress(step, opts.steps if opts.minutes is None else step, losses[-1])
     net.eval()
-    report = AdaptReport(step, time.perf_counter() - start, first_loss, last_loss, opts.seed, init, len(tiles), side,
-                         levels, input_level, [float(v) for v in srf], stopped)
+    k = max(1, min(50, step // 10))  # one tile's loss is noisy: report means over the first and last k steps
+    report = AdaptReport(step, time.perf_counter() - start, sum(losses[:k]) / k, sum(losses[-k:]) / k, opts.seed, init,
+                         len(tiles), side, levels, input_level, [float(v) for v in srf], stopped)
     info = {"id": "adapted", "input_level": input_level,
             "physics": {"ratio": ratio, "mtf": m.describe(bands), "gain": opts.gain, "noisy": gain > 0,
                         "srf_mode": opts.srf, "srf": report.srf},

@@ -181,7 +181,7 @@ class Moments:
         if intercept:
             return physics.solve_normal_equations(self.xtx, self.xty)
         c = self.bands
-        return physics.solve_normal_equations(self.xtx[:c, :c], self.xty[:c])
+        return physics.solve_nonnegative(self.xtx[:c, :c], self.xty[:c])  # an SRF: w >= 0
 
 
 # ---------------------------------------------------------------- the methods (apply)

@@ -21,6 +21,10 @@ from .errors import PansharpError, check_shape
 from .resample import upsample
 
 
+DETAIL_MODES = ("add", "mul")
+MAX_LOG_GAIN = 4.0  # "mul": a pixel's value is scaled by at most e^4 either way
+
+
 def highpass_size(tile: int) -> int:
     """Odd box size ≈ tile / 20 (51 at 1024 px, 13 at 256 px), at least 3."""
     k = max(3, round(tile / 20))
@@ -43,10 +47,13 @@ class PanNetConfig:
     batch_norm: bool = False
     highpass: int = 51  # box side at pan scale, odd
     upsample: str = "bicubic"
+    detail: str = "add"  # "add": up(ms) + g(...) (PanNet); "mul": up(ms) · exp(g(...))
 
     def __post_init__(self) -> None:
         if self.highpass < 1 or self.highpass % 2 == 0:
             raise PansharpError(f"high-pass box size must be odd, got {self.highpass}")
+        if self.detail not in DETAIL_MODES:
+            raise PansharpError(f"unknown detail mode {self.detail!r}; choose from {', '.join(DETAIL_MODES)}")
 
     @property
     def highpass_lr(self) -> int:
@@ -100,7 +107,10 @@ class PanNet(nn.Module):
         up = upsample(ms, cfg.ratio, cfg.upsample, size=size)
         hp_ms = upsample(box_highpass(ms, cfg.highpass_lr), cfg.ratio, cfg.upsample, size=size)
         feats = self.head(torch.cat([box_highpass(pan, cfg.highpass), hp_ms], 1))
-        return up + self.tail(self.blocks(feats))
+        g = self.tail(self.blocks(feats))
+        if cfg.detail == "mul":
+            return up * torch.exp(g.clamp(-MAX_LOG_GAIN, MAX_LOG_GAIN))
+        return up + g
 
     def halo(self) -> int:
         """Pan pixels beyond which a pixel's output does not depend on the input (receptive

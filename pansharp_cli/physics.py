@@ -377,15 +377,51 @@ def solve_normal_equations(xtx: torch.Tensor, xty: torch.Tensor) -> torch.Tensor
     return torch.linalg.lstsq(xtx, xty.unsqueeze(-1)).solution.squeeze(-1)
 
 
+def solve_nonnegative(xtx: torch.Tensor, xty: torch.Tensor, tol: float = 1e-12) -> torch.Tensor:
+    """Non-negative least squares from normal equations: ``argmin_{β ≥ 0} ‖Xβ − y‖²`` given
+    ``XᵀX`` ``(P, P)`` and ``Xᵀy`` ``(P,)`` float64 (Lawson & Hanson 1974, active set).
+
+    A spectral response is non-negative; unconstrained least squares on strongly correlated
+    bands (8-band WorldView, Landsat) returns large weights of both signs, and a synthetic pan
+    built from them matches the pan only by cancellation. Returns ``(P,)`` float64.
+    """
+    check_shape(xtx, ["P", "P"], "XtX")
+    p = xty.shape[0]
+    scale = float(torch.diagonal(xtx).max()) or 1.0
+    w = torch.zeros(p, dtype=torch.float64)
+    passive = torch.zeros(p, dtype=torch.bool)
+    for _ in range(3 * p + 10):
+        grad = xty - xtx @ w
+        free = ~passive
+        if not free.any() or float(grad[free].max()) <= tol * scale:
+            break
+        j = int(torch.where(free, grad, torch.tensor(-math.inf, dtype=torch.float64)).argmax())
+        passive[j] = True
+        while True:
+            z = torch.zeros(p, dtype=torch.float64)
+            idx = passive.nonzero().squeeze(-1)
+            z[idx] = torch.linalg.lstsq(xtx[idx][:, idx], xty[idx].unsqueeze(-1)).solution.squeeze(-1)
+            if bool((z[idx] > 0).all()):
+                w = z
+                break
+            neg = idx[z[idx] <= 0]
+            alpha = float(torch.min(w[neg] / (w[neg] - z[neg]).clamp_min(1e-300)))
+            w = w + alpha * (z - w)
+            passive &= w > tol
+            w[~passive] = 0.0
+    return w
+
+
 def srf_regress(ms_lr: torch.Tensor, pan_lr: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """SRF by least squares of the pan on the MS at reduced resolution, no intercept.
+    """SRF by non-negative least squares of the pan on the MS at reduced resolution, no
+    intercept (:func:`solve_nonnegative`).
 
     Args:
         ms_lr: ``(B, C, h, w)`` the LR-MS; pan_lr: ``(B, 1, h, w)`` the pan degraded by ``A_SR``.
         mask: optional ``(B, 1, h, w)`` bool, True where valid.
 
     Returns:
-        ``(C,)`` float64 weights minimising ``‖pan_lr − Σ w_c ms_c‖²``.
+        ``(C,)`` float64 weights ``w ≥ 0`` minimising ``‖pan_lr − Σ w_c ms_c‖²``.
     """
     c = check_shape(ms_lr, ["B", "C", "h", "w"], "ms_lr")["C"]
     check_shape(pan_lr, [ms_lr.shape[0], 1, ms_lr.shape[2], ms_lr.shape[3]], "pan_lr")
@@ -394,7 +430,7 @@ def srf_regress(ms_lr: torch.Tensor, pan_lr: torch.Tensor, mask: torch.Tensor | 
     if mask is not None:
         keep = mask.reshape(-1)
         x, y = x[keep], y[keep]
-    return solve_normal_equations(x.T @ x, x.T @ y)
+    return solve_nonnegative(x.T @ x, x.T @ y)
 
 
 def poisson_noise(y: torch.Tensor, gain: float, generator: torch.Generator | None = None) -> torch.Tensor:

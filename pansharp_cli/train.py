@@ -169,7 +169,7 @@ def _srf(cfg: TrainConfig, tiles: TileSet, mtf: MTF) -> torch.Tensor:
             x = ms.reshape(bands, -1)
             xtx += x @ x.T
             xty += x @ pan_lr.reshape(-1)
-        return physics.solve_normal_equations(xtx, xty)
+        return physics.solve_nonnegative(xtx, xty)
     return physics.srf_average(bands)
 
 
@@ -277,11 +277,19 @@ def _save_checkpoint(r: _Run) -> None:
     checkpoint.save(r.run / CHECKPOINT_FILE, tensors, meta)
 
 
+def _config_of(d: dict | None) -> PanNetConfig | None:
+    """A stored model configuration (fields added later take their defaults)."""
+    try:
+        return PanNetConfig(**d) if d is not None else None
+    except TypeError:
+        return None
+
+
 def _load_checkpoint(r: _Run) -> None:
     tensors, meta = checkpoint.load(r.run / CHECKPOINT_FILE)
     if meta.get("kind") != "checkpoint":
         raise PansharpError(f"{r.run / CHECKPOINT_FILE}: not a training checkpoint")
-    if meta.get("model") != r.model.config.to_dict():
+    if _config_of(meta.get("model")) != r.model.config:
         raise PansharpError(f"{r.run}: the checkpoint's model {meta.get('model')} does not match the tiles and config "
                             f"{r.model.config.to_dict()}")
     r.model.load_state_dict(checkpoint.unprefixed("model", tensors))
@@ -463,7 +471,7 @@ def resume(run: Path, *, steps: int | None = None, epochs: int | None = None, de
     r, new_info = _build(cfg, run, device)
     if new_info["tiles"]["manifest_sha256"] != info["tiles"]["manifest_sha256"]:
         raise PansharpError(f"{run}: the tiles in {cfg.tiles} changed since the run started (manifest sha256 differs)")
-    if new_info["model"] != info["model"]:
+    if _config_of(new_info["model"]) != _config_of(info["model"]):
         raise PansharpError(f"{run}: model/tile mismatch on resume ({info['model']} vs {new_info['model']})")
     if (run / CHECKPOINT_FILE).is_file():
         _load_checkpoint(r)

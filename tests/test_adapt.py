@@ -146,3 +146,30 @@ def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):
     assert len(adapt.sample_tiles(pair, 1.0, 32, 3, seed=0)) == 3
     net, info, rep = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, tiles=4), "cpu")
     assert rep.tiles == 4 and info["input_level"] == adapt.DEFAULT_LEVEL
+
+
+def test_dark_bands_are_not_clipped_to_zero(tmp_path):
+    # The cause of a learned model clipping a tenth of its output to 0 on other WorldView scenes:
+    # additive detail (PanNet's up(ms) + g) adds pan-sized detail to bands far darker than the pan
+    # (blue over vegetation). Models learnt from scratch scale the detail by each band's own level
+    # (detail="mul"): here 0 % of the dark bands' values clip, against over 5 % with additive detail.
+    import torch
+
+    from pansharp_cli import physics
+    from pansharp_cli.infer import ModelFuser, fuse_scene
+
+    x = synthetic_hrms(128, 3, bands=4)
+    x = np.concatenate([x, x[:2] * 0.08])  # six bands, two of them dark
+    ms = physics.a_sr(torch.from_numpy(x)[None], physics.MTF(ratio=4).ms_kernel(6), 4)[0].numpy()
+    pan = np.clip(x[:4].mean(0, keepdims=True) * 1.3, 0, 1)
+    msp = write_tif(tmp_path / "ms.tif", np.round(ms * 2047).astype("uint16"), transform=lr_grid_transform(PAN_T, 4))
+    pp = write_tif(tmp_path / "pan.tif", np.round(pan * 2047).astype("uint16"), transform=PAN_T)
+    pair = pair_scene(msp, pp)
+    clipped = {}
+    for detail in ("add", "mul"):
+        opts = adapt.AdaptOptions(steps=60, tile=64, detail=detail, srf="average")
+        net, info, rep = adapt.adapt([pair], MTFSettings(), opts, "cpu")
+        out = tmp_path / f"{detail}.tif"
+        fuse_scene(pair, out, ModelFuser(net, info, "cpu", rep.input_level / rep.levels[0]), MTFSettings().build(4))
+        clipped[detail] = float((_read(out)[0][4:] == 0).mean())
+    assert clipped["mul"] == 0.0 and clipped["add"] > 0.05, clipped

@@ -44,3 +44,23 @@ def test_highpass_size_scales_with_the_tile():
 def test_wrong_band_count_is_a_shape_error():
     with pytest.raises(ShapeError):
         PanNet(PanNetConfig(bands=4, highpass=13))(torch.rand(1, 3, 16, 16), torch.rand(1, 1, 64, 64))
+
+
+def test_multiplicative_detail_scales_each_band_and_stays_positive():
+    # detail="mul": x̂ = up(ms)·exp(g): a band's detail is proportional to its own level, so a
+    # dark band never crosses 0 (the additive PanNet clipped 13-20 % of an 8-band WorldView-2
+    # scene's values to 0): the sign is that of the upsampled MS; at g = 0 it is that MS.
+    from pansharp_cli.nets import PanNet, PanNetConfig
+    from pansharp_cli.resample import upsample
+
+    torch.manual_seed(0)
+    net = PanNet(PanNetConfig(bands=3, ratio=2, highpass=5, detail="mul"))
+    ms, pan = torch.rand(1, 3, 16, 16) * 0.1, torch.rand(1, 1, 32, 32)
+    with torch.no_grad():
+        out, up = net(ms, pan), upsample(ms, 2, "bicubic", size=(32, 32))
+        assert out.shape == (1, 3, 32, 32) and torch.equal(torch.sign(out), torch.sign(up))
+        for p in net.tail.parameters():
+            p.zero_()
+        torch.testing.assert_close(net(ms, pan), up)
+    with pytest.raises(Exception, match="detail mode"):
+        PanNetConfig(detail="sub")

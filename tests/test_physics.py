@@ -3,6 +3,7 @@
 import math
 
 import pytest
+import numpy as np
 import torch
 
 from pansharp_cli import physics
@@ -152,3 +153,20 @@ def test_separable_path_equals_the_full_2d_correlation():
     assert physics._separable(ring[:, None]) is None
     full = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), ring.expand(2, 3, 3)[:, None], groups=2)
     assert torch.allclose(physics.blur(x, ring), full, atol=1e-12)
+
+
+def test_nonnegative_least_squares_matches_scipy():
+    # An oracle written by others: scipy.optimize.nnls on the same problems.
+    from scipy.optimize import nnls
+
+    from pansharp_cli.physics import solve_nonnegative
+
+    rng = np.random.default_rng(0)
+    for p, n in ((4, 50), (8, 200), (3, 10)):
+        base = rng.uniform(0, 1, (n, 1))
+        x = base + 0.05 * rng.normal(size=(n, p))  # correlated bands, like an 8-band MS
+        y = x @ rng.normal(size=p) + 0.01 * rng.normal(size=n)
+        want, _ = nnls(x, y)
+        got = solve_nonnegative(torch.from_numpy(x.T @ x), torch.from_numpy(x.T @ y)).numpy()
+        assert (got >= 0).all()
+        np.testing.assert_allclose(got, want, atol=1e-6)
