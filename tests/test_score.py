@@ -84,7 +84,6 @@ def test_a_file_without_inputs_or_on_another_grid_is_refused(prepared, tmp_path)
 def test_a_file_without_tags_is_read_at_the_ms_scale_not_its_own_guess(tmp_path):
     # A Brovey output stripped of its tags, with one pixel at 2100: guessing from its values
     # would read it at 4095 (then 65535 before), halving every value and wrecking QNR.
-    import numpy as np
     import rasterio
 
     from conftest import make_pair
