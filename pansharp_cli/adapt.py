@@ -226,7 +226,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                                 f"{first.bands} at ratio {first.ratio}; one adapted model serves one kind of scene")
     bands, ratio = first.bands, first.ratio
     dev = resolve_device(device)
-    m = mtf.build(ratio)
+    m = mtf.for_pair(first)
     side = min(_tile_side(p, opts.tile) for p in pairs)
     for p in pairs:
         m.check_fits((side, side), bands, p.pan_path)

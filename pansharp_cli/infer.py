@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from . import __version__, classical, physics
 from .classical import ClassicalOptions, Moments
@@ -47,18 +48,46 @@ class WindowTensors:
     pan_smooth: torch.Tensor | None = None
 
 
+def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
+    """``(h, w)`` bool: True within ``radius`` pixels (a square) of a True pixel."""
+    if radius <= 0 or not bad.any():
+        return bad
+    return F.max_pool2d(bad[None, None].float(), 2 * radius + 1, stride=1, padding=radius)[0, 0] > 0
+
+
+def _bicubic_taps(bad_lr: torch.Tensor) -> torch.Tensor:
+    """``(h, w)`` bool: LR pixel ``k`` is True when any of ``k − 1 … k + 2`` (both axes) is:
+    the taps the bicubic interpolation reads for the pan pixels ``r·k … r·k + r − 1``."""
+    if not bad_lr.any():
+        return bad_lr
+    x = F.pad(bad_lr[None, None].float(), (1, 2, 1, 2), value=0.0)
+    return F.max_pool2d(x, 4, stride=1)[0, 0] > 0
+
+
 def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-                    ratio: int, opts: ClassicalOptions) -> WindowTensors:
-    """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs."""
+                    ratio: int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0)) -> WindowTensors:
+    """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs.
+
+    The ``valid`` mask covers every pixel the method reads, ``support = (ms, pan)``: on the MS,
+    ``None`` means the bicubic taps (pan pixel ``j`` reads LR pixels ``⌊j/r⌋ − 1 … ⌊j/r⌋ + 2``),
+    an integer that no invalid LR pixel (covering pan pixels ``r·i … r·i + r − 1``) lies
+    within that many pan pixels; on the pan, that no invalid pan pixel lies within ``pan``
+    pixels. A fuser's support stays within its halo, so windowed masks equal whole-image ones.
+    """
     ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
     pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
     H, W = pan_t.shape[-2:]
     ms_up = upsample(ms_t, ratio, opts.upsample, size=(H, W))
-    lr_ok = torch.from_numpy(ms_valid)[None, None].float()
-    ms_ok_up = upsample(lr_ok, ratio, "bilinear", size=(H, W))[0, 0] > 1 - 1e-6
+    bad_lr = ~torch.from_numpy(ms_valid)
+    if support[0] is None:
+        bad_lr = _bicubic_taps(bad_lr)
+    bad_up = bad_lr.repeat_interleave(ratio, 0).repeat_interleave(ratio, 1)[:H, :W]
+    if support[0] is not None:
+        bad_up = _dilate(bad_up, support[0])
     pan_ok = torch.from_numpy(pan_valid)
+    valid = ~(bad_up | _dilate(~pan_ok, support[1]))
     ps = classical.box_smooth(pan_t, opts.hcs_smooth) if opts.needs_smooth_pan else None
-    return WindowTensors(ms_t, ms_up, pan_t, pan_ok & ms_ok_up, torch.from_numpy(ms_valid), pan_ok, ps)
+    return WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps)
 
 
 def accumulate(m: Moments, t: WindowTensors, mtf: MTF, ratio: int,
@@ -93,6 +122,11 @@ class ClassicalFuser:
     def halo(self, ratio: int) -> int:
         return self.opts.halo(ratio, physics.kernel_radius(self.mtf.pan_sigma()))
 
+    def support(self, ratio: int) -> tuple[int | None, int]:
+        """``(ms, pan)`` of :func:`prepare_tensors`: the MS through the bicubic taps, the pan
+        pixel by pixel or through HCS's smoothing box."""
+        return None, (self.opts.hcs_smooth // 2 if self.opts.needs_smooth_pan else 0)
+
     def fit(self, m: Moments | None, bands: int) -> None:
         self.params = classical.fit(self.opts, m, bands)
 
@@ -123,6 +157,10 @@ class ModelFuser:
 
     def halo(self, ratio: int) -> int:
         return self.model.halo()
+
+    def support(self, ratio: int) -> tuple[int, int]:
+        """The network's receptive field (its halo), on the MS and the pan alike."""
+        return self.model.halo(), self.model.halo()
 
     def fit(self, m: Moments | None, bands: int) -> None:
         return None
@@ -165,7 +203,7 @@ def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_val
     """
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)
-    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, ratio, fuser.opts)
+    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, ratio, fuser.opts, fuser.support(ratio))
     m = None
     if fuser.needs_stats:
         m = Moments(ms_lr.shape[0])
@@ -193,7 +231,7 @@ class FuseReport:
 def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
-    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.ratio, fuser.opts)
+    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.ratio, fuser.opts, fuser.support(pair.ratio))
 
 
 def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None) -> dict[str, str]:
@@ -346,7 +384,7 @@ def classical_fuser(opts: ClassicalOptions, mtf: MTFSettings) -> MakeFuser:
     """A factory of classical fusers: the method of ``opts`` with the MTF of ``mtf`` at each
     pair's ratio."""
     def make(pair: ScenePair) -> tuple[Fuser, MTF]:
-        m = mtf.build(pair.ratio)
+        m = mtf.for_pair(pair)
         return ClassicalFuser(opts, m), m
     return make
 
@@ -375,7 +413,7 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
             raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model was trained at ratio "
                                 f"{cfg.ratio}, the scene's ratio is {pair.ratio}: {ways}")
         if mtf.given:
-            m = mtf.build(pair.ratio)
+            m = mtf.for_pair(pair)
         else:
             d = info.get("physics", {}).get("mtf", {})
             m = MTF(ratio=pair.ratio, sigma=d.get("sigma"), sensor=d.get("sensor"), padding=d.get("padding", "reflect"))
@@ -399,7 +437,7 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
             info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
             adapt_mod.save(save, net, info, overwrite, inputs=(pair.ms_path, pair.pan_path))
         level = report.levels[0]
-        return ModelFuser(net, info, dev, report.input_level / level, level), mtf.build(pair.ratio)
+        return ModelFuser(net, info, dev, report.input_level / level, level), mtf.for_pair(pair)
     return make
 
 
@@ -418,7 +456,7 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
 
     def make(pair: ScenePair) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level), mtf.build(pair.ratio)
+        return ModelFuser(net, info, dev, gain, level), mtf.for_pair(pair)
     return make
 WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
 

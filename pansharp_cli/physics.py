@@ -103,6 +103,8 @@ class MTF:
     sigma: float | None = None
     sensor: str | None = None
     padding: str = "reflect"
+    selection: tuple[int, ...] | None = None  # 1-based bands picked (-b) from a product of source_bands
+    source_bands: int | None = None
 
     def __post_init__(self) -> None:
         if self.ratio < 1 or int(self.ratio) != self.ratio:
@@ -117,10 +119,15 @@ class MTF:
             raise PansharpError(f"unknown padding {self.padding!r}; choose from {PADDINGS}")
 
     def ms_sigmas(self, bands: int) -> tuple[float, ...]:
-        """Gaussian std per MS band, HR pixels."""
+        """Gaussian std per MS band, HR pixels. With a sensor preset and a band ``selection``
+        of a ``source_bands`` product the preset has, each chosen band keeps its own gain (bands
+        2, 3, 5, 7 of an 8-band WorldView-3 take the blue, green, red and NIR1 gains)."""
         if self.sensor is None:
             return (float(self.sigma if self.sigma is not None else self.ratio),) * bands
         preset = SENSORS[self.sensor]
+        if self.selection and self.source_bands in preset.ms_gains and len(self.selection) == bands:
+            gains = preset.ms_gains[self.source_bands]
+            return tuple(sigma_from_gain(gains[b - 1], self.ratio) for b in self.selection)
         if bands not in preset.ms_gains:
             raise PansharpError(
                 f"sensor {self.sensor} has presets for {sorted(preset.ms_gains)} bands, not for {bands} bands")
@@ -171,8 +178,12 @@ class MTF:
         d["pan_sigma"] = round(self.pan_sigma(), 6)
         d["kernel_radius"] = kernel_radius(max(self.ms_sigmas(bands)))
         if self.sensor is not None:
-            d["ms_gains"] = list(SENSORS[self.sensor].ms_gains[bands])
-            d["pan_gain"] = SENSORS[self.sensor].pan_gain
+            preset = SENSORS[self.sensor]
+            if self.selection and self.source_bands in preset.ms_gains:
+                d["ms_gains"] = [preset.ms_gains[self.source_bands][b - 1] for b in self.selection]
+            else:
+                d["ms_gains"] = list(preset.ms_gains[bands])
+            d["pan_gain"] = preset.pan_gain
         return d
 
 
@@ -190,8 +201,15 @@ class MTFSettings:
         """True when ``--sigma`` or ``--sensor`` was chosen (else a model's own MTF applies)."""
         return self.sigma is not None or self.sensor is not None
 
-    def build(self, ratio: int) -> MTF:
-        return MTF(ratio=ratio, sigma=self.sigma, sensor=self.sensor, padding=self.padding)
+    def build(self, ratio: int, selection: tuple[int, ...] | None = None, source_bands: int | None = None) -> MTF:
+        """The MTF at ``ratio``; ``selection`` (1-based) of a ``source_bands`` product makes a
+        sensor preset follow the chosen bands."""
+        return MTF(ratio=ratio, sigma=self.sigma, sensor=self.sensor, padding=self.padding,
+                   selection=tuple(selection) if selection else None, source_bands=source_bands if selection else None)
+
+    def for_pair(self, pair) -> MTF:
+        """The MTF of a :class:`rasters.ScenePair`: its ratio and its selected bands."""
+        return self.build(pair.ratio, pair.ms_bands, pair.source_bands)
 
 
 def _pad(x: torch.Tensor, p: int, padding: str) -> torch.Tensor:

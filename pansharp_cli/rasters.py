@@ -245,6 +245,7 @@ class ScenePair:
     descriptions: tuple[str | None, ...]
     notes: list[str] = field(default_factory=list)
     ms_bands: tuple[int, ...] | None = None  # 1-based MS bands used; None: all
+    source_bands: int | None = None  # band count of the MS file
 
     def describe(self) -> dict:
         """Plain-JSON summary for metadata and manifests."""
@@ -360,7 +361,7 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
                          f"({ms_rad.rule.split(': ', 1)[1]}); --scale chooses another")
         desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
         return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
-                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None)
+                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count)
 
 
 class SceneReader:

@@ -147,7 +147,7 @@ def _clean(v: float) -> float | None:
 def score_job(job: ScoreJob) -> dict:
     """Compute every applicable metric for one job; returns the JSON-ready record."""
     pair = pair_scene(job.ms, job.pan, job.ratio, job.scale, bidx=job.bidx)
-    mtf = job.mtf.build(pair.ratio)
+    mtf = job.mtf.for_pair(pair)
     mtf.check_fits(pair.pan_shape, pair.bands, job.pan)
     H, W = pair.pan_shape
     h, w = pair.lr_shape

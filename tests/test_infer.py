@@ -191,3 +191,43 @@ def test_float_output_values_clipped_to_a_zero_nodata_stay_data(tmp_path):
         f = ds.read(masked=True)
         assert ds.nodata == 0 and not f.mask.any()  # every pixel is data
         assert 0 < float(np.asarray(f)[:, :8, :8].max()) < 1e-30  # moved just off 0
+
+
+@pytest.mark.parametrize("method", ["interp", "brovey", "gs", "hcs", "model"])
+def test_pixels_marked_valid_do_not_depend_on_nodata_beside_them(tmp_path, method):
+    # The valid mask covers each method's support (bicubic: 4 taps; a network: its receptive
+    # field), so a pixel written as valid next to a nodata collar is exactly what it is when the
+    # collar holds data. Before: interp wrote 1070 DN as valid beside nodata on a 1000-DN scene,
+    # and the default model's first valid rows beside a collar differed by 52 DN on average.
+    import torch
+
+    from conftest import write_tif
+    from pansharp_cli.infer import ModelFuser
+    from pansharp_cli.nets import PanNet, PanNetConfig
+    from pansharp_cli.rasters import lr_grid_transform
+
+    rng = np.random.default_rng(1)
+    ms = rng.uniform(0.2, 0.6, (4, 32, 32)).astype(np.float32)
+    pan = (np.kron(ms.mean(0), np.ones((4, 4))) + rng.normal(0, 0.02, (128, 128))).astype(np.float32)[None]
+    outs = {}
+    for name, collar in (("full", False), ("collar", True)):
+        d = tmp_path / name
+        d.mkdir()
+        m, p = ms.copy(), pan.copy()
+        if collar:
+            m[:, :5, :] = np.nan
+            p[:, :20, :] = np.nan
+        msp = write_tif(d / "ms.tif", m, transform=lr_grid_transform(PAN_T, 4))
+        pp = write_tif(d / "pan.tif", p, transform=PAN_T)
+        if method == "model":
+            torch.manual_seed(0)
+            fuser = ModelFuser(PanNet(PanNetConfig(bands=4, highpass=5)), {})
+        else:
+            fuser = ClassicalOptions(method=method)
+        fuse_scene(pair_scene(msp, pp), d / "o.tif", fuser, MTF(ratio=4), nodata=-1.0)
+        with rasterio.open(d / "o.tif") as ds:
+            outs[name] = ds.read()
+    valid = outs["collar"][0] != -1
+    assert valid[:20].sum() == 0 and valid[60:].all()  # the collar, and the rows that read it, are nodata
+    if method in ("interp", "model"):  # no scene statistics: exactly the same values
+        np.testing.assert_allclose(outs["collar"][:, valid], outs["full"][:, valid], atol=1e-5)

@@ -170,3 +170,19 @@ def test_nonnegative_least_squares_matches_scipy():
         got = solve_nonnegative(torch.from_numpy(x.T @ x), torch.from_numpy(x.T @ y)).numpy()
         assert (got >= 0).all()
         np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_a_sensor_preset_follows_the_selected_bands():
+    # Bands 1, 4, 6, 8 of an 8-band WorldView-3 (coastal, yellow, red edge, NIR2) keep their own
+    # Nyquist gains; picking the 4-band preset by count gave blue, green, red and NIR1's. Three
+    # bands (5, 3, 2: red, green, blue) had no preset at all.
+    from pansharp_cli.physics import SENSORS, MTFSettings, sigma_from_gain
+
+    wv3 = SENSORS["WV3"].ms_gains[8]
+    m = MTFSettings(sensor="WV3").build(4, (1, 4, 6, 8), 8)
+    assert m.ms_sigmas(4) == tuple(sigma_from_gain(wv3[b - 1], 4) for b in (1, 4, 6, 8))
+    assert m.ms_sigmas(4) != MTF(ratio=4, sensor="WV3").ms_sigmas(4)
+    rgb = MTFSettings(sensor="WV3").build(4, (5, 3, 2), 8)
+    assert rgb.describe(3)["ms_gains"] == [wv3[4], wv3[2], wv3[1]]
+    with pytest.raises(PansharpError, match="presets for"):
+        MTF(ratio=4, sensor="WV3").ms_sigmas(3)
