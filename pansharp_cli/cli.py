@@ -129,6 +129,7 @@ PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling 
 Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,
                                              help="Value that maps to 1.0, > 0 (default: from bit depth).")]
 Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
+MsBlock = Annotated[int, typer.Option("--ms-block", min=1, help="The MS was nearest-upsampled by its provider into KxK blocks of equal pixels: read it at its true resolution.")]
 DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]
 SrfWeights = Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")]
@@ -255,6 +256,7 @@ def prepare(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the noise and of the split.")] = 0,
     split: Annotated[Path | None, typer.Option("--split", help='JSON {"train": [...], "test": [...]} of keys.')] = None,
     test_fraction: Annotated[float, typer.Option("--test-fraction", min=0.0, max=0.99, help="Test share without --split.")] = 0.1,
+    ms_block: MsBlock = 1,
     tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full/reduced mode: tile side in output pan pixels (MS pixels in reduced mode).")] = 256,
     scale: Scale = None,
     overwrite: Overwrite = False,
@@ -267,7 +269,7 @@ def prepare(
     with _errors():
         infer_ratio = ratio is None and mode != PrepMode.simulate
         opts = PrepareOptions(mode=mode.value, size=size, mtf=_mtf(ratio or 4, sigma, sensor, padding), gain=gain,
-                              infer_ratio=infer_ratio,
+                              infer_ratio=infer_ratio, ms_block=ms_block,
                               seed=seed, test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                               scale=scale)
         with _progress(quiet, "tiles") as cb:
@@ -305,6 +307,7 @@ def infer(
     output: Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF (a folder for many scenes).", show_default=False)],
     pan: PanOpt = None,
     bidx: Bidx = None,
+    ms_block: MsBlock = 1,
     method: Annotated[Method | None, typer.Option("--method", help="Fusion method (default: the shipped model; model: a trained network).")] = None,
     model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file (default: the shipped one).")] = None,
     device: DeviceOpt = Device.auto,
@@ -386,14 +389,14 @@ def infer(
         if batch_windows is None:
             from .train import resolve_device
             batch_windows = 4 if use_model and resolve_device(device.value).type == "cuda" else 1
-        kwargs = dict(ratio=ratio, scale=scale, bidx=bands, window=window, creation_options=creation,
+        kwargs = dict(ratio=ratio, scale=scale, bidx=bands, ms_block=ms_block, window=window, creation_options=creation,
                       nodata=nodata, cog=cog, batch=batch_windows, inputs=inputs)
         if many:
             if pan is not None:
                 raise typer.BadParameter("--pan names the pan of one scene; with many scenes each is found by its layout")
             if adapt and adapt_shared:
                 make_fuser = _shared_adapter(scene, settings, opts, device.value, adapt_save, overwrite, quiet,
-                                             ratio, scale, bands)
+                                             ratio, scale, bands, ms_block)
             _infer_many(scene, output, make_fuser, preview, overwrite, quiet, as_json, kwargs)
             return
         if adapt_shared:
@@ -424,7 +427,7 @@ def infer(
 
 
 def _shared_adapter(source: Path, settings, opts, device: str, save: Path | None, overwrite: bool, quiet: bool,
-                    ratio, scale, bands):
+                    ratio, scale, bands, ms_block):
     """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
     from .infer import list_scenes, shared_adapt_fuser
     from .rasters import pair_scene
@@ -434,7 +437,7 @@ def _shared_adapter(source: Path, settings, opts, device: str, save: Path | None
         if x.files is None or x.problem:
             continue
         try:
-            pairs.append(pair_scene(x.files.ms, x.files.pan, ratio, scale, bidx=bands))
+            pairs.append(pair_scene(x.files.ms, x.files.pan, ratio, scale, bidx=bands, ms_block=ms_block))
         except PansharpError as e:
             skipped.append(f"{x.key}: not learnt from ({e})")
     if not pairs:
@@ -619,6 +622,7 @@ def score(
     sensor: SensorOpt = None,
     padding: PaddingOpt = Padding.reflect,
     scale: Scale = None,
+    ms_block: Annotated[int | None, typer.Option("--ms-block", min=1, help="As in infer (default: from the fused file's tags, else 1).")] = None,
 ) -> None:
     """Score fused images: QNR family (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q."""
     from .score import METRIC_ORDER, resolve_job, score_job
@@ -638,7 +642,7 @@ def score(
     for p in paths:
         try:
             with _errors():
-                rec = score_job(resolve_job(Path(p), ms, pan, ref, tiles, override, scale))
+                rec = score_job(resolve_job(Path(p), ms, pan, ref, tiles, override, scale, ms_block))
         except typer.Exit as e:
             if e.exit_code not in (1, 2):
                 raise  # interrupted

@@ -249,6 +249,8 @@ def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None) -> di
     }
     if pair.ms_bands:
         tags["BIDX"] = ",".join(str(b) for b in pair.ms_bands)
+    if pair.ms_block > 1:
+        tags["MS_BLOCK"] = str(pair.ms_block)
     if ref is not None:
         tags["REF"] = str(Path(ref).resolve())
     return {TAG_PREFIX + k: v for k, v in tags.items()}
@@ -462,7 +464,8 @@ WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window 
 
 
 def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio: int | None = None,
-               scale: float | None = None, bidx: tuple[int, ...] | None = None, window: int = DEFAULT_WINDOW,
+               scale: float | None = None, bidx: tuple[int, ...] | None = None, ms_block: int = 1,
+               window: int = DEFAULT_WINDOW,
                overwrite: bool = False, creation_options: dict[str, str] | None = None,
                nodata: float | None = None, cog: bool = False, preview: Path | None = None,
                progress: Progress | None = None, batch: int = 1, inputs: tuple[Path, ...] = ()) -> FuseReport:
@@ -487,7 +490,7 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         check_output_file(Path(preview), overwrite)
     if cog:
         check_creation_options(creation_options or {}, "COG")
-    pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx)
+    pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block)
     fuser, mtf = make_fuser(pair)
     notes = []
     mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)

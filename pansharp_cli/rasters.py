@@ -246,6 +246,7 @@ class ScenePair:
     notes: list[str] = field(default_factory=list)
     ms_bands: tuple[int, ...] | None = None  # 1-based MS bands used; None: all
     source_bands: int | None = None  # band count of the MS file
+    ms_block: int = 1  # > 1: the MS is read in blocks of ms_block² pixels (--ms-block)
 
     def describe(self) -> dict:
         """Plain-JSON summary for metadata and manifests."""
@@ -254,9 +255,74 @@ class ScenePair:
                 "bands": self.bands, "georeferenced": self.georeferenced,
                 "crs": self.crs.to_string() if self.crs else None,
                 "ms_bands": list(self.ms_bands) if self.ms_bands else None,
-                "ms_resampled": self.ms_offset is None,
+                "ms_resampled": self.ms_offset is None, "ms_block": self.ms_block,
                 "ms_scale": self.ms_radiometry.scale, "pan_scale": self.pan_radiometry.scale,
                 "notes": list(self.notes)}
+
+
+def block_vrt(path: Path, block: int) -> str:
+    """A GDAL VRT (XML text, which GDAL opens as a dataset) of ``path`` with every ``block`` ×
+    ``block`` group of pixels averaged into one: the true grid of an MS that its provider
+    nearest-upsampled (``--ms-block``). The geotransform is scaled accordingly; a partial last
+    row or column of blocks is dropped."""
+    from xml.sax.saxutils import escape as xml_escape
+
+    with open_raster(path) as ds:
+        w, h = ds.width // block, ds.height // block
+        if w < 1 or h < 1:
+            raise PansharpError(f"{path}: {ds.height}x{ds.width} pixels hold no {block}x{block} block (--ms-block)")
+        t = ds.transform @ Affine.scale(block)
+        types = {"uint8": "Byte", "uint16": "UInt16", "int16": "Int16", "uint32": "UInt32", "int32": "Int32",
+                 "float32": "Float32", "float64": "Float64"}
+        src = xml_escape(str(Path(path).resolve()))
+        crs = f"<SRS>{xml_escape(ds.crs.to_wkt())}</SRS>" if ds.crs else ""
+        bands = []
+        for i in range(1, ds.count + 1):
+            nd = f"<NoDataValue>{ds.nodata!r}</NoDataValue>" if ds.nodata is not None else ""
+            desc = f' description="{xml_escape(ds.descriptions[i - 1])}"' if ds.descriptions[i - 1] else ""
+            bands.append(f'<VRTRasterBand dataType="{types[ds.dtypes[i - 1]]}" band="{i}"{desc}>{nd}'
+                         f'<ComplexSource resampling="average"><SourceFilename relativeToVRT="0">{src}</SourceFilename>'
+                         f'<SourceBand>{i}</SourceBand><SrcRect xOff="0" yOff="0" xSize="{w * block}" ySize="{h * block}"/>'
+                         f'<DstRect xOff="0" yOff="0" xSize="{w}" ySize="{h}"/>{nd and f"<NODATA>{ds.nodata!r}</NODATA>"}'
+                         '</ComplexSource></VRTRasterBand>')
+        gt = ", ".join(repr(v) for v in t.to_gdal())
+        return (f'<VRTDataset rasterXSize="{w}" rasterYSize="{h}">{crs}<GeoTransform>{gt}</GeoTransform>'
+                + "".join(bands) + "</VRTDataset>")
+
+
+def open_ms(pair_or_path, block: int = 1):
+    """Open an MS as the pair reads it: the file, or its :func:`block_vrt` when ``block`` > 1."""
+    path = getattr(pair_or_path, "ms_path", pair_or_path)
+    block = getattr(pair_or_path, "ms_block", block)
+    if block == 1:
+        return open_raster(path)
+    try:
+        return rasterio.open(block_vrt(path, block))
+    except RasterioIOError as e:
+        raise PansharpError(f"{path}: cannot read it in {block}x{block} blocks ({_first_line(e)})") from None
+
+
+def detect_block(ds, path: Path) -> int | None:
+    """The ``k`` (2 to 4) when an MS looks nearest-upsampled by its provider: in a central
+    window, every ``k`` × ``k`` block holds one value and the image is not flat; else None."""
+    h, w = min(ds.height, 96), min(ds.width, 96)
+    if h < 8 or w < 8:
+        return None
+    win = Window((ds.width - w) // 2, (ds.height - h) // 2, w, h)
+    a = read_window(ds, win, path, [1]).astype(np.float64)[0]
+    if np.ptp(a) == 0:
+        return None
+    for k in (4, 3, 2):
+        for dy in range(k):  # the window may start mid-block: try every phase
+            for dx in range(k):
+                c = a[dy:, dx:]
+                hh, ww = (c.shape[0] // k) * k, (c.shape[1] // k) * k
+                if hh < 2 * k or ww < 2 * k:
+                    continue
+                b = c[:hh, :ww].reshape(hh // k, k, ww // k, k)
+                if np.all(b == b[:, :1, :, :1]):
+                    return k
+    return None
 
 
 def lr_grid_transform(pan_transform: Affine, ratio: int) -> Affine:
@@ -284,17 +350,24 @@ def _centre_coverage(lr_t: Affine, h: int, w: int, bounds) -> float:
 
 
 def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: float | None = None,
-               tolerance: float = RATIO_TOLERANCE, bidx: tuple[int, ...] | None = None) -> ScenePair:
+               tolerance: float = RATIO_TOLERANCE, bidx: tuple[int, ...] | None = None,
+               ms_block: int = 1) -> ScenePair:
     """Check an MS/pan pair and work out how the MS maps onto the LR grid.
 
     Refuses (one-line :class:`PansharpError` naming both files) a pan with more than one band,
     different CRSs, a ratio further than ``tolerance`` from an
     integer (or from ``ratio`` when given), grids that do not overlap, and a pair where only one
-    file is georeferenced. ``bidx`` selects MS bands (1-based).
+    file is georeferenced. ``bidx`` selects MS bands (1-based). ``ms_block`` > 1 declares an MS
+    nearest-upsampled by its provider (blocks of ``ms_block``² equal pixels): it is read through
+    :func:`block_vrt`, so its true ratio is found; an MS that looks so without the option gets
+    a note.
     """
     ms_path, pan_path = Path(ms_path), Path(pan_path)
     both = f"{ms_path} vs {pan_path}"
-    with open_raster(ms_path) as ms, open_raster(pan_path) as pan:
+    if ms_block < 1:
+        raise UsageError(f"--ms-block {ms_block}: must be at least 1")
+    open_raster(ms_path).close()  # a missing or unreadable file is named as such
+    with open_ms(ms_path, ms_block) as ms, open_raster(pan_path) as pan:
         if pan.count != 1:
             raise PansharpError(f"{pan_path}: pan has {pan.count} bands, expected 1")
         if bidx is not None:
@@ -353,6 +426,9 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
             lr_t, offset, crs, pan_t = None, (0, 0), None, None
             notes.append("not georeferenced: assuming LR pixel i is centred on pan pixel ratio*i; "
                          "outputs are not georeferenced")
+        if ms_block == 1 and (k := detect_block(ms, ms_path)):
+            notes.append(f"the MS looks nearest-upsampled by its provider (blocks of {k}x{k} equal pixels); "
+                         f"if so, its true ratio is {k} times {r}: declare it with --ms-block {k}")
         ms_rad, pan_rad = pair_radiometry(ms, pan, ms_path, pan_path, scale)
         inferred = "largest value" in ms_rad.rule
         if inferred and (ms_rad.scale != 2**DN_MIN_BITS - 1 or ms.dtypes[0] != pan.dtypes[0]
@@ -361,7 +437,7 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
                          f"({ms_rad.rule.split(': ', 1)[1]}); --scale chooses another")
         desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
         return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
-                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count)
+                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count, ms_block)
 
 
 class SceneReader:
@@ -374,7 +450,7 @@ class SceneReader:
     def __init__(self, pair: ScenePair):
         self.pair = pair
         self._pan = open_raster(pair.pan_path)
-        self._ms = open_raster(pair.ms_path)
+        self._ms = open_ms(pair)
         self._vrt = None
         if pair.ms_offset is None:
             h, w = pair.lr_shape

@@ -46,6 +46,7 @@ class ScoreJob:
     ratio: int | None = None
     bidx: tuple[int, ...] | None = None
     scale: float | None = None  # --scale: one scale for every file (else each file's rule)
+    ms_block: int = 1
 
 
 def _tags(path: Path) -> dict[str, str]:
@@ -74,7 +75,8 @@ def _settings_from(d: dict) -> MTFSettings:
 
 
 def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, ref: Path | None = None,
-                tiles: Path | None = None, mtf: MTFSettings | None = None, scale: float | None = None) -> ScoreJob:
+                tiles: Path | None = None, mtf: MTFSettings | None = None, scale: float | None = None,
+                ms_block: int | None = None) -> ScoreJob:
     """Work out what ``fused`` is to be scored against (see the module docstring)."""
     fused = Path(fused)
     tags = _tags(fused)
@@ -107,8 +109,9 @@ def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, re
     if mtf is not None:
         settings = mtf
     bidx = tuple(int(b) for b in tags[TAG_PREFIX + "BIDX"].split(",")) if TAG_PREFIX + "BIDX" in tags else None
+    block = ms_block if ms_block is not None else int(tags.get(TAG_PREFIX + "MS_BLOCK", 1))
     return ScoreJob(fused, Path(ms), Path(pan), Path(ref) if ref else None, settings or MTFSettings(),
-                    found_by, ratio, bidx, scale)
+                    found_by, ratio, bidx, scale, block)
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,7 @@ def _clean(v: float) -> float | None:
 
 def score_job(job: ScoreJob) -> dict:
     """Compute every applicable metric for one job; returns the JSON-ready record."""
-    pair = pair_scene(job.ms, job.pan, job.ratio, job.scale, bidx=job.bidx)
+    pair = pair_scene(job.ms, job.pan, job.ratio, job.scale, bidx=job.bidx, ms_block=job.ms_block)
     mtf = job.mtf.for_pair(pair)
     mtf.check_fits(pair.pan_shape, pair.bands, job.pan)
     H, W = pair.pan_shape

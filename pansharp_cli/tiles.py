@@ -60,6 +60,7 @@ class PrepareOptions:
     tile_size: int = 256  # full mode, pan pixels
     scale: float | None = None
     infer_ratio: bool = False  # full/reduced: the ratio of each pair from its geotransforms (mtf.ratio unused)
+    ms_block: int = 1  # full/reduced: the MS was nearest-upsampled into blocks of ms_block² pixels
 
     def __post_init__(self) -> None:
         r = self.mtf.ratio
@@ -231,7 +232,8 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     protocol) degrades the MS by ``A_SR`` and the pan by its MTF to MS scale, and keeps the MS as
     the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode)."""
     reduced = opts.mode == "reduced"
-    pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale)
+    pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
+                      ms_block=opts.ms_block)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
     r = pair.ratio
     mtf = replace(opts.mtf, ratio=r)
@@ -376,7 +378,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                            "ratio": mtf.ratio, "mtf": mtf.describe(_bands_of(stage, tiles)), "gain": opts.gain, "seed": opts.seed,
                            "test_fraction": opts.test_fraction,
                            "split_file": str(Path(opts.split_file).resolve()) if opts.split_file else None,
-                           "scale": opts.scale, "dtype": "float32", "units": "[0, 1] = source value / source scale",
+                           "scale": opts.scale, "ms_block": opts.ms_block, "dtype": "float32", "units": "[0, 1] = source value / source scale",
                            "resize": "antialiased bicubic, align_corners=False" if opts.mode == "simulate" else None,
                            "tile_size_grid": {"simulate": None, "full": "pan pixels",
                                               "reduced": "MS pixels (the reduced pan grid)"}[opts.mode],

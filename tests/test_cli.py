@@ -173,3 +173,24 @@ def test_infer_with_a_model_checks_bands_and_usage(pair, tmp_path):
 
     assert run("infer", pair[0], "-o", tmp_path / "p.tif", "--model", w3, "--method", "gs").exit_code == 2
     _one_line_error(run("infer", pair[0], "-o", tmp_path / "p.tif", "--model", tmp_path / "nope"), "nope")
+
+
+def test_ms_block_through_infer_and_score(tmp_path):
+    import numpy as np
+    from rasterio.transform import Affine
+
+    from conftest import PAN_T, write_tif
+    from pansharp_cli.rasters import lr_grid_transform
+
+    rng = np.random.default_rng(0)
+    blocky = np.kron(rng.uniform(100, 1500, (4, 16, 16)).astype(np.uint16), np.ones((1, 2, 2), np.uint16))
+    ms = write_tif(tmp_path / "ms.tif", blocky, transform=lr_grid_transform(PAN_T, 4) @ Affine.scale(0.5))
+    pan = write_tif(tmp_path / "pan.tif", rng.uniform(100, 1500, (1, 64, 64)).astype(np.uint16), transform=PAN_T)
+    r = run("infer", ms, "--pan", pan, "-o", tmp_path / "f.tif", "--method", "gs")
+    assert r.exit_code == 0 and "--ms-block 2" in r.stderr  # noted
+    r = run("infer", ms, "--pan", pan, "-o", tmp_path / "g.tif", "--method", "gs", "--ms-block", "2", "-q")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(tmp_path / "g.tif") as ds:
+        assert ds.tags()["PANSHARP_MS_BLOCK"] == "2" and ds.tags()["PANSHARP_RATIO"] == "4"
+    r = run("score", tmp_path / "g.tif", "--format", "json")
+    assert r.exit_code == 0 and json.loads(r.stdout)["inputs"]["ratio"] == 4

@@ -251,3 +251,24 @@ def test_a_pair_of_dn_and_unit_floats_is_refused_naming_scale(tmp_path):
     with pytest.raises(UsageError, match="--scale"):
         pair_scene(ms, pan)
     assert pair_scene(ms, pan, scale=1.0).ms_radiometry.scale == 1.0
+
+
+def test_a_nearest_upsampled_ms_is_noted_and_read_at_its_true_ratio_with_ms_block(tmp_path):
+    # The provider repeated each MS pixel 2x2: the geotransform says ratio 2, the truth is 4.
+    rng = np.random.default_rng(0)
+    true_ms = rng.uniform(100, 1500, (4, 16, 16)).astype(np.uint16)
+    blocky = np.kron(true_ms, np.ones((1, 2, 2), np.uint16))
+    # the blocky file's pixels are 2 pan pixels; its blocks are 4: LR pixel i of the true grid
+    # is centred on pan pixel 4i when the block grid starts half a true pixel before the pan
+    t = lr_grid_transform(PAN_T, 4) @ Affine.scale(0.5)
+    ms = write_tif(tmp_path / "ms.tif", blocky, transform=t)
+    pan = write_tif(tmp_path / "pan.tif", rng.uniform(100, 1500, (1, 64, 64)).astype(np.uint16), transform=PAN_T)
+    plain = pair_scene(ms, pan)
+    assert plain.ratio == 2 and any("--ms-block 2" in n for n in plain.notes)
+    p = pair_scene(ms, pan, ms_block=2)
+    assert p.ratio == 4 and p.lr_shape == (16, 16) and p.ms_offset == (0, 0) and p.ms_block == 2
+    assert not any("--ms-block" in n for n in p.notes)
+    with SceneReader(p) as r:
+        got, valid = r.read_ms(Window(0, 0, 16, 16))
+    assert valid.all()
+    np.testing.assert_allclose(got * p.ms_radiometry.scale, true_ms, atol=1e-3)
