@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/adapt_quality.py [--scenes osman-urban,grip-wv2-8band,landsat89-dn,
         landsat8-reflectance,spacenet4] [--adapt-steps N] [--seed 0] [--work /tmp/pansharp-adapt]
-        [--out benchmarks/results]
+        [--adapt-balance W] [--out benchmarks/results] [--name adapt_quality]
 
 For each real pair in ../shared/data, with the tool's own commands (each is printed):
 
@@ -71,6 +71,7 @@ def fuse(src: list[str], out: Path, method: str, args) -> dict:
     cmd = ["infer", *src, "-o", str(out), "--overwrite", "-q", "--json", "--device", "cpu"]
     if method == "adapt":
         cmd += ["--adapt", "--seed", str(args.seed)] + (["--adapt-steps", str(args.adapt_steps)] if args.adapt_steps else [])
+        cmd += ["--adapt-balance", str(args.adapt_balance)] if args.adapt_balance is not None else []
     elif method != "default":
         cmd += ["--method", method]
     stdout, rss, secs = run(cmd, measure=method == "adapt")
@@ -120,6 +121,7 @@ def real_scene(name: str, work: Path, args) -> list[dict]:
 def spacenet(work: Path, args) -> list[dict]:
     src = SHARED / "spacenet4-subset"
     tiles = work / "spacenet4" / "tiles"
+    tiles.parent.mkdir(parents=True, exist_ok=True)
     if not (tiles / "manifest.json").is_file():
         run(["prepare", str(src), str(tiles), "--split", str(src / "split.json"), "--size", "256", "-q"])
     test = json.loads((tiles / "manifest.json").read_text())["split"]["test"]
@@ -171,8 +173,10 @@ def main() -> None:
     ap.add_argument("--scenes", default=",".join(REAL + ("spacenet4",)))
     ap.add_argument("--adapt-steps", type=int, default=None, help="default: the tool's default")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--adapt-balance", type=float, default=None, help="default: the tool's default")
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-adapt"))
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--name", default="adapt_quality", help="results file names")
     args = ap.parse_args()
     if not SHARED.is_dir():
         sys.exit(f"the real data is not available at {SHARED}; this benchmark needs it")
@@ -182,17 +186,18 @@ def main() -> None:
     for name in args.scenes.split(","):
         rows += spacenet(args.work, args) if name == "spacenet4" else real_scene(name, args.work, args)
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
-            "adapt_steps": args.adapt_steps or "default", "seed": args.seed}
-    with open(args.out / "adapt_quality.jsonl", "w") as f:
+            "adapt_steps": args.adapt_steps or "default", "seed": args.seed,
+            "adapt_balance": "default" if args.adapt_balance is None else args.adapt_balance}
+    with open(args.out / f"{args.name}.jsonl", "w") as f:
         for r in rows:
             f.write(json.dumps(r | meta) + "\n")
     lines = [f"`infer --adapt` against the other methods, {meta['machine']}, {meta['date']}, seed {args.seed}, "
-             f"adaptation steps: {meta['adapt_steps']}. PSNR, ERGAS and SAM at reduced resolution (Wald: the MS "
+             f"adaptation steps: {meta['adapt_steps']}, band balance: {meta['adapt_balance']}. PSNR, ERGAS and SAM at reduced resolution (Wald: the MS "
              "is the reference; SpaceNet: the simulated protocol against the pan-sharpened product), QNR "
              "(standard: UIQI blocks, α = β = 1) at full resolution; best ERGAS and SAM of each scene in bold. "
              "The adaptation's cost is the whole `infer --adapt` process (learning and fusing).", "", *table(rows), "",
              "Command: " + " ".join([Path(sys.executable).name, "benchmarks/adapt_quality.py", *sys.argv[1:]])]
-    (args.out / "adapt_quality.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -18,9 +18,13 @@ The method needs no ground truth, so it can learn on the very scene a user wants
    squares of the degraded pan on the LR-MS (``regress``, the default here: Landsat's pan does
    not cover its NIR band), ``average`` or ``fixed``.
 4. **Training.** PanNet from the shipped model of the same band count and ratio when there is
-   one (or the ``init`` weights), else from scratch; Adam, one tile per step in a seeded order,
-   ``steps`` steps or until ``minutes`` have passed. The same seed gives the same weights on the
-   same machine (a time budget does not: it stops wherever the clock says).
+   one (or the ``init`` weights), else from scratch with multiplicative detail; Adam, one tile
+   per step in a seeded order, ``steps`` steps or until ``minutes`` have passed. The same seed
+   gives the same weights on the same machine (a time budget does not). The loss is the paper's
+   GDD + pan-tilt EI plus, with weight ``balance``, :class:`losses.BandBalanceLoss`: GDD fixes
+   the detail only through the synthetic pan, so bands with a small SRF weight drift at full
+   resolution (colour halos on Landsat-8/9 and WorldView); the prior keeps each band's detail
+   close to one relative modulation.
 
 The result is an ordinary model: :func:`save` writes it as safetensors + JSON, ``--model``
 reads it back for the other scenes of a delivery.
@@ -40,7 +44,7 @@ from rasterio.windows import Window
 
 from . import physics
 from .errors import PansharpError, UsageError
-from .losses import LossContext, TrainPhysics
+from .losses import BandBalanceLoss, LossContext, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
 from .physics import MTF, MTFSettings
@@ -50,6 +54,7 @@ DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
 DEFAULT_TILES = 48
 DEFAULT_LEVEL = 0.25  # the input level of a model trained from scratch
+DEFAULT_BALANCE = 0.02  # weight of the band-balance prior (see losses.BandBalanceLoss)
 SRF_CHOICES = ("regress", "average", "fixed")
 Progress = Callable[[int, int, float], None]  # (step, total, loss)
 
@@ -71,6 +76,7 @@ class AdaptOptions:
     lr: float = 1e-3
     init: str | None = None  # weights to start from; None: the shipped model that fits, else scratch; "scratch"
     detail: str = "mul"  # a model from scratch: multiplicative detail (default) or additive (PanNet)
+    balance: float = DEFAULT_BALANCE  # weight of losses.BandBalanceLoss (0: the paper's GDD + EI only)
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -85,6 +91,8 @@ class AdaptOptions:
             raise UsageError("--srf fixed needs --srf-weights")
         if self.gain < 0:
             raise UsageError(f"--gain {self.gain:g}: must be >= 0")
+        if self.balance < 0:
+            raise UsageError(f"--adapt-balance {self.balance:g}: must be >= 0")
 
 
 @dataclass
@@ -242,7 +250,10 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     srf = _srf(opts, tiles, m, bands)
     gain = opts.gain * input_level / levels[0]  # the Poisson gain at the network's level
     phys = TrainPhysics(ratio, m.ms_kernel(bands), m.pan_kernel(), srf.float(), m.padding, gain, gain > 0).to(dev)
-    loss = build_loss("gdd", opts.group, opts.range_fraction, bands=bands).to(dev)
+    loss = build_loss("gdd", opts.group, opts.range_fraction, bands=bands)
+    if opts.balance > 0 and bands > 1:
+        loss.parts.append(BandBalanceLoss(opts.balance))
+    loss = loss.to(dev)
     net = net.to(dev).train()
     optim = torch.optim.Adam(net.parameters(), lr=opts.lr, weight_decay=1e-8)
     gen = torch.Generator().manual_seed(opts.seed + 1)

@@ -165,6 +165,30 @@ class EILoss(Loss):
         return {"ei": self.weight * mse(ctx.net(ms2, pan2), x2)}
 
 
+class BandBalanceLoss(Loss):
+    """``λ · mean_px var_c(log x̂_c − log up(y_ms)_c)``: every band's detail as one relative
+    modulation of its upsampled MS.
+
+    GDD constrains the detail only through the synthetic pan ``R x̂``: a band with a small SRF
+    weight (NIR beside a pan that barely sees it) gets detail that no term fixes, and drifts
+    (colour halos at full resolution). Equal log-gains keep each pixel's spectrum parallel to
+    the upsampled MS (no spectral angle added); λ lets the data pull bands apart where the
+    measurements ask for it. Values are floored at ``floor`` before the logs.
+    """
+
+    def __init__(self, weight: float = 0.1, floor: float = 1e-3):
+        super().__init__()
+        self.weight, self.floor = weight, floor
+
+    def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
+        from .resample import upsample
+
+        x = ctx.x_hat
+        up = upsample(ctx.ms, ctx.physics.ratio, "bicubic", size=tuple(x.shape[-2:]))
+        g = torch.log(x.clamp_min(self.floor)) - torch.log(up.clamp_min(self.floor))
+        return {"balance": self.weight * g.var(dim=1, unbiased=False).mean()}
+
+
 class CompositeLoss(Loss):
     """The sum of several losses' terms and of their auxiliary objectives."""
 

@@ -167,7 +167,7 @@ def test_dark_bands_are_not_clipped_to_zero(tmp_path):
     pair = pair_scene(msp, pp)
     clipped = {}
     for detail in ("add", "mul"):
-        opts = adapt.AdaptOptions(steps=60, tile=64, detail=detail, srf="average")
+        opts = adapt.AdaptOptions(steps=60, tile=64, detail=detail, srf="average", balance=0.0)  # the detail alone
         net, info, rep = adapt.adapt([pair], MTFSettings(), opts, "cpu")
         out = tmp_path / f"{detail}.tif"
         fuse_scene(pair, out, ModelFuser(net, info, "cpu", rep.input_level / rep.levels[0]), MTFSettings().build(4))

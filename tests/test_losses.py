@@ -168,3 +168,29 @@ def test_registry_and_reference_requirement():
     ctx = LossContext(Tiny(), ms, pan, _physics(kernel), torch.Generator())
     with pytest.raises(PansharpError, match="needs reference"):
         build_loss("supervised", None).double()(ctx)
+
+
+def test_band_balance_is_zero_for_one_shared_modulation_and_has_exact_gradients():
+    # x̂ = up(ms)·m with one m for every band keeps each spectrum parallel to the MS: no penalty.
+    from pansharp_cli.losses import BandBalanceLoss
+    from pansharp_cli.resample import upsample
+
+    class Shared(torch.nn.Module):
+        def __init__(self, m):
+            super().__init__()
+            self.m = m
+
+        def forward(self, ms, pan):
+            return upsample(ms, 2, "bicubic", size=tuple(pan.shape[-2:])) * self.m
+
+    torch.manual_seed(0)
+    ms = torch.rand(1, 3, 8, 8, dtype=torch.float64) + 0.5
+    pan = torch.rand(1, 1, 16, 16, dtype=torch.float64)
+    phys = TrainPhysics(2, torch.ones(3, 1, 1), torch.ones(1, 1, 1), torch.full((3,), 1 / 3))
+    m = 1 + 0.2 * torch.rand(1, 1, 16, 16, dtype=torch.float64)
+    term = BandBalanceLoss(0.5)(LossContext(Shared(m), ms, pan, phys, torch.Generator()))["balance"]
+    assert float(term) < 1e-20
+    m3 = (1 + 0.2 * torch.rand(1, 3, 16, 16, dtype=torch.float64)).requires_grad_()
+    f = lambda m_: BandBalanceLoss(0.5)(LossContext(Shared(m_), ms, pan, phys, torch.Generator()))["balance"]  # noqa: E731
+    assert float(f(m3)) > 0
+    assert torch.autograd.gradcheck(f, (m3,))
