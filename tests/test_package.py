@@ -3,7 +3,9 @@
 import ast
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parents[1] / "pansharp_cli"
+import pansharp_cli
+
+PACKAGE = Path(pansharp_cli.__file__).resolve().parent  # the package imported, wherever it is
 
 
 def _imports() -> dict[str, set[str]]:
@@ -18,6 +20,7 @@ def _imports() -> dict[str, set[str]]:
                 else:
                     deps |= {a.name for a in node.names}
         graph[path.stem] = deps & {p.stem for p in PACKAGE.glob("*.py")}
+    assert {"cli", "infer", "losses", "competitors"} <= graph.keys(), PACKAGE  # never vacuous
     return graph
 
 

@@ -160,6 +160,23 @@ def test_small_scene_becomes_one_whole_tile(tmp_path):
     assert [r.shape for r in rep.rows] == [(48, 48)] and any("kept whole" in w for w in rep.warnings)
 
 
+def test_small_scene_with_nodata_is_kept_whole_in_reduced_mode(tmp_path):
+    # A 68x68 MS with a nodata collar: "no complete 144x144 tile without nodata fits" before.
+    ms, pan = make_pair(tmp_path / "scene", size=272, ms_nodata=0)
+    with rasterio.open(ms, "r+") as ds:
+        a = ds.read()
+        a[:, :6, :] = 0
+        ds.write(a)
+    rep = prepare(ms, tmp_path / "red", PrepareOptions(mode="reduced", tile_size=144, test_fraction=0), pan=pan)
+    assert [r.shape for r in rep.rows] == [(68, 68)] and any("kept whole" in w for w in rep.warnings)
+    tile = tmp_path / "red" / rep.rows[0].key
+    with rasterio.open(tile / "ref.tif") as ref, rasterio.open(tile / "lrms.tif") as lr:
+        r, m = ref.read(), lr.read()
+        assert np.isnan(ref.nodata) and np.isnan(lr.nodata)
+    assert np.isnan(r[:, :6]).all() and np.isfinite(r[:, 6:]).all()  # nodata stays nodata
+    assert np.isnan(m[:, 0]).all() and np.isfinite(m[:, -1]).all()  # LR pixels the collar reaches
+
+
 @pytest.mark.realdata
 def test_reduced_osman_pair_scores_reference_metrics(shared_data, tmp_path):
     from pansharp_cli.classical import ClassicalOptions
