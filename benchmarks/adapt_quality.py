@@ -19,7 +19,7 @@ For each real pair in ../shared/data, with the tool's own commands (each is prin
 
 Each `--adapt` run is timed and its peak resident memory taken (ru_maxrss of the infer
 process, which also fuses). Finished outputs are reused (delete `--work` to start over).
-Results: OUT/adapt_quality.jsonl and OUT/adapt_quality.md.
+Results: OUT/NAME.jsonl, OUT/NAME.md and the adaptations' loss curves, OUT/NAME_curves.png.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def fuse(src: list[str], out: Path, method: str, args) -> dict:
     rep = json.loads(stdout)
     info = {"peak_rss_mb": round(rss, 1), "seconds": round(secs, 1),
             "adapt": {k: rep["adapted"][k] for k in ("steps", "seconds", "first_loss", "last_loss", "init", "tiles",
-                                                     "tile")}} if method == "adapt" else {}
+                                                     "tile", "curve", "curve_every")}} if method == "adapt" else {}
     meta.write_text(json.dumps(info))
     return info
 
@@ -138,7 +138,8 @@ def spacenet(work: Path, args) -> list[dict]:
         if method == "adapt":
             adapt = {"seconds": round(sum(i["adapt"]["seconds"] for i in infos) / len(infos), 1),
                      "peak_rss_mb": max(i["peak_rss_mb"] for i in infos), "steps": infos[0]["adapt"]["steps"],
-                     "init": infos[0]["adapt"]["init"]}
+                     "init": infos[0]["adapt"]["init"], "curves": [i["adapt"]["curve"] for i in infos],
+                     "curve_every": infos[0]["adapt"]["curve_every"]}
         rows.append({"scene": f"spacenet4 ({len(test)} test tiles, 256 px, simulated)", "bands": 4, "ratio": 4,
                      "method": method, **{k: mean(k) for k in ("psnr", "ergas", "sam", "ssim", "q", "qnr", "qnr_paper")},
                      "reduced_adapt": adapt, "full_adapt": None})
@@ -166,6 +167,37 @@ def table(rows: list[dict]) -> list[str]:
             qnr = "–" if r.get("qnr") is None else f"{r['qnr']:.3f}"
             lines.append(f"| {scene} | {name} | {r['psnr']:.2f} | {e} | {s} | {qnr} | {cost} |")
     return lines
+
+
+def plot_curves(rows: list[dict], png: Path) -> None:
+    """One panel per scene: the adaptation's loss (block means) against the step, reduced and
+    full resolution (SpaceNet: one curve per test tile)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in rows if r["method"] == "adapt"]
+    if not runs:
+        return
+    fig, axes = plt.subplots(1, len(runs), figsize=(4 * len(runs), 3.2), squeeze=False)
+    for ax, r in zip(axes[0], runs, strict=True):
+        for label, a in (("reduced", r["reduced_adapt"]), ("full", r["full_adapt"])):
+            if not a:
+                continue
+            curves = a.get("curves") or [a["adapt"]["curve"]]
+            every = a.get("curve_every") or a["adapt"]["curve_every"]
+            for k, c in enumerate(curves):
+                ax.plot([every * (i + 0.5) for i in range(len(c))], c, lw=1,
+                        color="C0" if label == "reduced" else "C1", label=label if k == 0 else None)
+        ax.set_yscale("log")
+        ax.set_title(r["scene"].split(" (")[0], fontsize=9)
+        ax.set_xlabel("step")
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("loss (GDD + EI + balance)")
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
 
 
 def main() -> None:
@@ -197,6 +229,8 @@ def main() -> None:
              "(standard: UIQI blocks, α = β = 1) at full resolution; best ERGAS and SAM of each scene in bold. "
              "The adaptation's cost is the whole `infer --adapt` process (learning and fusing).", "", *table(rows), "",
              "Command: " + " ".join([Path(sys.executable).name, "benchmarks/adapt_quality.py", *sys.argv[1:]])]
+    plot_curves(rows, args.out / f"{args.name}_curves.png")
+    lines += ["", f"Loss curves of the adaptations: `{args.name}_curves.png`."]
     (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -36,7 +36,7 @@ import math
 import random
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -111,9 +111,20 @@ class AdaptReport:
     input_level: float
     srf: list[float]
     stopped_by: str  # "steps" or "minutes"
+    curve: list[float] = field(default_factory=list)  # mean loss over each block of curve_every steps
+    curve_every: int = 1
 
     def describe(self) -> dict:
-        return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+        out = {k: (round(v, 6) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+        out["curve"] = [float(f"{v:.4g}") for v in self.curve]  # 4 significant digits
+        return out
+
+
+def loss_curve(losses: list[float], points: int = 100) -> tuple[list[float], int]:
+    """``(curve, every)``: the mean of each block of ``every = ceil(len / points)`` losses, so
+    that at most ``points`` values describe a run of any length (the last block may be shorter)."""
+    every = max(1, math.ceil(len(losses) / points))
+    return [sum(b) / len(b) for b in (losses[i:i + every] for i in range(0, len(losses), every))], every
 
 
 def scene_level(pair: ScenePair) -> float:
@@ -285,7 +296,8 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     net.eval()
     k = max(1, min(50, step // 10))  # one tile's loss is noisy: report means over the first and last k steps
     report = AdaptReport(step, time.perf_counter() - start, sum(losses[:k]) / k, sum(losses[-k:]) / k, opts.seed, init,
-                         len(tiles), side, levels, input_level, [float(v) for v in srf], stopped)
+                         len(tiles), side, levels, input_level, [float(v) for v in srf], stopped,
+                         *loss_curve(losses))
     info = {"id": "adapted", "input_level": input_level,
             "physics": {"ratio": ratio, "mtf": m.describe(bands), "gain": opts.gain, "noisy": gain > 0,
                         "srf_mode": opts.srf, "srf": report.srf},

@@ -53,6 +53,7 @@ def test_any_band_count_and_ratio_is_learnt_and_fused(tmp_path, bands, ratio):
     assert count == bands and dtype == "uint16" and a.shape[1:] == (24 * ratio, 24 * ratio)
     rep = json.loads(r.stdout)["adapted"]
     assert rep["steps"] == 6 and rep["init"].startswith("scratch") and rep["seed"] == 0
+    assert len(rep["curve"]) == 6 and rep["curve_every"] == 1  # the loss curve, one point a step here
     model = json.loads(tags["PANSHARP_MODEL"])
     assert model["adapt"]["report"]["steps"] == 6 and model["physics"]["srf_mode"] == "regress"
     assert "adapted on the scene: 6 steps" in r.stderr
@@ -173,3 +174,10 @@ def test_dark_bands_are_not_clipped_to_zero(tmp_path):
         fuse_scene(pair, out, ModelFuser(net, info, "cpu", rep.input_level / rep.levels[0]), MTFSettings().build(4))
         clipped[detail] = float((_read(out)[0][4:] == 0).mean())
     assert clipped["mul"] == 0.0 and clipped["add"] > 0.05, clipped
+
+
+def test_the_loss_curve_has_at_most_a_hundred_block_means():
+    curve, every = adapt.loss_curve([float(i) for i in range(1001)])  # 91 blocks of 11
+    assert every == 11 and len(curve) == 91 and curve[0] == 5.0 and curve[-1] == 995.0
+    assert adapt.loss_curve([2.0, 4.0]) == ([2.0, 4.0], 1) and adapt.loss_curve([]) == ([], 1)
+
