@@ -118,20 +118,24 @@ class MTF:
         if self.padding not in PADDINGS:
             raise PansharpError(f"unknown padding {self.padding!r}; choose from {PADDINGS}")
 
-    def ms_sigmas(self, bands: int) -> tuple[float, ...]:
-        """Gaussian std per MS band, HR pixels. With a sensor preset and a band ``selection``
-        of a ``source_bands`` product the preset has, each chosen band keeps its own gain (bands
-        2, 3, 5, 7 of an 8-band WorldView-3 take the blue, green, red and NIR1 gains)."""
-        if self.sensor is None:
-            return (float(self.sigma if self.sigma is not None else self.ratio),) * bands
+    def ms_gains(self, bands: int) -> tuple[float, ...]:
+        """The sensor preset's Nyquist gain of each MS band. With a band ``selection`` of a
+        ``source_bands`` product the preset has, each chosen band keeps its own gain (bands 2, 3,
+        5, 7 of an 8-band WorldView-3 take the blue, green, red and NIR1 gains)."""
         preset = SENSORS[self.sensor]
         if self.selection and self.source_bands in preset.ms_gains and len(self.selection) == bands:
             gains = preset.ms_gains[self.source_bands]
-            return tuple(sigma_from_gain(gains[b - 1], self.ratio) for b in self.selection)
+            return tuple(gains[b - 1] for b in self.selection)
         if bands not in preset.ms_gains:
             raise PansharpError(
                 f"sensor {self.sensor} has presets for {sorted(preset.ms_gains)} bands, not for {bands} bands")
-        return tuple(sigma_from_gain(g, self.ratio) for g in preset.ms_gains[bands])
+        return tuple(preset.ms_gains[bands])
+
+    def ms_sigmas(self, bands: int) -> tuple[float, ...]:
+        """Gaussian std per MS band, HR pixels (from :meth:`ms_gains` with a sensor preset)."""
+        if self.sensor is None:
+            return (float(self.sigma if self.sigma is not None else self.ratio),) * bands
+        return tuple(sigma_from_gain(g, self.ratio) for g in self.ms_gains(bands))
 
     def pan_sigma(self) -> float:
         """Gaussian std of the pan MTF (used to degrade the pan for ``D_s``), HR pixels."""
@@ -178,12 +182,8 @@ class MTF:
         d["pan_sigma"] = round(self.pan_sigma(), 6)
         d["kernel_radius"] = kernel_radius(max(self.ms_sigmas(bands)))
         if self.sensor is not None:
-            preset = SENSORS[self.sensor]
-            if self.selection and self.source_bands in preset.ms_gains:
-                d["ms_gains"] = [preset.ms_gains[self.source_bands][b - 1] for b in self.selection]
-            else:
-                d["ms_gains"] = list(preset.ms_gains[bands])
-            d["pan_gain"] = preset.pan_gain
+            d["ms_gains"] = list(self.ms_gains(bands))
+            d["pan_gain"] = SENSORS[self.sensor].pan_gain
         return d
 
 
