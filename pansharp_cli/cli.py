@@ -107,7 +107,7 @@ Srf = _choices("Srf", SRF_MODES)
 HcsMode = _choices("HcsMode", HCS_MODES)
 Format = _choices("Format", ("table", "json", "csv"))
 PrepMode = _choices("PrepMode", PREPARE_MODES)
-Precision = _choices("Precision", ("fp32", "bf16"))
+Precision = _choices("Precision", ("fp32", "tf32", "bf16"))
 
 
 def _positive(value: float | None) -> float | None:
@@ -335,7 +335,7 @@ def infer(
     scale: Scale = None,
     cog: Annotated[bool, typer.Option("--cog", help="Write a Cloud-Optimized GeoTIFF with overviews.")] = False,
     preview: Annotated[Path | None, typer.Option("--preview", help="Quicklook PNG: interpolated MS | fused | pan (a folder for many scenes).")] = None,
-    precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32, or bf16 autocast (about 2.6x faster on CPUs with AMX and on GPUs; its effect on quality: benchmarks/README.md).")] = Precision.fp32,
+    precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32 (IEEE on every device), tf32 (GPUs: TensorFloat-32 convolutions), or bf16 autocast (about 2.6x faster on CPUs with AMX and on GPUs); their effect on quality: benchmarks/README.md.")] = Precision.fp32,
     shard: Annotated[str | None, typer.Option("--shard", metavar="K/N", help="Many scenes: fuse only shard K of N (K from 1 to N; each scene's shard depends on its name alone), to split a delivery over jobs.")] = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
@@ -368,8 +368,8 @@ def infer(
         raise typer.BadParameter("give --adapt-steps or --adapt-minutes, not both")
     use_model = adapt or model is not None or method in (None, Method.model)
     if precision != Precision.fp32 and (adapt or not use_model):
-        raise typer.BadParameter("--precision bf16 runs a trained network: it applies to --model or the default "
-                                 "model (not to a classical --method, nor to --adapt)")
+        raise typer.BadParameter(f"--precision {precision.value} runs a trained network: it applies to --model or "
+                                 "the default model (not to a classical --method, nor to --adapt)")
     srf_mode = (srf.value if srf else ("regress" if adapt else "average"))
     weights = _srf_weights(srf_weights, srf_mode)
     many = (scene.is_dir() and (tile_folder(scene) is None or tile_folder(scene).ms is None)) or \
@@ -396,6 +396,10 @@ def infer(
             make_fuser = adapt_fuser(settings, opts, device.value, adapt_save, overwrite, adapt_progress)
             inputs = (Path(model),) if model is not None else ()
         elif use_model:
+            from .precision import check as check_precision
+            from .train import resolve_device
+
+            check_precision(precision.value, resolve_device(device.value))
             make_fuser, weights_file = model_fuser(model, settings, device.value, precision.value)
             inputs = (weights_file,)
         else:

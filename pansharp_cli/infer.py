@@ -27,6 +27,7 @@ from . import __version__, classical, physics
 from .classical import ClassicalOptions, Moments
 from .errors import PansharpError, UsageError
 from .physics import MTF, MTFSettings
+from .precision import arithmetic, check as check_precision
 from .layouts import SceneFiles
 from .rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, check_creation_options,
                       check_nodata, iter_blocks, output_profile, pair_scene)
@@ -140,11 +141,6 @@ class ClassicalFuser:
                 "PARAMS": json.dumps(classical.describe_params(self.params))}
 
 
-# fp32: the network in float32. bf16: under bfloat16 autocast (oneDNN's AMX kernels on CPUs
-# that have them, tensor cores on GPUs); its effect on quality is measured in benchmarks/README.md.
-PRECISIONS = ("fp32", "bf16")
-
-
 class ModelFuser:
     """A trained PanNet as a fuser (no scene statistics); runs on ``device``.
 
@@ -158,8 +154,7 @@ class ModelFuser:
 
     def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
                  scene_level: float | None = None, precision: str = "fp32"):
-        if precision not in PRECISIONS:
-            raise UsageError(f"unknown precision {precision!r}; choose from {', '.join(PRECISIONS)}")
+        check_precision(precision, device)
         self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
         self.gain, self.scene_level, self.precision = float(gain), scene_level, precision
         self.name = "model"
@@ -176,8 +171,7 @@ class ModelFuser:
 
     def apply(self, t: WindowTensors) -> torch.Tensor:
         g = self.gain
-        bf16 = self.precision == "bf16"
-        with torch.no_grad(), torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
+        with torch.no_grad(), arithmetic(self.precision, self.device):
             out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g).float().cpu()
         return out if g == 1.0 else out / g
 

@@ -1,0 +1,49 @@
+"""The network's arithmetic: flags set inside, restored after; tf32 refused off GPUs."""
+import pytest
+import torch
+
+from pansharp_cli.errors import UsageError
+from pansharp_cli.precision import arithmetic, check
+
+
+def _flags():
+    return torch.backends.cudnn.conv.fp32_precision, torch.backends.cuda.matmul.fp32_precision
+
+
+def test_fp32_is_ieee_inside_and_the_flags_are_restored():
+    before = _flags()
+    with arithmetic("fp32", "cpu"):
+        assert _flags() == ("ieee", "ieee")
+        assert not torch.is_autocast_enabled("cpu")
+    assert _flags() == before
+
+
+def test_bf16_autocasts_the_network_and_restores_on_error():
+    before = _flags()
+    conv = torch.nn.Conv2d(2, 3, 3)
+    with pytest.raises(RuntimeError, match="inside"):
+        with arithmetic("bf16", "cpu"):
+            assert conv(torch.randn(1, 2, 8, 8)).dtype == torch.bfloat16
+            raise RuntimeError("inside")
+    assert _flags() == before and conv(torch.randn(1, 2, 8, 8)).dtype == torch.float32
+
+
+def test_tf32_is_refused_off_a_gpu_and_unknown_names_are_named():
+    with pytest.raises(UsageError, match="tf32 is a GPU format.*runs on cpu"):
+        check("tf32", "cpu")
+    with pytest.raises(UsageError, match="unknown precision 'fp16'"):
+        check("fp16", "cpu")
+    check("bf16", "cpu")
+
+
+def test_infer_refuses_tf32_on_cpu_in_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from conftest import make_pair
+    from pansharp_cli.cli import app
+    ms, pan = make_pair(tmp_path / "s", size=64)
+    out = tmp_path / "o.tif"
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--precision", "tf32",
+                                 "--device", "cpu"])
+    assert r.exit_code != 0 and "tf32 is a GPU format" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
