@@ -73,23 +73,33 @@ class TrainPhysics:
         """η: Poisson noise of the data's gain when the data are noisy, else identity."""
         return physics.poisson_noise(y, self.gain, generator) if self.noisy and self.gain > 0 else y
 
+    def transformed_measurements(self, x2: torch.Tensor, y: tuple[torch.Tensor, ...], t: torch.Tensor,
+                                 generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """The measurements of ``x2 = T_g x̂`` for EI: ``(η(A_SR x2), T_g y_pan)``. The pan is
+        warped, not simulated: its spectral response is not known."""
+        return self.noise(self.A(x2), generator), warp(y[1], t)
+
 
 class LossContext:
     """One training step's inputs: the network, the batch, the physics and the generators.
 
-    ``gen`` (CPU) draws transform parameters; ``dev_gen`` (on the data's device) draws noise and
-    SURE probes. ``x_hat`` is computed on first use.
+    The measurements are ``y = (ms, pan)`` for pansharpening, or ``(ms,)`` alone when ``pan``
+    is None (an operator with one measurement, such as :class:`inpainting.InpaintingPhysics`,
+    whose ``ms`` is the masked image); the network is called as ``net(*y)``. ``gen`` (CPU)
+    draws transform parameters; ``dev_gen`` (on the data's device) draws noise and SURE
+    probes. ``x_hat`` is computed on first use.
     """
 
-    def __init__(self, net, ms: torch.Tensor, pan: torch.Tensor, phys: TrainPhysics,
+    def __init__(self, net, ms: torch.Tensor, pan: torch.Tensor | None, phys,
                  gen: torch.Generator, dev_gen: torch.Generator | None = None, ref: torch.Tensor | None = None):
         self.net, self.ms, self.pan, self.physics, self.ref = net, ms, pan, phys, ref
+        self.y: tuple[torch.Tensor, ...] = (ms,) if pan is None else (ms, pan)
         self.gen = gen
         self.dev_gen = dev_gen if dev_gen is not None else gen
 
     @cached_property
     def x_hat(self) -> torch.Tensor:
-        return self.net(self.ms, self.pan)
+        return self.net(*self.y)
 
 
 def mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -127,11 +137,12 @@ class Loss(nn.Module):
 
 
 class GDDLoss(Loss):
-    """Spectral MSE + structural TV (GDD); with noise both become SURE."""
+    """Spectral MSE + a structural term against the pan: TV (GDD), MSE, or none (the spectral
+    term alone, the ablation's "none"); with noise they become SURE (none: the MS term alone)."""
 
     def __init__(self, structural: str = "tv", tau: float = SURE_TAU):
         super().__init__()
-        if structural not in ("tv", "mse"):
+        if structural not in ("tv", "mse", "none"):
             raise ValueError(structural)
         self.structural, self.tau = structural, tau
 
@@ -140,29 +151,44 @@ class GDDLoss(Loss):
         if ph.noisy and ph.gain > 0:
             b_ms, b_pan = rademacher(ctx.ms, ctx.dev_gen), rademacher(ctx.pan, ctx.dev_gen)
             x_b = ctx.net(ctx.ms + self.tau * b_ms, ctx.pan + self.tau * b_pan)
-            return {"sure_ms": sure_poisson(ph.A(x), ph.A(x_b), ctx.ms, b_ms, ph.gain, self.tau),
-                    "sure_pan": sure_poisson(ph.R(x), ph.R(x_b), ctx.pan, b_pan, ph.gain, self.tau)}
+            terms = {"sure_ms": sure_poisson(ph.A(x), ph.A(x_b), ctx.ms, b_ms, ph.gain, self.tau)}
+            if self.structural != "none":
+                terms["sure_pan"] = sure_poisson(ph.R(x), ph.R(x_b), ctx.pan, b_pan, ph.gain, self.tau)
+            return terms
         spectral = mse(ph.A(x), ctx.ms)
+        if self.structural == "none":
+            return {"spectral": spectral}
         if self.structural == "tv":
             return {"spectral": spectral, "structural_tv": tv(ctx.pan - ph.R(x))}
         return {"spectral": spectral, "structural_mse": mse(ph.R(x), ctx.pan)}
 
 
 class EILoss(Loss):
-    """Equivariance under one camera homography per step."""
+    """Equivariance under one camera homography per step, for any physics that says how to
+    measure a transformed image (``physics.transformed_measurements(x2, y, t, generator)``)."""
 
     def __init__(self, group: Group, weight: float = 1.0):
         super().__init__()
         self.group, self.weight = group, weight
 
     def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
-        h, w = ctx.pan.shape[-2:]
-        t = self.group.sample(h, w, ctx.gen).to(ctx.pan.device)
+        x_hat = ctx.x_hat
+        h, w = x_hat.shape[-2:]
+        t = self.group.sample(h, w, ctx.gen).to(x_hat.device)
         with torch.no_grad():
-            x2 = warp(ctx.x_hat.detach(), t)
-            pan2 = warp(ctx.pan, t)
-            ms2 = ctx.physics.noise(ctx.physics.A(x2), ctx.dev_gen)
-        return {"ei": self.weight * mse(ctx.net(ms2, pan2), x2)}
+            x2 = warp(x_hat.detach(), t)
+            y2 = ctx.physics.transformed_measurements(x2, ctx.y, t, ctx.dev_gen)
+        return {"ei": self.weight * mse(ctx.net(*y2), x2)}
+
+
+class MCLoss(Loss):
+    """Plain measurement consistency ``‖A x̂ − y‖²`` of a one-measurement operator (inpainting:
+    ``A`` is the mask), noiseless data only (for noisy pansharpening, :class:`GDDLoss` has SURE)."""
+
+    def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
+        if getattr(ctx.physics, "noisy", False):
+            raise ValueError("MCLoss is for noiseless data")
+        return {"mc": mse(ctx.physics.A(ctx.x_hat), ctx.ms)}
 
 
 class BandBalanceLoss(Loss):

@@ -160,3 +160,41 @@ class PanNet(nn.Module):
 
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+class UNet(nn.Module):
+    """A small U-Net of ``levels`` levels (the paper's inpainting network, ``SPEC.md`` §4):
+    ``x̂ = y + u(y)``, ``u`` = per level two conv3×3-ReLU, 2×2 average pooling down, bilinear ×2
+    up with the skip concatenated, features ``base · 2^level``.
+
+    Shapes: ``(B, C, H, W)`` → ``(B, C, H, W)``, ``H`` and ``W`` divisible by ``2^(levels−1)``.
+    """
+
+    def __init__(self, channels: int = 3, base: int = 16, levels: int = 4):
+        super().__init__()
+        if levels < 1:
+            raise PansharpError(f"a U-Net needs at least one level (got {levels})")
+        self.channels, self.base, self.levels = channels, base, levels
+        width = [base * 2 ** i for i in range(levels)]
+
+        def double(a: int, b: int) -> nn.Sequential:
+            return nn.Sequential(nn.Conv2d(a, b, 3, padding=1), nn.ReLU(inplace=True),
+                                 nn.Conv2d(b, b, 3, padding=1), nn.ReLU(inplace=True))
+
+        self.down = nn.ModuleList([double(channels if i == 0 else width[i - 1], width[i]) for i in range(levels)])
+        self.up = nn.ModuleList([double(width[i + 1] + width[i], width[i]) for i in range(levels - 1)])
+        self.out = nn.Conv2d(width[0], channels, 1)
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        check_shape(y, ["B", self.channels, "H", "W"], "y")
+        k = 2 ** (self.levels - 1)
+        if y.shape[-2] % k or y.shape[-1] % k:
+            raise PansharpError(f"a {self.levels}-level U-Net needs sides divisible by {k} (got {tuple(y.shape[-2:])})")
+        skips, z = [], y
+        for i, block in enumerate(self.down):
+            z = block(z if i == 0 else F.avg_pool2d(z, 2))
+            skips.append(z)
+        for i in reversed(range(self.levels - 1)):
+            z = F.interpolate(z, scale_factor=2, mode="bilinear", align_corners=False)
+            z = self.up[i](torch.cat([z, skips[i]], 1))
+        return y + self.out(z)

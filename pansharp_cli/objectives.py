@@ -12,7 +12,7 @@ from .errors import PansharpError
 from .groups import Group
 from .losses import CompositeLoss, EILoss, GDDLoss, Loss
 
-LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc")
+LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc", "spectral")
 
 
 def build_loss(name: str, group: str | None, range_fraction: float = 0.1, ei_weight: float = 1.0,
@@ -20,6 +20,7 @@ def build_loss(name: str, group: str | None, range_fraction: float = 0.1, ei_wei
     """``name`` ∈ :data:`LOSSES`, plus EI under ``group`` (None or ``"none"`` for no EI).
     ``bands`` sizes the networks some losses own (PanGan's discriminators)."""
     makers = {"gdd": lambda: GDDLoss("tv"), "mc": lambda: GDDLoss("mse"),
+              "spectral": lambda: GDDLoss("none"),
               "zpnn": competitors.ZPNNLoss, "ssq": competitors.SSQLoss,
               "pangan": lambda: competitors.PanGanLoss(bands),
               "wald": competitors.WaldLoss, "supervised": competitors.SupervisedLoss}

@@ -45,7 +45,8 @@ def _physics(kernel, gain=0.0, dtype=torch.float64):
     return TrainPhysics(R, kernel, kernel[:1], physics.srf_average(C).to(dtype), "reflect", gain, gain > 0)
 
 
-LOSS_CASES = [("gdd", 0.0), ("gdd", 0.02), ("mc", 0.0), ("zpnn", 0.0), ("ssq", 0.0), ("pangan", 0.0),
+LOSS_CASES = [("gdd", 0.0), ("gdd", 0.02), ("mc", 0.0), ("spectral", 0.0), ("spectral", 0.02), ("zpnn", 0.0),
+              ("ssq", 0.0), ("pangan", 0.0),
               ("wald", 0.0), ("supervised", 0.0)]
 
 
@@ -160,7 +161,7 @@ def test_ei_target_has_no_gradient_and_uses_the_measured_pan():
 
 
 def test_registry_and_reference_requirement():
-    assert set(LOSSES) == {"gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc"}
+    assert set(LOSSES) == {"gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc", "spectral"}
     assert build_loss("supervised", None).needs_reference and not build_loss("gdd", "pan-tilt").needs_reference
     with pytest.raises(PansharpError, match="unknown loss"):
         build_loss("l2", None)
@@ -194,3 +195,15 @@ def test_band_balance_is_zero_for_one_shared_modulation_and_has_exact_gradients(
     f = lambda m_: BandBalanceLoss(0.5)(LossContext(Shared(m_), ms, pan, phys, torch.Generator()))["balance"]  # noqa: E731
     assert float(f(m3)) > 0
     assert torch.autograd.gradcheck(f, (m3,))
+
+
+def test_spectral_loss_has_no_structural_term():
+    x, ms, pan, kernel = _data()
+    for gain, names in ((0.0, {"spectral"}), (0.02, {"sure_ms"})):
+        ctx = LossContext(Tiny(), ms, pan, _physics(kernel, gain), torch.Generator().manual_seed(0))
+        terms = build_loss("spectral", None).double()(ctx)
+        assert set(terms) == names
+        full = build_loss("mc", None).double()(LossContext(Tiny(), ms, pan, _physics(kernel, gain),
+                                                           torch.Generator().manual_seed(0)))
+        first = "spectral" if gain == 0 else "sure_ms"
+        assert torch.allclose(terms[first], full[first])  # the same spectral term as mc's
