@@ -12,9 +12,9 @@ transform ranges. Data: `../shared/data/urban100-256` (100 RGB crops of 256 px),
 on the 10 test images, beside the paper's numbers) and OUT/inpainting.png (one test image, every
 method).
 
-Budgets: `small` (2 CPU cores, about 35 minutes): U-Net with 16 base features, trained on one
-random 128-pixel crop per image and step (the image and its mask cropped together), 10 epochs
-(900 steps at batch 1), seed 0. `paper`: whole 256-pixel images, 2000 epochs (the paper's), for
+Budgets: `small` (2 CPU cores, 21 minutes on 2026-12-15): U-Net with 16 base features, trained
+on one random 128-pixel crop per image and step (the image and its mask cropped together), 20
+epochs (1800 steps at batch 1), seed 0. `paper`: whole 256-pixel images, 2000 epochs (the paper's), for
 a GPU. Adam lr 1e-3, weight decay 1e-8 (the paper's). Evaluation always on the whole test images.
 Resumable: each run checkpoints every epoch (safetensors) and resumes; finished runs are kept.
 """
@@ -43,7 +43,7 @@ from pansharp_cli.nets import UNet, count_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT.parent / "shared" / "data" / "urban100-256"
-BUDGETS = {"small": {"epochs": 10, "crop": 128, "base": 16}, "paper": {"epochs": 2000, "crop": 0, "base": 32}}
+BUDGETS = {"small": {"epochs": 20, "crop": 128, "base": 16}, "paper": {"epochs": 2000, "crop": 0, "base": 32}}
 MASKED = 0.7
 GROUPS = ("shift", "rotation", "pan-tilt", "similarity", "perspective")
 # SPEC.md §8: PSNR / SSIM on Urban100, 70 % masked (the 10 % ranges; pan-tilt 100 %: 26.71 dB).
@@ -175,16 +175,29 @@ def figure(test: list, outputs: dict[str, torch.Tensor], png: Path, index: int =
     plt.close(fig)
 
 
-def claims(psnr: dict[str, float]) -> list[str]:
-    """The paper's inpainting claims (SPEC.md §8), checked on this run's mean PSNR."""
+def paired(a: list[float], b: list[float]) -> str:
+    """``a − b`` per test image: mean ± standard error, and on how many images ``a`` is higher."""
+    d = np.asarray(a) - np.asarray(b)
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    return f"{d.mean():+.2f} ± {se:.2f} dB, higher on {int((d > 0).sum())} of {len(d)} images"
+
+
+def claims(psnr: dict[str, float], per_image: dict[str, list[float]] | None = None) -> list[str]:
+    """The paper's inpainting claims (SPEC.md §8), checked on this run's mean PSNR; with the
+    per-image values, each group's paired difference from shift (the test images differ far
+    more from each other than the methods do)."""
     out = []
     for a in (10, 100):
         ei = {g: psnr.get(f"{g} EI {a} %") for g in GROUPS}
         if any(v is None for v in ei.values()):
             continue
         lost = [g for g in GROUPS[1:] if ei[g] <= ei["shift"]]
+        pairs = ""
+        if per_image:
+            pairs = " Paired against shift: " + "; ".join(
+                f"{g} {paired(per_image[f'{g} EI {a} %'], per_image[f'shift EI {a} %'])}" for g in GROUPS[1:]) + "."
         out.append(f"- **Every group beats shift ({a} % ranges)**: {'held' if not lost else 'did not hold'}: shift "
-                   f"{ei['shift']:.2f} dB; " + ", ".join(f"{g} {ei[g]:.2f}" for g in GROUPS[1:]) + ".")
+                   f"{ei['shift']:.2f} dB; " + ", ".join(f"{g} {ei[g]:.2f}" for g in GROUPS[1:]) + "." + pairs)
     if "MC" in psnr:
         eis = {k: v for k, v in psnr.items() if " EI " in k}
         if eis:
@@ -203,7 +216,10 @@ def claims(psnr: dict[str, float]) -> list[str]:
         worse = [g for g, a, b in pairs if b < a]
         out.append(f"- **Full ranges are worse than 10 % ranges**: "
                    f"{'held' if len(worse) == len(pairs) else 'held for ' + ', '.join(worse) if worse else 'did not hold'}"
-                   ": " + ", ".join(f"{g} {a:.2f} → {b:.2f}" for g, a, b in pairs) + " dB (10 % → 100 %).")
+                   ": " + ", ".join(f"{g} {a:.2f} → {b:.2f}" for g, a, b in pairs) + " dB (10 % → 100 %)."
+                   + (" Paired, 100 % minus 10 %: " + "; ".join(
+                       f"{g} {paired(per_image[f'{g} EI 100 %'], per_image[f'{g} EI 10 %'])}" for g, _, _ in pairs)
+                      + "." if per_image else ""))
     return out
 
 
@@ -247,7 +263,8 @@ def main(argv: list[str] | None = None) -> None:
         "# Reproducing the paper's inpainting study (Urban100, 70 % masked)", "",
         f"Written by `examples/reproduce_inpainting.py` on {time.strftime('%Y-%m-%d')} ({platform.machine()}, "
         f"{torch.get_num_threads()} threads, torch {torch.__version__}). Command: `{cmd}` (budget `{args.budget}`; "
-        f"{minutes:.0f} min of wall time for what this invocation had to compute).", "",
+        f"training, all runs: {sum(r['record']['seconds'] for r in results) / 60:.0f} min; this invocation: "
+        f"{minutes:.0f} min, finished runs are loaded, not retrained).", "",
         f"- Data: `{args.source}` ({len(split['train'])} train / {len(split['test'])} test images of {split['test'][0][1].shape[-1]} px, split by a "
         f"seeded permutation; test: {', '.join(n for n, _, _ in split['test'])}); 70 % of the pixels hidden by a "
         "fixed mask per image (seeded, shared by the three channels), noiseless.",
@@ -268,7 +285,7 @@ def main(argv: list[str] | None = None) -> None:
                      f"{r['record']['losses'][-1]:.5f} | {'' if pp[0] is None else f'{pp[0]:.2f}'} | "
                      f"{'' if pp[1] is None else f'{pp[1]:.3f}'} |")
     lines += ["", "![one test image, every method](inpainting.png)", "", "## The paper's claims in this run", ""]
-    lines += claims({r["label"]: float(np.mean(r["psnr"])) for r in results})
+    lines += claims({r["label"]: float(np.mean(r["psnr"])) for r in results}, {r["label"]: r["psnr"] for r in results})
     text = "\n".join(lines)
     with atomic_file(args.out / "inpainting.md", overwrite=True) as tmp:
         tmp.write_text(text + "\n")

@@ -15,8 +15,9 @@ Resumable: a finished training run is never retrained (its weights are there), a
 one resumes from its checkpoint (`train --resume`), finished fused files are skipped by
 `infer`; scores are recomputed (seconds).
 
-Budgets: `small` (2 CPU cores, about 80 minutes without --ablations): 128-pixel tiles (LR-MS
-32 px), 60 epochs (600 steps) on the 10 train tiles, seeds 0, 1, 2 for every learned row.
+Budgets: `small` (2 CPU cores: 75 minutes with --ablations on 2026-12-15, 64 of them training):
+128-pixel tiles (LR-MS 32 px), 60 epochs (600 steps) on the 10 train tiles, seeds 0, 1, 2 for
+every learned row (the ablations: seed 0).
 `paper`: the paper's 1024-pixel tiles and batch 1, 500 epochs (the paper does not publish
 its pansharpening epochs: our choice), for a GPU. `--steps`, `--size`, `--source`, `--split`
 override (the test runs one step on two synthetic tiles).
@@ -190,20 +191,35 @@ class Work:
         return {k: float(np.mean([r[k] for r in recs])) for k in KEYS if all(r.get(k) is not None for r in recs)}
 
 
+def diverged(run: Path, window: int = 20, factor: float = 10.0) -> dict | None:
+    """``{"final", "best"}`` when the run's training loss ended ``factor`` × above its best
+    ``window``-step mean (it blew up and did not recover), else None."""
+    losses = [json.loads(line)["loss"] for line in (run / "metrics.jsonl").read_text().splitlines()
+              if '"train"' in line]
+    if len(losses) < 2 * window:
+        return None
+    means = np.convolve(losses, np.ones(window) / window, mode="valid")
+    final, best = float(means[-1]), float(means.min())
+    return {"final": final, "best": best} if final > factor * best else None
+
+
 def run_rows(work: Work, setting: str, rows: list[Method], seeds: list[int]) -> list[dict]:
     """Every row of a table: its per-seed scores (mean over the test tiles) and training times."""
     work.prepare(setting)
     out = []
     for m in rows:
-        per_seed, times, fused = [], [], None
+        per_seed, times, fused, blown = [], [], None, {}
         for seed in (seeds if m.learned else [None]):
             run, seconds = work.train(setting, m, seed) if m.learned else (None, None)
             files = work.fuse(setting, m, seed, run)
             fused = fused or files
             per_seed.append(work.score(setting, files))
             times.append(seconds)
+            if run is not None and (d := diverged(run)):
+                blown[seed] = d
         out.append({"label": m.label, "slug": m.slug, "learned": m.learned, "seeds": seeds if m.learned else [],
-                    "scores": per_seed, "train_seconds": times, "fused": [str(f) for f in fused]})
+                    "scores": per_seed, "train_seconds": times, "fused": [str(f) for f in fused],
+                    "diverged": blown})
     return out
 
 
@@ -242,12 +258,25 @@ def table(rows: list[dict], setting: str | None) -> list[str]:
     for r in rows:
         secs = [t for t in r["train_seconds"] if t is not None]
         t = f"{statistics.fmean(secs):.0f}" if secs else "–"
-        cells = [r["label"], ",".join(map(str, r["seeds"])) or "–", t, cell(r, "qnr", 3), cell(r, "qnr_paper", 3),
+        seeds = ",".join(f"{s}†" if str(s) in map(str, r.get("diverged", {})) else str(s) for s in r["seeds"])
+        cells = [r["label"], seeds or "–", t, cell(r, "qnr", 3), cell(r, "qnr_paper", 3),
                  cell(r, "hqnr", 3), cell(r, "psnr", 2), cell(r, "ergas", 2), cell(r, "sam", 2), cell(r, "q2n", 3)]
         if setting:
             cells += paper_cells(setting, r["label"])
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def divergence_notes(results: dict[str, list[dict]]) -> list[str]:
+    """One line per row with seeds whose training blew up (marked † in the tables)."""
+    out = []
+    for setting, rows in results.items():
+        for r in rows:
+            for seed, d in r.get("diverged", {}).items():
+                out.append(f"- {setting}, {r['label']}, seed {seed}: the training loss ended at {d['final']:.3g} "
+                           f"(20-step mean) after reaching {d['best']:.3g}: it diverged late and did not recover; "
+                           "its scores are those of the final weights and are included in the mean.")
+    return out
 
 
 def mean_of(rows: list[dict], label: str, key: str = "psnr") -> float:
@@ -261,18 +290,30 @@ def claims(results: dict[str, list[dict]]) -> list[str]:
     for setting in ("noiseless", "noisy"):
         rows = results[setting]
         ei = {r["label"]: mean_of(rows, r["label"]) for r in rows if r["label"].endswith(" EI")}
-        mc = {lab: mean_of(rows, lab) for lab in MC_ROWS}
-        worst_ei, best_mc = min(ei, key=ei.get), max(mc, key=mc.get)
-        held = ei[worst_ei] > mc[best_mc]
-        out.append(f"- **EI beats every pure-MC loss ({setting}, PSNR)**: {'held' if held else 'did not hold'}: "
-                   f"the weakest EI row ({worst_ei}, {ei[worst_ei]:.2f} dB) against the best MC loss "
-                   f"({best_mc}, {mc[best_mc]:.2f} dB).")
+        wins, best = {lab: [] for lab in ei}, []
+        for key, name, sign in (("psnr", "PSNR", 1), ("ergas", "ERGAS", -1), ("sam", "SAM", -1)):
+            mc = {lab: mean_of(rows, lab, key) for lab in MC_ROWS}
+            top = max(mc, key=lambda lab: sign * mc[lab])
+            best.append(f"{name} {mc[top]:.2f} ({top})")
+            for lab in ei:
+                if sign * mean_of(rows, lab, key) > sign * mc[top]:
+                    wins[lab].append(name)
+        every = all(len(w) == 3 for w in wins.values())
+        some = [lab for lab, w in wins.items() if len(w) == 3]
+        out.append(f"- **EI beats every pure-MC loss ({setting}; PSNR, ERGAS and SAM)**: "
+                   f"{'held' if every else 'held for ' + ', '.join(some) + ' only' if some else 'did not hold'}. "
+                   f"Best MC values: {'; '.join(best)}. Metrics on which each EI row beats them: "
+                   + "; ".join(f"{lab}: {', '.join(w) or 'none'}" for lab, w in wins.items()) + ".")
         shift = ei["shift EI"]
         beat = [g for g in ei if g != "shift EI" and ei[g] > shift]
         lost = [g for g in ei if g != "shift EI" and ei[g] <= shift]
+        blown = {r["label"]: (len(r["diverged"]), len(r["seeds"])) for r in rows
+                 if r["label"] in ei and r.get("diverged")}
         out.append(f"- **Every group beats shift ({setting}, PSNR)**: {'held' if not lost else 'did not hold'}: "
                    f"shift {shift:.2f} dB; " + ", ".join(f"{g} {ei[g]:.2f}" for g in beat + lost) +
-                   (f" (not above shift: {', '.join(lost)})." if lost else "."))
+                   (f" (not above shift: {', '.join(lost)})" if lost else "") +
+                   ("; diverged: " + ", ".join(f"{k} in {n} of {m} seeds" for k, (n, m) in blown.items())
+                    if blown else "") + ".")
     noisy, clean = results["noisy"], results["noiseless"]
     oracle = mean_of(noisy, "oracle supervised")
     best_ei = max((r["label"] for r in noisy if r["label"].endswith(" EI")), key=lambda lab: mean_of(noisy, lab))
@@ -343,6 +384,18 @@ def grid(work: Work, results: dict[str, list[dict]], png: Path) -> None:
     plt.close(fig)
 
 
+def train_minutes(results: dict, ablations: dict) -> float:
+    """Training wall time summed over distinct runs (the ablations reuse some of Table 4's)."""
+    seen: dict[tuple, float] = {}
+    tables = list(results.items()) + [("noiseless", rows) for rows in ablations.values()]  # ablations: noiseless
+    for setting, rows in tables:
+        for r in rows:
+            for seed, t in zip(r["seeds"], r["train_seconds"]):
+                if t is not None:
+                    seen[(setting, r["slug"], seed)] = t
+    return sum(seen.values()) / 60
+
+
 def page(args: argparse.Namespace, results: dict, ablations: dict, minutes: float, work: Work) -> str:
     import torch
 
@@ -356,8 +409,10 @@ def page(args: argparse.Namespace, results: dict, ablations: dict, minutes: floa
         "# Reproducing the paper's pansharpening experiments (Table 4 and the ablations)", "",
         f"Written by `examples/reproduce_pansharpening.py` on {time.strftime('%Y-%m-%d')} "
         f"({platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, pansharp {__version__}).",
-        f"Command: `{cmd}` (budget `{args.budget}`; this run took {minutes:.0f} min of wall time, "
-        "counting only what it had to compute: finished runs are not retrained).", "",
+        f"Command: `{cmd}` (budget `{args.budget}`). Wall time of the invocations that filled this folder: "
+        + " + ".join(f"{i['minutes']:.0f} min" for i in getattr(args, "invocations", [])) +
+        f" (a rerun computes only what is missing); training, all runs: {train_minutes(results, ablations):.0f} min.",
+        "",
         f"- Data: `{args.source}`, the authors' split ({n_train} train / {n_test} test tiles), simulated "
         f"protocol at {args.size} px (LR-MS {args.size // 4} px, Gaussian MTF σ = 4, reflect padding); the "
         f"noisy setting adds Poisson noise of gain γ = {GAIN} to the MS and the pan (seed 0).",
@@ -375,6 +430,10 @@ def page(args: argparse.Namespace, results: dict, ablations: dict, minutes: floa
     for setting in ("noiseless", "noisy"):
         lines += [f"## Table 4, {setting}" + (f" (γ = {GAIN})" if setting == "noisy" else ""), ""]
         lines += table(results[setting], setting) + [""]
+    notes = divergence_notes(results | {f"ablation: {k}": v for k, v in ablations.items()})
+    if notes:
+        lines += ["Seeds marked † diverged (training loss at the end more than 10× above its best 20-step mean):", ""]
+        lines += notes + [""]
     lines += ["![every method on one test tile](pansharpening.png)", "", "## The paper's claims in these runs", ""]
     lines += claims(results) + [""]
     if ablations:
@@ -419,6 +478,12 @@ def main(argv: list[str] | None = None) -> None:
                  for name, rows in ABLATIONS.items()} if args.ablations else {}
     minutes = (time.perf_counter() - t0) / 60
     from pansharp_cli.fsutil import atomic_file, write_json
+
+    history = args.work / "invocations.json"  # every invocation's wall time, so the page can state the total
+    past = json.loads(history.read_text()) if history.is_file() else []
+    args.invocations = past + [{"date": time.strftime("%Y-%m-%dT%H:%M:%S"), "minutes": round(minutes, 1),
+                                "argv": sys.argv[1:]}]
+    write_json(history, args.invocations)
 
     write_json(args.work / "results.json", {"tables": results, "ablations": ablations})
     args.out.mkdir(parents=True, exist_ok=True)
