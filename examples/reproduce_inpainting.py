@@ -171,7 +171,7 @@ def figure(test: list, outputs: dict[str, torch.Tensor], png: Path, index: int =
     fig.suptitle(f"Urban100 {name}", fontsize=8)
     fig.tight_layout()
     with atomic_file(png, overwrite=True) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
 
 
