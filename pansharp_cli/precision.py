@@ -7,7 +7,8 @@
 - ``bf16``: bfloat16 autocast (oneDNN's AMX kernels on CPUs that have them, tensor cores on
   GPUs). Its effect on quality is measured in ``benchmarks/README.md``.
 
-The flags are torch's process-wide ``fp32_precision`` settings (torch ≥ 2.9), restored on exit.
+The flags are torch's process-wide ``fp32_precision`` settings (torch ≥ 2.9; the older
+``allow_tf32`` flags before), restored on exit.
 """
 from __future__ import annotations
 
@@ -31,17 +32,28 @@ def check(precision: str, device: torch.device | str) -> None:
                          f"on {kind} here: use fp32, or bf16 on a CPU with AMX")
 
 
+def _flag_owners() -> tuple[tuple[object, str], tuple[object, str]]:
+    """The (object, attribute) of the convolution and the matrix-product TF32 flags: the
+    ``fp32_precision`` settings where torch has them ("tf32" / "ieee"), else ``allow_tf32``."""
+    conv = getattr(torch.backends.cudnn, "conv", None)
+    if conv is not None and hasattr(conv, "fp32_precision"):
+        return (conv, "fp32_precision"), (torch.backends.cuda.matmul, "fp32_precision")
+    return (torch.backends.cudnn, "allow_tf32"), (torch.backends.cuda.matmul, "allow_tf32")
+
+
 @contextmanager
 def arithmetic(precision: str, device: torch.device | str) -> Iterator[None]:
     """Run the enclosed network calls in ``precision`` on ``device`` (see the module's doc)."""
     check(precision, device)
     device = torch.device(device)
-    conv, matmul = torch.backends.cudnn.conv, torch.backends.cuda.matmul
-    saved = conv.fp32_precision, matmul.fp32_precision
-    mode = "tf32" if precision == "tf32" else "ieee"
-    conv.fp32_precision = matmul.fp32_precision = mode
+    owners = _flag_owners()
+    saved = [getattr(o, a) for o, a in owners]
+    tf32 = precision == "tf32"
+    for o, a in owners:
+        setattr(o, a, ("tf32" if tf32 else "ieee") if a == "fp32_precision" else tf32)
     try:
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
             yield
     finally:
-        conv.fp32_precision, matmul.fp32_precision = saved
+        for (o, a), v in zip(owners, saved):
+            setattr(o, a, v)

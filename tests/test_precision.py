@@ -47,3 +47,18 @@ def test_infer_refuses_tf32_on_cpu_in_one_line(tmp_path):
                                  "--device", "cpu"])
     assert r.exit_code != 0 and "tf32 is a GPU format" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_older_torch_uses_the_allow_tf32_flags(monkeypatch):
+    from types import SimpleNamespace
+
+    from pansharp_cli import precision
+    conv, matmul = SimpleNamespace(allow_tf32=True), SimpleNamespace(allow_tf32=False)
+    monkeypatch.setattr(precision, "_flag_owners", lambda: ((conv, "allow_tf32"), (matmul, "allow_tf32")))
+    with precision.arithmetic("fp32", "cpu"):
+        assert (conv.allow_tf32, matmul.allow_tf32) == (False, False)
+    assert (conv.allow_tf32, matmul.allow_tf32) == (True, False)
+    monkeypatch.setattr(precision, "check", lambda p, d: None)  # tf32 itself needs a GPU
+    with precision.arithmetic("tf32", "cpu"):
+        assert (conv.allow_tf32, matmul.allow_tf32) == (True, True)
+    assert (conv.allow_tf32, matmul.allow_tf32) == (True, False)
