@@ -380,7 +380,7 @@ def grid(work: Work, results: dict[str, list[dict]], png: Path) -> None:
                  fontsize=8)
     fig.tight_layout()
     with atomic_file(png, overwrite=True) as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
+        fig.savefig(tmp, dpi=64, format="png")
     plt.close(fig)
 
 
