@@ -28,10 +28,21 @@ The method needs no ground truth, so it can learn on the very scene a user wants
 
 The result is an ordinary model: :func:`save` writes it as safetensors + JSON, ``--model``
 reads it back for the other scenes of a delivery.
+
+**Resumable.** Given a ``checkpoint`` path (``infer`` uses :func:`checkpoint_path`, a hidden
+file beside the output), the training state (weights, Adam, generator states, step, losses) is
+written there atomically every :data:`CHECKPOINT_EVERY` steps, when SIGINT/SIGTERM/SIGHUP stop
+it (at the end of the step in progress) and when training ends. The identical command then
+continues from it, after a signal or a SIGKILL, and ends with the weights an uninterrupted run
+of the same seed gives (tested); a checkpoint of any other adaptation (another scene, option,
+starting model or version: :func:`adaptation_key`) is ignored and replaced. ``infer`` removes
+it once the output is written.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import random
 import time
@@ -42,13 +53,13 @@ from pathlib import Path
 import torch
 from rasterio.windows import Window
 
-from . import physics
+from . import __version__, physics, signals
 from .errors import PansharpError, UsageError
 from .losses import BandBalanceLoss, LossContext, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
 from .physics import MTF, MTFSettings
-from .rasters import SceneReader, ScenePair, iter_blocks
+from .rasters import SceneReader, ScenePair, check_ms_has_data, iter_blocks
 
 DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
@@ -56,6 +67,8 @@ DEFAULT_TILES = 48
 DEFAULT_LEVEL = 0.25  # the input level of a model trained from scratch
 DEFAULT_BALANCE = 0.02  # weight of the band-balance prior (see losses.BandBalanceLoss)
 SRF_CHOICES = ("regress", "average", "fixed")
+CHECKPOINT_EVERY = 50  # steps between the checkpoints of a resumable adaptation
+SEED_MAX = 2**63 - 1  # torch's generators take seeds in [0, 2**63)
 Progress = Callable[[int, int, float], None]  # (step, total, loss)
 
 
@@ -81,18 +94,25 @@ class AdaptOptions:
     def __post_init__(self) -> None:
         if self.steps < 1:
             raise UsageError(f"--adapt-steps {self.steps}: must be at least 1")
-        if self.minutes is not None and not self.minutes > 0:
-            raise UsageError(f"--adapt-minutes {self.minutes:g}: must be above 0")
+        if self.minutes is not None and not (self.minutes > 0 and math.isfinite(self.minutes)):
+            raise UsageError(f"--adapt-minutes {self.minutes:g}: must be a finite number above 0")
+        if not 0 <= self.seed <= SEED_MAX:
+            raise UsageError(f"--seed {self.seed}: must be from 0 to 2**63 - 1 ({SEED_MAX})")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise UsageError(f"learning rate {self.lr:g}: must be a finite number above 0")
+
         if self.tile < 16 or self.tiles < 1:
             raise UsageError(f"adaptation needs tiles of at least 16 pixels (got {self.tile}) and at least one tile")
         if self.srf not in SRF_CHOICES:
             raise UsageError(f"--srf {self.srf}: adaptation takes {', '.join(SRF_CHOICES)}")
         if self.srf == "fixed" and not self.srf_weights:
             raise UsageError("--srf fixed needs --srf-weights")
-        if self.gain < 0:
-            raise UsageError(f"--gain {self.gain:g}: must be >= 0")
-        if self.balance < 0:
-            raise UsageError(f"--adapt-balance {self.balance:g}: must be >= 0")
+        if not (self.gain >= 0 and math.isfinite(self.gain)):
+            raise UsageError(f"--gain {self.gain:g}: must be a finite number >= 0")
+        if not (self.balance >= 0 and math.isfinite(self.balance)):
+            raise UsageError(f"--adapt-balance {self.balance:g}: must be a finite number >= 0")
+        if not 0 < self.range_fraction <= 1:
+            raise UsageError(f"range fraction {self.range_fraction:g}: must be in (0, 1]")
 
 
 @dataclass
@@ -215,27 +235,112 @@ def shipped_init(bands: int, ratio: int) -> Path | None:
     return None
 
 
-def _initial_model(opts: AdaptOptions, bands: int, ratio: int, side: int) -> tuple[PanNet, str, float]:
-    """``(model, what it started from, its input level)``."""
+def starting_weights(opts: AdaptOptions) -> list[Path]:
+    """The weights files an adaptation with ``opts`` may start from (inputs: never an output):
+    ``init`` when given, else the installed default model (the shipped ones live in the models
+    folders, which no output may enter)."""
+    from .weights import default_model
+
+    if opts.init == "scratch":
+        return []
+    if opts.init:
+        return [Path(opts.init)]
+    try:
+        return [default_model()]
+    except PansharpError:
+        return []
+
+
+def _initial_model(opts: AdaptOptions, bands: int, ratio: int, side: int) -> tuple[PanNet, str, float, Path | None]:
+    """``(model, what it started from, its input level, its weights file or None)``."""
     from .weights import load_model
 
     path = None if opts.init == "scratch" else Path(opts.init) if opts.init else shipped_init(bands, ratio)
     if path is None:
         torch.manual_seed(opts.seed)
         net = PanNet(PanNetConfig(bands=bands, ratio=ratio, highpass=highpass_size(side), detail=opts.detail))
-        return net, f"scratch (seed {opts.seed})", DEFAULT_LEVEL
+        return net, f"scratch (seed {opts.seed})", DEFAULT_LEVEL, None
     net, info = load_model(path)
     if (net.config.bands, net.config.ratio) != (bands, ratio):
         raise PansharpError(f"{path}: the initial model has {net.config.bands} bands at ratio {net.config.ratio}; "
                             f"the scene has {bands} at ratio {ratio}")
-    return net, f"{info.get('id', path.stem)} ({info['path']})", float(info.get("input_level") or DEFAULT_LEVEL)
+    return (net, f"{info.get('id', path.stem)} ({info['path']})", float(info.get("input_level") or DEFAULT_LEVEL),
+            Path(info["path"]))
+
+
+def checkpoint_path(output: Path) -> Path:
+    """The checkpoint of the adaptation behind ``output``: ``.<name>.adapt.safetensors`` beside it."""
+    output = Path(output)
+    return output.with_name(f".{output.name}.adapt.safetensors")
+
+
+def adaptation_key(pairs: list[ScenePair], opts: AdaptOptions, mtf: dict, init: Path | None, device: str,
+                   side: int) -> str:
+    """SHA-256 of everything an adaptation's result depends on: the scenes (their files'
+    :func:`fsutil.fingerprint`, bands, block, scales, ratio), the options, the MTF, the starting
+    weights (their sha256), the device type and tile side, and pansharp's version. A checkpoint
+    continues only the adaptation with the same key."""
+    from .fsutil import fingerprint, sha256
+
+    doc = {"version": __version__, "options": asdict(opts), "mtf": mtf, "device": device, "side": side,
+           "init": sha256(init) if init is not None else None,
+           "scenes": [{"ms": fingerprint(p.ms_path), "pan": fingerprint(p.pan_path), "ratio": p.ratio,
+                       "bands": list(p.ms_bands) if p.ms_bands else None, "ms_block": p.ms_block,
+                       "scales": [p.ms_radiometry.scale, p.pan_radiometry.scale]} for p in pairs]}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+@dataclass
+class _State:
+    """What a training run holds between steps (all of it checkpointed)."""
+
+    net: PanNet
+    optim: torch.optim.Optimizer
+    gen: torch.Generator
+    dev_gen: torch.Generator
+    step: int = 0
+    losses: list[float] = field(default_factory=list)
+    seconds: float = 0.0  # training time before this process (for --adapt-minutes)
+
+
+def _save_state(path: Path, key: str, st: _State, done: bool) -> None:
+    from . import checkpoint
+
+    tensors = checkpoint.prefixed("model", st.net.state_dict())
+    t_opt, m_opt = checkpoint.optimizer_tensors(st.optim, "optim")
+    tensors |= t_opt | {"rng.gen": st.gen.get_state(), "rng.dev_gen": st.dev_gen.get_state().cpu(),
+                        "losses": torch.tensor(st.losses, dtype=torch.float64)}
+    checkpoint.save(path, tensors, {"kind": "adapt-checkpoint", "key": key, "step": st.step, "done": done,
+                                    "seconds": st.seconds, "optim": m_opt, "model": st.net.config.to_dict()})
+
+
+def _load_state(path: Path, key: str, st: _State) -> bool:
+    """Restore ``st`` from ``path`` when it is the checkpoint of the same adaptation."""
+    from . import checkpoint
+
+    meta = checkpoint.read_metadata(path)
+    if meta is None or meta.get("kind") != "adapt-checkpoint" or meta.get("key") != key:
+        return False
+    tensors, meta = checkpoint.load(path)
+    st.net.load_state_dict(checkpoint.unprefixed("model", tensors))
+    checkpoint.restore_optimizer(st.optim, "optim", tensors, meta["optim"])
+    st.gen.set_state(tensors["rng.gen"])
+    st.dev_gen.set_state(tensors["rng.dev_gen"])
+    st.step, st.seconds = int(meta["step"]), float(meta.get("seconds", 0.0))
+    st.losses = [float(v) for v in tensors["losses"]]
+    return True
 
 
 def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: str = "cpu",
-          progress: Progress | None = None) -> tuple[PanNet, dict, AdaptReport]:
+          progress: Progress | None = None, checkpoint: Path | None = None,
+          before_training: Callable[[str], None] | None = None) -> tuple[PanNet, dict, AdaptReport]:
     """Train PanNet on tiles of ``pairs`` (one scene, or the scenes of a delivery that share a
     band count and ratio). Returns ``(model, info, report)``; ``info`` is the metadata saved
-    with the weights (physics, input level, what the adaptation did)."""
+    with the weights (physics, input level, what the adaptation did). With ``checkpoint`` the
+    training is resumable (module docstring); a stop signal then raises
+    :class:`signals.Interrupted` once the checkpoint is written. ``before_training(key)`` is
+    called with the :func:`adaptation_key` before the first step (to check an output that
+    depends on it, e.g. :func:`check_save`)."""
     from .train import resolve_device
 
     first = pairs[0]
@@ -249,7 +354,10 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     side = min(_tile_side(p, opts.tile) for p in pairs)
     for p in pairs:
         m.check_fits((side, side), bands, p.pan_path)
-    net, init, input_level = _initial_model(opts, bands, ratio, side)
+    for p in pairs:  # the file at fault is named: an MS without data, before the pan's level
+        with SceneReader(p) as reader:
+            check_ms_has_data(reader, p)
+    net, init, input_level, init_file = _initial_model(opts, bands, ratio, side)
     levels = [scene_level(p) for p in pairs]
     per_scene = max(1, math.ceil(opts.tiles / len(pairs)))
     tiles = []
@@ -266,56 +374,117 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
         loss.parts.append(BandBalanceLoss(opts.balance))
     loss = loss.to(dev)
     net = net.to(dev).train()
-    optim = torch.optim.Adam(net.parameters(), lr=opts.lr, weight_decay=1e-8)
-    gen = torch.Generator().manual_seed(opts.seed + 1)
-    dev_gen = torch.Generator(device=dev).manual_seed(opts.seed + 2)
-    start = time.perf_counter()
-    deadline = start + 60 * opts.minutes if opts.minutes is not None else math.inf
+    st = _State(net, torch.optim.Adam(net.parameters(), lr=opts.lr, weight_decay=1e-8),
+                torch.Generator().manual_seed(opts.seed + 1), torch.Generator(device=dev).manual_seed(opts.seed + 2))
+    key = adaptation_key(pairs, opts, m.describe(bands), init_file, dev.type, side)
+    if before_training is not None:
+        before_training(key)
+    resumed = checkpoint is not None and _load_state(checkpoint, key, st)
+    resumed_from = st.step if resumed else 0
+    start, before = time.perf_counter(), st.seconds
+
+    def now() -> _State:  # st, its training time (this process's and before) brought up to date
+        st.seconds = before + time.perf_counter() - start
+        return st
+
+    budget = 60 * opts.minutes if opts.minutes is not None else math.inf
     total = opts.steps if opts.minutes is None else 10**9
-    losses: list[float] = []
-    step, stopped = 0, "steps"
-    while step < total:
-        if time.perf_counter() >= deadline:
-            stopped = "minutes"
-            break
-        epoch, within = divmod(step, len(tiles))
-        order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(opts.seed * 1_000_003 + epoch))
-        t = tiles[int(order[within])]
-        ctx = LossContext(net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys, gen, dev_gen)
-        value = sum(loss(ctx).values())
-        if not torch.isfinite(value):
-            raise PansharpError(f"adaptation diverged at step {step + 1} (loss {float(value)}); lower the learning "
-                                "rate or check the scene")
-        optim.zero_grad(set_to_none=True)
-        value.backward()
-        optim.step()
-        step += 1
-        losses.append(float(value.detach()))
-        if progress:
-            progress(step, opts.steps if opts.minutes is None else step, losses[-1])
+    stopped = "minutes" if st.step < total and st.seconds >= budget else "steps"
+    between_steps = True
+    try:
+        with signals.deferred() as stop:
+            while st.step < total:
+                if now().seconds >= budget:
+                    stopped = "minutes"
+                    break
+                stop.check()
+                between_steps = False
+                _step(st, tiles, loss, phys, dev, opts.seed)
+                between_steps = True
+                if checkpoint is not None and st.step % CHECKPOINT_EVERY == 0:
+                    _save_state(checkpoint, key, now(), done=False)
+                if progress:
+                    progress(st.step, opts.steps if opts.minutes is None else st.step, st.losses[-1])
+    except signals.Interrupted as e:
+        if checkpoint is not None and between_steps:
+            _save_state(checkpoint, key, now(), done=False)
+            e.note = f"adaptation checkpoint saved at step {st.step}: the same command continues from it"
+        elif checkpoint is not None:
+            e.note = "the adaptation's last checkpoint stands: the same command continues from it"
+        raise
+    except PansharpError:
+        if checkpoint is not None:
+            Path(checkpoint).unlink(missing_ok=True)  # a rerun would fail the same way
+        raise
+    now()
+    if checkpoint is not None and st.step > resumed_from:
+        _save_state(checkpoint, key, st, done=True)  # a stop while fusing does not train again
     net.eval()
+    step, losses = st.step, st.losses
     k = max(1, min(50, step // 10))  # one tile's loss is noisy: report means over the first and last k steps
-    report = AdaptReport(step, time.perf_counter() - start, sum(losses[:k]) / k, sum(losses[-k:]) / k, opts.seed, init,
+    report = AdaptReport(step, st.seconds, sum(losses[:k]) / k, sum(losses[-k:]) / k, opts.seed, init,
                          len(tiles), side, levels, input_level, [float(v) for v in srf], stopped,
                          *loss_curve(losses))
     info = {"id": "adapted", "input_level": input_level,
             "physics": {"ratio": ratio, "mtf": m.describe(bands), "gain": opts.gain, "noisy": gain > 0,
                         "srf_mode": opts.srf, "srf": report.srf},
             "adapt": {"options": {k: v for k, v in asdict(opts).items()}, "report": report.describe(),
-                      "scenes": [str(p.ms_path) for p in pairs]}}
+                      "scenes": [str(p.ms_path) for p in pairs], "resumed_from": resumed_from, "key": key,
+                      "init_file": str(init_file) if init_file is not None else None}}
     return net, info, report
+
+
+def _step(st: _State, tiles: list[dict], loss, phys: TrainPhysics, dev: torch.device, seed: int) -> None:
+    """One optimiser step on the tile the seeded order gives step ``st.step``."""
+    epoch, within = divmod(st.step, len(tiles))
+    order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
+    t = tiles[int(order[within])]
+    ctx = LossContext(st.net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys, st.gen, st.dev_gen)
+    value = sum(loss(ctx).values())
+    if not torch.isfinite(value):
+        raise PansharpError(f"adaptation diverged at step {st.step + 1} (loss {float(value)}); lower the learning "
+                            "rate or check the scene")
+    st.optim.zero_grad(set_to_none=True)
+    value.backward()
+    st.optim.step()
+    st.step += 1
+    st.losses.append(float(value.detach()))
+
+
+def check_save(path: Path, overwrite: bool = False, inputs=(), key: str | None = None) -> None:
+    """Refuse an ``--adapt-save`` target that would destroy something: not a ``.safetensors``
+    name, one of ``inputs`` (the scenes, the starting weights), pansharp's models folder, a
+    device or FIFO, an existing file without ``overwrite`` (unless it holds the result of this
+    very adaptation, ``key``: what a stopped identical run left), or, with ``overwrite``, an
+    existing file that is not pansharp weights."""
+    from .checkpoint import read_metadata
+    from .fsutil import check_not_an_input, check_output_file
+
+    path = Path(path)
+    check_not_an_input(path, inputs, option="--adapt-save")
+    if path.suffix != ".safetensors":
+        raise UsageError(f"--adapt-save {path}: name a .safetensors file")
+    meta = read_metadata(path) if path.is_file() else None
+    ours = meta is not None and meta.get("kind") == "weights"
+    same_run = ours and key is not None and (meta.get("adapt") or {}).get("key") == key
+    check_output_file(path, overwrite or same_run or (key is None and ours and _adapted(meta)))
+    if path.is_file() and not ours:
+        raise UsageError(f"--adapt-save {path}: exists and is not pansharp weights; --overwrite replaces only "
+                         "weights pansharp wrote: choose another name")
+
+
+def _adapted(meta: dict) -> bool:
+    """Weights an adaptation wrote (the final check, with its key, comes before training)."""
+    return bool((meta.get("adapt") or {}).get("key"))
 
 
 def save(path: Path, model: PanNet, info: dict, overwrite: bool = False, inputs=()) -> Path:
     """Write an adapted model as safetensors + JSON metadata (``--adapt-save``), atomically;
-    never over one of ``inputs``."""
-    from .fsutil import check_not_an_input, check_output_file
+    never over one of ``inputs`` or its starting weights (:func:`check_save`)."""
     from .train import save_weights
 
     path = Path(path)
-    if path.suffix != ".safetensors":
-        raise UsageError(f"--adapt-save {path}: name a .safetensors file")
-    check_not_an_input(path, inputs, option="--adapt-save")
-    check_output_file(path, overwrite)
+    start = info.get("adapt", {}).get("init_file")
+    check_save(path, overwrite, (*inputs, *([Path(start)] if start else [])), info.get("adapt", {}).get("key"))
     save_weights(path, model, info)
     return path

@@ -453,8 +453,8 @@ def finalize(sums: Sums, bands: int, ratio: int, has_ref: bool) -> dict[str, flo
     def qmean(name: str) -> float:
         return sums.mean(name) if name + ".sum" in sums.values else math.nan
 
-    def one_minus_clamped(x: float) -> float:
-        return max(0.0, 1.0 - x)
+    def one_minus_clamped(x: float) -> float:  # NaN stays NaN: a product of undefined factors is undefined
+        return x if math.isnan(x) else max(0.0, 1.0 - x)
 
     # standard QNR
     dl = float(np.mean([abs(qmean(f"q_hr.{i}.{j}") - qmean(f"q_lr.{i}.{j}")) for i, j in pairs])) if pairs else _nan()

@@ -52,6 +52,21 @@ def load(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
         raise PansharpError(f"{path}: unreadable pansharp metadata ({e})") from None
 
 
+def read_metadata(path: Path) -> dict | None:
+    """The metadata of a file written by :func:`save`, without reading its tensors; None when
+    ``path`` is not such a file (any other file, a folder, a device)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get(META_KEY)
+        meta = json.loads(raw) if raw is not None else None
+    except (SafetensorError, OSError, ValueError):
+        return None
+    return meta if isinstance(meta, dict) else None
+
+
 def prefixed(prefix: str, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {f"{prefix}.{k}": v for k, v in state.items()}
 

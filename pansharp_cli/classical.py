@@ -28,10 +28,9 @@ import torch
 import torch.nn.functional as F
 
 from . import physics
-from .errors import PansharpError, check_shape
+from .choices import HCS_MODES, METHODS
+from .errors import PansharpError, UsageError, check_shape
 
-METHODS = ("interp", "brovey", "gs", "hcs")
-HCS_MODES = ("smart", "naive")
 EPS = 1e-6
 
 
@@ -57,6 +56,14 @@ class ClassicalOptions:
             raise PansharpError(f"unknown HCS mode {self.hcs_mode!r}; choose from {', '.join(HCS_MODES)}")
         if self.hcs_smooth < 1 or self.hcs_smooth % 2 == 0:
             raise PansharpError(f"HCS smoothing window must be odd and positive, got {self.hcs_smooth}")
+
+    def check_fits(self, pan_shape: tuple[int, int], pan_path) -> None:
+        """Refuse an HCS smoothing box the pan cannot hold (its reflect padding needs a half
+        box below the pan's shorter side): :class:`UsageError` naming ``--hcs-smooth``."""
+        if self.needs_smooth_pan and self.hcs_smooth // 2 >= min(pan_shape):
+            most = 2 * min(pan_shape) - 1
+            raise UsageError(f"{pan_path}: --hcs-smooth {self.hcs_smooth} is larger than the pan "
+                             f"({pan_shape[0]}x{pan_shape[1]}); at most {most}")
 
     @property
     def needs_stats(self) -> bool:

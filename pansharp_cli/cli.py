@@ -8,30 +8,30 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import sys
+import time
 from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
 import typer
-from rasterio.errors import RasterioError
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from typer import _click  # the Click Typer vendors (its exception types)
 from typer.core import TyperCommand, TyperGroup
 
 from . import __version__, signals
-from .classical import HCS_MODES, METHODS
+from .choices import (GROUPS, HCS_MODES, LOSSES, METHODS, NOISE, PADDINGS, PRECISIONS, PREPARE_MODES,
+                      SENSOR_NAMES, SRF_MODES, TRAIN_SRF)
 from .errors import PansharpError, UsageError
-from .groups import GROUPS
-from .objectives import LOSSES
-from .physics import PADDINGS, SENSORS, SRF_MODES
-from .tiles import MODES as PREPARE_MODES
-from .train import NOISE, TRAIN_SRF
 
+# torch and rasterio are imported by the commands that use them, not here: `pansharp --version`
+# and `--help` answer without them (tested).
 EXIT_BROKEN_PIPE = 128 + 13  # what a shell reports for a tool killed by SIGPIPE (`cat big | head -1`)
 
 
@@ -78,7 +78,29 @@ class _Command(_Conventions, TyperCommand):
 
 
 class _Group(_Conventions, TyperGroup):
-    pass
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """Usage errors as one ``error: …`` line naming the option (Typer draws a box of 3–5
+        lines), so that ``grep ^error:`` finds every mistake; exit code 2 as before."""
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _click.exceptions.ClickException as e:
+            where = e.ctx.command_path if getattr(e, "ctx", None) is not None else "pansharp"
+            _fail(f"{e.format_message()} (see: {where} --help)")
+            sys.exit(e.exit_code)
+        except typer.Abort:
+            err.print("[bold red]aborted[/]")
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _rank() -> int:
+    """This process's rank under ``torchrun`` (0 otherwise): only rank 0 prints usage errors."""
+    try:
+        return int(os.environ.get("RANK", "0"))
+    except ValueError:
+        return 0
 
 
 app = typer.Typer(
@@ -102,19 +124,30 @@ Noise = _choices("Noise", NOISE)
 Device = _choices("Device", ("auto", "cpu", "cuda"))
 TrainSrf = _choices("TrainSrf", TRAIN_SRF)
 Padding = _choices("Padding", PADDINGS)
-Sensor = _choices("Sensor", tuple(SENSORS))
+Sensor = _choices("Sensor", SENSOR_NAMES)
 Srf = _choices("Srf", SRF_MODES)
 HcsMode = _choices("HcsMode", HCS_MODES)
 Format = _choices("Format", ("table", "json", "csv"))
 PrepMode = _choices("PrepMode", PREPARE_MODES)
-Precision = _choices("Precision", ("fp32", "tf32", "bf16"))
+Precision = _choices("Precision", PRECISIONS)
 
 
 def _positive(value: float | None) -> float | None:
-    """Option callback: a strictly positive number (Typer's ``min`` cannot exclude 0)."""
-    if value is not None and not value > 0:
-        raise typer.BadParameter(f"{value:g} is not above 0")
+    """Option callback: a finite number above 0 (Typer's ``min`` cannot exclude 0, and lets
+    ``inf`` and ``1e400`` through)."""
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise typer.BadParameter(f"{value:g} is not a finite number above 0")
     return value
+
+
+def _finite(value: float | None) -> float | None:
+    """Option callback: a finite number (with the option's own ``min``)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value:g} is not a finite number")
+    return value
+
+
+SEED_MAX = 2**63 - 1  # torch's generators take seeds in [0, 2**63)
 
 
 # Options defined once, reused by every subcommand that takes them.
@@ -150,7 +183,10 @@ def main(version: Annotated[bool, typer.Option("--version", callback=_version, i
 
 
 def _fail(message: str, code: int = 1) -> typer.Exit:
-    err.print(f"[bold red]error:[/] {escape(' '.join(str(message).split()))}")
+    """Print ``error: MESSAGE`` on one line (once under torchrun: rank 0; every process gets the
+    same message there); return the exit to raise."""
+    if _rank() == 0:
+        err.print(f"[bold red]error:[/] {escape(' '.join(str(message).split()))}")
     return typer.Exit(code)
 
 
@@ -158,6 +194,8 @@ def _fail(message: str, code: int = 1) -> typer.Exit:
 def _errors():
     """Turn data/runtime errors into one line on stderr and exit code 1 (2 for a usage error);
     an interruption exits with ``128 + signal``."""
+    from rasterio.errors import RasterioError
+
     try:
         yield
     except UsageError as e:
@@ -168,16 +206,47 @@ def _errors():
         raise _fail(f"raster error: {e}") from None
     except KeyboardInterrupt as e:
         code = signals.exit_code(e)
-        err.print("[bold red]interrupted[/]" if code == 130 else f"[bold red]stopped by {escape(str(e))}[/]")
+        note = getattr(e, "note", "")
+        err.print(("[bold red]interrupted[/]" if code == 130 else f"[bold red]stopped by {escape(str(e))}[/]")
+                  + (f"; {escape(note)}" if note else ""))
         raise typer.Exit(code) from None
+
+
+class _LogLines:
+    """Progress as plain lines when stderr is not a terminal (a log file, a batch job): a line
+    when a new tenth of the work is done (from 5 s after the start) or 30 s after the last line,
+    as GDAL's ``-progress`` and rsync do in logs; a bar cannot redraw there."""
+
+    EVERY, QUIET_START = 30.0, 5.0
+
+    def __init__(self, what: str, clock=time.monotonic):
+        self.what, self.clock = what, clock
+        self.start = self.last = clock()
+        self.tenth: dict[str, int] = {}
+
+    def __call__(self, stage: str, done: int, total: int, extra: str = "") -> None:
+        now = self.clock()
+        tenth = 10 * done // total if total and done <= total else -1
+        new_tenth = tenth > self.tenth.get(stage, 0)
+        if not (now - self.last >= self.EVERY or (new_tenth and now - self.start >= self.QUIET_START)):
+            return
+        self.tenth[stage] = max(tenth, self.tenth.get(stage, 0))
+        self.last = now
+        share = f" ({100 * done // total}%)" if tenth >= 0 else ""
+        label = f"{self.what} {stage}" if stage and stage != self.what else self.what
+        err.print(f"progress: {escape(label)} {done}/{total}{share}, {now - self.start:.0f} s"
+                  + (f", {escape(extra)}" if extra else ""))
 
 
 @contextmanager
 def _progress(quiet: bool, what: str):
-    """A rich progress bar on stderr when it is a terminal; yields a ``(stage, done, total)``
-    callback (None when quiet or not a terminal: a bar cannot redraw in a log file)."""
-    if quiet or not err.is_terminal:
+    """A rich progress bar on stderr when it is a terminal, else :class:`_LogLines`; yields a
+    ``(stage, done, total)`` callback (None when quiet)."""
+    if quiet:
         yield None
+        return
+    if not err.is_terminal:
+        yield _LogLines(what)
         return
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=err, transient=True) as bar:
@@ -244,7 +313,7 @@ def _bidx(value: str | None) -> tuple[int, ...] | None:
 
 @command
 def prepare(
-    src: Annotated[Path, typer.Argument(help="SpaceNet-style folder (or, with --mode full/reduced, an MS GeoTIFF).")],
+    src: Annotated[Path, typer.Argument(metavar="SRC", help="SpaceNet-style folder (or, with --mode full/reduced, an MS GeoTIFF).")],
     out_dir: Annotated[Path, typer.Argument(metavar="OUT", help="Output folder (created).")],
     mode: Annotated[PrepMode, typer.Option("--mode", help="simulate: the paper's protocol; full: real pairs, no reference; reduced: Wald's protocol on real pairs (the MS is the reference).")] = PrepMode.simulate,
     pan: PanOpt = None,
@@ -253,8 +322,8 @@ def prepare(
     sigma: Sigma = None,
     sensor: SensorOpt = None,
     padding: PaddingOpt = Padding.reflect,
-    gain: Annotated[float, typer.Option("--gain", min=0.0, help="Poisson gain γ (0: noiseless; the paper's noisy runs: 0.02).")] = 0.0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the noise and of the split.")] = 0,
+    gain: Annotated[float, typer.Option("--gain", min=0.0, callback=_finite, help="Poisson gain γ (0: noiseless; the paper's noisy runs: 0.02).")] = 0.0,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of the noise and of the split.")] = 0,
     split: Annotated[Path | None, typer.Option("--split", help='JSON {"train": [...], "test": [...]} of keys.')] = None,
     test_fraction: Annotated[float, typer.Option("--test-fraction", min=0.0, max=0.99, help="Test share without --split.")] = 0.1,
     ms_block: MsBlock = 1,
@@ -304,7 +373,7 @@ def _prepare_summary(report) -> None:
 
 @command
 def infer(
-    scene: Annotated[Path, typer.Argument(help="MS GeoTIFF or tile folder; or a folder of scenes / a .txt list of them (then -o is a folder).")],
+    scene: Annotated[Path, typer.Argument(metavar="SCENE", help="MS GeoTIFF or tile folder; or a folder of scenes / a .txt list of them (then -o is a folder).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF (a folder for many scenes).", show_default=False)],
     pan: PanOpt = None,
     bidx: Bidx = None,
@@ -322,10 +391,10 @@ def infer(
     adapt_steps: Annotated[int | None, typer.Option("--adapt-steps", min=1, help="Training steps of --adapt (default 1000: about 2 minutes on 2 CPU cores).", rich_help_panel="Adapting to the scene")] = None,
     adapt_minutes: Annotated[float | None, typer.Option("--adapt-minutes", callback=_positive, help="Train for this wall time instead of a number of steps (not repeatable).", rich_help_panel="Adapting to the scene")] = None,
     adapt_save: Annotated[Path | None, typer.Option("--adapt-save", help="Also save the adapted weights (.safetensors), to fuse other scenes with --model.", rich_help_panel="Adapting to the scene")] = None,
-    adapt_balance: Annotated[float | None, typer.Option("--adapt-balance", min=0.0, help="Weight of the band-balance prior of --adapt (default 0.02; 0: the paper's GDD + EI only).", rich_help_panel="Adapting to the scene")] = None,
+    adapt_balance: Annotated[float | None, typer.Option("--adapt-balance", min=0.0, callback=_finite, help="Weight of the band-balance prior of --adapt (default 0.02; 0: the paper's GDD + EI only).", rich_help_panel="Adapting to the scene")] = None,
     adapt_shared: Annotated[bool, typer.Option("--adapt-shared", help="Many scenes: learn once on tiles of all of them, instead of once per scene.", rich_help_panel="Adapting to the scene")] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of --adapt (tiles, initialisation, order, transforms).", rich_help_panel="Adapting to the scene")] = 0,
-    gain: Annotated[float, typer.Option("--gain", min=0.0, help="Poisson gain of the data in [0, 1] units: --adapt trains with SURE when above 0.", rich_help_panel="Adapting to the scene")] = 0.0,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of --adapt (tiles, initialisation, order, transforms).", rich_help_panel="Adapting to the scene")] = 0,
+    gain: Annotated[float, typer.Option("--gain", min=0.0, callback=_finite, help="Poisson gain of the data in [0, 1] units: --adapt trains with SURE when above 0.", rich_help_panel="Adapting to the scene")] = 0.0,
     hcs_mode: Annotated[HcsMode, typer.Option("--hcs-mode", help="HCS variant (Padwick 2010).")] = HcsMode.smart,
     hcs_smooth: Annotated[int, typer.Option("--hcs-smooth", min=1, help="HCS smart: smoothing box, pan pixels (odd).")] = 7,
     window: Annotated[int, typer.Option("--window", min=16, help="Window side in pan pixels (memory bound).")] = 1024,
@@ -393,13 +462,18 @@ def infer(
             def adapt_progress(step: int, total: int, loss: float) -> None:
                 if progress_to.get("cb"):
                     progress_to["cb"]("adapting", step, total)
+            from .adapt import starting_weights
+
             make_fuser = adapt_fuser(settings, opts, device.value, adapt_save, overwrite, adapt_progress)
-            inputs = (Path(model),) if model is not None else ()
+            inputs = tuple(starting_weights(opts))  # never an output, whatever --overwrite says
         elif use_model:
             from .precision import check as check_precision
             from .train import resolve_device
 
+            from .precision import notes as precision_notes
+
             check_precision(precision.value, resolve_device(device.value))
+            _warn(precision_notes(precision.value, resolve_device(device.value)), quiet)
             make_fuser, weights_file = model_fuser(model, settings, device.value, precision.value)
             inputs = (weights_file,)
         else:
@@ -413,11 +487,19 @@ def infer(
         if many:
             if pan is not None:
                 raise typer.BadParameter("--pan names the pan of one scene; with many scenes each is found by its layout")
+            shared_ckpt = None
             if adapt and adapt_shared:
+                from .adapt import checkpoint_path
+
+                shared_ckpt = checkpoint_path(adapt_save if adapt_save is not None else output)
                 make_fuser = _shared_adapter(scene, settings, opts, device.value, adapt_save, overwrite, quiet,
-                                             ratio, scale, bands, ms_block)
-            _infer_many(scene, output, make_fuser, preview, overwrite, quiet, as_json, kwargs,
-                        shard_kn if shard is not None else None)
+                                             ratio, scale, bands, ms_block, shared_ckpt)
+            ok = _infer_many(scene, output, make_fuser, preview, overwrite, quiet, as_json, kwargs,
+                             shard_kn if shard is not None else None)
+            if shared_ckpt is not None and ok:
+                shared_ckpt.unlink(missing_ok=True)  # every scene is fused: the shared learning is done
+            if not ok:
+                raise typer.Exit(1)
             return
         if shard is not None:
             raise typer.BadParameter("--shard splits many scenes (a folder or a list); this is one scene")
@@ -427,11 +509,9 @@ def infer(
         found = [] if pan is not None else [
             f"using the pan {files.pan} (found by the SpaceNet conventions; --pan chooses another)"]
         _warn(found, quiet)
-        if adapt_save is not None:
-            from .fsutil import check_not_an_input, check_output_file
-            check_not_an_input(adapt_save, (files.ms, files.pan, files.ref, output, preview, *inputs),
-                               option="--adapt-save")
-            check_output_file(adapt_save, overwrite)
+        if adapt_save is not None:  # before any training: refused at once (the final check knows the run)
+            from .adapt import check_save
+            check_save(adapt_save, overwrite, (files.ms, files.pan, files.ref, output, preview, *inputs))
         with _progress(quiet, "model" if use_model else method.value) as cb:
             progress_to["cb"] = cb
             report = fuse_files(files, output, make_fuser, overwrite=overwrite, preview=preview, progress=cb, **kwargs)
@@ -449,7 +529,7 @@ def infer(
 
 
 def _shared_adapter(source: Path, settings, opts, device: str, save: Path | None, overwrite: bool, quiet: bool,
-                    ratio, scale, bands, ms_block):
+                    ratio, scale, bands, ms_block, checkpoint: Path | None = None):
     """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
     from .infer import list_scenes, shared_adapt_fuser
     from .rasters import pair_scene
@@ -467,7 +547,7 @@ def _shared_adapter(source: Path, settings, opts, device: str, save: Path | None
     _warn(skipped, quiet)
     with _progress(quiet, "shared model") as cb:
         make = shared_adapt_fuser(pairs, settings, opts, device, save, overwrite,
-                                  (lambda s, n, loss: cb("adapting", s, n)) if cb else None)
+                                  (lambda s, n, loss: cb("adapting", s, n)) if cb else None, checkpoint)
     if not quiet:
         err.print(f"adapted once on {len(pairs)} scenes" + (f"; weights {escape(str(save))}" if save else ""))
     return make
@@ -481,12 +561,14 @@ def _adapted_line(a: dict) -> str:
 def _report_json(report) -> dict:
     return {"output": str(report.output), "method": report.method, "shape": list(report.shape),
             "dtype": report.dtype, "windows": report.windows, "invalid_pixels": report.invalid_pixels,
-            "nodata": report.nodata, "seconds": round(report.seconds, 3), "notes": report.notes,
+            "nodata": "nan" if report.nodata is not None and report.nodata != report.nodata else report.nodata,
+            "seconds": round(report.seconds, 3), "notes": report.notes,
             **({"adapted": report.adapted} if report.adapted else {})}
 
 
 def _infer_many(source: Path, outdir: Path, make_fuser, preview: Path | None, overwrite: bool, quiet: bool,
-                as_json: bool, kwargs: dict, shard: tuple[int, int] | None = None) -> None:
+                as_json: bool, kwargs: dict, shard: tuple[int, int] | None = None) -> bool:
+    """Fuse a batch and report it; True when no scene failed."""
     from .infer import fuse_many, list_scenes, select_shard
 
     listed = list_scenes(source)
@@ -496,7 +578,7 @@ def _infer_many(source: Path, outdir: Path, make_fuser, preview: Path | None, ov
         if not quiet:
             err.print(f"shard {k}/{n}: {len(listed)} of {total} scenes")
         if not listed:
-            return
+            return True
     with _progress(quiet, "scenes") as cb:
         outcomes = fuse_many(listed, outdir, make_fuser, preview_dir=preview, overwrite=overwrite, source=source,
                              on_scene=(lambda o, k, n: cb(o.key, k, n)) if cb else None, **kwargs)
@@ -519,8 +601,7 @@ def _infer_many(source: Path, outdir: Path, make_fuser, preview: Path | None, ov
             sys.stdout.write(json.dumps({"scene": o.key, "status": o.status,
                                          "output": str(o.output) if o.output else None,
                                          **({"report": _report_json(o.report)} if o.report else {})}) + "\n")
-    if failed:
-        raise typer.Exit(1)
+    return not failed
 
 
 # ---------------------------------------------------------------- train
@@ -534,22 +615,22 @@ RUN_SETTINGS = ("group", "loss", "noise", "batch_size", "lr", "seed", "eval_ever
 @command
 def train(
     ctx: typer.Context,
-    tiles: Annotated[Path | None, typer.Option("--tiles", help="A prepare folder (either mode).")] = None,
+    tiles: Annotated[Path | None, typer.Option("--tiles", help="A prepare folder (either mode); required unless --resume (a resumed run keeps its own).")] = None,
     group: Annotated[GroupName, typer.Option("--group", help="EI transformation group (none: no EI).")] = GroupName("pan-tilt"),
     loss: Annotated[LossName, typer.Option("--loss", help="Measurement-consistency or competitor loss.")] = LossName.gdd,
     noise: Annotated[Noise, typer.Option("--noise", help="auto: SURE when the manifest's gain is above 0.")] = Noise.auto,
     epochs: Annotated[int | None, typer.Option("--epochs", min=1, help="Epochs (default 100 unless --steps).")] = None,
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Optimiser steps instead of epochs.")] = None,
     batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Tiles per step.")] = 1,
-    lr: Annotated[float, typer.Option("--lr", min=0.0, help="Adam learning rate (× 0.9 every 500 epochs).")] = 1e-3,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of initialisation, order, transforms and noise.")] = 0,
+    lr: Annotated[float, typer.Option("--lr", min=0.0, callback=_finite, help="Adam learning rate (× 0.9 every 500 epochs).")] = 1e-3,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of initialisation, order, transforms and noise.")] = 0,
     device: DeviceOpt = Device.auto,
     out_dir: Annotated[Path | None, typer.Option("--out", help="Run folder (default runs/LOSS-GROUP-TIME).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,
     eval_every: Annotated[int, typer.Option("--eval-every", min=1, help="Evaluate the test split every N epochs.")] = 1,
     checkpoint_every: Annotated[int, typer.Option("--checkpoint-every", min=1, help="Checkpoint every N steps.")] = 100,
     range_fraction: Annotated[float, typer.Option("--range-fraction", min=0.001, max=1.0, help="Scale of the transform ranges (0.1: the paper's; 1: full).")] = 0.1,
-    ei_weight: Annotated[float, typer.Option("--ei-weight", min=0.0, help="Weight of the EI term.")] = 1.0,
+    ei_weight: Annotated[float, typer.Option("--ei-weight", min=0.0, callback=_finite, help="Weight of the EI term.")] = 1.0,
     srf: Annotated[TrainSrf, typer.Option("--srf", help="R_pan: average, fixed, regress (before training) or joint (learned).")] = TrainSrf.average,
     srf_weights: SrfWeights = None,
     batch_norm: Annotated[bool, typer.Option("--batch-norm", help="Batch normalisation in PanNet's blocks.")] = False,
@@ -579,26 +660,29 @@ def train(
         raise typer.BadParameter("--resume needs --out RUN_FOLDER")
     if not resume and tiles is None:
         raise typer.BadParameter("--tiles is required (a prepare folder)")
-    if resume:
-        given = [n for n in RUN_SETTINGS if ctx.get_parameter_source(n).name not in ("DEFAULT", "DEFAULT_MAP")]
-        if given:
-            flags = ", ".join("--" + n.replace("_", "-") for n in given)
-            raise typer.BadParameter(f"{flags}: a resumed run keeps the settings it started with (only --epochs or "
-                                     f"--steps may extend it); to train with other settings, start a new run with "
-                                     f"--init {out_dir / 'model.safetensors'}")
+    given: dict = {}
+    if resume:  # compared with the run's own settings by the library: equal ones are accepted
+        values = locals()
+        for n in RUN_SETTINGS:
+            if ctx.get_parameter_source(n).name not in ("DEFAULT", "DEFAULT_MAP"):
+                v = weights if n == "srf_weights" else values[n]
+                given[n] = v.value if isinstance(v, Enum) else str(v) if isinstance(v, Path) else v
     with _errors():
         if world.parallel:
             distributed.init(world, resolve_device(distributed.device_for(world, device.value)))
         bar = None if quiet or not err.is_terminal else Progress(
             TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[terms]}"),
             TimeElapsedColumn(), console=err, transient=True)
+        lines = _LogLines("train") if not quiet and bar is None else None
         task = None
 
         def update(step: int, total: int, rec: dict) -> None:
             nonlocal task
+            terms = " ".join(f"{k} {v:.3g}" for k, v in rec.items() if k not in ("kind", "step", "epoch", "lr"))
+            if lines is not None:
+                lines("steps", step, total, terms)
             if bar is None:
                 return
-            terms = " ".join(f"{k} {v:.3g}" for k, v in rec.items() if k not in ("kind", "step", "epoch", "lr"))
             if task is None:
                 task = bar.add_task("train", total=total, terms="")
             bar.update(task, completed=step, total=total, terms=terms)
@@ -608,7 +692,7 @@ def train(
                 bar.start()
             if resume:
                 report = resume_run(out_dir, steps=steps, epochs=epochs, device=device.value, progress=update,
-                                    tiles=tiles, world=world)
+                                    tiles=tiles, world=world, settings=given)
             else:
                 cfg = TrainConfig(tiles=str(tiles), group=group.value, loss=loss.value, noise=noise.value,
                                   epochs=epochs, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
@@ -667,14 +751,14 @@ def _score_table(records: list[dict]) -> None:
     for k, label in cols:
         table.add_column(q2n_name if k == "q2n" else label, justify="right")
     for r in records:
-        table.add_row(escape(r["path"]), *("-" if r.get(k) is None else f"{r[k]:.4f}" for k, _ in cols))
+        table.add_row(escape(r["path"]), *("n/a" if r.get(k) is None else f"{r[k]:.4f}" for k, _ in cols))
     wide = max(len(r["path"]) for r in records) + 11 * len(cols)
     Console(highlight=False, width=max(out.width, wide)).print(table)
 
 
 @command
 def score(
-    fused: Annotated[list[str], typer.Argument(help="Fused GeoTIFFs ('-' reads paths from stdin).")],
+    fused: Annotated[list[str], typer.Argument(metavar="FUSED", help="Fused GeoTIFFs ('-' reads paths from stdin).")],
     ms: Annotated[Path | None, typer.Option("--ms", help="The MS the fused file was made from.")] = None,
     pan: Annotated[Path | None, typer.Option("--pan", help="The pan the fused file was made from.")] = None,
     ref: Annotated[Path | None, typer.Option("--ref", help="Reference HRMS (enables PSNR, SSIM, ERGAS, SAM, Q, Q2n, SCC).")] = None,
@@ -693,12 +777,13 @@ def score(
 ) -> None:
     """Score fused images: HQNR, Khan's D_λ, D_S^R, RQNR, reprojection metrics, D_ρ, the classic and the
     paper's QNR (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q/Q2n/SCC. Memory stays bounded."""
-    from .fsutil import check_not_an_input, check_output_file
+    from .fsutil import check_not_an_input, check_output_file, check_suffix
     from .score import METRIC_ORDER, input_files, score_many
 
     paths = []
     for p in fused:
-        paths += [line.strip() for line in sys.stdin if line.strip()] if p == "-" else [p]
+        # '-': one path per line; blank lines and '# comments' are skipped (as in infer's lists)
+        paths += [ln.strip() for ln in sys.stdin if ln.strip() and not ln.strip().startswith("#")] if p == "-" else [p]
     if not paths:
         raise typer.BadParameter("no fused files given")
     override = _mtf_settings(sigma, sensor, padding or Padding.reflect)
@@ -709,6 +794,7 @@ def score(
     if plot is not None:
         with _errors():
             check_not_an_input(plot, [*map(Path, paths), *input_files(paths, kwargs)], option="--plot")
+            check_suffix(plot, (".png",), "--plot", "a PNG chart")
             check_output_file(plot, overwrite)
     records, failed = [], []
     writer = csv.writer(sys.stdout) if fmt == Format.csv else None
@@ -728,6 +814,8 @@ def score(
                 continue
             rec = result
             records.append(rec)
+            if not quiet:  # what makes a number null or partial, in every format
+                _warn([f"{rec['path']}: {n}" for n in rec.get("notes", ())], quiet)
             if fmt == Format.json:
                 sys.stdout.write(json.dumps(rec) + "\n")
                 sys.stdout.flush()

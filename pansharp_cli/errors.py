@@ -8,8 +8,10 @@ ordinary exceptions.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:  # the CLI imports this module before any command needs torch
+    import torch
 
 
 class PansharpError(Exception):

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 import torch
 from kornia.geometry.transform import warp_perspective
 
+from .choices import GROUPS
 from .errors import PansharpError, check_shape
 
-GROUPS = ("shift", "rotation", "scale", "similarity", "affine", "pan-tilt", "perspective", "homography")
 FREE: dict[str, frozenset[str]] = {
     "shift": frozenset({"shift"}),
     "rotation": frozenset({"rotation"}),

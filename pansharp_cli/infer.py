@@ -30,7 +30,7 @@ from .physics import MTF, MTFSettings
 from .precision import arithmetic, check as check_precision
 from .layouts import SceneFiles
 from .rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, check_creation_options,
-                      check_nodata, iter_blocks, output_profile, pair_scene)
+                      check_ms_has_data, check_nodata, output_profile, pair_scene)
 from .resample import upsample
 from .windows import SceneWindow, count_windows, iter_scene_windows, round_up
 
@@ -153,11 +153,14 @@ class ModelFuser:
     opts = ClassicalOptions(method="interp")  # window tensors need no smoothed pan
 
     def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
-                 scene_level: float | None = None, precision: str = "fp32"):
+                 scene_level: float | None = None, precision: str = "fp32", adapted: dict | None = None,
+                 checkpoint: Path | None = None):
         check_precision(precision, device)
         self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
         self.gain, self.scene_level, self.precision = float(gain), scene_level, precision
         self.name = "model"
+        self.adapted = adapted  # what adapting on this scene did; None for a model loaded as it is
+        self.checkpoint = checkpoint  # the adaptation's checkpoint, removed once the output is written
 
     def halo(self, ratio: int) -> int:
         return self.model.halo()
@@ -238,12 +241,27 @@ def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -
     return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.ratio, fuser.opts, fuser.support(pair.ratio))
 
 
-def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None) -> dict[str, str]:
-    """The tags ``infer`` writes; ``score`` reads them back to find the inputs."""
+def input_tags(role: str, path: Path, output: Path) -> dict[str, str]:
+    """``ROLE`` (the absolute path), ``ROLE_REL`` (relative to the output's folder, so that a
+    delivery moved as a whole still scores) and ``ROLE_FINGERPRINT`` (:func:`fsutil.fingerprint`,
+    so that ``score`` can tell when the file is no longer the one fused)."""
+    from .fsutil import fingerprint
+
+    path = Path(path).resolve()
+    tags = {role: str(path), f"{role}_FINGERPRINT": fingerprint(path)}
+    try:
+        tags[f"{role}_REL"] = os.path.relpath(path, Path(output).resolve().parent)
+    except ValueError:  # another drive (Windows): no relative path
+        pass
+    return tags
+
+
+def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None, output: Path) -> dict[str, str]:
+    """The tags ``infer`` writes; ``score`` reads them back to find the inputs and check them."""
     tags = {
         **fuser.tags(),
-        "MS": str(pair.ms_path.resolve()),
-        "PAN": str(pair.pan_path.resolve()),
+        **input_tags("MS", pair.ms_path, output),
+        **input_tags("PAN", pair.pan_path, output),
         "RATIO": str(pair.ratio),
         "MTF": json.dumps(mtf.describe(pair.bands)),
         "SCALE": f"{pair.ms_radiometry.scale:g}",
@@ -256,17 +274,8 @@ def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None) -> di
     if pair.ms_block > 1:
         tags["MS_BLOCK"] = str(pair.ms_block)
     if ref is not None:
-        tags["REF"] = str(Path(ref).resolve())
+        tags |= input_tags("REF", ref, output)
     return {TAG_PREFIX + k: v for k, v in tags.items()}
-
-
-def _check_ms_has_data(reader: SceneReader, pair: ScenePair) -> None:
-    """Refuse an MS without a single valid pixel over the pan extent (reads the LR grid only)."""
-    h, w = pair.lr_shape
-    for win in iter_blocks(h, w, 1024):
-        if reader.read_ms(win)[1].any():
-            return
-    raise PansharpError(f"{pair.ms_path}: no valid pixel over the pan extent (all nodata or NaN)")
 
 
 def _batches(wins: list[SceneWindow], size: int) -> list[list[SceneWindow]]:
@@ -334,8 +343,10 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     total = count_windows(pair.pan_shape, pair.ratio, window)
     out_nodata = nodata if nodata is not None else (ms_rad.nodata if ms_rad.nodata is not None
                                                     else pair.pan_radiometry.nodata)
+    if out_nodata is None and np.issubdtype(np.dtype(ms_rad.dtype), np.floating):
+        out_nodata = float("nan")  # a float output marks pixels without valid input as NaN, tagged nodata
     with bounded_gdal_cache(), SceneReader(pair) as reader:
-        _check_ms_has_data(reader, pair)
+        check_ms_has_data(reader, pair)
         m = None
         if fuser.needs_stats:
             m = Moments(pair.bands)
@@ -353,7 +364,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         prof = output_profile(W, H, pair.bands, ms_rad.dtype, pair.crs, pair.pan_transform,
                               out_nodata, creation_options)
         invalid = 0
-        tags = output_tags(pair, fuser, mtf, ref)
+        tags = output_tags(pair, fuser, mtf, ref, output)
         with RasterWriter(output, prof, overwrite, tags, pair.descriptions) as w, ThreadPoolExecutor(1) as io:
             # One I/O thread reads the next group and writes the last one while this one is
             # fused (GDAL releases the GIL); it alone touches the datasets, in order.
@@ -397,18 +408,18 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     if invalid and out_nodata is None:
         notes.append(f"{invalid} pixels have no valid input and were written as 0 (no nodata value; "
                      "pass --nodata to mark them)")
-    adapted = fuser.info.get("adapt", {}).get("report") if isinstance(fuser, ModelFuser) else None
+    adapted = fuser.adapted if isinstance(fuser, ModelFuser) else None
     return FuseReport(Path(output), fuser.name, (pair.bands, H, W), ms_rad.dtype, total, invalid,
                       out_nodata, time.perf_counter() - start, notes, adapted)
 
 
-MakeFuser = Callable[[ScenePair], tuple["Fuser", MTF]]
+MakeFuser = Callable[[ScenePair, Path | None], tuple["Fuser", MTF]]  # (pair, the output it is for)
 
 
 def classical_fuser(opts: ClassicalOptions, mtf: MTFSettings) -> MakeFuser:
     """A factory of classical fusers: the method of ``opts`` with the MTF of ``mtf`` at each
     pair's ratio."""
-    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
+    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         m = mtf.for_pair(pair)
         return ClassicalFuser(opts, m), m
     return make
@@ -431,7 +442,7 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
     ways = ("learn on the scene itself with --adapt, or name a classical --method" if shipped
             else "name a classical --method, or learn on the scene with --adapt")
 
-    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
+    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         if cfg.bands != pair.bands:
             raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model expects {cfg.bands} MS bands, "
                                 f"{pair.ms_path} has {pair.bands}: {ways} (or select bands with -b/--bidx)")
@@ -449,40 +460,59 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
 
 
 def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None, overwrite: bool = False,
-                progress: Callable[[int, int, float], None] | None = None) -> MakeFuser:
+                progress: Callable[[int, int, float], None] | None = None, resumable: bool = True) -> MakeFuser:
     """A factory of fusers that first learn on each pair (:func:`adapt.adapt`), then fuse it
-    with what they learnt; ``save`` also writes the adapted weights (``--adapt-save``)."""
+    with what they learnt; ``save`` also writes the adapted weights (``--adapt-save``). With
+    ``resumable``, the training checkpoints beside the output (:func:`adapt.checkpoint_path`),
+    so that the identical command continues a stopped run; the checkpoint goes once the output
+    is written."""
     from . import adapt as adapt_mod
     from .train import resolve_device
 
     dev = resolve_device(device)
 
-    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
-        net, info, report = adapt_mod.adapt([pair], mtf, opts, str(dev), progress)
+    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
+        ckpt = adapt_mod.checkpoint_path(output) if resumable and output is not None else None
+        inputs = (pair.ms_path, pair.pan_path, *adapt_mod.starting_weights(opts))
+
+        def check(key: str) -> None:
+            if save is not None:
+                adapt_mod.check_save(save, overwrite, inputs, key)
+
+        net, info, report = adapt_mod.adapt([pair], mtf, opts, str(dev), progress, ckpt, check)
         if save is not None:
             info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
-            adapt_mod.save(save, net, info, overwrite, inputs=(pair.ms_path, pair.pan_path))
+            adapt_mod.save(save, net, info, overwrite, inputs=inputs)
         level = report.levels[0]
-        return ModelFuser(net, info, dev, report.input_level / level, level), mtf.for_pair(pair)
+        return (ModelFuser(net, info, dev, report.input_level / level, level, adapted=info["adapt"]["report"],
+                           checkpoint=ckpt), mtf.for_pair(pair))
     return make
 
 
 def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None,
-                       overwrite: bool = False, progress: Callable[[int, int, float], None] | None = None) -> MakeFuser:
+                       overwrite: bool = False, progress: Callable[[int, int, float], None] | None = None,
+                       checkpoint: Path | None = None) -> MakeFuser:
     """Learn once on tiles of all ``pairs`` (``--adapt-shared``), then fuse each scene with that
-    model at its own level; ``save`` writes the weights."""
+    model at its own level; ``save`` writes the weights; ``checkpoint`` makes the learning
+    resumable (the caller removes it once the batch is done)."""
     from . import adapt as adapt_mod
     from .train import resolve_device
 
     dev = resolve_device(device)
-    net, info, report = adapt_mod.adapt(pairs, mtf, opts, str(dev), progress)
+    inputs = [f for p in pairs for f in (p.ms_path, p.pan_path)] + adapt_mod.starting_weights(opts)
+
+    def check(key: str) -> None:
+        if save is not None:
+            adapt_mod.check_save(save, overwrite, inputs, key)
+
+    net, info, report = adapt_mod.adapt(pairs, mtf, opts, str(dev), progress, checkpoint, check)
     if save is not None:
         info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
-        adapt_mod.save(save, net, info, overwrite, inputs=[f for p in pairs for f in (p.ms_path, p.pan_path)])
+        adapt_mod.save(save, net, info, overwrite, inputs=inputs)
 
-    def make(pair: ScenePair) -> tuple[Fuser, MTF]:
+    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level), mtf.for_pair(pair)
+        return ModelFuser(net, info, dev, gain, level, adapted=info["adapt"]["report"]), mtf.for_pair(pair)
     return make
 WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
 
@@ -502,24 +532,28 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     ``WINDOW_HALO_FACTOR`` halos of the method is raised to that, with a note: below it, the
     halo read around every window would cost more than the window itself.
     """
-    from .fsutil import check_not_an_input, check_output_file, temp_path_for
+    from .fsutil import check_not_an_input, check_output_file, check_suffix, temp_path_for
     from .outputs import to_cog, write_preview
 
     output = Path(output)
     sources = (files.ms, files.pan, files.ref, *inputs)
     check_not_an_input(output, sources, option="-o")
+    check_suffix(output, (".tif", ".tiff"), "-o", "a GeoTIFF" + (" (COG)" if cog else ""))
     check_output_file(output, overwrite)
     if preview is not None:
         check_not_an_input(Path(preview), (*sources, output), option="--preview")
+        check_suffix(Path(preview), (".png",), "--preview", "a PNG quicklook")
         check_output_file(Path(preview), overwrite)
     if cog:
         check_creation_options(creation_options or {}, "COG")
     pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block)
-    fuser, mtf = make_fuser(pair)
+    fuser, mtf = make_fuser(pair, output)
     notes = []
     mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)
+    if isinstance(fuser, ClassicalFuser):
+        fuser.opts.check_fits(pair.pan_shape, pair.pan_path)
     least = round_up(WINDOW_HALO_FACTOR * fuser.halo(pair.ratio), pair.ratio)
     if window < least:
         notes.append(f"--window {window} is narrower than twice the {fuser.halo(pair.ratio)}-pixel halo that "
@@ -541,6 +575,8 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     report.notes[:0] = notes
     if preview is not None:
         write_preview(pair, output, Path(preview), overwrite)
+    if isinstance(fuser, ModelFuser) and fuser.checkpoint is not None:
+        fuser.checkpoint.unlink(missing_ok=True)  # the adaptation is done: its output is written
     return report
 
 
@@ -606,12 +642,18 @@ def list_scenes(src: Path) -> list[ListedScene]:
     return listed
 
 
+SHARD_MAX = 10_000_000  # more shards than any scheduler's array (Slurm's MaxArraySize is at most 4,000,001)
+
+
 def parse_shard(text: str) -> tuple[int, int]:
     """``"K/N"`` → ``(K, N)``, ``1 ≤ K ≤ N``; raises :class:`UsageError` naming ``--shard``."""
     try:
         k, n = (int(v) for v in text.split("/"))
     except ValueError:
         raise UsageError(f"--shard {text!r}: expected K/N, two whole numbers (shard K of N, K from 1 to N)") from None
+    if not 1 <= n <= SHARD_MAX:
+        raise UsageError(f"--shard {text}: N must be from 1 to {SHARD_MAX:,} (no job array has more tasks; "
+                         f"got {n:,})")
     if not 1 <= k <= n:
         raise UsageError(f"--shard {text}: K must be from 1 to N (got shard {k} of {n})")
     return k, n
@@ -644,8 +686,17 @@ class SceneOutcome:
     report: FuseReport | None = None
 
 
-def _prepare_dir(path: Path, what: str) -> None:
-    """Create an output folder of a batch and check once that it takes files."""
+def _prepare_dir(path: Path, what: str) -> list[Path]:
+    """Create an output folder of a batch and check once that it takes files; returns the
+    folders it created (removed again by :func:`_remove_if_empty` when nothing was written)."""
+    from .fsutil import check_not_protected
+
+    check_not_protected(path, folder=True)
+    created = []
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        created.append(p)
+        p = p.parent
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -653,7 +704,29 @@ def _prepare_dir(path: Path, what: str) -> None:
     if not path.is_dir():
         raise PansharpError(f"{path}: exists and is not a folder")
     if not os.access(path, os.W_OK | os.X_OK):
+        _remove_if_empty(created)
         raise PansharpError(f"{path}: {what} folder is not writable")
+    return created
+
+
+def _remove_if_empty(created: list[Path]) -> None:
+    """Remove the folders a batch created (innermost first) where they stayed empty."""
+    for d in created:
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
+def is_pansharp_output(path: Path) -> bool:
+    """Whether ``path`` is a GeoTIFF ``infer`` wrote (it carries the ``PANSHARP_METHOD`` tag)."""
+    from .rasters import open_raster
+
+    try:
+        with open_raster(path) as ds:
+            return TAG_PREFIX + "METHOD" in ds.tags()
+    except PansharpError:
+        return False
 
 
 def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *, preview_dir: Path | None = None,
@@ -676,24 +749,40 @@ def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *,
     for folder, option in ((outdir, "-o"), (preview_dir, "--preview")):
         if folder is not None:
             check_not_an_input(Path(folder), roots, folder=True, may_hold_inputs=True, option=option)
-    _prepare_dir(outdir, "output")
+    from rasterio.errors import RasterioError
+
+    created = [_prepare_dir(outdir, "output")]
     if preview_dir is not None:
-        _prepare_dir(Path(preview_dir), "preview")
+        try:
+            created.append(_prepare_dir(Path(preview_dir), "preview"))
+        except PansharpError:
+            _remove_if_empty(created[0])
+            raise
     outcomes = []
-    for k, x in enumerate(listed, 1):
-        out = outdir / f"{x.key}.tif"
-        if x.problem is not None:
-            o = SceneOutcome(x.key, None, x.problem)
-        elif out.exists() and not overwrite:
-            o = SceneOutcome(x.key, out, "skipped (exists)")
-        else:
-            try:
-                png = Path(preview_dir) / f"{x.key}.png" if preview_dir is not None else None
-                o = SceneOutcome(x.key, out, "ok", fuse_files(x.files, out, make_fuser, overwrite=overwrite,
-                                                               preview=png, inputs=inputs, **kwargs))
-            except PansharpError as e:
-                o = SceneOutcome(x.key, None, str(e))
-        outcomes.append(o)
-        if on_scene:
-            on_scene(o, k, len(listed))
+    try:
+        for k, x in enumerate(listed, 1):
+            out = outdir / f"{x.key}.tif"
+            if x.problem is not None:
+                o = SceneOutcome(x.key, None, x.problem)
+            elif out.exists() and not overwrite:
+                o = SceneOutcome(x.key, out, "skipped (exists)")
+            else:
+                try:
+                    if out.exists() and not is_pansharp_output(out):
+                        check_not_an_input(out, (*scene_inputs([x]), *inputs), option="-o")  # the first refusal
+                        raise UsageError(f"{out}: exists and is not a pansharp output (no PANSHARP tags); "
+                                         "--overwrite replaces only what infer wrote: move it away")
+                    png = Path(preview_dir) / f"{x.key}.png" if preview_dir is not None else None
+                    o = SceneOutcome(x.key, out, "ok", fuse_files(x.files, out, make_fuser, overwrite=overwrite,
+                                                                   preview=png, inputs=inputs, **kwargs))
+                except PansharpError as e:
+                    o = SceneOutcome(x.key, None, str(e))
+                except RasterioError as e:  # named here, so that the batch goes on to its summary
+                    o = SceneOutcome(x.key, None, f"{x.files.ms}: raster error ({' '.join(str(e).split())})")
+            outcomes.append(o)
+            if on_scene:
+                on_scene(o, k, len(listed))
+    finally:
+        for c in created:
+            _remove_if_empty(c)  # a batch that wrote nothing leaves no empty folder
     return outcomes

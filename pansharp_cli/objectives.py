@@ -8,11 +8,11 @@ needs the other's registry.
 from __future__ import annotations
 
 from . import competitors
+from .choices import LOSSES
 from .errors import PansharpError
 from .groups import Group
 from .losses import CompositeLoss, EILoss, GDDLoss, Loss
 
-LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc", "spectral")
 
 
 def build_loss(name: str, group: str | None, range_fraction: float = 0.1, ei_weight: float = 1.0,

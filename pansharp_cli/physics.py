@@ -19,10 +19,9 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from .choices import PADDINGS, SRF_MODES
 from .errors import PansharpError, UsageError, check_shape
 
-PADDINGS = ("reflect", "circular")
-SRF_MODES = ("average", "fixed", "regress")
 
 
 @dataclass(frozen=True)
@@ -113,8 +112,8 @@ class MTF:
             raise PansharpError("give either an MTF sigma or a sensor preset, not both")
         if self.sensor is not None and self.sensor not in SENSORS:
             raise PansharpError(f"unknown sensor {self.sensor!r}; choose from {', '.join(SENSORS)}")
-        if self.sigma is not None and self.sigma <= 0:
-            raise PansharpError(f"MTF sigma must be positive, got {self.sigma}")
+        if self.sigma is not None and not (self.sigma > 0 and math.isfinite(self.sigma)):
+            raise UsageError(f"--sigma {self.sigma:g}: the MTF sigma must be a finite number above 0 (pan pixels)")
         if self.padding not in PADDINGS:
             raise PansharpError(f"unknown padding {self.padding!r}; choose from {PADDINGS}")
 
@@ -195,6 +194,14 @@ class MTFSettings:
     sigma: float | None = None
     sensor: str | None = None
     padding: str = "reflect"
+
+    def __post_init__(self) -> None:
+        if self.sigma is not None and not (self.sigma > 0 and math.isfinite(self.sigma)):
+            raise UsageError(f"--sigma {self.sigma:g}: the MTF sigma must be a finite number above 0 (pan pixels)")
+        if self.sigma is not None and self.sensor is not None:
+            raise UsageError("give --sigma or --sensor, not both")
+        if self.padding not in PADDINGS:
+            raise UsageError(f"--padding {self.padding!r}: choose from {', '.join(PADDINGS)}")
 
     @property
     def given(self) -> bool:

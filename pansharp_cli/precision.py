@@ -14,12 +14,46 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import torch
 
+from .choices import PRECISIONS
 from .errors import UsageError
 
-PRECISIONS = ("fp32", "tf32", "bf16")
+CPUINFO = Path("/proc/cpuinfo")
+FAST_BF16_FLAGS = ("amx_bf16", "avx512_bf16")  # the CPU flags that make bfloat16 arithmetic fast
+
+
+def cpu_bf16_fast(cpuinfo: Path = CPUINFO) -> bool | None:
+    """Whether this CPU does bfloat16 in hardware (AMX-BF16 or AVX512-BF16, from the Linux
+    ``/proc/cpuinfo`` flags): True, False, or None where it cannot tell (no such file).
+
+    Measured (benchmarks/README.md): bf16 inference is about 2.6× faster than fp32 with AMX,
+    and 6.5× slower on an AMD EPYC with AVX2 only, where the bf16 arithmetic is emulated.
+    """
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return None
+    flags = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags |= set(line.split(":", 1)[-1].split())
+    if not flags:
+        return None
+    return any(f in flags for f in FAST_BF16_FLAGS)
+
+
+def notes(precision: str, device: torch.device | str) -> list[str]:
+    """What to say about ``precision`` on ``device`` before running: bf16 on a CPU without
+    hardware bfloat16 is several times slower than fp32."""
+    if precision != "bf16" or torch.device(device).type != "cpu" or cpu_bf16_fast() is not False:
+        return []
+    return [f"--precision bf16 on this CPU ({torch.backends.cpu.get_cpu_capability()}, no AMX-BF16 or "
+            "AVX512-BF16) is emulated: about 6.5x slower than fp32 on an AMD EPYC with AVX2 (measured); "
+            "bf16 pays only on CPUs with AMX or AVX512-BF16 and on GPUs"]
+
 
 
 def check(precision: str, device: torch.device | str) -> None:

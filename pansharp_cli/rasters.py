@@ -191,8 +191,8 @@ def _rule_for(ds, path: Path, max_value: float | None) -> Radiometry:
 def radiometry(ds, path: Path, scale: float | None = None) -> Radiometry:
     """Radiometry of one file (see the module docstring)."""
     if scale is not None:
-        if scale <= 0:
-            raise PansharpError(f"--scale must be positive, got {scale}")
+        if not (scale > 0 and math.isfinite(scale)):
+            raise UsageError(f"--scale {scale:g}: must be a finite number above 0 (the value that maps to 1.0)")
         return Radiometry(float(scale), ds.dtypes[0], ds.nodata, f"--scale {scale:g}")
     return _rule_for(ds, path, None)
 
@@ -471,7 +471,7 @@ class SceneReader:
 
     @staticmethod
     def _valid(a: np.ndarray, nodata: float | None) -> np.ndarray:
-        bad = np.isnan(a).any(0) if np.issubdtype(a.dtype, np.floating) else np.zeros(a.shape[1:], bool)
+        bad = (~np.isfinite(a)).any(0) if np.issubdtype(a.dtype, np.floating) else np.zeros(a.shape[1:], bool)
         if nodata is not None and not (isinstance(nodata, float) and math.isnan(nodata)):
             bad |= (a == nodata).any(0)
         return ~bad
@@ -494,6 +494,15 @@ class SceneReader:
         out = self.pair.ms_radiometry.to_unit(a)
         out[:, ~valid] = 0
         return out, valid
+
+
+def check_ms_has_data(reader: SceneReader, pair: ScenePair) -> None:
+    """Refuse an MS without a single valid pixel over the pan extent (reads the LR grid only)."""
+    h, w = pair.lr_shape
+    for win in iter_blocks(h, w, 1024):
+        if reader.read_ms(win)[1].any():
+            return
+    raise PansharpError(f"{pair.ms_path}: no valid pixel over the pan extent (all nodata, NaN or infinite)")
 
 
 # ---------------------------------------------------------------- writing
@@ -630,10 +639,18 @@ class RasterWriter:
         self._ds.write(arr, window=window)
 
     def __exit__(self, et, ev, tb) -> bool:
+        failure = ev
         try:
-            self._ds.close()
-        finally:
-            self._ctx.__exit__(et, ev, tb)
+            self._ds.close()  # GDAL flushes its cached blocks here: a full disk may show only now
+        except BaseException as e:
+            failure = failure or e
+        if failure is None:
+            self._ctx.__exit__(None, None, None)
+            return False
+        # removes the temporary (and turns an I/O error into one line naming the output)
+        self._ctx.__exit__(type(failure), failure, failure.__traceback__)
+        if failure is not ev:
+            raise failure
         return False
 
 

@@ -32,6 +32,8 @@ from .rasters import (TAG_PREFIX, Radiometry, SceneReader, bounded_gdal_cache, i
 from .tiles import MANIFEST, read_manifest
 
 METRIC_ORDER = assess.METRIC_ORDER
+PRODUCTS = {"qnr": ("d_lambda", "d_s"), "qnr_paper": ("d_lambda_paper", "d_s_paper"),
+            "hqnr": ("d_lambda_k", "d_s"), "rqnr": ("d_lambda_k", "d_s_r")}  # indices that are products
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,33 @@ def _match_tile(tiles: Path, fused: Path) -> Path:
     return Path(tiles) / hits[0]
 
 
+def tagged_input(tags: dict[str, str], role: str, fused: Path) -> Path:
+    """The ``role`` input (``MS``, ``PAN``, ``REF``) an ``infer`` output names in its tags: the
+    recorded absolute path, else the recorded path relative to the fused file (a delivery moved
+    as a whole), whichever still holds the file fused from (its :func:`fsutil.fingerprint`
+    matches ``<ROLE>_FINGERPRINT``; files written before fingerprints were recorded are taken as
+    they are). A file that is there but differs is refused, naming it: scoring against it would
+    give numbers about another image."""
+    from .fsutil import fingerprint
+
+    option = {"MS": "--ms", "PAN": "--pan", "REF": "--ref"}[role]
+    recorded = Path(tags[TAG_PREFIX + role])
+    rel = tags.get(TAG_PREFIX + role + "_REL")
+    want = tags.get(TAG_PREFIX + role + "_FINGERPRINT")
+    candidates = [recorded] + ([Path(fused).parent / rel] if rel else [])
+    present = [c for c in candidates if c.is_file()]
+    for c in present:
+        if want is None or fingerprint(c) == want:
+            return c
+    if present:
+        raise PansharpError(f"{present[0]}: not the file {fused} was fused from (its fingerprint "
+                            f"{fingerprint(present[0])} differs from the recorded {want}: replaced or changed "
+                            f"since); pass {option} {present[0]} to score against it anyway")
+    raise PansharpError(f"{fused}: its {role.lower()} input {recorded} is gone"
+                        + (f" (nor is it at {rel} beside the fused file)" if rel else "")
+                        + f"; pass {option} with its new path")
+
+
 def _settings_from(d: dict) -> MTFSettings:
     return MTFSettings(d.get("sigma"), d.get("sensor"), d.get("padding", "reflect"))
 
@@ -91,11 +120,11 @@ def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, re
     ratio = None
     tagged = TAG_PREFIX + "MS" in tags and TAG_PREFIX + "PAN" in tags
     if (ms is None or pan is None) and tagged:
-        ms = ms or Path(tags[TAG_PREFIX + "MS"])
-        pan = pan or Path(tags[TAG_PREFIX + "PAN"])
+        ms = ms or tagged_input(tags, "MS", fused)
+        pan = pan or tagged_input(tags, "PAN", fused)
         found_by = "tags"
     if ref is None and TAG_PREFIX + "REF" in tags:
-        ref = Path(tags[TAG_PREFIX + "REF"])
+        ref = tagged_input(tags, "REF", fused)
     if tiles is not None and (ms is None or pan is None or ref is None):
         manifest = read_manifest(tiles)
         t = tile_folder(_match_tile(tiles, fused))
@@ -253,6 +282,9 @@ def score_job(job: ScoreJob, progress=None) -> dict:
             record[name] = _clean(v)
             if record[name] is None:
                 why = "infinite: identical to the reference" if math.isinf(v) else assess.why_undefined(sums, name)
+                bad = [k for k in PRODUCTS.get(name, ()) if math.isnan(values.get(k, math.nan))]
+                if bad:
+                    why = f"a product of undefined factors: {', '.join(bad)} {'is' if len(bad) == 1 else 'are'} null"
                 notes.append(f"{name} is null ({why})")
     record["inputs"] = {"ms": str(job.ms), "pan": str(job.pan), "ref": str(job.ref) if job.ref else None,
                         "found_by": job.found_by, "ratio": r,

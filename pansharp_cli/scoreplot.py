@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from .errors import PansharpError
 from .fsutil import atomic_file
 
 # The panels drawn, in order, with their label and whether higher is better.
@@ -16,9 +17,22 @@ PANELS = (("hqnr", "HQNR", True), ("d_lambda_k", "D_λ(K)", False), ("d_s", "D_s
           ("q2n", "Q2n", True), ("scc", "SCC", True))
 
 
-def _label(path: str, n: int = 28) -> str:
-    name = Path(path).name
-    return name if len(name) <= n else "…" + name[-(n - 1):]
+def labels(paths: list[str], n: int = 28) -> list[str]:
+    """The shortest trailing part of each path that tells the files apart (``gs/t1.tif`` and
+    ``hcs/t1.tif`` for ``fused/gs/t1.tif`` and ``fused/hcs/t1.tif``; the basename when it is
+    unique), cut to its last ``n`` characters."""
+    parts = [Path(p).parts or (p,) for p in paths]
+    depth = 1
+    while depth < max(len(q) for q in parts):
+        tails = [q[-depth:] for q in parts]
+        if len(set(tails)) == len(tails):
+            break
+        depth += 1
+    out = []
+    for q in parts:
+        name = str(Path(*q[-depth:]))
+        out.append(name if len(name) <= n else "…" + name[-(n - 1):])
+    return out
 
 
 def plot_scores(records: list[dict], png: Path, overwrite: bool = False) -> Path:
@@ -31,13 +45,13 @@ def plot_scores(records: list[dict], png: Path, overwrite: bool = False) -> Path
 
     panels = [(k, label, hib) for k, label, hib in PANELS if any(r.get(k) is not None for r in records)]
     if not panels:
-        raise ValueError("no metric to plot")
+        raise PansharpError(f"{png}: no metric to plot (every value is null)")
     if any(r.get("q2n") is not None for r in records):
         name = records[0].get("config", {}).get("q2n_name", "Q2n")
         panels = [(k, name if k == "q2n" else label, hib) for k, label, hib in panels]
     cols = min(4, len(panels))
     rows = math.ceil(len(panels) / cols)
-    names = [_label(r["path"]) for r in records]
+    names = labels([r["path"] for r in records])
     height = max(2.2, 0.28 * len(records) + 1.2)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, height * rows), squeeze=False)
     for ax, (key, label, hib) in zip(axes.flat, panels):

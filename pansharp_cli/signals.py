@@ -33,6 +33,7 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, signum: int):
         self.signum = int(signum)
         self.exit_code = 128 + self.signum
+        self.note = ""  # what was kept for a rerun (set by whoever saved it)
         super().__init__(signal.Signals(signum).name)
 
 

@@ -98,7 +98,7 @@ def file_source(ds, path: Path, rad: Radiometry, rows: tuple[int, int], cols: tu
     def read(r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
         win = Window(cols[0] + c0 + offset[1], rows[0] + r0 + offset[0], c1 - c0, r1 - r0)
         a = read_window(ds, win, path, bands)
-        valid = ~np.isnan(a).any(0) if np.issubdtype(a.dtype, np.floating) else np.ones(a.shape[1:], bool)
+        valid = np.isfinite(a).all(0) if np.issubdtype(a.dtype, np.floating) else np.ones(a.shape[1:], bool)
         if nodata is not None and not math.isnan(nodata):
             valid &= ~(a == nodata).any(0)
         x = rad.to_unit(a).astype(np.float64)

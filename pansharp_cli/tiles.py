@@ -20,6 +20,7 @@ the source paths, the sha256 of every file, the split). ``OUT`` appears only whe
 from __future__ import annotations
 
 import json
+import math
 import random
 import time
 import zlib
@@ -33,6 +34,7 @@ from rasterio.transform import Affine
 from rasterio.windows import Window
 
 from . import __version__, physics
+from .choices import PREPARE_MODES as MODES
 from .errors import PansharpError, UsageError
 from .fsutil import check_not_an_input, sha256, staged_dir, write_json
 from .layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
@@ -41,7 +43,6 @@ from .rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transfo
                       pair_radiometry, pair_scene, read_window, write_array)
 from .resample import resize
 
-MODES = ("simulate", "full", "reduced")
 MANIFEST = "manifest.json"
 Progress = Callable[[str, int, int], None]
 
@@ -74,8 +75,10 @@ class PrepareOptions:
             raise UsageError(f"--tile-size {self.tile_size} must be a positive multiple of the ratio {r}")
         if not 0 <= self.test_fraction < 1:
             raise UsageError(f"--test-fraction must be in [0, 1), got {self.test_fraction}")
-        if self.gain < 0:
-            raise UsageError(f"--gain must be >= 0, got {self.gain}")
+        if not (self.gain >= 0 and math.isfinite(self.gain)):
+            raise UsageError(f"--gain {self.gain:g}: must be a finite number >= 0")
+        if not 0 <= self.seed < 2**63:
+            raise UsageError(f"--seed {self.seed}: must be from 0 to 2**63 - 1")
 
 
 @dataclass
@@ -323,7 +326,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
     warnings: list[str] = []
     rows: list[TileRow] = []
     tiles: dict[str, dict] = {}
-    with staged_dir(out, overwrite) as stage:
+    with staged_dir(out, overwrite, marker=MANIFEST, what="pansharp prepare") as stage:
         if opts.mode == "simulate":
             if src.is_file():
                 raise PansharpError(f"{src}: simulation mode needs a folder of SpaceNet-style tiles")

@@ -32,6 +32,7 @@ import torch
 from . import __version__, checkpoint, distributed, metrics, physics, runlog, signals
 from .data import TileSet
 from .distributed import SINGLE, World
+from .choices import NOISE, TRAIN_SRF
 from .errors import PansharpError, UsageError
 from .fsutil import check_not_an_input, check_output_dir, sha256, write_json
 from .groups import GROUPS
@@ -42,10 +43,9 @@ from .physics import MTF
 from .weights import load_model
 from .weights import resolve as weights_resolve
 
-NOISE = ("auto", "none", "poisson")
-TRAIN_SRF = ("average", "fixed", "regress", "joint")
 CONFIG_FILE, CHECKPOINT_FILE, WEIGHTS_FILE = "config.json", "checkpoint.safetensors", "model.safetensors"
 DEFAULT_EPOCHS = 100
+SEED_MAX = 2**63 - 1  # torch's generators take seeds in [0, 2**63)
 Progress = Callable[[int, int, dict], None]  # (step, total, terms)
 
 
@@ -105,7 +105,15 @@ class TrainConfig:
             raise UsageError("give --epochs or --steps, not both")
         for name in ("batch_size", "eval_every", "checkpoint_every", "lr_decay_epochs"):
             if getattr(self, name) < 1:
-                raise UsageError(f"{name.replace('_', '-')} must be at least 1")
+                raise UsageError(f"--{name.replace('_', '-')} must be at least 1")
+        for name in ("lr", "weight_decay", "lr_decay", "ei_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise UsageError(f"--{name.replace('_', '-')} {v:g}: must be a finite number >= 0")
+        if not 0 < self.range_fraction <= 1:
+            raise UsageError(f"--range-fraction {self.range_fraction:g}: must be in (0, 1]")
+        if not 0 <= self.seed <= SEED_MAX:
+            raise UsageError(f"--seed {self.seed}: must be from 0 to 2**63 - 1 ({SEED_MAX})")
 
     @staticmethod
     def from_dict(d: dict) -> TrainConfig:
@@ -221,6 +229,9 @@ def _build(cfg: TrainConfig, run: Path, device_name: str, world: World = SINGLE)
     if test_set.bands is not None and test_set.bands != train_set.bands:
         raise PansharpError(f"{cfg.tiles}: train tiles have {train_set.bands} bands, test tiles {test_set.bands}")
     shape = train_set.tile_shape
+    if cfg.batch_size > len(train_set):
+        raise UsageError(f"--batch-size {cfg.batch_size}: the train split of {cfg.tiles} has {len(train_set)} tiles; "
+                         f"a batch takes at most all of them (--batch-size {len(train_set)})")
     if shape is None and cfg.batch_size > 1:
         raise PansharpError(f"{cfg.tiles}: tiles of different sizes need --batch-size 1")
     loss = build_loss(cfg.loss, cfg.group, cfg.range_fraction, cfg.ei_weight, bands=train_set.bands)
@@ -485,7 +496,7 @@ def train(cfg: TrainConfig, run: Path, *, device: str = "auto", overwrite: bool 
 
     def check() -> None:
         check_not_an_input(run, (Path(cfg.tiles), Path(cfg.init) if cfg.init else None), folder=True, option="--out")
-        check_output_dir(run, overwrite, make_parents=True)
+        check_output_dir(run, overwrite, make_parents=True, marker=CONFIG_FILE, what="pansharp train", option="--out")
 
     _on_main(world, check)
     r, info = _build(cfg, run, device, world)
@@ -501,13 +512,48 @@ def train(cfg: TrainConfig, run: Path, *, device: str = "auto", overwrite: bool 
     return _loop(r, progress)
 
 
+def check_same_settings(cfg: TrainConfig, given: dict, run: Path) -> None:
+    """Refuse settings given with ``--resume`` that differ from the run's recorded ones (equal
+    ones are accepted: a requeued job repeats its whole command line), naming each recorded
+    value. ``overwrite`` starts a new run and never combines with a resume."""
+    if given.get("overwrite"):
+        raise UsageError("--overwrite starts a new run and --resume continues one: give one of them")
+    differ = []
+    for name, value in given.items():
+        if name == "overwrite":
+            continue
+        rec = getattr(cfg, name)
+        if name == "init":
+            same = (value is None) == (rec is None) and (value is None or
+                                                         os.path.realpath(value) == os.path.realpath(rec))
+        elif name == "srf_weights":
+            same = (value is None and rec is None) or (value is not None and rec is not None and
+                                                       tuple(map(float, value)) == tuple(map(float, rec)))
+        elif isinstance(rec, float) or isinstance(value, float):
+            same = value is not None and rec is not None and math.isclose(float(value), float(rec), rel_tol=1e-12)
+        else:
+            same = value == rec
+        if not same:
+            flag = "--" + name.replace("_", "-")
+            shown = ",".join(f"{v:g}" for v in rec) if name == "srf_weights" and rec else rec
+            differ.append(f"{flag} {value if not isinstance(value, tuple) else ','.join(f'{v:g}' for v in value)} "
+                          f"(the run has {flag} {shown})")
+    if differ:
+        raise UsageError(f"{'; '.join(differ)}: a resumed run keeps the settings it started with (only --epochs or "
+                         f"--steps may extend it); to train with other settings, start a new run with "
+                         f"--init {Path(run) / WEIGHTS_FILE}")
+
+
 def resume(run: Path, *, steps: int | None = None, epochs: int | None = None, device: str = "auto",
-           progress: Progress | None = None, tiles: Path | None = None, world: World = SINGLE) -> TrainReport:
+           progress: Progress | None = None, tiles: Path | None = None, world: World = SINGLE,
+           settings: dict | None = None) -> TrainReport:
     """Continue the run in ``run`` from its last checkpoint (optionally to a new length).
 
     A run stopped before its first checkpoint starts again from step 0 (the same seed gives the
     same steps). A run that has done all its steps raises :class:`RunComplete`; a new length
-    shorter than what was done is refused. ``tiles``, when given, must be the run's own tiles.
+    shorter than what was done is refused. ``tiles``, when given, must be the run's own tiles;
+    ``settings`` (the options given with the resume) must equal the recorded ones
+    (:func:`check_same_settings`).
     """
     run = Path(run)
     cfg_path = run / CONFIG_FILE
@@ -520,6 +566,7 @@ def resume(run: Path, *, steps: int | None = None, epochs: int | None = None, de
         cfg = TrainConfig.from_dict(info["config"])
     except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
         raise PansharpError(f"{cfg_path}: unreadable run configuration ({e})") from None
+    check_same_settings(cfg, settings or {}, run)
     if tiles is not None and Path(os.path.realpath(tiles)) != Path(os.path.realpath(cfg.tiles)):
         raise UsageError(f"--tiles {tiles}: the run {run} trains on {cfg.tiles}, and a resumed run keeps its tiles "
                          f"(to train on other tiles, start a new run with --init {run / WEIGHTS_FILE})")

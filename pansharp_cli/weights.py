@@ -8,12 +8,14 @@ the config stored in the file's metadata and loads the tensors strictly.
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from . import checkpoint
 from .errors import PansharpError
-from .nets import PanNet, PanNetConfig
+from .installed import MODELS_DIR, model_dirs  # noqa: F401  (MODELS_DIR: re-exported)
+
+if TYPE_CHECKING:
+    from .nets import PanNet
 
 WEIGHTS_FILE, CHECKPOINT_FILE = "model.safetensors", "checkpoint.safetensors"
 
@@ -36,6 +38,9 @@ def resolve(path: Path) -> Path:
 def load_model(path: Path) -> tuple[PanNet, dict]:
     """``(model, info)``; ``info`` is the file's metadata plus ``path``, ``id`` (the file's stem)
     and ``card`` (a model card ``.md`` beside the weights, when there is one)."""
+    from . import checkpoint
+    from .nets import PanNet, PanNetConfig
+
     file = resolve(path)
     tensors, meta = checkpoint.load(file)
     if meta.get("kind") not in ("weights", "checkpoint") or "model" not in meta:
@@ -58,15 +63,6 @@ def load_model(path: Path) -> tuple[PanNet, dict]:
 
 
 DEFAULT_MODEL_NAME = "spacenet4-osman-gdd-pan-tilt"
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"  # in a source checkout
-
-
-def model_dirs() -> list[Path]:
-    """Where shipped models are looked for: ``models/`` of a source checkout (editable installs),
-    then ``<prefix>/share/pansharp/models`` (where a wheel installs them)."""
-    return [MODELS_DIR, Path(sys.prefix) / "share" / "pansharp" / "models"]
-
-
 def default_model() -> Path:
     """The shipped default model (the first of :func:`model_dirs` holding it), or
     ``$PANSHARP_DEFAULT_MODEL``."""
@@ -78,3 +74,4 @@ def default_model() -> Path:
             return path
     raise PansharpError(f"the default model is not installed (looked for {', '.join(map(str, candidates))}); "
                         "pass --model RUN_OR_WEIGHTS or a classical --method (interp, brovey, gs, hcs)")
+

@@ -594,4 +594,5 @@ def test_closed_stdout_exits_quietly(tmp_path):
     os.close(write)
     os.close(read)  # like `| head -0`: the reader is gone before the first line
     _, err = proc.communicate(timeout=120)
-    assert err.decode() == "" and proc.returncode == 128 + signal.SIGPIPE
+    lines = [ln for ln in err.decode().splitlines() if not ln.startswith("note:")]  # notes on null metrics
+    assert lines == [] and proc.returncode == 128 + signal.SIGPIPE, err.decode()

@@ -37,11 +37,11 @@ def test_default_model_is_found_where_a_wheel_installs_it(monkeypatch, tmp_path)
     import shutil
     import sys
 
-    from pansharp_cli import weights
+    from pansharp_cli import installed, weights
     from pansharp_cli.errors import PansharpError
 
     monkeypatch.delenv("PANSHARP_DEFAULT_MODEL", raising=False)
-    monkeypatch.setattr(weights, "MODELS_DIR", tmp_path / "no-checkout" / "models")
+    monkeypatch.setattr(installed, "MODELS_DIR", tmp_path / "no-checkout" / "models")
     monkeypatch.setattr(sys, "prefix", str(tmp_path / "env"))
     with pytest.raises(PansharpError, match="default model is not installed"):
         weights.default_model()

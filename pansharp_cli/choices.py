@@ -1,0 +1,20 @@
+"""The names every option list is built from, in one light module (no torch, no rasterio).
+
+The CLI builds its choice types from these tuples, so that ``pansharp --version`` and
+``--help`` start without importing torch; each library module re-exports the names it owns
+(``classical.METHODS``, ``groups.GROUPS`` …) and checks against them.
+"""
+
+from __future__ import annotations
+
+METHODS = ("interp", "brovey", "gs", "hcs")  # classical.py
+HCS_MODES = ("smart", "naive")  # classical.py
+GROUPS = ("shift", "rotation", "scale", "similarity", "affine", "pan-tilt", "perspective", "homography")  # groups.py
+LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc", "spectral")  # objectives.py
+PADDINGS = ("reflect", "circular")  # physics.py
+SRF_MODES = ("average", "fixed", "regress")  # physics.py
+SENSOR_NAMES = ("QB", "IKONOS", "GE1", "WV2", "WV3", "Pleiades")  # physics.SENSORS, in its order
+PREPARE_MODES = ("simulate", "full", "reduced")  # tiles.py
+NOISE = ("auto", "none", "poisson")  # train.py
+TRAIN_SRF = ("average", "fixed", "regress", "joint")  # train.py
+PRECISIONS = ("fp32", "tf32", "bf16")  # precision.py
