@@ -404,7 +404,7 @@ def infer(
     scale: Scale = None,
     cog: Annotated[bool, typer.Option("--cog", help="Write a Cloud-Optimized GeoTIFF with overviews.")] = False,
     preview: Annotated[Path | None, typer.Option("--preview", help="Quicklook PNG: interpolated MS | fused | pan (a folder for many scenes).")] = None,
-    precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32 (IEEE on every device), tf32 (GPUs: TensorFloat-32 convolutions), or bf16 autocast (about 2.6x faster on CPUs with AMX and on GPUs); their effect on quality: benchmarks/README.md.")] = Precision.fp32,
+    precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32 (IEEE on every device), tf32 (GPUs: TensorFloat-32 convolutions), or bf16 autocast: it pays only on GPUs and on CPUs with AMX or AVX512-BF16 (about 2.6x faster there; about 6.5x slower on an AVX2-only CPU, where infer says so); their effect on quality: benchmarks/README.md.")] = Precision.fp32,
     shard: Annotated[str | None, typer.Option("--shard", metavar="K/N", help="Many scenes: fuse only shard K of N (K from 1 to N; each scene's shard depends on its name alone), to split a delivery over jobs.")] = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
@@ -743,7 +743,7 @@ TABLE_COLUMNS = (("hqnr", "HQNR"), ("d_lambda_k", "D_λ(K)"), ("d_s", "D_s"), ("
 
 
 def _score_table(records: list[dict]) -> None:
-    cols = [(k, label) for k, label in TABLE_COLUMNS if any(r.get(k) is not None for r in records)]
+    cols = [(k, label) for k, label in TABLE_COLUMNS if k == "hqnr" or any(r.get(k) is not None for r in records)]
     q2n_name = next((r["config"]["q2n_name"] for r in records if r.get("q2n") is not None), "Q2n")
     table = Table(title="pansharp score (HQNR = (1-D_λ(K))(1-D_s); QNR: classic UIQI, α=β=1; QNR(paper): "
                         "SSIM, β=1.5; SAM in degrees; every convention: --format json)", title_justify="left")

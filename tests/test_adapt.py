@@ -1,6 +1,10 @@
 """Tests of pansharp_cli.adapt and `infer --adapt`: learning on the scene, any bands and ratio."""
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -181,3 +185,95 @@ def test_the_loss_curve_has_at_most_a_hundred_block_means():
     assert every == 11 and len(curve) == 91 and curve[0] == 5.0 and curve[-1] == 995.0
     assert adapt.loss_curve([2.0, 4.0]) == ([2.0, 4.0], 1) and adapt.loss_curve([]) == ([], 1)
 
+
+
+# ---------------------------------------------------------------- preemption (issue 17 §4)
+
+PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
+STEPS = 90  # a checkpoint at step 50, then 40 steps to stop in (about 0.06 s each here)
+
+
+def _adapt_argv(ms, pan, out, save, seed=3):
+    return [*PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--adapt", "--adapt-steps", str(STEPS),
+            "--device", "cpu", "--seed", str(seed), "--adapt-save", str(save), "-q"]
+
+
+def _pixels(path):
+    with rasterio.open(path) as ds:
+        return ds.read()
+
+
+def _tensors(path):
+    from safetensors.numpy import load_file
+
+    return load_file(str(path))
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """A scene and the output and weights of its uninterrupted adaptation."""
+    root = tmp_path_factory.mktemp("uninterrupted")
+    ms, pan = _scene(root / "s", bands=3, ratio=2, size=48)
+    out, save = root / "ref.tif", root / "ref.safetensors"
+    r = subprocess.run(_adapt_argv(ms, pan, out, save), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return ms, pan, out, save
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_a_preempted_adaptation_resumes_to_the_uninterrupted_result(tmp_path, uninterrupted, signum):
+    """SIGTERM (what Slurm and Kubernetes send) or SIGKILL mid-training; the identical command
+    then continues from the checkpoint and gives the output and weights of an uninterrupted
+    run of the same seed; nothing of the stopped run blocks it, and the checkpoint goes."""
+    ms, pan, ref_out, ref_save = uninterrupted
+    out, save = tmp_path / "out" / "f.tif", tmp_path / "out" / "m.safetensors"
+    out.parent.mkdir()
+    ckpt = adapt.checkpoint_path(out)
+    proc = subprocess.Popen(_adapt_argv(ms, pan, out, save), stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert ckpt.exists() and proc.poll() is None, "the run ended before its first checkpoint"
+    proc.send_signal(signum)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == (128 + signum if signum == signal.SIGTERM else -signum), stderr
+    if signum == signal.SIGTERM:
+        assert "checkpoint saved at step" in stderr and "the same command continues" in stderr, stderr
+    assert not out.exists() and not save.exists() and ckpt.exists()
+    r = subprocess.run(_adapt_argv(ms, pan, out, save), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert np.array_equal(_pixels(out), _pixels(ref_out))
+    a, b = _tensors(save), _tensors(ref_save)
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    with rasterio.open(out) as ds:
+        resumed = json.loads(ds.tags()["PANSHARP_MODEL"])["adapt"]["resumed_from"]
+    assert 0 < resumed < STEPS  # SIGTERM: the step the signal came in; SIGKILL: the last periodic checkpoint
+    assert signum == signal.SIGTERM or resumed % adapt.CHECKPOINT_EVERY == 0
+    assert not ckpt.exists()  # done: the output is written
+    assert sorted(p.name for p in out.parent.iterdir()) == ["f.tif", "m.safetensors"]
+
+
+def test_weights_left_by_an_identical_stopped_run_never_block_its_rerun(tmp_path):
+    """A run stopped after saving its weights but before its output (the rerun of a preempted
+    job): the identical command replaces them; another adaptation still needs --overwrite."""
+    ms, pan = _scene(tmp_path / "s", bands=3, ratio=2, size=48)
+    out, save = tmp_path / "f.tif", tmp_path / "m.safetensors"
+    argv = ["infer", str(ms), "--pan", str(pan), "-o", str(out), *FAST, "--adapt-save", str(save), "-q"]
+    assert runner.invoke(app, argv).exit_code == 0
+    out.unlink()  # as if stopped while fusing
+    r = runner.invoke(app, argv)
+    assert r.exit_code == 0, r.stderr
+    out.unlink()
+    r = runner.invoke(app, [*argv, "--seed", "5"])
+    assert r.exit_code == 1 and "m.safetensors: already exists" in r.stderr, r.stderr
+    assert not out.exists()
+
+
+def test_an_adapted_model_loaded_with_model_does_not_claim_to_adapt(tmp_path):
+    ms, pan = _scene(tmp_path / "s", bands=3, ratio=2, size=48)
+    save = tmp_path / "m.safetensors"
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "a.tif"), *FAST,
+                            "--adapt-save", str(save)])
+    assert r.exit_code == 0 and "adapted on the scene" in r.stderr, r.stderr
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "b.tif"), "--model", str(save)])
+    assert r.exit_code == 0 and "adapted on the scene" not in r.stderr, r.stderr

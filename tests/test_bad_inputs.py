@@ -22,6 +22,7 @@ import json
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -101,6 +102,7 @@ class Case:
     outputs: Callable[[World], list[Path]] = field(default=lambda w: [])  # may appear (code 0)
     stdout: str | None = None  # a substring expected on stdout
     errors: int = 1  # error lines expected when the exit code is not 0 (one per failed scene)
+    env: Callable[[World], dict] | None = None  # environment variables of the command
 
 
 def _ms_copy_with(w: World, name: str, **kw) -> Path:
@@ -211,6 +213,65 @@ def _run_without_checkpoint(w: World) -> None:
 def _folder_without_config(w: World) -> None:
     (w.inp / "notarun").mkdir()
     (w.inp / "notarun" / "notes.txt").write_text("hello")
+
+
+MODELS = Path(__file__).parents[1] / "models"
+DEFAULT = MODELS / "spacenet4-osman-gdd-pan-tilt.safetensors"
+ADAPT = ["--adapt", "--adapt-steps", "1", "--device", "cpu"]
+
+
+def _default_copy(w: World) -> dict:
+    """``PANSHARP_DEFAULT_MODEL`` pointing at a copy of the shipped default model in the inputs."""
+    return {"PANSHARP_DEFAULT_MODEL": str(w.inp / "default.safetensors")}
+
+
+def _copy_default(w: World) -> None:
+    shutil.copy(DEFAULT, w.inp / "default.safetensors")
+
+
+def _fifo(w: World) -> None:
+    os.mkfifo(w.out / "fifo.tif")
+    os.mkfifo(w.out / "fifo.png")
+    os.mkfifo(w.out / "fifo.safetensors")
+
+
+def _char_device(w: World) -> None:
+    """A character device like /dev/null (1, 3), made in the test's folder (root only)."""
+    if os.geteuid() != 0:
+        pytest.skip("making a character device needs root")
+    os.mknod(w.out / "null.tif", 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+
+
+def _mine(w: World) -> None:
+    """A folder of the user's that no pansharp command wrote."""
+    (w.out / "mine").mkdir()
+    (w.out / "mine" / "thesis.txt").write_text("years of work")
+
+
+def _foreign_batch_output(w: World) -> None:
+    (w.out / "fused").mkdir()
+    (w.out / "fused" / "t0.tif").write_text("not ours")
+
+
+def _float_pair(w: World, where: str, inf_in: str, size: int = 64) -> None:
+    """A float32 pair in [0, 1] with +inf and -inf pixels in the ``inf_in`` file."""
+    d = w.inp / where
+    d.mkdir()
+    rng = np.random.default_rng(3)
+    ms = rng.uniform(0.1, 0.9, (4, size // 4, size // 4)).astype(np.float32)
+    pan = (np.kron(ms.mean(0), np.ones((4, 4))) + rng.normal(0, 0.01, (size, size))).astype(np.float32)[None]
+    target = ms if inf_in == "ms" else pan
+    target[..., 2, 3], target[..., 5, 9] = np.inf, -np.inf
+    write_tif(d / "pan.tif", pan, transform=PAN_T)
+    write_tif(d / "ms.tif", ms, transform=lr_grid_transform(PAN_T, 4))
+
+
+def _replaced_ms(w: World) -> None:
+    """out/f.tif fused from the scene; then the MS replaced by another image (same name)."""
+    _fused(w)
+    with rasterio.open(w.ms, "r+") as ds:
+        a = ds.read()
+        ds.write(a[::-1].copy())
 
 
 S, P = "scene/ms.tif", "scene/pan.tif"
@@ -417,6 +478,124 @@ CASES = [
          1, ("emptydir", "no SpaceNet-style tiles"), setup=lambda w: (w.inp / "emptydir").mkdir()),
     Case("existing-output-without-overwrite", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "old.tif", *hcs],
          1, ("old.tif", "already exists", "--overwrite"), setup=lambda w: (w.out / "old.tif").write_text("mine")),
+    # -- issue 17 §1: data loss
+    Case("adapt-save-onto-the-default-model", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT,
+                                                         "--adapt-save", w.inp / "default.safetensors", "--overwrite"],
+         2, ("--adapt-save", "default.safetensors", "is the input"), setup=_copy_default, env=_default_copy),
+    Case("adapt-save-onto-the-init-model", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT,
+                                                      "--model", w.inp / "default.safetensors",
+                                                      "--adapt-save", w.inp / "default.safetensors", "--overwrite"],
+         2, ("--adapt-save", "is the input"), setup=_copy_default),
+    Case("adapt-save-into-the-models-folder", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT,
+                                                         "--adapt-save", MODELS / "new.safetensors"],
+         2, ("new.safetensors", "models folder")),
+    Case("infer-o-into-the-models-folder", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", MODELS / "f.tif", *hcs],
+         2, ("f.tif", "models folder")),
+    Case("infer-preview-onto-the-default-model-card", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif",
+                                                                 *hcs, "--preview", MODELS / "x.png", "--overwrite"],
+         2, ("x.png", "models folder")),
+    Case("prepare-overwrite-a-foreign-folder", lambda w: ["prepare", w.spacenet, w.out / "mine", "--size", 32,
+                                                          "--overwrite"],
+         2, ("OUT", "mine", "no manifest.json", "pansharp prepare"), setup=_mine),
+    Case("prepare-overwrite-its-own-output", lambda w: ["prepare", w.spacenet, w.out / "again", "--size", 32,
+                                                        "--overwrite", "-q"],
+         0, (), setup=lambda w: prepare(w.spacenet, w.out / "again", PrepareOptions(size=32)),
+         outputs=lambda w: [w.out / "again" / "manifest.json", *(w.out / "again" / f"t{k}" for k in range(3))]),
+    Case("train-out-overwrite-a-foreign-folder", lambda w: ["train", "--tiles", w.tiles, "--out", w.out / "mine",
+                                                            "--steps", 1, "--overwrite"],
+         2, ("--out", "mine", "no config.json"), setup=_mine),
+    Case("infer-many-overwrite-a-foreign-file", lambda w: [*infer, w.spacenet, "-o", w.out / "fused", "--method",
+                                                           "interp", "--overwrite", "-q"],
+         1, ("t0.tif", "not a pansharp output"), setup=_foreign_batch_output,
+         outputs=lambda w: [w.out / "fused" / "t1.tif", w.out / "fused" / "t2.tif"]),
+    Case("adapt-save-overwrite-a-foreign-file", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT,
+                                                           "--adapt-save", w.out / "notes.safetensors", "--overwrite"],
+         2, ("--adapt-save", "notes.safetensors", "not pansharp weights"),
+         setup=lambda w: (w.out / "notes.safetensors").write_text("mine")),
+    Case("infer-o-a-fifo", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "fifo.tif", *hcs, "--overwrite"],
+         2, ("fifo.tif", "a FIFO", "regular files"), setup=_fifo),
+    Case("infer-o-a-character-device", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "null.tif", *hcs,
+                                                  "--overwrite"],
+         2, ("null.tif", "a character device"), setup=_char_device),
+    Case("infer-preview-a-fifo", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--preview",
+                                            w.out / "fifo.png", "--overwrite"],
+         2, ("fifo.png", "a FIFO"), setup=_fifo),
+    Case("score-plot-a-fifo", lambda w: ["score", w.out / "f.tif", "--plot", w.out / "fifo.png", "--overwrite"],
+         2, ("fifo.png", "a FIFO"), setup=lambda w: (_fused(w), _fifo(w))),
+    Case("adapt-save-a-fifo", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT, "--adapt-save",
+                                         w.out / "fifo.safetensors", "--overwrite"],
+         2, ("fifo.safetensors", "a FIFO"), setup=_fifo),
+    # -- issue 17 §2: silent wrong numbers
+    Case("score-against-a-replaced-ms", lambda w: ["score", w.out / "f.tif"],
+         1, ("scene/ms.tif", "not the file", "f.tif", "fingerprint"), setup=_replaced_ms),
+    Case("infer-o-png", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "out.png", *hcs],
+         2, ("-o", "out.png", "GeoTIFF", "*.tif")),
+    Case("infer-o-without-extension", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "out", *hcs],
+         2, ("-o", "no extension")),
+    Case("infer-preview-not-png", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--preview",
+                                             w.out / "p.jpg"],
+         2, ("--preview", "p.jpg", "*.png")),
+    Case("score-plot-not-png", lambda w: ["score", w.out / "f.tif", "--plot", w.out / "p.pdf"],
+         2, ("--plot", "p.pdf", "*.png"), setup=_fused),
+    # -- issue 17 §3: every number checked at the edge
+    Case("infer-sigma-inf", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--sigma", "inf"],
+         2, ("--sigma", "finite")),
+    Case("infer-sigma-1e400", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--sigma",
+                                         "1e400"],
+         2, ("--sigma", "finite")),
+    Case("score-sigma-inf", lambda w: ["score", w.out / "f.tif", "--sigma", "inf"], 2, ("--sigma", "finite"),
+         setup=_fused),
+    Case("prepare-sigma-inf", lambda w: ["prepare", w.spacenet, w.out / "tiles", "--size", 32, "--sigma", "inf"],
+         2, ("--sigma", "finite")),
+    Case("infer-hcs-smooth-100001", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs,
+                                               "--hcs-smooth", "100001"],
+         2, ("pan.tif", "--hcs-smooth 100001", "at most 127")),
+    Case("infer-adapt-seed-above-2-63", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT,
+                                                   "--seed", str(2**63)],
+         2, ("--seed",)),
+    Case("train-seed-above-2-63", lambda w: ["train", "--tiles", w.tiles, "--steps", 1, "--seed", str(2**64)],
+         2, ("--seed",)),
+    Case("infer-adapt-inf-pan-pixels-are-invalid", lambda w: [*infer, w.inp / "infpan" / "ms.tif", "--pan",
+                                                              w.inp / "infpan" / "pan.tif", "-o", w.out / "f.tif",
+                                                              *ADAPT, "--model", DEFAULT, "-q"],
+         0, (), setup=lambda w: _float_pair(w, "infpan", "pan", size=256), outputs=lambda w: [w.out / "f.tif"]),
+    Case("brovey-regress-inf-ms-pixels-are-invalid", lambda w: [*infer, w.inp / "infms" / "ms.tif", "--pan",
+                                                                w.inp / "infms" / "pan.tif", "-o", w.out / "f.tif",
+                                                                "--method", "brovey", "--srf", "regress", "-q"],
+         0, (), setup=lambda w: _float_pair(w, "infms", "ms"), outputs=lambda w: [w.out / "f.tif"]),
+    Case("brovey-regress-inf-pan-pixels-are-invalid", lambda w: [*infer, w.inp / "infpan" / "ms.tif", "--pan",
+                                                                 w.inp / "infpan" / "pan.tif", "-o", w.out / "f.tif",
+                                                                 "--method", "brovey", "--srf", "regress", "-q"],
+         0, (), setup=lambda w: _float_pair(w, "infpan", "pan"), outputs=lambda w: [w.out / "f.tif"]),
+    Case("infer-scale-inf", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--scale", "inf"],
+         2, ("--scale", "finite")),
+    Case("infer-adapt-balance-inf", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT,
+                                               "--adapt-balance", "inf"],
+         2, ("--adapt-balance", "finite")),
+    Case("train-lr-inf", lambda w: ["train", "--tiles", w.tiles, "--steps", 1, "--lr", "inf"], 2, ("--lr", "finite")),
+    Case("infer-shard-n-huge", lambda w: [*infer, w.spacenet, "-o", w.out / "fused", "--method", "interp", "--shard",
+                                          f"2/{10**21}"],
+         2, ("--shard", "N must be from 1 to")),
+    Case("train-batch-size-above-the-tiles", lambda w: ["train", "--tiles", w.tiles, "--steps", 1, "--batch-size",
+                                                        100000],
+         2, ("--batch-size 100000", "2 tiles")),
+    # -- issue 17 §4 and §5
+    Case("train-resume-with-its-own-settings", lambda w: ["train", "--resume", "--out", w.run, "--tiles", w.tiles,
+                                                          "--group", "pan-tilt", "--seed", 0, "--lr", "0.001"],
+         0, ("run is complete",), setup=lambda w: w.finished_run()),
+    Case("train-resume-names-the-recorded-value", lambda w: ["train", "--resume", "--out", w.run, "--group", "shift",
+                                                             "--seed", 0],
+         2, ("--group shift", "the run has --group pan-tilt"), setup=lambda w: w.finished_run()),
+    Case("train-resume-with-overwrite", lambda w: ["train", "--resume", "--out", w.run, "--overwrite"],
+         2, ("--overwrite", "--resume"), setup=lambda w: w.finished_run()),
+    Case("usage-error-is-one-line", lambda w: [*infer, w.ms, "--pan", w.pan], 2, ("error:", "Missing option", "-o")),
+    Case("usage-error-unknown-option-is-one-line", lambda w: [*infer, w.ms, "-o", w.out / "f.tif", "--nope"],
+         2, ("error:", "No such option", "--nope")),
+    Case("usage-error-printed-by-rank-0-only", lambda w: [*infer, w.ms, "--pan", w.pan], 2, (), errors=0,
+         env=lambda w: {"RANK": "1"}),
+    Case("adapt-all-nodata-ms-names-the-ms", lambda w: [*infer, w.inp / "empty" / "ms.tif", "--pan",
+                                                        w.inp / "empty" / "pan.tif", "-o", w.out / "f.tif", *ADAPT],
+         1, ("empty/ms.tif", "no valid pixel"), setup=_all_nodata),
 ]
 
 
@@ -426,16 +605,20 @@ def test_bad_input_matrix(case, tmp_path, monkeypatch):
     if case.setup is not None:
         case.setup(w)
     monkeypatch.chdir(w.work)
-    before = snapshot(tmp_path)
-    r = runner.invoke(app, [str(a) for a in case.argv(w)], env={"COLUMNS": "400"})
+    before, models_before = snapshot(tmp_path), snapshot(MODELS)
+    env = {"COLUMNS": "400", **(case.env(w) if case.env else {})}
+    r = runner.invoke(app, [str(a) for a in case.argv(w)], env=env)
+    for extra in set(snapshot(MODELS)) - set(models_before):  # never leave a file in the checkout
+        (MODELS / extra).unlink()
+    assert snapshot(MODELS) == models_before, "the models folder changed"
     assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
     assert r.exit_code == case.code, (r.exit_code, r.stdout[-2000:], r.stderr[-2000:])
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     if case.says:
         assert any(all(s in ln for s in case.says) for ln in lines), (case.says, r.stderr)
     if case.code != 0:  # one message, not one per window, tile or (working) scene
-        assert len([ln for ln in lines if ln.startswith("error:") or ln.startswith("│ Invalid")]) == case.errors, \
-            r.stderr
+        assert len([ln for ln in lines if ln.startswith("error:")]) == case.errors, r.stderr
+        assert not any(ch in r.stderr for ch in "╭╰"), r.stderr  # one line, not a box
     if case.stdout is not None:
         assert case.stdout in r.stdout, r.stdout
     after = snapshot(tmp_path)
@@ -596,3 +779,66 @@ def test_closed_stdout_exits_quietly(tmp_path):
     _, err = proc.communicate(timeout=120)
     lines = [ln for ln in err.decode().splitlines() if not ln.startswith("note:")]  # notes on null metrics
     assert lines == [] and proc.returncode == 128 + signal.SIGPIPE, err.decode()
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 96 KiB tmpfs at ``tmp_path/full`` (root with mount rights only; skipped elsewhere)."""
+    d = tmp_path / "full"
+    d.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(d)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({r.stderr.strip() or r.returncode})")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", str(d)], check=False)
+
+
+def test_a_full_disk_is_named_once_and_leaves_nothing(tmp_path, full_disk):
+    """infer onto a full disk: one line naming the output and the cause; no temporary left.
+    A batch goes on to its summary and leaves no empty folder; score --plot says it in one line."""
+    ms, pan = make_pair(tmp_path / "big", size=512)
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(full_disk / "f.tif"), "--method", "interp",
+                            "--co", "COMPRESS=NONE"])
+    assert r.exit_code == 1 and "Traceback" not in r.stderr, r.stderr
+    (line,) = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert line.startswith("error:") and "f.tif: writing failed: no space left on the device" in line, line
+    assert list(full_disk.iterdir()) == []
+    for k in range(2):
+        write_synthetic_scene(tmp_path / "batch", size=256, seed=k, key=f"b{k}")
+    r = runner.invoke(app, ["infer", str(tmp_path / "batch"), "-o", str(full_disk / "fused"), "--method", "interp",
+                            "--co", "COMPRESS=NONE", "--json"])
+    assert r.exit_code == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "0 fused, 0 skipped, 2 failed" in r.stderr and r.stderr.count("no space left on the device") >= 2
+    assert len(r.stdout.strip().splitlines()) == 2  # the JSON summary of both scenes
+    assert list(full_disk.iterdir()) == []  # no empty output folder
+    small_ms, small_pan = make_pair(tmp_path / "small", size=64)
+    fused = tmp_path / "f.tif"
+    assert runner.invoke(app, ["infer", str(small_ms), "--pan", str(small_pan), "-o", str(fused), "--method", "hcs",
+                               "-q"]).exit_code == 0
+    (full_disk / "filler").write_bytes(b"\0" * (90 << 10))
+    r = runner.invoke(app, ["score", str(fused), "--plot", str(full_disk / "p.png"), "-q"])
+    assert r.exit_code == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "p.png: writing failed: no space left on the device" in r.stderr
+    assert sorted(p.name for p in full_disk.iterdir()) == ["filler"]
+
+
+def test_the_library_option_types_refuse_the_numbers_the_cli_refuses(tmp_path):
+    """The checks live in the option types, so the Python API gets them too (issue 17 §3)."""
+    from pansharp_cli.adapt import AdaptOptions
+    from pansharp_cli.errors import UsageError
+    from pansharp_cli.infer import parse_shard
+    from pansharp_cli.physics import MTF, MTFSettings
+
+    inf = float("inf")
+    for make, match in ((lambda: MTFSettings(sigma=inf), "--sigma"), (lambda: MTFSettings(sigma=1e400), "--sigma"),
+                        (lambda: MTF(ratio=4, sigma=inf), "--sigma"), (lambda: AdaptOptions(seed=2**63), "--seed"),
+                        (lambda: AdaptOptions(balance=inf), "--adapt-balance"), (lambda: AdaptOptions(lr=inf), "learning"),
+                        (lambda: AdaptOptions(gain=inf), "--gain"), (lambda: AdaptOptions(minutes=inf), "--adapt-minutes"),
+                        (lambda: TrainConfig(tiles="t", lr=inf), "--lr"), (lambda: TrainConfig(tiles="t", seed=-1), "--seed"),
+                        (lambda: TrainConfig(tiles="t", ei_weight=float("nan")), "--ei-weight"),
+                        (lambda: PrepareOptions(gain=inf), "--gain"), (lambda: PrepareOptions(seed=2**64), "--seed"),
+                        (lambda: parse_shard(f"2/{10**21}"), "--shard")):
+        with pytest.raises(UsageError, match=match):
+            make()

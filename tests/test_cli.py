@@ -251,3 +251,43 @@ def test_shards_split_a_folder_exactly_and_a_rerun_fills_only_what_is_missing(tm
         assert r.exit_code == 2 and "--shard" in r.stderr, (bad, r.stderr)
     r = run("infer", tmp_path / "scenes" / "scene0" / "ms.tif", "-o", tmp_path / "one.tif", "--shard", "1/2")
     assert r.exit_code == 2 and "--shard splits many scenes" in r.stderr
+
+
+def test_version_and_help_do_not_import_torch():
+    """``pansharp --version`` and every ``--help`` answer without torch (15-22 s on a loaded
+    2-core machine otherwise): the CLI module imports only light modules at the top."""
+    import subprocess
+    import sys
+
+    probe = ("import sys\nfrom pansharp_cli.cli import app\n"
+             "try:\n    app(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+             "print('HEAVY', sorted(m for m in ('torch', 'rasterio', 'kornia') if m in sys.modules), file=sys.stderr)")
+    for argv in (["--version"], ["--help"], ["infer", "--help"], ["train", "--help"], ["score", "--help"],
+                 ["prepare", "--help"]):
+        r = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True, text=True, timeout=120)
+        assert "HEAVY []" in r.stderr, (argv, r.stderr[-500:])
+
+
+def test_train_help_says_when_tiles_are_required():
+    r = CliRunner().invoke(app, ["train", "--help"], env={"COLUMNS": "300"})
+    assert "required unless --resume" in r.stdout
+
+
+def test_progress_lines_in_a_log_are_bounded_in_rate(monkeypatch):
+    """Without a terminal: a line per new tenth (from 5 s on) or after 30 s of silence."""
+    from pansharp_cli import cli
+
+    now = [0.0]
+    printed = []
+    monkeypatch.setattr(cli.err, "print", lambda text, **kw: printed.append(text))
+    lines = cli._LogLines("infer", clock=lambda: now[0])
+    for step in range(1, 101):  # 100 steps, 0.1 s each: done in 10 s
+        now[0] = step / 10
+        lines("fusing", step, 100)
+    assert len(printed) == 6 and printed[0].startswith("progress: infer fusing 50/100 (50%)"), printed
+    printed.clear()
+    slow = cli._LogLines("train", clock=lambda: now[0])
+    for step in range(1, 1001):  # 1000 steps of 1 s: a tenth every 100 s, a line every 30 s
+        now[0] += 1.0
+        slow("steps", step, 1000, "loss 0.1")
+    assert 30 <= len(printed) <= 45 and "loss 0.1" in printed[0]

@@ -53,3 +53,81 @@ def test_a_failed_write_leaves_nothing(tmp_path):
             tmp.write_text("half")
             raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_write_sweeps_the_dead_temporaries_of_every_target_in_its_folder(tmp_path):
+    """A SIGKILLed run's temporary goes with the next write into the same folder, whatever it
+    writes; a live process's stays."""
+    import subprocess
+    import sys
+
+    from pansharp_cli.fsutil import _host
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    stale = tmp_path / f".other.tif~{_host()}~{dead}~abc.tmp.tif"
+    live = tmp_path / f".other.tif~{_host()}~{os.getppid()}~abc.tmp.tif"
+    stale.write_text("x")
+    live.write_text("x")
+    with atomic_file(tmp_path / "new.json") as tmp:
+        tmp.write_text("{}")
+    assert not stale.exists() and live.exists()
+
+
+def test_outputs_are_regular_files_and_never_in_the_models_folder(tmp_path):
+    from pansharp_cli.fsutil import check_output_dir, check_output_file
+    from pansharp_cli.installed import MODELS_DIR
+
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(UsageError, match="is a FIFO"):
+        check_output_file(tmp_path / "fifo", overwrite=True)
+    with pytest.raises(UsageError, match="models folder"):
+        check_output_file(MODELS_DIR / "x.tif", overwrite=True)
+    with pytest.raises(UsageError, match="holds pansharp's own models folder"):
+        check_output_dir(MODELS_DIR.parent, overwrite=True)
+
+
+def test_overwrite_replaces_only_a_folder_with_the_commands_marker(tmp_path):
+    from pansharp_cli.fsutil import check_output_dir
+
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "a.txt").write_text("x")
+    with pytest.raises(UsageError, match="no manifest.json"):
+        check_output_dir(tmp_path / "mine", overwrite=True, marker="manifest.json", what="pansharp prepare")
+    (tmp_path / "mine" / "manifest.json").write_text("{}")
+    check_output_dir(tmp_path / "mine", overwrite=True, marker="manifest.json")
+
+
+def test_the_fingerprint_sees_a_change_anywhere_sampled_and_a_resize(tmp_path):
+    from pansharp_cli.fsutil import fingerprint
+
+    f = tmp_path / "a.bin"
+    data = bytearray(os.urandom(5 << 20))
+    f.write_bytes(data)
+    fp = fingerprint(f)
+    assert fp.startswith("fp1:5242880:") and fingerprint(f) == fp
+    for offset in (10, (5 << 20) // 17 * 3 + 5, (5 << 20) - 10):  # header, a sampled piece, the tail
+        changed = bytearray(data)
+        changed[offset] ^= 1
+        f.write_bytes(changed)
+        assert fingerprint(f) != fp, offset
+    f.write_bytes(data + b"\0")
+    assert fingerprint(f) != fp
+
+
+def test_a_failed_write_names_the_output_and_a_full_disk(tmp_path, monkeypatch):
+    import errno
+
+    from pansharp_cli import fsutil
+    from pansharp_cli.errors import PansharpError
+
+    with pytest.raises(PansharpError, match=r"out.tif: writing failed: no space left on the device") as e:
+        with atomic_file(tmp_path / "out.tif") as tmp:
+            tmp.write_text("partial")
+            raise OSError(errno.ENOSPC, "No space left on device")
+    assert "nothing was written there" in str(e.value)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(fsutil, "LOW_SPACE", 0)
+    with pytest.raises(PansharpError, match="file too large"):
+        with atomic_file(tmp_path / "out.tif"):
+            raise OSError(errno.EFBIG, "File too large")

@@ -268,3 +268,29 @@ def test_bf16_precision_stays_close_to_fp32_and_is_recorded(tmp_path):
     r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "c.tif"), "--method", "hcs",
                                  "--precision", "bf16"])
     assert r.exit_code == 2 and "--precision bf16 runs a trained network" in r.stderr
+
+
+def test_a_float_output_marks_pixels_without_input_as_nan_nodata(tmp_path):
+    """NaN pixels of a float32 MS, no --nodata: the output writes NaN there and tags NaN as its
+    nodata (0.0 would be read as a dark pixel)."""
+    from conftest import PAN_T, write_tif
+    from pansharp_cli.infer import classical_fuser, fuse_files
+    from pansharp_cli.layouts import SceneFiles
+    from pansharp_cli.physics import MTFSettings
+    from pansharp_cli.rasters import lr_grid_transform
+
+    rng = np.random.default_rng(1)
+    ms = rng.uniform(0.1, 0.9, (4, 16, 16)).astype(np.float32)
+    ms[:, 4:6, 4:6] = np.nan
+    pan = np.kron(ms[:, :, :].mean(0), np.ones((4, 4))).astype(np.float32)[None]
+    pan[np.isnan(pan)] = 0.5
+    write_tif(tmp_path / "ms.tif", ms, transform=lr_grid_transform(PAN_T, 4))
+    write_tif(tmp_path / "pan.tif", pan, transform=PAN_T)
+    out = tmp_path / "f.tif"
+    fuse_files(SceneFiles("s", tmp_path / "pan.tif", tmp_path / "ms.tif"), out,
+               classical_fuser(ClassicalOptions("gs"), MTFSettings(2.0)))
+    with rasterio.open(out) as ds:
+        a = ds.read()
+        assert ds.nodata is not None and np.isnan(ds.nodata)
+    assert np.isnan(a[:, 17:23, 17:23]).all()  # the pan pixels under the NaN MS pixels (taps included)
+    assert np.isfinite(a[:, :8, :8]).all() and not (a[:, :8, :8] == 0).any()

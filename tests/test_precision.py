@@ -62,3 +62,34 @@ def test_older_torch_uses_the_allow_tf32_flags(monkeypatch):
     with precision.arithmetic("tf32", "cpu"):
         assert (conv.allow_tf32, matmul.allow_tf32) == (True, True)
     assert (conv.allow_tf32, matmul.allow_tf32) == (True, False)
+
+
+def test_bf16_speed_is_told_from_the_cpu_flags(tmp_path, monkeypatch):
+    from pansharp_cli import precision
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor : 0\nflags : fpu sse avx2 fma\n")
+    assert precision.cpu_bf16_fast(info) is False
+    info.write_text("flags : fpu avx512f avx512_bf16 amx_tile amx_bf16\n")
+    assert precision.cpu_bf16_fast(info) is True
+    assert precision.cpu_bf16_fast(tmp_path / "none") is None
+    monkeypatch.setattr(precision, "cpu_bf16_fast", lambda: False)
+    (note,) = precision.notes("bf16", "cpu")
+    assert "emulated" in note and "6.5x slower" in note and "AMX" in note
+    assert precision.notes("fp32", "cpu") == []
+
+
+def test_infer_bf16_on_a_cpu_without_bf16_says_so(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from pansharp_cli import precision
+    from pansharp_cli.cli import app
+
+    from conftest import make_pair
+
+    monkeypatch.setattr(precision, "cpu_bf16_fast", lambda: False)
+    ms, pan = make_pair(tmp_path / "s")
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"),
+                                 "--precision", "bf16", "--device", "cpu"])
+    assert r.exit_code == 0, r.stderr
+    assert any(ln.startswith("note: --precision bf16") and "emulated" in ln for ln in r.stderr.splitlines())

@@ -320,3 +320,82 @@ def test_gdal_pansharpen_output_is_scored_like_our_brovey(tmp_path):
     for k in ("hqnr", "d_lambda_k", "d_s", "r_q2n", "qnr"):
         assert a[k] == pytest.approx(b[k], abs=0.02), k
     assert a["d_s_r"] < 1e-3  # a Brovey output's bands sum to the pan: R² = 1
+
+
+# ---------------------------------------------------------------- issue 17: honest nulls, the right inputs
+
+
+def test_a_product_of_undefined_factors_is_null_shown_na_with_a_note(tmp_path):
+    """A fused image smaller than one Q block: D_λ, D_s and Khan's D_λ are undefined, so HQNR,
+    QNR, RQNR and the paper's QNR are null (not 0), n/a in the table, and said on stderr."""
+    import json
+
+    from conftest import make_pair
+
+    ms, pan = make_pair(tmp_path / "s", size=24)
+    f = tmp_path / "f.tif"
+    assert _cli("infer", ms, "--pan", pan, "-o", f, "--method", "hcs", "--sigma", 1, "-q").exit_code == 0
+    r = _cli("score", f, "--format", "json")
+    assert r.exit_code == 0, r.stderr
+    rec = json.loads(r.stdout)
+    for name in ("hqnr", "qnr", "rqnr", "qnr_paper"):
+        assert rec[name] is None, (name, rec[name])
+        assert f"note: {f}: {name} is null (a product of undefined factors" in r.stderr
+    assert rec["d_s_r"] is not None  # the defined ones stay
+    table = _cli("score", f)
+    assert table.exit_code == 0 and "n/a" in table.stdout and "hqnr is null" in table.stderr
+
+
+def test_a_moved_delivery_still_scores_from_the_relative_paths(pair, tmp_path):
+    import json
+    import shutil
+
+    ms, pan = pair
+    f = ms.parent / "fused.tif"
+    assert _cli("infer", ms, "--pan", pan, "-o", f, "--method", "gs", "-q").exit_code == 0
+    before = json.loads(_cli("score", f, "--format", "json").stdout)
+    moved = tmp_path / "moved"
+    shutil.move(ms.parent, moved)
+    r = _cli("score", moved / "fused.tif", "--format", "json")
+    assert r.exit_code == 0, r.stderr
+    after = json.loads(r.stdout)
+    assert after["inputs"]["ms"] == str(moved / "ms.tif") and after["hqnr"] == before["hqnr"]
+
+
+def test_an_input_that_changed_since_is_refused_and_can_be_named_anyway(pair, tmp_path):
+    import rasterio
+
+    ms, pan = pair
+    f = tmp_path / "f.tif"
+    assert _cli("infer", ms, "--pan", pan, "-o", f, "--method", "gs", "-q").exit_code == 0
+    with rasterio.open(pan, "r+") as ds:  # the pan replaced, in place
+        ds.write(ds.read()[:, ::-1, :].copy())
+    r = _cli("score", f)
+    assert r.exit_code == 1 and "pan.tif: not the file" in r.stderr and "--pan" in r.stderr
+    assert _cli("score", f, "--pan", pan, "-q").exit_code == 0  # named explicitly: scored as asked
+
+
+def test_a_file_without_fingerprints_is_scored_as_before(pair, tmp_path):
+    """Outputs of earlier versions carry paths but no fingerprints: scored against those paths."""
+    import rasterio
+
+    ms, pan = pair
+    f = tmp_path / "f.tif"
+    assert _cli("infer", ms, "--pan", pan, "-o", f, "--method", "gs", "-q").exit_code == 0
+    with rasterio.open(f) as ds:
+        tags = ds.tags()
+    old = {k: v for k, v in tags.items() if not k.endswith(("_FINGERPRINT", "_REL"))}
+    _copy(f, tmp_path / "old.tif", tags=False)
+    with rasterio.open(tmp_path / "old.tif", "r+") as ds:
+        ds.update_tags(**old)
+    assert _cli("score", tmp_path / "old.tif", "-q").exit_code == 0
+
+
+def test_score_stdin_skips_comments_and_blank_lines(pair, tmp_path):
+    ms, pan = pair
+    f = tmp_path / "f.tif"
+    assert _cli("infer", ms, "--pan", pan, "-o", f, "--method", "gs", "-q").exit_code == 0
+    r = CliRunner().invoke(app, ["score", "-", "--format", "csv", "-q"],
+                           input=f"# fused files of the run\n\n{f}\n  # done\n")
+    assert r.exit_code == 0, r.stderr
+    assert len(r.stdout.strip().splitlines()) == 2  # the header and one file
