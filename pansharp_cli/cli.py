@@ -492,6 +492,8 @@ def infer(
                 from .adapt import checkpoint_path
 
                 shared_ckpt = checkpoint_path(adapt_save if adapt_save is not None else output)
+                if not shared_ckpt.parent.is_dir():  # made only once the batch starts: not resumable then
+                    shared_ckpt = None
                 make_fuser = _shared_adapter(scene, settings, opts, device.value, adapt_save, overwrite, quiet,
                                              ratio, scale, bands, ms_block, shared_ckpt)
             ok = _infer_many(scene, output, make_fuser, preview, overwrite, quiet, as_json, kwargs,

@@ -135,6 +135,8 @@ def test_many_scenes_adapt_each_or_once_for_all(tmp_path):
     rows = [json.loads(x) for x in r.stdout.splitlines()]
     assert all(len(x["report"]["adapted"]["levels"]) == 2 for x in rows)
     assert (tmp_path / "shared.safetensors").is_file() and "adapted once on 2 scenes" in r.stderr
+    hidden = [p for p in tmp_path.rglob(".*") if "adapt" in p.name]
+    assert hidden == [], hidden  # every checkpoint goes once its outputs are written
 
 
 def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):
