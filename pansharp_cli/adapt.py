@@ -58,6 +58,7 @@ from .errors import PansharpError, UsageError
 from .losses import BandBalanceLoss, LossContext, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
+from .mtf_estimate import mtf_for_pair
 from .physics import MTF, MTFSettings
 from .rasters import SceneReader, ScenePair, check_ms_has_data, iter_blocks
 
@@ -350,7 +351,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                                 f"{first.bands} at ratio {first.ratio}; one adapted model serves one kind of scene")
     bands, ratio = first.bands, first.ratio
     dev = resolve_device(device)
-    m = mtf.for_pair(first)
+    m = mtf_for_pair(mtf, first)
     side = min(_tile_side(p, opts.tile) for p in pairs)
     for p in pairs:
         m.check_fits((side, side), bands, p.pan_path)

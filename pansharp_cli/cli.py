@@ -13,6 +13,7 @@ import os
 import sys
 import time
 from contextlib import contextmanager
+from dataclasses import replace
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -157,7 +158,18 @@ CreationOpt = Annotated[list[str] | None, typer.Option("--co", metavar="NAME=VAL
                                                         help="GDAL creation option (repeatable).")]
 Quiet = Annotated[bool, typer.Option("-q", "--quiet", help="No progress bar or summary on stderr.")]
 Ratio = Annotated[int | None, typer.Option("--ratio", min=1, help="Resolution ratio (default: inferred).")]
-Sigma = Annotated[float | None, typer.Option("--sigma", callback=_positive, help="Gaussian MTF std in pan pixels, > 0 (default: the ratio; at most 0.3 × the image side).")]
+def _sigma(value: str | None) -> float | str | None:
+    """``--sigma``: a finite number above 0 (pan pixels), or ``auto`` (estimated from each pair)."""
+    if value is None or value.strip().lower() == "auto":
+        return value and "auto"
+    try:
+        number = float(value)
+    except ValueError:
+        raise typer.BadParameter(f"{value!r} is neither a number nor auto") from None
+    return _positive(number)
+
+
+Sigma = Annotated[str | None, typer.Option("--sigma", callback=_sigma, metavar="SIGMA|auto", help="Gaussian MTF std in pan pixels, > 0 (default: the ratio; at most 0.3 × the image side), or auto: estimated from each MS/pan pair (one Nyquist gain for every band; mtf_estimate.py).")]
 SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains.")]
 PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling of the MTF blur.")]
 Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,
@@ -260,15 +272,12 @@ def _progress(quiet: bool, what: str):
         yield update
 
 
-def _mtf_settings(sigma: float | None, sensor: Sensor | None, padding: Padding):
+def _mtf_settings(sigma: float | str | None, sensor: Sensor | None, padding: Padding):
     from .physics import MTFSettings
     if sigma is not None and sensor is not None:
         raise typer.BadParameter("give --sigma or --sensor, not both")
-    return MTFSettings(sigma, sensor.value if sensor else None, padding.value)
-
-
-def _mtf(ratio: int, sigma: float | None, sensor: Sensor | None, padding: Padding):
-    return _mtf_settings(sigma, sensor, padding).build(ratio)
+    auto = sigma == "auto"
+    return MTFSettings(None if auto else sigma, sensor.value if sensor else None, padding.value, estimate=auto)
 
 
 def _warn(notes: list[str], quiet: bool) -> None:
@@ -338,7 +347,9 @@ def prepare(
 
     with _errors():
         infer_ratio = ratio is None and mode != PrepMode.simulate
-        opts = PrepareOptions(mode=mode.value, size=size, mtf=_mtf(ratio or 4, sigma, sensor, padding), gain=gain,
+        settings = _mtf_settings(sigma, sensor, padding)
+        mtf = replace(settings, estimate=False).build(ratio or 4)  # with --sigma auto: each pair's, estimated
+        opts = PrepareOptions(mode=mode.value, size=size, mtf=mtf, gain=gain, estimate_mtf=settings.estimate,
                               infer_ratio=infer_ratio, ms_block=ms_block,
                               seed=seed, test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                               scale=scale)

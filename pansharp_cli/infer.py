@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from . import __version__, classical, physics
 from .classical import ClassicalOptions, Moments
 from .errors import PansharpError, UsageError
+from .mtf_estimate import mtf_for_pair
 from .physics import MTF, MTFSettings
 from .precision import arithmetic, check as check_precision
 from .layouts import SceneFiles
@@ -420,7 +421,7 @@ def classical_fuser(opts: ClassicalOptions, mtf: MTFSettings) -> MakeFuser:
     """A factory of classical fusers: the method of ``opts`` with the MTF of ``mtf`` at each
     pair's ratio."""
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
-        m = mtf.for_pair(pair)
+        m = mtf_for_pair(mtf, pair)
         return ClassicalFuser(opts, m), m
     return make
 
@@ -450,10 +451,9 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
             raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model was trained at ratio "
                                 f"{cfg.ratio}, the scene's ratio is {pair.ratio}: {ways}")
         if mtf.given:
-            m = mtf.for_pair(pair)
+            m = mtf_for_pair(mtf, pair)
         else:
-            d = info.get("physics", {}).get("mtf", {})
-            m = MTF(ratio=pair.ratio, sigma=d.get("sigma"), sensor=d.get("sensor"), padding=d.get("padding", "reflect"))
+            m = MTFSettings.from_record(info.get("physics", {}).get("mtf", {})).build(pair.ratio)
         gain, level = level_gain(info, pair)
         return ModelFuser(net, info, dev, gain, level, precision), m
     return make, Path(info["path"])
@@ -485,7 +485,7 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
             adapt_mod.save(save, net, info, overwrite, inputs=inputs)
         level = report.levels[0]
         return (ModelFuser(net, info, dev, report.input_level / level, level, adapted=info["adapt"]["report"],
-                           checkpoint=ckpt), mtf.for_pair(pair))
+                           checkpoint=ckpt), mtf_for_pair(mtf, pair))
     return make
 
 
@@ -512,7 +512,7 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level, adapted=info["adapt"]["report"]), mtf.for_pair(pair)
+        return ModelFuser(net, info, dev, gain, level, adapted=info["adapt"]["report"]), mtf_for_pair(mtf, pair)
     return make
 WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
 
@@ -548,7 +548,7 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         check_creation_options(creation_options or {}, "COG")
     pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block)
     fuser, mtf = make_fuser(pair, output)
-    notes = []
+    notes = [f"MTF {mtf.origin}"] if mtf.origin else []
     mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)

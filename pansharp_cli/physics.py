@@ -94,8 +94,10 @@ def gaussian_kernel(sigmas: tuple[float, ...], radius: int | None = None) -> tor
 class MTF:
     """The degradation settings shared by ``prepare``, the classical methods and the metrics.
 
-    Exactly one of ``sigma`` (HR pixels, all bands; default ``ratio`` as in the paper) or
-    ``sensor`` (a key of :data:`SENSORS`) determines the kernels.
+    At most one of ``sigma`` (HR pixels, all bands; default ``ratio`` as in the paper),
+    ``sensor`` (a key of :data:`SENSORS`) or ``gains`` (Nyquist gains: one for every MS band or
+    one per band, with ``pan_gain`` for the pan; what :mod:`mtf_estimate` measures on a pair,
+    which ``origin`` then describes) determines the kernels.
     """
 
     ratio: int = 4
@@ -104,12 +106,18 @@ class MTF:
     padding: str = "reflect"
     selection: tuple[int, ...] | None = None  # 1-based bands picked (-b) from a product of source_bands
     source_bands: int | None = None
+    gains: tuple[float, ...] | None = None  # MS Nyquist gains, one or one per band
+    pan_gain: float | None = None  # the pan's, with gains
+    origin: str | None = None  # where gains come from ("estimated from the pair ...")
 
     def __post_init__(self) -> None:
         if self.ratio < 1 or int(self.ratio) != self.ratio:
             raise PansharpError(f"ratio must be a positive integer, got {self.ratio}")
-        if self.sigma is not None and self.sensor is not None:
-            raise PansharpError("give either an MTF sigma or a sensor preset, not both")
+        if sum(v is not None for v in (self.sigma, self.sensor, self.gains)) > 1:
+            raise PansharpError("give one of an MTF sigma, a sensor preset or Nyquist gains, not both (nor all three)")
+        if self.gains is not None and (not self.gains or self.pan_gain is None
+                                       or not all(0 < g < 1 for g in (*self.gains, self.pan_gain))):
+            raise PansharpError(f"MTF gains {self.gains} / pan gain {self.pan_gain}: each must be in (0, 1)")
         if self.sensor is not None and self.sensor not in SENSORS:
             raise PansharpError(f"unknown sensor {self.sensor!r}; choose from {', '.join(SENSORS)}")
         if self.sigma is not None and not (self.sigma > 0 and math.isfinite(self.sigma)):
@@ -121,6 +129,10 @@ class MTF:
         """The sensor preset's Nyquist gain of each MS band. With a band ``selection`` of a
         ``source_bands`` product the preset has, each chosen band keeps its own gain (bands 2, 3,
         5, 7 of an 8-band WorldView-3 take the blue, green, red and NIR1 gains)."""
+        if self.gains is not None:
+            if len(self.gains) not in (1, bands):
+                raise PansharpError(f"MTF gains {list(self.gains)} are for {len(self.gains)} bands, not {bands}")
+            return tuple(self.gains) * (bands if len(self.gains) == 1 else 1)
         preset = SENSORS[self.sensor]
         if self.selection and self.source_bands in preset.ms_gains and len(self.selection) == bands:
             gains = preset.ms_gains[self.source_bands]
@@ -132,12 +144,14 @@ class MTF:
 
     def ms_sigmas(self, bands: int) -> tuple[float, ...]:
         """Gaussian std per MS band, HR pixels (from :meth:`ms_gains` with a sensor preset)."""
-        if self.sensor is None:
+        if self.sensor is None and self.gains is None:
             return (float(self.sigma if self.sigma is not None else self.ratio),) * bands
         return tuple(sigma_from_gain(g, self.ratio) for g in self.ms_gains(bands))
 
     def pan_sigma(self) -> float:
         """Gaussian std of the pan MTF (used to degrade the pan for ``D_s``), HR pixels."""
+        if self.gains is not None:
+            return sigma_from_gain(self.pan_gain, self.ratio)
         if self.sensor is None:
             return float(self.sigma if self.sigma is not None else self.ratio)
         return sigma_from_gain(SENSORS[self.sensor].pan_gain, self.ratio)
@@ -169,6 +183,7 @@ class MTF:
             return
         option = f"the MTF of --sigma {self.sigma:g}" if self.sigma is not None else (
             f"the MTF of --sensor {self.sensor}" if self.sensor is not None
+            else f"the MTF of gains {list(self.gains)}" if self.gains is not None
             else f"the default MTF (sigma = the ratio, {self.ratio})")
         bound = (f"pass --sigma below {0.3 * room:.3g}" if room >= 1 else "it is too small for any MTF")
         raise UsageError(f"{where}: image {shape[0]}×{shape[1]} is too small for {option}: sigma {sigma:.4g} px "
@@ -180,9 +195,11 @@ class MTF:
         d["ms_sigmas"] = [round(s, 6) for s in self.ms_sigmas(bands)]
         d["pan_sigma"] = round(self.pan_sigma(), 6)
         d["kernel_radius"] = kernel_radius(max(self.ms_sigmas(bands)))
-        if self.sensor is not None:
-            d["ms_gains"] = list(self.ms_gains(bands))
-            d["pan_gain"] = SENSORS[self.sensor].pan_gain
+        if self.sensor is not None or self.gains is not None:
+            d["ms_gains"] = [round(g, 6) for g in self.ms_gains(bands)]
+            d["pan_gain"] = round(self.pan_gain if self.gains is not None else SENSORS[self.sensor].pan_gain, 6)
+        if self.gains is not None:
+            d["gains"] = [round(g, 6) for g in self.gains]
         return d
 
 
@@ -194,29 +211,49 @@ class MTFSettings:
     sigma: float | None = None
     sensor: str | None = None
     padding: str = "reflect"
+    estimate: bool = False  # --sigma auto: estimated from each pair (mtf_estimate)
+    gains: tuple[float, ...] | None = None  # recorded Nyquist gains (an output's tags), with pan_gain
+    pan_gain: float | None = None
+    origin: str | None = None
 
     def __post_init__(self) -> None:
         if self.sigma is not None and not (self.sigma > 0 and math.isfinite(self.sigma)):
             raise UsageError(f"--sigma {self.sigma:g}: the MTF sigma must be a finite number above 0 (pan pixels)")
-        if self.sigma is not None and self.sensor is not None:
+        if sum(bool(v) for v in (self.sigma is not None, self.sensor is not None, self.estimate,
+                                 self.gains is not None)) > 1:
             raise UsageError("give --sigma or --sensor, not both")
         if self.padding not in PADDINGS:
             raise UsageError(f"--padding {self.padding!r}: choose from {', '.join(PADDINGS)}")
 
     @property
     def given(self) -> bool:
-        """True when ``--sigma`` or ``--sensor`` was chosen (else a model's own MTF applies)."""
-        return self.sigma is not None or self.sensor is not None
+        """True when an MTF was chosen (else a model's own MTF applies)."""
+        return self.sigma is not None or self.sensor is not None or self.estimate or self.gains is not None
 
     def build(self, ratio: int, selection: tuple[int, ...] | None = None, source_bands: int | None = None) -> MTF:
         """The MTF at ``ratio``; ``selection`` (1-based) of a ``source_bands`` product makes a
-        sensor preset follow the chosen bands."""
+        sensor preset follow the chosen bands. An estimate needs the pair: :func:`mtf_estimate.mtf_for_pair`."""
+        if self.estimate:
+            raise UsageError("--sigma auto estimates the MTF of each MS/pan pair; this command has no pair to "
+                             "estimate it from: pass --sigma or --sensor")
+        gains = tuple(self.gains) if self.gains is not None else None  # recorded for the bands as used
         return MTF(ratio=ratio, sigma=self.sigma, sensor=self.sensor, padding=self.padding,
-                   selection=tuple(selection) if selection else None, source_bands=source_bands if selection else None)
+                   selection=tuple(selection) if selection else None, source_bands=source_bands if selection else None,
+                   gains=gains, pan_gain=self.pan_gain if gains is not None else None,
+                   origin=self.origin if gains is not None else None)
 
     def for_pair(self, pair) -> MTF:
-        """The MTF of a :class:`rasters.ScenePair`: its ratio and its selected bands."""
+        """The MTF of a :class:`rasters.ScenePair`: its ratio and its selected bands (an
+        estimate, ``estimate``, is made by :func:`mtf_estimate.mtf_for_pair`)."""
         return self.build(pair.ratio, pair.ms_bands, pair.source_bands)
+
+    @staticmethod
+    def from_record(d: dict) -> MTFSettings:
+        """The settings an output's or a model's MTF record (:meth:`MTF.describe`) rebuilds."""
+        if d.get("gains") is not None:
+            return MTFSettings(padding=d.get("padding", "reflect"), gains=tuple(d["gains"]),
+                               pan_gain=d.get("pan_gain"), origin=d.get("origin"))
+        return MTFSettings(d.get("sigma"), d.get("sensor"), d.get("padding", "reflect"))
 
 
 def _pad(x: torch.Tensor, p: int, padding: str) -> torch.Tensor:

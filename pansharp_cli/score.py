@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 from contextlib import ExitStack
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from rasterio.errors import RasterioError
@@ -26,6 +26,7 @@ from rasterio.errors import RasterioError
 from . import assess, sources
 from .errors import PansharpError
 from .layouts import tile_folder
+from .mtf_estimate import mtf_for_pair
 from .physics import MTFSettings
 from .rasters import (TAG_PREFIX, Radiometry, SceneReader, bounded_gdal_cache, is_georeferenced, open_raster,
                       pair_scene, radiometry)
@@ -98,10 +99,6 @@ def tagged_input(tags: dict[str, str], role: str, fused: Path) -> Path:
                         + f"; pass {option} with its new path")
 
 
-def _settings_from(d: dict) -> MTFSettings:
-    return MTFSettings(d.get("sigma"), d.get("sensor"), d.get("padding", "reflect"))
-
-
 def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, ref: Path | None = None,
                 tiles: Path | None = None, mtf: MTFSettings | None = None, scale: float | None = None,
                 ms_block: int | None = None, padding: str | None = None,
@@ -133,19 +130,19 @@ def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, re
         if ms is None or pan is None:
             ms, pan = ms or t.ms, pan or t.pan
             found_by = f"tiles ({Path(tiles) / MANIFEST})"
-            settings = _settings_from(manifest["parameters"].get("mtf", {}))
+            settings = MTFSettings.from_record(manifest["parameters"].get("mtf", {}))
             ratio = manifest["parameters"].get("ratio")
         ref = ref or t.ref
     if ms is None or pan is None:
         raise PansharpError(f"{fused}: cannot find its inputs (no PANSHARP tags); pass --ms and --pan, or --tiles DIR")
     if TAG_PREFIX + "MTF" in tags and settings is None:
         d = json.loads(tags[TAG_PREFIX + "MTF"])
-        settings, ratio = _settings_from(d), d.get("ratio")
+        settings, ratio = MTFSettings.from_record(d), d.get("ratio")
     settings = settings or MTFSettings()
     if mtf is not None:  # the kernels chosen on the command line, the recorded border rule
-        settings = MTFSettings(mtf.sigma, mtf.sensor, settings.padding)
+        settings = replace(mtf, padding=settings.padding)
     if padding is not None:
-        settings = MTFSettings(settings.sigma, settings.sensor, padding)
+        settings = replace(settings, padding=padding)
     if scale is None and tags.get(TAG_PREFIX + "RADIOMETRY", "").startswith("--scale"):
         scale = float(tags[TAG_PREFIX + "SCALE"])  # the scale infer read its inputs at, for all files
     if bidx is None and TAG_PREFIX + "BIDX" in tags:
@@ -237,11 +234,12 @@ def score_job(job: ScoreJob, progress=None) -> dict:
     ``progress(done, total)`` is called after each tile of each pass.
     """
     pair = pair_scene(job.ms, job.pan, job.ratio, job.scale, bidx=job.bidx, ms_block=job.ms_block)
-    mtf = job.mtf.for_pair(pair)
+    mtf = mtf_for_pair(job.mtf, pair)
     mtf.check_fits(pair.pan_shape, pair.bands, job.pan)
+
     r, H, W = pair.ratio, *pair.pan_shape
     h, w = pair.lr_shape
-    notes = list(pair.notes)
+    notes = list(pair.notes) + ([f"MTF {mtf.origin}"] if job.mtf.estimate else [])
     with ExitStack() as stack:
         stack.enter_context(bounded_gdal_cache())  # else GDAL's cache grows with the scene, to 5 % of RAM
         fds = stack.enter_context(open_raster(job.fused))

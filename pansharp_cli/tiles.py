@@ -38,7 +38,8 @@ from .choices import PREPARE_MODES as MODES
 from .errors import PansharpError, UsageError
 from .fsutil import check_not_an_input, sha256, staged_dir, write_json
 from .layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
-from .physics import MTF
+from .mtf_estimate import mtf_for_pair
+from .physics import MTF, MTFSettings
 from .rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transform, open_raster,
                       pair_radiometry, pair_scene, read_window, write_array)
 from .resample import resize
@@ -62,9 +63,13 @@ class PrepareOptions:
     scale: float | None = None
     infer_ratio: bool = False  # full/reduced: the ratio of each pair from its geotransforms (mtf.ratio unused)
     ms_block: int = 1  # full/reduced: the MS was nearest-upsampled into blocks of ms_block² pixels
+    estimate_mtf: bool = False  # full/reduced: the MTF estimated from the pair (--sigma auto), not mtf's kernels
 
     def __post_init__(self) -> None:
         r = self.mtf.ratio
+        if self.estimate_mtf and self.mode == "simulate":
+            raise UsageError("--sigma auto estimates the MTF of a real pair; simulation chooses the blur it "
+                             "degrades with (--sigma, --sensor, or the paper's sigma = ratio)")
         if self.mode not in MODES:
             raise UsageError(f"unknown mode {self.mode!r}; choose from {', '.join(MODES)}")
         if self.infer_ratio and self.mode == "simulate":
@@ -239,7 +244,11 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                       ms_block=opts.ms_block)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
     r = pair.ratio
-    mtf = replace(opts.mtf, ratio=r)
+    if opts.estimate_mtf:
+        mtf = mtf_for_pair(MTFSettings(padding=opts.mtf.padding, estimate=True), pair)
+        warnings.append(f"{scene.key}: MTF {mtf.origin}")
+    else:
+        mtf = replace(opts.mtf, ratio=r)
     if opts.tile_size % r:
         raise UsageError(f"--tile-size {opts.tile_size} must be a multiple of the ratio {r} of {scene.ms} "
                          f"(inferred from the geotransforms)")
@@ -302,7 +311,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                               "radiometry": {"ms": pair.ms_radiometry.rule, "pan": pair.pan_radiometry.rule,
                                              "ms_scale": pair.ms_radiometry.scale,
                                              "pan_scale": pair.pan_radiometry.scale},
-                              "pairing": pair.describe()}, (th, tw)))
+                              "pairing": pair.describe(), "mtf": mtf.describe(pair.bands)}, (th, tw)))
     if skipped:
         warnings.append(f"{scene.key}: {skipped} tiles skipped for holding nodata or NaN pixels")
     if not out:
@@ -347,6 +356,9 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                     progress(scene.key, k, len(scenes))
         else:
             pairs = _pairs(src, pan, opts.mode)
+            if opts.estimate_mtf and len(pairs) > 1:
+                raise UsageError(f"--sigma auto: {src} holds {len(pairs)} pairs, and one prepare folder trains with "
+                                 "one MTF; prepare each pair on its own, or pass --sigma or --sensor")
             made: list[tuple[str, dict, tuple[int, int]]] = []
             ratios: dict[int, str] = {}
             for k, scene in enumerate(pairs, 1):
@@ -374,11 +386,13 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
         if not tiles:
             raise PansharpError(f"{src}: no tile could be prepared ({rows[0].status if rows else 'nothing found'})")
         mtf = opts.mtf if opts.mode == "simulate" else replace(opts.mtf, ratio=next(iter(ratios)))
+        mtf_record = (next(iter(tiles.values()))["mtf"] if opts.estimate_mtf
+                      else mtf.describe(_bands_of(stage, tiles)))
         manifest = {
             "tool": "pansharp", "version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "mode": opts.mode, "source": str(src.resolve()),
             "parameters": {"size": opts.size, "tile_size": opts.tile_size if opts.mode != "simulate" else None,
-                           "ratio": mtf.ratio, "mtf": mtf.describe(_bands_of(stage, tiles)), "gain": opts.gain, "seed": opts.seed,
+                           "ratio": mtf.ratio, "mtf": mtf_record, "gain": opts.gain, "seed": opts.seed,
                            "test_fraction": opts.test_fraction,
                            "split_file": str(Path(opts.split_file).resolve()) if opts.split_file else None,
                            "scale": opts.scale, "ms_block": opts.ms_block, "dtype": "float32", "units": "[0, 1] = source value / source scale",
@@ -401,8 +415,8 @@ def _check_mtf_fits_tiles(opts: PrepareOptions) -> None:
     checked again with its exact size). Simulate: tiles are ``--size`` high; full: tiles are
     ``--tile-size`` pan pixels; reduced: ``--tile-size`` MS pixels."""
     side = opts.size if opts.mode == "simulate" else opts.tile_size
-    if opts.infer_ratio and opts.mtf.sigma is None and opts.mtf.sensor is None:
-        return  # the default sigma is the ratio, not known yet: each pair is checked
+    if opts.estimate_mtf or (opts.infer_ratio and opts.mtf.sigma is None and opts.mtf.sensor is None):
+        return  # an estimate, or the default sigma = the ratio, not known yet: each pair is checked
     if side:
         opts.mtf.check_fits((side, side), None, f"--size {side}" if opts.mode == "simulate" else f"--tile-size {side}")
 

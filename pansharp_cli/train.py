@@ -39,7 +39,7 @@ from .groups import GROUPS
 from .losses import LossContext, TrainPhysics
 from .objectives import LOSSES, build_loss
 from .nets import PanNet, PanNetConfig, highpass_size
-from .physics import MTF
+from .physics import MTF, MTFSettings
 from .weights import load_model
 from .weights import resolve as weights_resolve
 
@@ -160,9 +160,8 @@ def resolve_device(name: str) -> torch.device:
 
 
 def _mtf(params: dict) -> MTF:
-    m = params.get("mtf", {})
-    return MTF(ratio=int(params.get("ratio", 4)), sigma=m.get("sigma"), sensor=m.get("sensor"),
-               padding=m.get("padding", "reflect"))
+    """The MTF a ``prepare`` manifest records (a sigma, a sensor or estimated gains)."""
+    return MTFSettings.from_record(params.get("mtf", {})).build(int(params.get("ratio", 4)))
 
 
 def _srf(cfg: TrainConfig, tiles: TileSet, mtf: MTF) -> torch.Tensor:
