@@ -675,10 +675,13 @@ def train(
         raise typer.BadParameter("--tiles is required (a prepare folder)")
     given: dict = {}
     if resume:  # compared with the run's own settings by the library: equal ones are accepted
-        values = locals()
+        values = dict(group=group, loss=loss, noise=noise, batch_size=batch_size, lr=lr, seed=seed,
+                      eval_every=eval_every, checkpoint_every=checkpoint_every, range_fraction=range_fraction,
+                      ei_weight=ei_weight, srf=srf, srf_weights=weights, batch_norm=batch_norm, init=init,
+                      overwrite=overwrite)
         for n in RUN_SETTINGS:
             if ctx.get_parameter_source(n).name not in ("DEFAULT", "DEFAULT_MAP"):
-                v = weights if n == "srf_weights" else values[n]
+                v = values[n]
                 given[n] = v.value if isinstance(v, Enum) else str(v) if isinstance(v, Path) else v
     with _errors():
         if world.parallel:

@@ -473,32 +473,20 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         ckpt = adapt_mod.checkpoint_path(output) if resumable and output is not None else None
-        inputs = (pair.ms_path, pair.pan_path, *adapt_mod.starting_weights(opts))
-
-        def check(key: str) -> None:
-            if save is not None:
-                adapt_mod.check_save(save, overwrite, inputs, key)
-
-        net, info, report = adapt_mod.adapt([pair], mtf, opts, str(dev), progress, ckpt, check)
-        if save is not None:
-            info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
-            adapt_mod.save(save, net, info, overwrite, inputs=inputs)
+        net, info, report = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
         level = report.levels[0]
         return (ModelFuser(net, info, dev, report.input_level / level, level, adapted=info["adapt"]["report"],
                            checkpoint=ckpt), mtf_for_pair(mtf, pair))
     return make
 
 
-def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None,
-                       overwrite: bool = False, progress: Callable[[int, int, float], None] | None = None,
-                       checkpoint: Path | None = None) -> MakeFuser:
-    """Learn once on tiles of all ``pairs`` (``--adapt-shared``), then fuse each scene with that
-    model at its own level; ``save`` writes the weights; ``checkpoint`` makes the learning
-    resumable (the caller removes it once the batch is done)."""
+def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.device, progress,
+                    checkpoint: Path | None, save: Path | None, overwrite: bool):
+    """:func:`adapt.adapt` on ``pairs``, then ``save`` the weights (``--adapt-save``), checked
+    before the first step against the adaptation's key; never over the scenes or the weights
+    the adaptation starts from. Returns ``(net, info, report)``."""
     from . import adapt as adapt_mod
-    from .train import resolve_device
 
-    dev = resolve_device(device)
     inputs = [f for p in pairs for f in (p.ms_path, p.pan_path)] + adapt_mod.starting_weights(opts)
 
     def check(key: str) -> None:
@@ -509,6 +497,19 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
     if save is not None:
         info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
         adapt_mod.save(save, net, info, overwrite, inputs=inputs)
+    return net, info, report
+
+
+def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None,
+                       overwrite: bool = False, progress: Callable[[int, int, float], None] | None = None,
+                       checkpoint: Path | None = None) -> MakeFuser:
+    """Learn once on tiles of all ``pairs`` (``--adapt-shared``), then fuse each scene with that
+    model at its own level; ``save`` writes the weights; ``checkpoint`` makes the learning
+    resumable (the caller removes it once the batch is done)."""
+    from .train import resolve_device
+
+    dev = resolve_device(device)
+    net, info, report = _adapt_and_save(pairs, mtf, opts, dev, progress, checkpoint, save, overwrite)
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from .choices import PADDINGS, SRF_MODES
+from .choices import PADDINGS, SRF_MODES  # noqa: F401  (SRF_MODES: re-exported, classical reads it)
 from .errors import PansharpError, UsageError, check_shape
 
 
