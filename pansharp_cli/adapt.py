@@ -55,7 +55,7 @@ from rasterio.windows import Window
 
 from . import __version__, physics, signals
 from .errors import PansharpError, UsageError
-from .losses import BandBalanceLoss, LossContext, TrainPhysics
+from .losses import BALANCE_WEIGHT, BandBalanceLoss, LossContext, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
 from .mtf_estimate import mtf_for_pair
@@ -66,7 +66,7 @@ DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
 DEFAULT_TILES = 48
 DEFAULT_LEVEL = 0.25  # the input level of a model trained from scratch
-DEFAULT_BALANCE = 0.02  # weight of the band-balance prior (see losses.BandBalanceLoss)
+DEFAULT_BALANCE = BALANCE_WEIGHT  # weight of the band-balance prior: one constant, in losses.py
 SRF_CHOICES = ("regress", "average", "fixed")
 CHECKPOINT_EVERY = 50  # steps between the checkpoints of a resumable adaptation
 SEED_MAX = 2**63 - 1  # torch's generators take seeds in [0, 2**63)
@@ -203,15 +203,11 @@ def _srf(opts: AdaptOptions, tiles: list[dict], mtf: MTF, bands: int) -> torch.T
         return physics.srf_fixed(list(opts.srf_weights), bands)
     if opts.srf == "average":
         return physics.srf_average(bands)
-    xtx = torch.zeros(bands, bands, dtype=torch.float64)
-    xty = torch.zeros(bands, dtype=torch.float64)
     kernel = mtf.pan_kernel().double()
-    for t in tiles:
-        x = t["ms"].double().reshape(bands, -1)
-        y = physics.a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1)
-        xtx += x @ x.T
-        xty += x @ y
-    return physics.solve_nonnegative(xtx, xty)
+    sums = [physics.srf_sums(t["ms"].reshape(bands, -1),
+                             physics.a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1))
+            for t in tiles]
+    return physics.srf_from_sums(sum(s[0] for s in sums), sum(s[1] for s in sums))[0]
 
 
 def shipped_init(bands: int, ratio: int) -> Path | None:

@@ -182,13 +182,14 @@ class Moments:
         return self._mean_std(self.s_ps2, self.s_ps4, self.n)
 
     def regression(self, intercept: bool) -> torch.Tensor:
-        """Least squares of ``pan_lr`` on the LR-MS: ``(C+1,)`` with intercept last, or ``(C,)``."""
+        """Least squares of ``pan_lr`` on the LR-MS and a constant: ``(C+1,)`` with the intercept
+        last; without ``intercept``, the non-negative SRF ``(C,)`` of the same fit, its constant
+        dropped (:func:`physics.srf_from_sums`)."""
         if self.n_lr < self.bands + 1:
             raise PansharpError("too few valid LR pixels to regress the pan on the MS")
         if intercept:
             return physics.solve_normal_equations(self.xtx, self.xty)
-        c = self.bands
-        return physics.solve_nonnegative(self.xtx[:c, :c], self.xty[:c])  # an SRF: w >= 0
+        return physics.srf_from_sums(self.xtx, self.xty)[0]  # an SRF: w >= 0, the constant dropped
 
 
 # ---------------------------------------------------------------- the methods (apply)

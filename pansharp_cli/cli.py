@@ -169,8 +169,8 @@ def _sigma(value: str | None) -> float | str | None:
     return _positive(number)
 
 
-Sigma = Annotated[str | None, typer.Option("--sigma", callback=_sigma, metavar="SIGMA|auto", help="Gaussian MTF std in pan pixels, > 0 (default: the ratio; at most 0.3 × the image side), or auto: estimated from each MS/pan pair (one Nyquist gain for every band; mtf_estimate.py).")]
-SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains.")]
+Sigma = Annotated[str | None, typer.Option("--sigma", callback=_sigma, metavar="SIGMA|auto", help="Gaussian MTF std in pan pixels, > 0 (at most 0.3 × the image side), or auto: estimated from each MS/pan pair (one Nyquist gain for every band; mtf_estimate.py). Default for real pairs: the sensor's MTF (a preset named in the files' metadata, else estimated from the pair); for simulation: the ratio (the paper's).")]
+SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains (generic: 0.3 for every MS band, 0.15 for the pan).")]
 PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling of the MTF blur.")]
 Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,
                                              help="Value that maps to 1.0, > 0 (default: from bit depth).")]
@@ -350,6 +350,7 @@ def prepare(
         settings = _mtf_settings(sigma, sensor, padding)
         mtf = replace(settings, estimate=False).build(ratio or 4)  # with --sigma auto: each pair's, estimated
         opts = PrepareOptions(mode=mode.value, size=size, mtf=mtf, gain=gain, estimate_mtf=settings.estimate,
+                              sensor_mtf=mode != PrepMode.simulate and not settings.given,
                               infer_ratio=infer_ratio, ms_block=ms_block,
                               seed=seed, test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                               scale=scale)
@@ -402,7 +403,7 @@ def infer(
     adapt_steps: Annotated[int | None, typer.Option("--adapt-steps", min=1, help="Training steps of --adapt (default 1000: about 2 minutes on 2 CPU cores).", rich_help_panel="Adapting to the scene")] = None,
     adapt_minutes: Annotated[float | None, typer.Option("--adapt-minutes", callback=_positive, help="Train for this wall time instead of a number of steps (not repeatable).", rich_help_panel="Adapting to the scene")] = None,
     adapt_save: Annotated[Path | None, typer.Option("--adapt-save", help="Also save the adapted weights (.safetensors), to fuse other scenes with --model.", rich_help_panel="Adapting to the scene")] = None,
-    adapt_balance: Annotated[float | None, typer.Option("--adapt-balance", min=0.0, callback=_finite, help="Weight of the band-balance prior of --adapt (default 0.02; 0: the paper's GDD + EI only).", rich_help_panel="Adapting to the scene")] = None,
+    adapt_balance: Annotated[float | None, typer.Option("--adapt-balance", min=0.0, callback=_finite, help="Weight of the band-balance prior of --adapt (default 0.02, losses.BALANCE_WEIGHT; 0: the paper's GDD + EI only).", rich_help_panel="Adapting to the scene")] = None,
     adapt_shared: Annotated[bool, typer.Option("--adapt-shared", help="Many scenes: learn once on tiles of all of them, instead of once per scene.", rich_help_panel="Adapting to the scene")] = False,
     seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of --adapt (tiles, initialisation, order, transforms).", rich_help_panel="Adapting to the scene")] = 0,
     gain: Annotated[float, typer.Option("--gain", min=0.0, callback=_finite, help="Poisson gain of the data in [0, 1] units: --adapt trains with SURE when above 0.", rich_help_panel="Adapting to the scene")] = 0.0,
@@ -758,6 +759,14 @@ TABLE_COLUMNS = (("hqnr", "HQNR"), ("d_lambda_k", "D_λ(K)"), ("d_s", "D_s"), ("
                  ("psnr", "PSNR"), ("ergas", "ERGAS"), ("sam", "SAM°"), ("q2n", "Q2n"), ("scc", "SCC"))
 
 
+def _gains(mtf: dict) -> str:
+    """``0.300/0.150``, or ``0.22–0.34/0.150`` for per-band gains: the Nyquist gains the
+    no-reference indices were computed with."""
+    g = mtf.get("ms_gains") or []
+    ms = "?" if not g else f"{g[0]:.3f}" if max(g) - min(g) < 5e-4 else f"{min(g):.2f}–{max(g):.2f}"
+    return f"{ms}/{mtf['pan_gain']:.3f}" if mtf.get("pan_gain") is not None else ms
+
+
 def _score_table(records: list[dict]) -> None:
     cols = [(k, label) for k, label in TABLE_COLUMNS if k == "hqnr" or any(r.get(k) is not None for r in records)]
     q2n_name = next((r["config"]["q2n_name"] for r in records if r.get("q2n") is not None), "Q2n")
@@ -766,9 +775,11 @@ def _score_table(records: list[dict]) -> None:
     table.add_column("file")
     for k, label in cols:
         table.add_column(q2n_name if k == "q2n" else label, justify="right")
+    table.add_column("MTF gains MS/pan", justify="right")
     for r in records:
-        table.add_row(escape(r["path"]), *("n/a" if r.get(k) is None else f"{r[k]:.4f}" for k, _ in cols))
-    wide = max(len(r["path"]) for r in records) + 11 * len(cols)
+        table.add_row(escape(r["path"]), *("n/a" if r.get(k) is None else f"{r[k]:.4f}" for k, _ in cols),
+                      _gains(r["config"]["mtf"]))
+    wide = max(len(r["path"]) for r in records) + 11 * len(cols) + 18
     Console(highlight=False, width=max(out.width, wide)).print(table)
 
 

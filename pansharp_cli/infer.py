@@ -430,8 +430,8 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
                 precision: str = "fp32") -> tuple[MakeFuser, Path]:
     """A factory of network fusers, and the weights file it loaded (once; the shipped default
     model when ``path`` is None). Each pair's band count and ratio are checked against the
-    model. The MTF recorded with the output is ``mtf`` when it was chosen, else the model's
-    training MTF."""
+    model. The MTF recorded with the output (what ``score`` measures with) is ``mtf`` when it
+    was chosen, else the pair's sensor MTF (:func:`mtf_estimate.mtf_for_pair`)."""
     from .train import resolve_device
     from .weights import default_model, load_model
 
@@ -450,10 +450,7 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
         if cfg.ratio != pair.ratio:
             raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model was trained at ratio "
                                 f"{cfg.ratio}, the scene's ratio is {pair.ratio}: {ways}")
-        if mtf.given:
-            m = mtf_for_pair(mtf, pair)
-        else:
-            m = MTFSettings.from_record(info.get("physics", {}).get("mtf", {})).build(pair.ratio)
+        m = mtf_for_pair(mtf, pair)  # chosen, else the sensor's (not the model's training blur)
         gain, level = level_gain(info, pair)
         return ModelFuser(net, info, dev, gain, level, precision), m
     return make, Path(info["path"])

@@ -191,6 +191,9 @@ class MCLoss(Loss):
         return {"mc": mse(ctx.physics.A(ctx.x_hat), ctx.ms)}
 
 
+BALANCE_WEIGHT = 0.02  # the band-balance prior's default weight: --adapt-balance (benchmarks/adapt_quality.py)
+
+
 class BandBalanceLoss(Loss):
     """``λ · mean_px var_c(log x̂_c − log up(y_ms)_c)``: every band's detail as one relative
     modulation of its upsampled MS.
@@ -202,7 +205,7 @@ class BandBalanceLoss(Loss):
     measurements ask for it. Values are floored at ``floor`` before the logs.
     """
 
-    def __init__(self, weight: float = 0.1, floor: float = 1e-3):
+    def __init__(self, weight: float = BALANCE_WEIGHT, floor: float = 1e-3):
         super().__init__()
         self.weight, self.floor = weight, floor
 

@@ -240,13 +240,48 @@ def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
 
 
 def mtf_for_pair(settings: physics.MTFSettings, pair) -> physics.MTF:
-    """The MTF ``settings`` give a :class:`rasters.ScenePair`: with ``estimate`` (``--sigma
-    auto``), the one :func:`estimate_pair` measures on it; else ``settings.for_pair(pair)``."""
-    if not settings.estimate:
+    """The MTF ``settings`` give a :class:`rasters.ScenePair`.
+
+    * ``--sigma auto`` (``estimate``): the one :func:`estimate_pair` measures on it;
+    * a ``--sigma``, ``--sensor`` or recorded gains: those (``settings.for_pair``);
+    * nothing chosen: :func:`sensor_mtf`, the sensor's MTF (the default for real pairs).
+    """
+    if settings.estimate:
+        return _estimated(settings, pair, "")
+    if settings.given:
         return settings.for_pair(pair)
+    return sensor_mtf(settings, pair)
+
+
+def sensor_mtf(settings: physics.MTFSettings, pair) -> physics.MTF:
+    """The default MTF of a real pair (``SPEC.md`` §1): the preset of the sensor its metadata
+    names (:func:`sensors.recognise`: MS first, then pan) when the preset has the pair's bands,
+    else the estimate from the pair (:func:`estimate_pair`, which itself falls back to the
+    generic gains). ``origin`` says which, and why."""
+    from .sensors import SENSORS, recognise
+
+    found = recognise(pair.ms_path, pair.pan_path)
+    if found is not None and found.sensor is not None:
+        preset = SENSORS[found.sensor]
+        fits = preset.gains_for(pair.bands) is not None or (
+            pair.ms_bands is not None and pair.source_bands in preset.ms_gains)
+        if fits:
+            m = settings.for_pair(pair)
+            return physics.MTF(ratio=m.ratio, sensor=found.sensor, padding=m.padding, selection=m.selection,
+                               source_bands=m.source_bands,
+                               origin=f"sensor preset {found.sensor}, recognised from {found.describe()}")
+        why = f"{found.describe()} names {found.sensor}, whose preset has no {pair.bands}-band gains; "
+    elif found is not None:
+        why = f"{found.describe()} names a platform without an MTF preset; "
+    else:
+        why = "no sensor named in the files' metadata; "
+    return _estimated(settings, pair, why)
+
+
+def _estimated(settings: physics.MTFSettings, pair, why: str) -> physics.MTF:
     est = estimate_pair(pair)
     return physics.MTF(ratio=pair.ratio, padding=settings.padding, gains=(est.ms_gain,), pan_gain=est.pan_gain,
-                       origin=est.describe_line())
+                       origin=why + est.describe_line())
 
 
 _CACHE: dict[tuple, MTFEstimate] = {}

@@ -21,35 +21,7 @@ import torch.nn.functional as F
 
 from .choices import PADDINGS, SRF_MODES  # noqa: F401  (SRF_MODES: re-exported, classical reads it)
 from .errors import PansharpError, UsageError, check_shape
-
-
-
-@dataclass(frozen=True)
-class SensorPreset:
-    """Nyquist MTF gains of a sensor: per MS band (by band count) and for the pan."""
-
-    ms_gains: dict[int, tuple[float, ...]]
-    pan_gain: float
-    bands: dict[int, tuple[str, ...]]
-
-
-# Nyquist gains as listed in SPEC.md §1 (Vivone et al.'s toolbox values). Band order for the
-# 4-band products is blue, green, red, NIR; for 8-band WorldView it is the sensor's own order
-# (coastal, blue, green, yellow, red, red edge, NIR1, NIR2). A 4-band WorldView product is
-# bands blue, green, red, NIR1 of the 8.
-_BGRN = ("blue", "green", "red", "nir")
-_WV8 = ("coastal", "blue", "green", "yellow", "red", "rededge", "nir1", "nir2")
-SENSORS: dict[str, SensorPreset] = {
-    "QB": SensorPreset({4: (0.34, 0.32, 0.30, 0.22)}, 0.15, {4: _BGRN}),
-    "IKONOS": SensorPreset({4: (0.26, 0.28, 0.29, 0.28)}, 0.17, {4: _BGRN}),
-    "GE1": SensorPreset({4: (0.23, 0.23, 0.23, 0.23)}, 0.16, {4: _BGRN}),
-    "WV2": SensorPreset({8: (0.35,) * 7 + (0.27,), 4: (0.35,) * 4}, 0.11, {8: _WV8, 4: _BGRN}),
-    "WV3": SensorPreset(
-        {8: (0.325, 0.355, 0.360, 0.350, 0.365, 0.360, 0.335, 0.315),
-         4: (0.355, 0.360, 0.365, 0.335)},
-        0.14, {8: _WV8, 4: _BGRN}),
-    "Pleiades": SensorPreset({4: (0.3, 0.3, 0.3, 0.3)}, 0.15, {4: _BGRN}),
-}
+from .sensors import GENERIC, SENSORS, SensorPreset  # noqa: F401  (re-exported: the presets live in sensors.py)
 
 
 def sigma_from_gain(gain: float, ratio: int) -> float:
@@ -61,6 +33,12 @@ def sigma_from_gain(gain: float, ratio: int) -> float:
     if not 0.0 < gain < 1.0:
         raise PansharpError(f"MTF gain must be in (0, 1), got {gain}")
     return ratio * math.sqrt(-2.0 * math.log(gain)) / math.pi
+
+
+def gain_from_sigma(sigma: float, ratio: int) -> float:
+    """The Nyquist gain of a Gaussian of std ``sigma`` (HR pixels) at ``ratio``:
+    ``exp(−π²σ²/(2r²))``, the inverse of :func:`sigma_from_gain` (0.007 for σ = r)."""
+    return math.exp(-(math.pi * sigma) ** 2 / (2 * ratio * ratio))
 
 
 def kernel_radius(sigma: float) -> int:
@@ -108,7 +86,7 @@ class MTF:
     source_bands: int | None = None
     gains: tuple[float, ...] | None = None  # MS Nyquist gains, one or one per band
     pan_gain: float | None = None  # the pan's, with gains
-    origin: str | None = None  # where gains come from ("estimated from the pair ...")
+    origin: str | None = None  # where the kernels come from ("estimated from the pair ...", "recognised ...")
 
     def __post_init__(self) -> None:
         if self.ratio < 1 or int(self.ratio) != self.ratio:
@@ -137,10 +115,11 @@ class MTF:
         if self.selection and self.source_bands in preset.ms_gains and len(self.selection) == bands:
             gains = preset.ms_gains[self.source_bands]
             return tuple(gains[b - 1] for b in self.selection)
-        if bands not in preset.ms_gains:
+        gains = preset.gains_for(bands)
+        if gains is None:
             raise PansharpError(
                 f"sensor {self.sensor} has presets for {sorted(preset.ms_gains)} bands, not for {bands} bands")
-        return tuple(preset.ms_gains[bands])
+        return gains
 
     def ms_sigmas(self, bands: int) -> tuple[float, ...]:
         """Gaussian std per MS band, HR pixels (from :meth:`ms_gains` with a sensor preset)."""
@@ -176,7 +155,7 @@ class MTF:
         side = min(shape)
         room = side - 1 if self.padding == "reflect" else side
         counts = [bands] if bands is not None else (
-            list(SENSORS[self.sensor].ms_gains) if self.sensor is not None else [1])
+            (list(SENSORS[self.sensor].ms_gains) or [1]) if self.sensor is not None else [1])
         sigma = max([self.pan_sigma()] + [s for b in counts for s in self.ms_sigmas(b)])
         radius = kernel_radius(sigma)
         if radius <= room:
@@ -198,6 +177,9 @@ class MTF:
         if self.sensor is not None or self.gains is not None:
             d["ms_gains"] = [round(g, 6) for g in self.ms_gains(bands)]
             d["pan_gain"] = round(self.pan_gain if self.gains is not None else SENSORS[self.sensor].pan_gain, 6)
+        else:  # a sigma: its Nyquist gains, to compare with a sensor's
+            d["ms_gains"] = [round(gain_from_sigma(s, self.ratio), 6) for s in self.ms_sigmas(bands)]
+            d["pan_gain"] = round(gain_from_sigma(self.pan_sigma(), self.ratio), 6)
         if self.gains is not None:
             d["gains"] = [round(g, 6) for g in self.gains]
         return d
@@ -232,7 +214,9 @@ class MTFSettings:
 
     def build(self, ratio: int, selection: tuple[int, ...] | None = None, source_bands: int | None = None) -> MTF:
         """The MTF at ``ratio``; ``selection`` (1-based) of a ``source_bands`` product makes a
-        sensor preset follow the chosen bands. An estimate needs the pair: :func:`mtf_estimate.mtf_for_pair`."""
+        sensor preset follow the chosen bands. With nothing chosen, the paper's σ = ratio (the
+        simulation's blur); a real pair's default, its sensor's MTF or an estimate, needs the
+        pair: :func:`mtf_estimate.mtf_for_pair`."""
         if self.estimate:
             raise UsageError("--sigma auto estimates the MTF of each MS/pan pair; this command has no pair to "
                              "estimate it from: pass --sigma or --sensor")
@@ -240,7 +224,7 @@ class MTFSettings:
         return MTF(ratio=ratio, sigma=self.sigma, sensor=self.sensor, padding=self.padding,
                    selection=tuple(selection) if selection else None, source_bands=source_bands if selection else None,
                    gains=gains, pan_gain=self.pan_gain if gains is not None else None,
-                   origin=self.origin if gains is not None else None)
+                   origin=self.origin)
 
     def for_pair(self, pair) -> MTF:
         """The MTF of a :class:`rasters.ScenePair`: its ratio and its selected bands (an
@@ -253,7 +237,10 @@ class MTFSettings:
         if d.get("gains") is not None:
             return MTFSettings(padding=d.get("padding", "reflect"), gains=tuple(d["gains"]),
                                pan_gain=d.get("pan_gain"), origin=d.get("origin"))
-        return MTFSettings(d.get("sigma"), d.get("sensor"), d.get("padding", "reflect"))
+        sigma, sensor = d.get("sigma"), d.get("sensor")
+        if sigma is None and sensor is None:  # the paper's default it was made with: sigma = the ratio
+            sigma = (d.get("ms_sigmas") or [None])[0] or d.get("ratio")
+        return MTFSettings(sigma, sensor, d.get("padding", "reflect"), origin=d.get("origin") if sensor else None)
 
 
 def _pad(x: torch.Tensor, p: int, padding: str) -> torch.Tensor:
@@ -511,25 +498,50 @@ def solve_nonnegative(xtx: torch.Tensor, xty: torch.Tensor, tol: float = 1e-12) 
     return w
 
 
+def srf_sums(ms_lr: torch.Tensor, pan_lr: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normal-equation sums of the pan on the MS bands **and a constant** (last column):
+    ``ms_lr (C, N)``, ``pan_lr (N,)`` → ``(XᵀX (C+1, C+1), Xᵀy (C+1,))`` float64, ``X = [ms, 1]``.
+    Sums of several tiles add up; :func:`srf_from_sums` solves them."""
+    x = torch.cat([ms_lr.double(), torch.ones(1, ms_lr.shape[-1], dtype=torch.float64)])
+    return x @ x.T, x @ pan_lr.double()
+
+
+def srf_from_sums(xtx: torch.Tensor, xty: torch.Tensor) -> tuple[torch.Tensor, float]:
+    """The SRF ``w ≥ 0`` and the intercept ``b`` (free in sign) minimising
+    ``‖pan − Σ w_c ms_c − b‖²``, from :func:`srf_sums`: the constant is eliminated by centring
+    (``b = μ_pan − w·μ_ms``), then non-negative least squares (:func:`solve_nonnegative`) on the
+    centred sums. A dark-level offset then stays in ``b`` and out of the weights (pan =
+    0.5·b1 + 0.5·b2 + 0.2 gives ``w = (0.5, 0.5)``, ``b = 0.2``). Returns ``((C,) float64, b)``."""
+    c = xtx.shape[0] - 1
+    n = float(xtx[c, c])
+    if n <= c:
+        raise PansharpError(f"too few valid pixels ({n:.0f}) to regress the pan on {c} MS bands")
+    mu_x, mu_y = xtx[:c, c] / n, float(xty[c]) / n
+    cxx = xtx[:c, :c] - n * torch.outer(mu_x, mu_x)
+    cxy = xty[:c] - n * mu_x * mu_y
+    w = solve_nonnegative(cxx, cxy)
+    return w, mu_y - float(w @ mu_x)
+
+
 def srf_regress(ms_lr: torch.Tensor, pan_lr: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """SRF by non-negative least squares of the pan on the MS at reduced resolution, no
-    intercept (:func:`solve_nonnegative`).
+    """SRF by non-negative least squares of the pan on the MS at reduced resolution, with a
+    free constant that is dropped from the SRF (:func:`srf_from_sums`).
 
     Args:
         ms_lr: ``(B, C, h, w)`` the LR-MS; pan_lr: ``(B, 1, h, w)`` the pan degraded by ``A_SR``.
         mask: optional ``(B, 1, h, w)`` bool, True where valid.
 
     Returns:
-        ``(C,)`` float64 weights ``w ≥ 0`` minimising ``‖pan_lr − Σ w_c ms_c‖²``.
+        ``(C,)`` float64 weights ``w ≥ 0`` minimising ``‖pan_lr − Σ w_c ms_c − b‖²``.
     """
     c = check_shape(ms_lr, ["B", "C", "h", "w"], "ms_lr")["C"]
     check_shape(pan_lr, [ms_lr.shape[0], 1, ms_lr.shape[2], ms_lr.shape[3]], "pan_lr")
-    x = ms_lr.permute(0, 2, 3, 1).reshape(-1, c).double()
-    y = pan_lr.reshape(-1).double()
+    x = ms_lr.permute(1, 0, 2, 3).reshape(c, -1)
+    y = pan_lr.reshape(-1)
     if mask is not None:
         keep = mask.reshape(-1)
-        x, y = x[keep], y[keep]
-    return solve_nonnegative(x.T @ x, x.T @ y)
+        x, y = x[:, keep], y[keep]
+    return srf_from_sums(*srf_sums(x, y))[0]
 
 
 def poisson_noise(y: torch.Tensor, gain: float, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -239,7 +239,7 @@ def score_job(job: ScoreJob, progress=None) -> dict:
 
     r, H, W = pair.ratio, *pair.pan_shape
     h, w = pair.lr_shape
-    notes = list(pair.notes) + ([f"MTF {mtf.origin}"] if job.mtf.estimate else [])
+    notes = list(pair.notes) + ([f"MTF {mtf.origin}"] if mtf.origin else [])
     with ExitStack() as stack:
         stack.enter_context(bounded_gdal_cache())  # else GDAL's cache grows with the scene, to 5 % of RAM
         fds = stack.enter_context(open_raster(job.fused))

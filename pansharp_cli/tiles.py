@@ -64,10 +64,11 @@ class PrepareOptions:
     infer_ratio: bool = False  # full/reduced: the ratio of each pair from its geotransforms (mtf.ratio unused)
     ms_block: int = 1  # full/reduced: the MS was nearest-upsampled into blocks of ms_block² pixels
     estimate_mtf: bool = False  # full/reduced: the MTF estimated from the pair (--sigma auto), not mtf's kernels
+    sensor_mtf: bool = False  # full/reduced, no MTF chosen: each pair's sensor MTF (mtf_estimate.sensor_mtf)
 
     def __post_init__(self) -> None:
         r = self.mtf.ratio
-        if self.estimate_mtf and self.mode == "simulate":
+        if (self.estimate_mtf or self.sensor_mtf) and self.mode == "simulate":
             raise UsageError("--sigma auto estimates the MTF of a real pair; simulation chooses the blur it "
                              "degrades with (--sigma, --sensor, or the paper's sigma = ratio)")
         if self.mode not in MODES:
@@ -235,7 +236,45 @@ def _tile_origins(shape: tuple[int, int], ts: int, r: int, key: str, warnings: l
     return [(0, 0)], th, tw
 
 
-def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: list[str]) -> list[tuple[str, dict, tuple[int, int]]]:
+def _pair_mtf(opts: PrepareOptions, pair, common: MTF | None) -> MTF:
+    """The MTF a pair is degraded with and recorded under: ``common`` (one for a folder of
+    pairs), the pair's own (``--sigma auto``, or its sensor's by default), else the chosen one."""
+    if common is not None:
+        return replace(common, ratio=pair.ratio)
+    if opts.estimate_mtf or opts.sensor_mtf:
+        return mtf_for_pair(MTFSettings(padding=opts.mtf.padding, estimate=opts.estimate_mtf), pair)
+    return replace(opts.mtf, ratio=pair.ratio)
+
+
+def _common_mtf(scenes: list[SceneFiles], opts: PrepareOptions, warnings: list[str]) -> MTF | None:
+    """One MTF for a folder of several pairs under the sensor default: None when every pair's
+    own MTF is the same (or a pair cannot be read: its own error comes later), else the generic
+    gains, with a note (one prepare folder trains with one MTF)."""
+    if not opts.sensor_mtf or len(scenes) < 2:
+        return None
+    found, records = {}, set()
+    for scene in scenes:
+        try:
+            pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
+                              ms_block=opts.ms_block)
+            m = _pair_mtf(opts, pair, None)
+        except PansharpError:
+            return None
+        found[scene.key] = m
+        records.add(json.dumps({k: v for k, v in m.describe(pair.bands).items() if k != "origin"}, sort_keys=True))
+    if len(records) == 1:
+        return None
+    first = next(iter(found.values()))
+    why = "; ".join(f"{k}: {m.origin}" for k, m in found.items())
+    warnings.append(f"the {len(found)} pairs have different MTFs, and one prepare folder trains with one: the "
+                    f"generic gains 0.3 (MS) / 0.15 (pan) serve all (pass --sensor, or prepare each pair on its own "
+                    f"for its own MTF); {why}")
+    return MTF(ratio=first.ratio, sensor="generic", padding=opts.mtf.padding,
+               origin=f"generic gains for {len(found)} pairs whose own MTFs differ")
+
+
+def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: list[str],
+                common: MTF | None = None) -> list[tuple[str, dict, tuple[int, int]]]:
     """Tiles of a real pair: ``full`` keeps its resolution (no reference); ``reduced`` (Wald's
     protocol) degrades the MS by ``A_SR`` and the pan by its MTF to MS scale, and keeps the MS as
     the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode)."""
@@ -244,11 +283,9 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                       ms_block=opts.ms_block)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
     r = pair.ratio
-    if opts.estimate_mtf:
-        mtf = mtf_for_pair(MTFSettings(padding=opts.mtf.padding, estimate=True), pair)
+    mtf = _pair_mtf(opts, pair, common)
+    if mtf.origin:
         warnings.append(f"{scene.key}: MTF {mtf.origin}")
-    else:
-        mtf = replace(opts.mtf, ratio=r)
     if opts.tile_size % r:
         raise UsageError(f"--tile-size {opts.tile_size} must be a multiple of the ratio {r} of {scene.ms} "
                          f"(inferred from the geotransforms)")
@@ -361,9 +398,10 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                                  "one MTF; prepare each pair on its own, or pass --sigma or --sensor")
             made: list[tuple[str, dict, tuple[int, int]]] = []
             ratios: dict[int, str] = {}
+            common = _common_mtf(pairs, opts, warnings)
             for k, scene in enumerate(pairs, 1):
                 try:
-                    cut = _pair_tiles(scene, opts, stage, warnings)
+                    cut = _pair_tiles(scene, opts, stage, warnings, common)
                     r = cut[0][1]["pairing"]["ratio"]
                     if ratios and r not in ratios:
                         first = next(iter(ratios.items()))
@@ -386,7 +424,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
         if not tiles:
             raise PansharpError(f"{src}: no tile could be prepared ({rows[0].status if rows else 'nothing found'})")
         mtf = opts.mtf if opts.mode == "simulate" else replace(opts.mtf, ratio=next(iter(ratios)))
-        mtf_record = (next(iter(tiles.values()))["mtf"] if opts.estimate_mtf
+        mtf_record = (next(iter(tiles.values()))["mtf"] if opts.estimate_mtf or opts.sensor_mtf
                       else mtf.describe(_bands_of(stage, tiles)))
         manifest = {
             "tool": "pansharp", "version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -415,8 +453,8 @@ def _check_mtf_fits_tiles(opts: PrepareOptions) -> None:
     checked again with its exact size). Simulate: tiles are ``--size`` high; full: tiles are
     ``--tile-size`` pan pixels; reduced: ``--tile-size`` MS pixels."""
     side = opts.size if opts.mode == "simulate" else opts.tile_size
-    if opts.estimate_mtf or (opts.infer_ratio and opts.mtf.sigma is None and opts.mtf.sensor is None):
-        return  # an estimate, or the default sigma = the ratio, not known yet: each pair is checked
+    if opts.estimate_mtf or opts.sensor_mtf or (opts.infer_ratio and opts.mtf.sigma is None and opts.mtf.sensor is None):
+        return  # an estimate, a sensor's, or the default sigma = the ratio, not known yet: each pair is checked
     if side:
         opts.mtf.check_fits((side, side), None, f"--size {side}" if opts.mode == "simulate" else f"--tile-size {side}")
 

@@ -169,15 +169,10 @@ def _srf(cfg: TrainConfig, tiles: TileSet, mtf: MTF) -> torch.Tensor:
     if cfg.srf == "fixed":
         return physics.srf_fixed(list(cfg.srf_weights), bands)
     if cfg.srf == "regress":
-        xtx, xty = torch.zeros(bands, bands, dtype=torch.float64), torch.zeros(bands, dtype=torch.float64)
-        for i in range(len(tiles)):
-            it = tiles[i]
-            ms = it["ms"].double()
-            pan_lr = physics.a_sr(it["pan"][None].double(), mtf.pan_kernel().double(), mtf.ratio, mtf.padding)[0]
-            x = ms.reshape(bands, -1)
-            xtx += x @ x.T
-            xty += x @ pan_lr.reshape(-1)
-        return physics.solve_nonnegative(xtx, xty)
+        sums = [physics.srf_sums(it["ms"].reshape(bands, -1), physics.a_sr(
+            it["pan"][None].double(), mtf.pan_kernel().double(), mtf.ratio, mtf.padding).reshape(-1))
+            for it in (tiles[i] for i in range(len(tiles)))]
+        return physics.srf_from_sums(sum(s[0] for s in sums), sum(s[1] for s in sums))[0]
     return physics.srf_average(bands)
 
 

@@ -165,7 +165,8 @@ def test_the_python_api_fuses_with_a_model_as_infer_does(tmp_path):
     rep = fuse_files(SceneFiles("s", pan, ms), tmp_path / "m.tif", make)
     assert loaded == w.resolve() and rep.method == "model"
     with rasterio.open(tmp_path / "m.tif") as ds:
-        assert json.loads(ds.tags()["PANSHARP_MTF"])["sigma"] == 3.0  # the model's training MTF
+        rec = json.loads(ds.tags()["PANSHARP_MTF"])  # the pair's sensor MTF, not the model's training one
+        assert rec["sigma"] is None and rec["gains"] and "no sensor named" in rec["origin"]
     rep = fuse_files(SceneFiles("s", pan, ms), tmp_path / "g.tif", classical_fuser(ClassicalOptions("gs"), MTFSettings(2.0)))
     with rasterio.open(tmp_path / "g.tif") as ds:
         assert ds.tags()["PANSHARP_METHOD"] == "gs" and json.loads(ds.tags()["PANSHARP_MTF"])["sigma"] == 2.0

@@ -150,3 +150,65 @@ def test_prepare_reduced_sigma_auto_degrades_with_the_estimate_and_train_uses_it
     assert json.loads((run / "config.json").read_text())["physics"]["mtf"]["gains"] == mtf["gains"]
     sim = CliRunner().invoke(app, ["prepare", str(tmp_path / "s"), str(tmp_path / "sim"), "--sigma", "auto"])
     assert sim.exit_code == 2 and "simulation chooses the blur" in sim.stderr
+
+
+# ---------------------------------------------------------------- the default for real pairs
+
+
+def test_real_pairs_default_to_the_sensor_mtf_named_in_metadata_else_an_estimate(tmp_path):
+    """No --sigma: a pair whose metadata names no sensor gets the estimate, one that names
+    QuickBird the QB preset (each said in a note and recorded); simulation keeps sigma = r."""
+    import json
+
+    import rasterio
+    from typer.testing import CliRunner
+
+    from pansharp_cli.cli import app
+
+    ms, pan, sigma = _pair_on_disk(tmp_path / "s")
+    out = tmp_path / "f.tif"
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--method", "gs"])
+    assert r.exit_code == 0, r.stderr
+    assert "no sensor named in the files' metadata; estimated from the pair" in r.stderr
+    with rasterio.open(out) as ds:
+        rec = json.loads(ds.tags()["PANSHARP_MTF"])
+    assert rec["gains"] and abs(rec["ms_sigmas"][0] / sigma - 1) < 0.10
+
+    with rasterio.open(ms, "r+") as ds:
+        ds.update_tags(SATELLITEID="QB02")
+    out2 = tmp_path / "g.tif"
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out2), "--method", "gs"])
+    assert r.exit_code == 0, r.stderr
+    assert "sensor preset QB, recognised from SATELLITEID='QB02' in ms.tif" in " ".join(r.stderr.split())
+    with rasterio.open(out2) as ds:
+        rec = json.loads(ds.tags()["PANSHARP_MTF"])
+    assert rec["sensor"] == "QB" and rec["ms_gains"] == [0.34, 0.32, 0.3, 0.22] and rec["pan_gain"] == 0.15
+    s = CliRunner().invoke(app, ["score", str(out2), "--format", "json"])
+    assert s.exit_code == 0 and json.loads(s.stdout)["config"]["mtf"]["sensor"] == "QB"
+
+    tiles = tmp_path / "tiles"
+    p = CliRunner().invoke(app, ["prepare", str(ms), str(tiles), "--mode", "reduced", "--pan", str(pan),
+                                 "--tile-size", "32", "--test-fraction", "0", "-q"])
+    assert p.exit_code == 0, p.stderr
+    assert json.loads((tiles / "manifest.json").read_text())["parameters"]["mtf"]["sensor"] == "QB"
+
+
+def test_an_unreadable_platform_or_a_preset_without_the_bands_falls_back_to_the_estimate(tmp_path):
+    import rasterio
+
+    from pansharp_cli.physics import MTFSettings
+    from pansharp_cli.rasters import pair_scene
+
+    ms, pan, sigma = _pair_on_disk(tmp_path / "s")
+    with rasterio.open(pan, "r+") as ds:
+        ds.update_tags(SPACECRAFT_ID="LANDSAT_8")
+    m = mtf_estimate.mtf_for_pair(MTFSettings(), pair_scene(ms, pan))
+    assert m.gains and "SPACECRAFT_ID='LANDSAT_8' in pan.tif names a platform without an MTF preset" in m.origin
+    with rasterio.open(pan, "r+") as ds:
+        ds.update_tags(SPACECRAFT_ID="QB02")
+    three = pair_scene(ms, pan, bidx=(1, 2, 3))
+    m = mtf_estimate.mtf_for_pair(MTFSettings(), three)  # QB has gains for its 4 bands: bands 1-3 of them
+    assert m.sensor == "QB" and m.ms_gains(3) == (0.34, 0.32, 0.30)
+    assert MTFSettings().build(4).ms_sigmas(4) == (4.0,) * 4  # no pair: the paper's sigma = r
+    old = {"sigma": None, "sensor": None, "ratio": 4, "ms_sigmas": [4.0] * 4}  # a record of that default
+    assert MTFSettings.from_record(old).sigma == 4.0

@@ -186,3 +186,21 @@ def test_a_sensor_preset_follows_the_selected_bands():
     assert rgb.describe(3)["ms_gains"] == [wv3[4], wv3[2], wv3[1]]
     with pytest.raises(PansharpError, match="presets for"):
         MTF(ratio=4, sensor="WV3").ms_sigmas(3)
+
+
+def test_srf_regress_keeps_a_dark_offset_out_of_the_weights():
+    """pan = 0.5·b1 + 0.5·b2 + 0.2: the weights are (0.5, 0.5) (without a constant they were
+    (0.617, 0.617, 0.121) for a third band); the same fit from sums of two halves."""
+    from pansharp_cli.physics import srf_from_sums, srf_regress, srf_sums
+
+    g = torch.Generator().manual_seed(0)
+    ms = torch.rand(1, 3, 40, 40, generator=g)
+    pan = 0.5 * ms[:, :1] + 0.5 * ms[:, 1:2] + 0.2
+    w = srf_regress(ms, pan)
+    assert torch.allclose(w, torch.tensor([0.5, 0.5, 0.0], dtype=torch.float64), atol=1e-9)
+    x, y = ms[0].reshape(3, -1), pan.reshape(-1)
+    a, b = srf_sums(x[:, :800], y[:800]), srf_sums(x[:, 800:], y[800:])
+    w2, b2 = srf_from_sums(a[0] + b[0], a[1] + b[1])
+    assert torch.allclose(w2, w, atol=1e-9) and abs(b2 - 0.2) < 1e-7  # float32 data
+    with pytest.raises(PansharpError, match="too few valid pixels"):
+        srf_from_sums(*srf_sums(x[:, :3], y[:3]))

@@ -147,9 +147,11 @@ def test_every_record_carries_the_current_set_and_its_configuration(tmp_path):
     assert rec["hqnr"] == pytest.approx((1 - rec["d_lambda_k"]) * (1 - rec["d_s"]))
     assert rec["rqnr"] == pytest.approx((1 - rec["d_lambda_k"]) * (1 - rec["d_s_r"]))
     cfg = rec["config"]
-    assert cfg["q_block"] == 32 and cfg["khan"]["decimation_phase"] == [0, 0] and cfg["khan"]["kernel_size"] == 29
+    assert cfg["q_block"] == 32 and cfg["khan"]["decimation_phase"] == [0, 0]
+    # no sensor named and a random scene: the generic gains, whose sigma 1.98 has a 15-pixel kernel
+    assert cfg["mtf"]["ms_gains"] == [0.3] * 4 and cfg["khan"]["kernel_size"] == 15
     assert len(cfg["reprojection"]["phases"]) == 4 and cfg["data"]["fused_scale"] == 2047
-    assert cfg["nodata_fraction"] == 0 and cfg["q2n_name"] == "Q4" and cfg["mtf"]["pan_sigma"] == 4
+    assert cfg["nodata_fraction"] == 0 and cfg["q2n_name"] == "Q4" and cfg["mtf"]["pan_gain"] == 0.15
     for k in NEW:
         assert rec["conventions"][k], k
 
@@ -241,10 +243,12 @@ def test_another_tools_float_output_with_nodata_is_read_at_the_ms_scale(pair, tm
 
 def test_osman_urban_brovey_regression(shared_data, tmp_path):
     # pansharp infer ../shared/data/osman-urban/ms.tif --pan ../shared/data/osman-urban/pan.tif --method brovey -o b.tif
-    # pansharp score b.tif --format json      (2026-12-14, at the commit adding this test)
+    # pansharp score b.tif --format json      (2026-12-14, at the commit adding this test; the default
+    # MTF was then sigma = the ratio, now named: --sigma 4, so that the numbers pin the formulas)
     d = shared_data / "osman-urban"
     fused = tmp_path / "b.tif"
-    assert _cli("infer", d / "ms.tif", "--pan", d / "pan.tif", "--method", "brovey", "-o", fused, "-q").exit_code == 0
+    assert _cli("infer", d / "ms.tif", "--pan", d / "pan.tif", "--method", "brovey", "--sigma", 4, "-o", fused,
+                "-q").exit_code == 0
     rec = score_job(resolve_job(fused))
     expected = REGRESSION_OSMAN_BROVEY
     for k, v in expected.items():
@@ -254,12 +258,15 @@ def test_osman_urban_brovey_regression(shared_data, tmp_path):
 def test_grip_wv2_reduced_resolution_regression_prints_q8(shared_data, tmp_path):
     # pansharp prepare ../shared/data/grip-wv2-8band/ms.tif tiles --mode reduced --pan ../shared/data/grip-wv2-8band/pan.tif
     # pansharp infer tiles/<tile>/lrms.tif --pan tiles/<tile>/pan.tif --method gs -o gs.tif; pansharp score gs.tif --format json
+    # (both with --sigma 4: the default of 2026-12-14)
     d = shared_data / "grip-wv2-8band"
     tiles = tmp_path / "tiles"
-    assert _cli("prepare", d / "ms.tif", tiles, "--mode", "reduced", "--pan", d / "pan.tif", "-q").exit_code == 0
+    assert _cli("prepare", d / "ms.tif", tiles, "--mode", "reduced", "--pan", d / "pan.tif", "--sigma", 4,
+                "-q").exit_code == 0
     tile = next(p for p in tiles.iterdir() if p.is_dir())
     fused = tmp_path / "gs.tif"
-    assert _cli("infer", tile / "lrms.tif", "--pan", tile / "pan.tif", "--method", "gs", "-o", fused, "-q").exit_code == 0
+    assert _cli("infer", tile / "lrms.tif", "--pan", tile / "pan.tif", "--method", "gs", "--sigma", 4, "-o", fused,
+                "-q").exit_code == 0
     rec = score_job(resolve_job(fused))
     assert rec["config"]["q2n_name"] == "Q8"
     for k, v in REGRESSION_GRIP_GS.items():
@@ -314,8 +321,10 @@ def test_gdal_pansharpen_output_is_scored_like_our_brovey(tmp_path):
     theirs = _gdal_pansharpen(ms, pan, tmp_path / "gdal.tif")
     ours = tmp_path / "ours.tif"
     assert _cli("infer", ms, "--pan", pan, "-o", ours, "--method", "brovey", "-q").exit_code == 0
-    a = score_job(resolve_job(theirs, ms=ms, pan=pan))
-    b = score_job(resolve_job(ours))
+    # both at the paper's blur: at a sharper one the two Brovey fusions differ more on this random
+    # scene (GDAL's cubic upsampling is not ours); what is tested is reading the foreign file
+    a = score_job(resolve_job(theirs, ms=ms, pan=pan, mtf=MTFSettings(4.0)))
+    b = score_job(resolve_job(ours, mtf=MTFSettings(4.0)))
     assert "the MS's scale" in a["config"]["data"]["fused_rule"] and a["inputs"]["found_by"] == "options"
     for k in ("hqnr", "d_lambda_k", "d_s", "r_q2n", "qnr"):
         assert a[k] == pytest.approx(b[k], abs=0.02), k
@@ -399,3 +408,76 @@ def test_score_stdin_skips_comments_and_blank_lines(pair, tmp_path):
                            input=f"# fused files of the run\n\n{f}\n  # done\n")
     assert r.exit_code == 0, r.stderr
     assert len(r.stdout.strip().splitlines()) == 2  # the header and one file
+
+
+# ---------------------------------------------------------------- HQNR against an independent computation
+
+
+def _uiqi_blocks(a, b, s):
+    """Mean UIQI of two (H, W) arrays over non-overlapping s×s blocks (Wang & Bovik 2002), numpy."""
+    import numpy as np
+
+    vals = []
+    for i in range(0, a.shape[0] - s + 1, s):
+        for j in range(0, a.shape[1] - s + 1, s):
+            x, y = a[i:i + s, j:j + s].ravel(), b[i:i + s, j:j + s].ravel()
+            mx, my = x.mean(), y.mean()
+            vx, vy, cxy = x.var(ddof=1), y.var(ddof=1), np.cov(x, y)[0, 1]
+            if vx + vy == 0 or mx * mx + my * my == 0:
+                continue
+            vals.append(4 * cxy * mx * my / ((vx + vy) * (mx * mx + my * my)))
+    return float(np.mean(vals))
+
+
+def _hqnr_toolbox(ms, pan, fused, ratio, ms_gain, pan_gain, size=41):
+    """HQNR at the toolbox's conventions (SPEC §6b), written apart from pansharp's metrics: a
+    41×41 Gaussian of the Nyquist gain (scipy, mirror borders), decimation from pixel 0, Khan's
+    D_λ with sewar's Q2n (the toolbox's) on 32/ratio blocks, D_s with UIQI blocks 32 / 32/ratio,
+    q = 1. ms (C, h, w), pan (H, W), fused (C, H, W) numpy float64 on [0, 1]."""
+    import numpy as np
+    from scipy.ndimage import correlate
+    from sewar.full_ref import q2n
+
+    def blur(img, gain):
+        sigma = ratio * math.sqrt(-2 * math.log(gain)) / math.pi
+        t = np.arange(size) - size // 2
+        g = np.exp(-t * t / (2 * sigma * sigma))
+        k = np.outer(g, g) / np.outer(g, g).sum()
+        return correlate(img, k, mode="mirror")
+
+    s = 32
+    fused_lr = np.stack([blur(b, ms_gain)[::ratio, ::ratio] for b in fused])
+    d_lambda_k = 1 - q2n(ms.transpose(1, 2, 0), fused_lr.transpose(1, 2, 0), s // ratio, s // ratio)
+    pan_lr = blur(pan, pan_gain)[::ratio, ::ratio]
+    d_s = np.mean([abs(_uiqi_blocks(fused[c], pan, s) - _uiqi_blocks(ms[c], pan_lr, s // ratio))
+                   for c in range(ms.shape[0])])
+    return (1 - d_lambda_k) * (1 - d_s)
+
+
+@pytest.mark.parametrize("method", ["gs", "default"])
+def test_hqnr_on_osman_urban_matches_an_independent_toolbox_computation(shared_data, tmp_path, method):
+    """GS and the default model on the real pair, scored at the generic gains 0.3 / 0.15
+    (``score --sensor generic``): HQNR within 1e-3 of :func:`_hqnr_toolbox`."""
+    import numpy as np
+    import rasterio
+    from rasterio.windows import Window
+
+    from pansharp_cli.rasters import SceneReader
+
+    pytest.importorskip("sewar")
+    d = shared_data / "osman-urban"
+    fused = tmp_path / "f.tif"
+    args = ["--method", "gs"] if method == "gs" else ["--device", "cpu"]
+    assert _cli("infer", d / "ms.tif", "--pan", d / "pan.tif", *args, "-o", fused, "-q").exit_code == 0
+    rec = score_job(resolve_job(fused, mtf=MTFSettings(sensor="generic")))
+    assert rec["config"]["mtf"]["ms_gains"] == [0.3] * 4 and rec["config"]["mtf"]["pan_gain"] == 0.15
+    pair = pair_scene(d / "ms.tif", d / "pan.tif")
+    with SceneReader(pair) as reader:  # the MS on the pan-derived LR grid (pansharp's alignment)
+        (h, w), (H, W) = pair.lr_shape, pair.pan_shape
+        ms, mv = reader.read_ms(Window(0, 0, w, h))
+        pan, pv = reader.read_pan(Window(0, 0, W, H))
+    assert mv.all() and pv.all()
+    with rasterio.open(fused) as ds:
+        f = ds.read().astype(np.float64) / float(ds.tags()["PANSHARP_SCALE"])
+    theirs = _hqnr_toolbox(ms.astype(np.float64), pan[0].astype(np.float64), f, pair.ratio, 0.3, 0.15)
+    assert rec["hqnr"] == pytest.approx(theirs, abs=1e-3), (rec["hqnr"], theirs)
