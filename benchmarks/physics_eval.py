@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/physics_eval.py [--scenes osman-urban,grip-wv2-8band,landsat89-dn,
         landsat8-reflectance,spacenet4] [--mismatch 0.3] [--no-mismatch] [--seed 0]
-        [--work /tmp/pansharp-physics] [--out benchmarks/results] [--name physics_eval]
+        [--spacenet-extra] [--work /tmp/pansharp-physics] [--out benchmarks/results] [--name physics_eval]
 
 Wald's protocol with the sensor's MTF (SPEC.md §1): every real pair of ../shared/data is degraded
 by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, whose preset is
@@ -15,7 +15,9 @@ the classical methods and `--adapt` with the tool's default for a real pair (the
 no sensor, so the MTF is estimated from the pair, `--sigma auto`'s estimator); the shipped models
 as they are. `--adapt` is also run told a wrong blur, the degradation's σ × (1 ± mismatch), and
 told the degradation's own blur (`--sensor S`, the inverse crime: an upper bound, not a result).
-`pansharp score --tiles` gives PSNR, ERGAS, SAM and Q2n against the reference.
+`pansharp score --tiles` gives PSNR, ERGAS, SAM and Q2n against the reference. On the SpaceNet
+tiles only the adaptation with its own estimate runs, unless --spacenet-extra (each adaptation is
+1,000 steps: minutes on a 2-core CPU).
 
 Every command is printed; finished outputs are reused (delete --work to start over).
 Results: OUT/NAME.jsonl and OUT/NAME.md, with the CPU model and ISA.
@@ -42,13 +44,16 @@ MODELS = {"default model": None, "paper model": ROOT / "models" / "spacenet4-gdd
 METRICS = ("psnr", "ergas", "sam", "q2n")
 
 
-def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args) -> list[tuple[str, list[str]]]:
-    """``(label, infer arguments)`` of every method run on a reduced pair."""
+def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: bool = True) -> list[tuple[str, list[str]]]:
+    """``(label, infer arguments)`` of every method run on a reduced pair; ``extra``: also the
+    adaptations told a wrong blur and told the degradation's own."""
     out = [(m, ["--method", m]) for m in CLASSICAL]
     if (bands, ratio) == (4, 4):
         out += [(k, ["--model", str(v)] if v else []) for k, v in MODELS.items()]
     adapt = ["--adapt", "--seed", str(args.seed)]
     out.append(("--adapt (its own estimate)", adapt))
+    if not extra:
+        return out
     if not args.no_mismatch:
         for f in (1 - args.mismatch, 1 + args.mismatch):
             out.append((f"--adapt --sigma {f * sigma:.3f} (σ_deg × {f:g})", adapt + ["--sigma", f"{f * sigma:.4f}"]))
@@ -86,11 +91,11 @@ def degradation(manifest: dict) -> tuple[float, list[float]]:
 
 
 def evaluate(scene: str, tiles: Path, keys: list[str], bands: int, ratio: int, sensor: str, work: Path,
-             args) -> list[dict]:
+             args, extra: bool = True) -> list[dict]:
     manifest = json.loads((tiles / "manifest.json").read_text())
     sigma, gains = degradation(manifest)
     rows = []
-    for i, (label, margs) in enumerate(methods_for(bands, ratio, sigma, sensor, args)):
+    for i, (label, margs) in enumerate(methods_for(bands, ratio, sigma, sensor, args, extra)):
         outs, infos = [], []
         for key in keys:
             out = work / f"{key}_{i}.tif"
@@ -134,7 +139,8 @@ def spacenet(work: Path, args) -> list[dict]:
         run(["prepare", str(src), str(tiles), "--split", str(src / "split.json"), "--size", "256",
              "--sensor", DEGRADE["spacenet4"], "-q"])
     test = json.loads((tiles / "manifest.json").read_text())["split"]["test"]
-    return evaluate(f"spacenet4 ({len(test)} test tiles, 256 px)", tiles, test, 4, 4, DEGRADE["spacenet4"], d, args)
+    return evaluate(f"spacenet4 ({len(test)} test tiles, 256 px)", tiles, test, 4, 4, DEGRADE["spacenet4"], d, args,
+                    extra=args.spacenet_extra)
 
 
 def table(rows: list[dict]) -> list[str]:
@@ -158,6 +164,8 @@ def main() -> None:
     ap.add_argument("--mismatch", type=float, default=0.3, help="relative error of the told sigma (±)")
     ap.add_argument("--no-mismatch", action="store_true", help="skip the runs told a wrong sigma")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--spacenet-extra", action="store_true",
+                    help="also the told-sigma adaptations on each SpaceNet tile (15 more adaptations)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-physics"))
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--name", default="physics_eval")

@@ -50,7 +50,9 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
+import torch.nn.functional as F
 from rasterio.windows import Window
 
 from . import __version__, physics, signals
@@ -64,6 +66,7 @@ from .rasters import SceneReader, ScenePair, check_ms_has_data, iter_blocks
 
 DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
+MAX_INVALID = 0.05  # share of a tile's MS or pan pixels that may be nodata (masked in the losses)
 DEFAULT_TILES = 48
 DEFAULT_LEVEL = 0.25  # the input level of a model trained from scratch
 DEFAULT_BALANCE = BALANCE_WEIGHT  # weight of the band-balance prior: one constant, in losses.py
@@ -173,11 +176,15 @@ def _tile_side(pair: ScenePair, tile: int) -> int:
 
 
 def sample_tiles(pair: ScenePair, gain: float, side: int, count: int, seed: int) -> list[dict]:
-    """Up to ``count`` windows of ``side`` pan pixels without nodata, drawn from ``seed``.
+    """Up to ``count`` windows of ``side`` pan pixels, drawn from ``seed``, with at most
+    :data:`MAX_INVALID` of their MS or pan pixels invalid (nodata, NaN, outside the MS).
 
     Returns dicts of ``ms`` ``(C, side/r, side/r)`` and ``pan`` ``(1, side, side)`` float32
-    tensors multiplied by ``gain``. Candidates: the grid of stride ``side`` and the same grid
-    shifted by half a tile (both aligned to the ratio).
+    tensors multiplied by ``gain``; a window with invalid pixels also has ``ms_valid`` and
+    ``pan_valid`` ``(1, h, w)`` float masks, and its invalid pixels hold the window's valid mean
+    (fillers: the losses ignore them, :class:`losses.LossContext`). Windows without invalid
+    pixels come first. Candidates: the grid of stride ``side`` and the same grid shifted by half
+    a tile (both aligned to the ratio).
     """
     r = pair.ratio
     H, W = pair.pan_shape
@@ -185,17 +192,27 @@ def sample_tiles(pair: ScenePair, gain: float, side: int, count: int, seed: int)
     origins = {(y, x) for off in (0, half) for y in range(off, H - side + 1, side) for x in range(off, W - side + 1, side)}
     order = sorted(origins)
     random.Random(seed).shuffle(order)
-    tiles = []
+    clean, holed = [], []
     with SceneReader(pair) as reader:
         for y, x in order:
             pan, pv = reader.read_pan(Window(x, y, side, side))
             ms, mv = reader.read_ms(Window(x // r, y // r, side // r, side // r))
-            if not (pv.all() and mv.all()):
-                continue
-            tiles.append({"ms": torch.from_numpy(ms) * gain, "pan": torch.from_numpy(pan) * gain})
-            if len(tiles) == count:
-                break
-    return tiles
+            if pv.all() and mv.all():
+                clean.append({"ms": torch.from_numpy(ms) * gain, "pan": torch.from_numpy(pan) * gain})
+                if len(clean) == count:
+                    break
+            elif 1 - pv.mean() <= MAX_INVALID and 1 - mv.mean() <= MAX_INVALID:
+                holed.append(_filled(ms, mv, pan, pv, gain))
+    return (clean + holed)[:count]
+
+
+def _filled(ms: np.ndarray, mv: np.ndarray, pan: np.ndarray, pv: np.ndarray, gain: float) -> dict:
+    """A window with holes: invalid pixels set to the window's valid mean, with the masks."""
+    ms = np.where(mv, ms, (ms * mv).sum((1, 2), keepdims=True) / max(int(mv.sum()), 1))
+    pan = np.where(pv, pan, float((pan[0] * pv).sum()) / max(int(pv.sum()), 1))
+    return {"ms": torch.from_numpy(ms.astype(np.float32)) * gain, "pan": torch.from_numpy(pan.astype(np.float32)) * gain,
+            "ms_valid": torch.from_numpy(mv.astype(np.float32))[None],
+            "pan_valid": torch.from_numpy(pv.astype(np.float32))[None]}
 
 
 def _srf(opts: AdaptOptions, tiles: list[dict], mtf: MTF, bands: int) -> torch.Tensor:
@@ -204,9 +221,14 @@ def _srf(opts: AdaptOptions, tiles: list[dict], mtf: MTF, bands: int) -> torch.T
     if opts.srf == "average":
         return physics.srf_average(bands)
     kernel = mtf.pan_kernel().double()
-    sums = [physics.srf_sums(t["ms"].reshape(bands, -1),
-                             physics.a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1))
-            for t in tiles]
+    sums = []
+    for t in tiles:
+        x, y = t["ms"].reshape(bands, -1), physics.a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1)
+        if "ms_valid" in t:  # LR pixels whose MS and whole pan footprint are valid
+            pan_ok = -F.max_pool2d(-t["pan_valid"][None], mtf.ratio)[0]
+            keep = ((t["ms_valid"] > 0) & (pan_ok > 0)).reshape(-1)
+            x, y = x[:, keep], y[keep]
+        sums.append(physics.srf_sums(x, y))
     return physics.srf_from_sums(sum(s[0] for s in sums), sum(s[1] for s in sums))[0]
 
 
@@ -362,7 +384,8 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
         tiles += sample_tiles(p, input_level / level, side, per_scene, opts.seed + k)
     tiles = tiles[: opts.tiles]
     if not tiles:
-        raise PansharpError(f"{first.pan_path}: no {side}×{side} window without nodata to learn from")
+        raise PansharpError(f"{first.pan_path}: no {side}×{side} window with at most {MAX_INVALID:.0%} nodata to learn "
+                            "from (a smaller --adapt-tile finds room between the holes)")
     srf = _srf(opts, tiles, m, bands)
     gain = opts.gain * input_level / levels[0]  # the Poisson gain at the network's level
     phys = TrainPhysics(ratio, m.ms_kernel(bands), m.pan_kernel(), srf.float(), m.padding, gain, gain > 0).to(dev)
@@ -436,7 +459,8 @@ def _step(st: _State, tiles: list[dict], loss, phys: TrainPhysics, dev: torch.de
     epoch, within = divmod(st.step, len(tiles))
     order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
     t = tiles[int(order[within])]
-    ctx = LossContext(st.net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys, st.gen, st.dev_gen)
+    masks = {k: t[k][None].to(dev) for k in ("ms_valid", "pan_valid") if k in t}
+    ctx = LossContext(st.net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys, st.gen, st.dev_gen, **masks)
     value = sum(loss(ctx).values())
     if not torch.isfinite(value):
         raise PansharpError(f"adaptation diverged at step {st.step + 1} (loss {float(value)}); lower the learning "

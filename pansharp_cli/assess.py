@@ -37,10 +37,12 @@ from .sources import Source, array_source, read_clipped, read_extended  # noqa: 
 # position keep working), the current set after them.
 METRIC_ORDER = ("qnr", "d_lambda", "d_s", "qnr_paper", "d_lambda_paper", "d_s_paper",
                 "psnr", "ssim", "ergas", "sam", "sam_rad", "q",
-                "hqnr", "d_lambda_k", "d_s_r", "rqnr", "r_q2n", "r_sam", "r_ergas", "d_rho", "q2n", "scc")
+                "hqnr", "d_lambda_k", "d_s_r", "rqnr", "r_q2n", "r_sam", "r_ergas", "d_rho", "q2n", "scc",
+                "d_s_r_sc", "d_rho_sc")
 
 CONVENTIONS = {
-    "hqnr": "HQNR = (1 - d_lambda_k)(1 - d_s) (Aiazzi et al. 2014; the 'QNR' column of PanCollection-era papers)",
+    "hqnr": "HQNR = (1 - d_lambda_k)(1 - d_s) (Aiazzi et al. 2014); comparable with a paper's only at the same MTF "
+            "gains (config.mtf.ms_gains / pan_gain)",
     "d_lambda_k": "Khan 2009: 1 - Q2n(MS, fused through the MS MTF, decimated at phase (0, 0)); Q2n blocks "
                   "32/ratio at the MS scale (the area of the toolbox's 32-pixel pan-scale blocks)",
     "d_s": "standard: UIQI blocks (32 at pan scale, 32/ratio at MS scale), pan_LR = pan degraded by the pan MTF "
@@ -54,6 +56,11 @@ CONVENTIONS = {
     "r_ergas": "reprojection: ERGAS 100*(1/ratio)*sqrt(mean_c (RMSE_c/mean_c)^2), as r_q2n",
     "d_rho": "Scarpa & Ciotola 2022: mean over bands and ratio x ratio windows (stride 1) of 1 - clip(rho(fused_b, "
              "pan), -1, 1); constant windows skipped",
+    "d_s_r_sc": "Scarpa & Ciotola's code: D_S^R with the regression of the pan on the fused bands without a "
+                "constant (R^2 against the pan's variance about its mean); ours (d_s_r) fits a constant too",
+    "d_rho_sc": "Scarpa & Ciotola's code: rho clipped at >= 0, windows of 2*ceil(ratio/2); windows inside the "
+                "image only (their code zero-pads the border: it differs on a ring of ratio/2 pixels); ours "
+                "(d_rho) clips at -1",
     "qnr": "standard (Alparone 2008): alpha=beta=1 on UIQI-block distortions",
     "d_lambda": "standard: UIQI on 32x32 blocks (pan scale) / 32/ratio (MS scale), p=1",
     "qnr_paper": "paper (Wang & Davies 2024): alpha=1, beta=1.5 on SSIM distortions",
@@ -368,6 +375,11 @@ def _main_sums(d: _TileData, cfg: AssessConfig, phases: list[tuple[int, int]], s
     sums.add("d_rho.sum", dsum[0].sum())
     sums.add("d_rho.n", count[0].sum())
     sums.add("d_rho.constant", const[0].sum())
+    w_sc = 2 * math.ceil(r / 2)
+    _, dsum, count, _ = metrics_fr.local_corr_sums(d.core(d.fused, w_sc - 1), d.core(d.pan, w_sc - 1), w_sc,
+                                                   d.core(d.hr_valid, w_sc - 1), floor=0.0)
+    sums.add("d_rho_sc.sum", dsum[0].sum())
+    sums.add("d_rho_sc.n", count[0].sum())
     if not hasattr(d, "ref"):
         return
     # reference metrics
@@ -481,6 +493,10 @@ def finalize(sums: Sums, bands: int, ratio: int, has_ref: bool) -> dict[str, flo
     out["r_ergas"] = _ergas(sums.get("r_err.sse"), sums.get("r_err.ref"), float(sums.get("r_err.n")), ratio)
     n = float(sums.get("d_rho.n"))
     out["d_rho"] = float(sums.get("d_rho.sum")) / n if n > 0 else math.nan
+    n = float(sums.get("d_rho_sc.n"))
+    out["d_rho_sc"] = float(sums.get("d_rho_sc.sum")) / n if n > 0 else math.nan
+    out["d_s_r_sc"] = float(metrics_fr.d_s_r_from_sums(torch.from_numpy(sums.get("regression"))[None],
+                                                       intercept=False)[0])
     if not has_ref:
         return out
     sse, refsum, n = sums.get("err.sse"), sums.get("err.ref"), float(sums.get("err.n"))

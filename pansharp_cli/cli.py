@@ -403,6 +403,7 @@ def infer(
     adapt_steps: Annotated[int | None, typer.Option("--adapt-steps", min=1, help="Training steps of --adapt (default 1000: about 2 minutes on 2 CPU cores).", rich_help_panel="Adapting to the scene")] = None,
     adapt_minutes: Annotated[float | None, typer.Option("--adapt-minutes", callback=_positive, help="Train for this wall time instead of a number of steps (not repeatable).", rich_help_panel="Adapting to the scene")] = None,
     adapt_save: Annotated[Path | None, typer.Option("--adapt-save", help="Also save the adapted weights (.safetensors), to fuse other scenes with --model.", rich_help_panel="Adapting to the scene")] = None,
+    adapt_tile: Annotated[int | None, typer.Option("--adapt-tile", min=16, help="Side of the tiles --adapt learns on, pan pixels (default 128; a window may hold up to 5 % nodata, masked in the losses).", rich_help_panel="Adapting to the scene")] = None,
     adapt_balance: Annotated[float | None, typer.Option("--adapt-balance", min=0.0, callback=_finite, help="Weight of the band-balance prior of --adapt (default 0.02, losses.BALANCE_WEIGHT; 0: the paper's GDD + EI only).", rich_help_panel="Adapting to the scene")] = None,
     adapt_shared: Annotated[bool, typer.Option("--adapt-shared", help="Many scenes: learn once on tiles of all of them, instead of once per scene.", rich_help_panel="Adapting to the scene")] = False,
     seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of --adapt (tiles, initialisation, order, transforms).", rich_help_panel="Adapting to the scene")] = 0,
@@ -440,7 +441,7 @@ def infer(
     if adapt and method not in (None, Method.model):
         raise typer.BadParameter(f"--adapt trains the network; it cannot be combined with --method {method.value}")
     adapting_only = [n for n, v in (("--adapt-steps", adapt_steps), ("--adapt-minutes", adapt_minutes),
-                                    ("--adapt-balance", adapt_balance),
+                                    ("--adapt-balance", adapt_balance), ("--adapt-tile", adapt_tile),
                                     ("--adapt-save", adapt_save), ("--adapt-shared", adapt_shared or None),
                                     ("--gain", gain or None)) if v is not None]
     if adapting_only and not adapt:
@@ -462,14 +463,15 @@ def infer(
         settings = _mtf_settings(sigma, sensor, padding)
         inputs: tuple[Path, ...] = ()
         if adapt:
-            from .adapt import DEFAULT_BALANCE, DEFAULT_STEPS, AdaptOptions
+            from .adapt import DEFAULT_BALANCE, DEFAULT_STEPS, DEFAULT_TILE, AdaptOptions
             from .infer import adapt_fuser
 
             if adapt_save is not None and many and not adapt_shared:
                 raise typer.BadParameter("--adapt-save with many scenes needs --adapt-shared (one model for all)")
             opts = AdaptOptions(steps=adapt_steps or DEFAULT_STEPS, minutes=adapt_minutes, seed=seed, srf=srf_mode,
                                 srf_weights=weights, gain=gain, init=str(model) if model is not None else None,
-                                balance=DEFAULT_BALANCE if adapt_balance is None else adapt_balance)
+                                balance=DEFAULT_BALANCE if adapt_balance is None else adapt_balance,
+                                tile=adapt_tile or DEFAULT_TILE)
 
             def adapt_progress(step: int, total: int, loss: float) -> None:
                 if progress_to.get("cb"):

@@ -133,6 +133,17 @@ def broadcast_error(message: str | None, world: World) -> str | None:
     return box[0]
 
 
+def gather_states(state: torch.Tensor, world: World) -> list[torch.Tensor]:
+    """Every process's generator state (a CPU uint8 tensor, ``Generator.get_state()``), in rank
+    order, on every process (a collective: all processes call it at the same point)."""
+    if not world.parallel:
+        return [state]
+    import torch.distributed as dist
+    box: list = [None] * world.size
+    dist.all_gather_object(box, state.cpu().numpy().tobytes())
+    return [torch.frombuffer(bytearray(b), dtype=torch.uint8) for b in box]
+
+
 def barrier(world: World) -> None:
     if world.parallel:
         import torch.distributed as dist

@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from . import __version__, classical, physics
 from .classical import ClassicalOptions, Moments
 from .errors import PansharpError, UsageError
+from .bandcheck import check_bands
 from .mtf_estimate import mtf_for_pair
 from .physics import MTF, MTFSettings
 from .precision import arithmetic, check as check_precision
@@ -545,8 +546,9 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     if cog:
         check_creation_options(creation_options or {}, "COG")
     pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block)
+    band_notes = check_bands(pair)  # a constant band is refused before any learning or writing
     fuser, mtf = make_fuser(pair, output)
-    notes = [f"MTF {mtf.origin}"] if mtf.origin else []
+    notes = ([f"MTF {mtf.origin}"] if mtf.origin else []) + band_notes
     mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)

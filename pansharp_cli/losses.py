@@ -87,12 +87,16 @@ class LossContext:
     is None (an operator with one measurement, such as :class:`inpainting.InpaintingPhysics`,
     whose ``ms`` is the masked image); the network is called as ``net(*y)``. ``gen`` (CPU)
     draws transform parameters; ``dev_gen`` (on the data's device) draws noise and SURE
-    probes. ``x_hat`` is computed on first use.
+    probes. ``x_hat`` is computed on first use. ``ms_valid`` ``(B, 1, h, w)`` and ``pan_valid``
+    ``(B, 1, H, W)`` (float, 1 valid / 0 not; None: all valid) mask the measurement-consistency
+    terms where the inputs had nodata (their values there are fillers).
     """
 
     def __init__(self, net, ms: torch.Tensor, pan: torch.Tensor | None, phys,
-                 gen: torch.Generator, dev_gen: torch.Generator | None = None, ref: torch.Tensor | None = None):
+                 gen: torch.Generator, dev_gen: torch.Generator | None = None, ref: torch.Tensor | None = None,
+                 ms_valid: torch.Tensor | None = None, pan_valid: torch.Tensor | None = None):
         self.net, self.ms, self.pan, self.physics, self.ref = net, ms, pan, phys, ref
+        self.ms_valid, self.pan_valid = ms_valid, pan_valid
         self.y: tuple[torch.Tensor, ...] = (ms,) if pan is None else (ms, pan)
         self.gen = gen
         self.dev_gen = dev_gen if dev_gen is not None else gen
@@ -102,20 +106,33 @@ class LossContext:
         return self.net(*self.y)
 
 
-def mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return F.mse_loss(a, b)
+def wmean(t: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean of ``t (B, C, H, W)``; with weights ``w (B, 1, H, W)`` the weighted mean over
+    pixels and channels (each channel of a pixel weighted by ``w``)."""
+    if w is None:
+        return t.mean()
+    return (t * w).sum() / (w.sum() * t.shape[1]).clamp_min(1e-12)
 
 
-def tv(z: torch.Tensor) -> torch.Tensor:
-    """Mean squared finite difference, horizontal plus vertical (the authors' tv)."""
-    return ((z[..., :, 1:] - z[..., :, :-1]) ** 2).mean() + ((z[..., 1:, :] - z[..., :-1, :]) ** 2).mean()
+def mse(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared error; with ``w`` (:func:`wmean`) only where ``w`` > 0."""
+    return F.mse_loss(a, b) if w is None else wmean((a - b) ** 2, w)
+
+
+def tv(z: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared finite difference, horizontal plus vertical (the authors' tv); with ``w``,
+    a difference counts only where both of its pixels are valid."""
+    dx, dy = (z[..., :, 1:] - z[..., :, :-1]) ** 2, (z[..., 1:, :] - z[..., :-1, :]) ** 2
+    if w is None:
+        return dx.mean() + dy.mean()
+    return wmean(dx, w[..., :, 1:] * w[..., :, :-1]) + wmean(dy, w[..., 1:, :] * w[..., :-1, :])
 
 
 def sure_poisson(h_y: torch.Tensor, h_yb: torch.Tensor, y: torch.Tensor, b: torch.Tensor,
-                 gain: float, tau: float = SURE_TAU) -> torch.Tensor:
+                 gain: float, tau: float = SURE_TAU, w: torch.Tensor | None = None) -> torch.Tensor:
     """SURE for ``y = γ·Poisson(z/γ)``: an unbiased estimate of ``mean((h(y) − z)²)`` (to first
-    order in γ), from ``h_y = h(y)`` and ``h_yb = h(y + τb)``."""
-    return mse(h_y, y) - gain * y.mean() + (2.0 / tau) * (b * gain * y * (h_yb - h_y)).mean()
+    order in γ), from ``h_y = h(y)`` and ``h_yb = h(y + τb)``; ``w`` masks pixels (:func:`wmean`)."""
+    return mse(h_y, y, w) - gain * wmean(y, w) + (2.0 / tau) * wmean(b * gain * y * (h_yb - h_y), w)
 
 
 def rademacher(like: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -151,16 +168,17 @@ class GDDLoss(Loss):
         if ph.noisy and ph.gain > 0:
             b_ms, b_pan = rademacher(ctx.ms, ctx.dev_gen), rademacher(ctx.pan, ctx.dev_gen)
             x_b = ctx.net(ctx.ms + self.tau * b_ms, ctx.pan + self.tau * b_pan)
-            terms = {"sure_ms": sure_poisson(ph.A(x), ph.A(x_b), ctx.ms, b_ms, ph.gain, self.tau)}
+            terms = {"sure_ms": sure_poisson(ph.A(x), ph.A(x_b), ctx.ms, b_ms, ph.gain, self.tau, ctx.ms_valid)}
             if self.structural != "none":
-                terms["sure_pan"] = sure_poisson(ph.R(x), ph.R(x_b), ctx.pan, b_pan, ph.gain, self.tau)
+                terms["sure_pan"] = sure_poisson(ph.R(x), ph.R(x_b), ctx.pan, b_pan, ph.gain, self.tau,
+                                                 ctx.pan_valid)
             return terms
-        spectral = mse(ph.A(x), ctx.ms)
+        spectral = mse(ph.A(x), ctx.ms, ctx.ms_valid)
         if self.structural == "none":
             return {"spectral": spectral}
         if self.structural == "tv":
-            return {"spectral": spectral, "structural_tv": tv(ctx.pan - ph.R(x))}
-        return {"spectral": spectral, "structural_mse": mse(ph.R(x), ctx.pan)}
+            return {"spectral": spectral, "structural_tv": tv(ctx.pan - ph.R(x), ctx.pan_valid)}
+        return {"spectral": spectral, "structural_mse": mse(ph.R(x), ctx.pan, ctx.pan_valid)}
 
 
 class EILoss(Loss):
@@ -188,7 +206,7 @@ class MCLoss(Loss):
     def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
         if getattr(ctx.physics, "noisy", False):
             raise ValueError("MCLoss is for noiseless data")
-        return {"mc": mse(ctx.physics.A(ctx.x_hat), ctx.ms)}
+        return {"mc": mse(ctx.physics.A(ctx.x_hat), ctx.ms, ctx.ms_valid)}
 
 
 BALANCE_WEIGHT = 0.02  # the band-balance prior's default weight: --adapt-balance (benchmarks/adapt_quality.py)

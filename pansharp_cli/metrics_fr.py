@@ -41,17 +41,18 @@ def _all_true(x: torch.Tensor) -> torch.Tensor:
 # ---------------------------------------------------------------- local correlation
 
 
-def local_corr_sums(a: torch.Tensor, b: torch.Tensor, window: int, mask: torch.Tensor | None = None
-                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def local_corr_sums(a: torch.Tensor, b: torch.Tensor, window: int, mask: torch.Tensor | None = None,
+                    floor: float = -1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Correlation coefficient of ``a`` and ``b`` on every ``window``×``window`` window (stride 1).
 
     Args:
         a: ``(B, C, H, W)``; b: ``(B, C|1, H, W)`` (a single band is shared by every band of a).
-        window: side in pixels; mask: optional ``(B, H, W)``.
+        window: side in pixels; mask: optional ``(B, H, W)``; floor: ρ is clipped to
+            ``[floor, 1]`` (−1: ours; 0: Scarpa and Ciotola's code).
 
     Returns:
         ``(rho_sum, one_minus_rho_sum, count, constant)``, each ``(B, C)``: the sums of
-        ``clip(ρ, −1, 1)`` and of ``1 − clip(ρ, −1, 1)`` over the windows whose pixels are all
+        ``clip(ρ, floor, 1)`` and of ``1 − clip(ρ, floor, 1)`` over the windows whose pixels are all
         valid and where neither image is constant, their count, and the count of valid windows
         skipped as constant.
     """
@@ -68,7 +69,7 @@ def local_corr_sums(a: torch.Tensor, b: torch.Tensor, window: int, mask: torch.T
     cov = box(x * y) - mx * my
     ok = window_ok(mask if mask is not None else _all_true(a), window)[:, None]  # (B, 1, h, w)
     defined = ok & (vx > VAR_FLOOR) & (vy > VAR_FLOOR)
-    rho = (cov / torch.sqrt((vx * vy).clamp_min(1e-300))).clamp(-1, 1)
+    rho = (cov / torch.sqrt((vx * vy).clamp_min(1e-300))).clamp(floor, 1)
     zero = torch.zeros_like(rho)
     rho_sum = torch.where(defined, rho, zero).flatten(2).sum(-1)
     d_sum = torch.where(defined, 1 - rho, zero).flatten(2).sum(-1)
@@ -146,9 +147,10 @@ def regression_sums(fused: torch.Tensor, pan: torch.Tensor, mask: torch.Tensor |
     return z @ z.transpose(1, 2)
 
 
-def d_s_r_from_sums(g: torch.Tensor) -> torch.Tensor:
+def d_s_r_from_sums(g: torch.Tensor, intercept: bool = True) -> torch.Tensor:
     """``(B, C+2, C+2)`` of :func:`regression_sums` → ``D_S^R = 1 − R²`` ``(B,)``; NaN when the pan
-    is constant or no pixel is valid."""
+    is constant or no pixel is valid. ``intercept=False``: the fit without the constant, as in
+    Scarpa and Ciotola's code (R² still against the pan's variance about its mean)."""
     out = []
     for gi in g:
         k = gi.shape[0] - 1
@@ -158,6 +160,8 @@ def d_s_r_from_sums(g: torch.Tensor) -> torch.Tensor:
         if n <= 0 or sst <= 0:
             out.append(torch.tensor(math.nan, dtype=torch.float64))
             continue
+        if not intercept:  # drop the constant column: beta for the fused bands alone
+            xtx, xty = xtx[: k - 1, : k - 1], xty[: k - 1]
         beta = torch.linalg.lstsq(xtx, xty[:, None], driver="gelsd").solution[:, 0]
         sse = (yty - 2 * beta @ xty + beta @ xtx @ beta).clamp_min(0)
         out.append((sse / sst).clamp(0, 1))

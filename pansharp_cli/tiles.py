@@ -38,6 +38,7 @@ from .choices import PREPARE_MODES as MODES
 from .errors import PansharpError, UsageError
 from .fsutil import check_not_an_input, sha256, staged_dir, write_json
 from .layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
+from .bandcheck import check_bands
 from .mtf_estimate import mtf_for_pair
 from .physics import MTF, MTFSettings
 from .rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transform, open_raster,
@@ -282,6 +283,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
                       ms_block=opts.ms_block)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
+    warnings += [f"{scene.key}: {n}" for n in check_bands(pair)]
     r = pair.ratio
     mtf = _pair_mtf(opts, pair, common)
     if mtf.origin:

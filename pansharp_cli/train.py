@@ -270,7 +270,9 @@ def _physics_info(r: _Run) -> dict:
             "srf": [float(v) for v in r.phys.srf.detach().cpu()]}
 
 
-def _save_checkpoint(r: _Run) -> None:
+def _save_checkpoint(r: _Run, dev_states: list[torch.Tensor] | None = None) -> None:
+    """Rank 0 writes the checkpoint; ``dev_states`` are every process's noise-generator states
+    (:func:`distributed.gather_states`), one per rank, so that each continues its own stream."""
     tensors = checkpoint.prefixed("model", r.model.state_dict())
     t_opt, m_opt = checkpoint.optimizer_tensors(r.opt, "optim")
     tensors |= t_opt
@@ -285,6 +287,8 @@ def _save_checkpoint(r: _Run) -> None:
         tensors["srf"] = r.phys.srf.data
     tensors["rng.gen"] = r.gen.get_state()
     tensors["rng.dev_gen"] = r.dev_gen.get_state()
+    for k, state in enumerate(dev_states or []):
+        tensors[f"rng.dev_gen.{k}"] = state
     checkpoint.save(r.run / CHECKPOINT_FILE, tensors, meta)
 
 
@@ -311,7 +315,8 @@ def _load_checkpoint(r: _Run) -> None:
     if isinstance(r.phys.srf, torch.nn.Parameter):
         r.phys.srf.data.copy_(tensors["srf"])
     r.gen.set_state(tensors["rng.gen"])
-    r.dev_gen.set_state(tensors["rng.dev_gen"])
+    # each process its own noise stream (checkpoints before per-rank states: rank 0's for all)
+    r.dev_gen.set_state(tensors.get(f"rng.dev_gen.{r.world.rank}", tensors["rng.dev_gen"]))
     r.step = int(meta["step"])
 
 
@@ -379,6 +384,8 @@ def _loop(r: _Run, progress: Progress | None) -> TrainReport:
                     progress(r.step, r.total_steps, rec)
                 epoch = rec["epoch"]
                 end_of_epoch = r.step % r.steps_per_epoch == 0
+                due = r.step % r.cfg.checkpoint_every == 0 or r.step == r.total_steps
+                states = distributed.gather_states(r.dev_gen.get_state(), r.world) if due and r.world.parallel else None
                 if not r.world.main:
                     continue
                 if (end_of_epoch and (epoch + 1) % r.cfg.eval_every == 0) or r.step == r.total_steps:
@@ -387,14 +394,16 @@ def _loop(r: _Run, progress: Progress | None) -> TrainReport:
                         runlog.append(r.run, {"kind": "eval", "step": r.step, "epoch": epoch, "split": "test",
                                               "tiles": len(r.test_set)} | final_eval)
                     runlog.write_curve(r.run)
-                if r.step % r.cfg.checkpoint_every == 0 or r.step == r.total_steps:
-                    _save_checkpoint(r)
+                if due:
+                    _save_checkpoint(r, states)
     except KeyboardInterrupt as e:
         code = signals.exit_code(e)
         how = "interrupted" if code == signals.exit_code(KeyboardInterrupt()) else f"stopped by {e}"
         if between_steps:
+            # every process stops at the same step boundary (distributed.agree): all gather
+            states = distributed.gather_states(r.dev_gen.get_state(), r.world) if r.world.parallel else None
             if r.world.main:
-                _save_checkpoint(r)
+                _save_checkpoint(r, states)
                 runlog.write_curve(r.run)
             raise TrainingInterrupted(f"{r.run}: {how} after step {r.step}; checkpoint saved "
                                       f"(resume with: pansharp train --resume --out {r.run})", code) from None

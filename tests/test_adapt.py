@@ -155,6 +155,44 @@ def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):
     assert rep.tiles == 4 and info["input_level"] == adapt.DEFAULT_LEVEL
 
 
+def test_scattered_nodata_is_masked_not_refused(tmp_path):
+    """0.01 % of the pan's pixels nodata, one in every 128² window: the windows are kept with
+    their holes filled and masked (before, "no 128×128 window without nodata")."""
+    ms, pan = _scene(tmp_path / "s", bands=4, ratio=4, size=512)
+    with rasterio.open(pan, "r+") as ds:
+        ds.nodata = 0
+        a = ds.read()
+        a[0, 37::128, 91::128] = 0  # 16 of 262,144 pixels
+        ds.write(a)
+    tiles = adapt.sample_tiles(pair_scene(ms, pan), 1.0, 128, 8, seed=0)
+    assert len(tiles) == 8 and all("pan_valid" in t for t in tiles)
+    holes = [t for t in tiles if (t["pan_valid"] == 0).any()]
+    assert holes and all((t["pan"][t["pan_valid"] == 0] > 0).all() for t in holes)  # filled
+    net, info, rep = adapt.adapt([pair_scene(ms, pan)], MTFSettings(), adapt.AdaptOptions(steps=2), "cpu")
+    assert rep.steps == 2
+
+
+def test_a_small_scene_with_a_nodata_border_adapts_with_a_tile_option(tmp_path):
+    """A 140×144 pan whose MS misses its last column (1 % of the MS): learnt from, masked."""
+    ms, pan = _scene(tmp_path / "s", bands=4, ratio=4, size=144)
+    with rasterio.open(pan) as ds:
+        a, prof = ds.read()[:, :140], ds.profile | {"height": 140}
+    with rasterio.open(pan, "w", **prof) as ds:
+        ds.write(a)
+    with rasterio.open(ms, "r+") as ds:
+        ds.nodata = 0
+        m = ds.read()
+        m[:, :, -1:] = 0
+        ds.write(m)
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--adapt",
+                                 "--adapt-steps", "2", "--adapt-tile", "64", "--device", "cpu", "--json"])
+    assert r.exit_code == 0, r.stderr
+    assert json.loads(r.stdout)["adapted"]["tile"] == 64
+    bad = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "g.tif"),
+                                   "--adapt-tile", "64"])
+    assert bad.exit_code == 2 and "--adapt-tile: only with --adapt" in bad.stderr
+
+
 def test_dark_bands_are_not_clipped_to_zero(tmp_path):
     # The cause of a learned model clipping a tenth of its output to 0 on other WorldView scenes:
     # additive detail (PanNet's up(ms) + g) adds pan-sized detail to bands far darker than the pan

@@ -81,3 +81,28 @@ def test_two_processes_train_like_one_with_the_same_global_batch_and_resume(tile
         assert torch.allclose(wa[k], wb[k], rtol=1e-4, atol=1e-6), k
     info = json.loads((tmp_path / "two" / "config.json").read_text())
     assert info["processes"] == 2
+
+
+def test_a_noisy_two_process_run_resumes_each_process_on_its_own_noise_stream(tmp_path):
+    """Poisson data (SURE and noisy EI draw from each process's device generator): two
+    processes, stopped after 2 steps and resumed to 4, take the same steps as 4 at once. Before,
+    every process resumed rank 0's stream."""
+    root = tmp_path / "root"
+    for k in range(5):
+        write_synthetic_scene(root, size=64, seed=k, key=f"tile{k}")
+    tiles = tmp_path / "tiles"
+    _run(["prepare", root, tiles, "--size", 64, "--test-fraction", 0.2, "--gain", 0.02, "-q"])
+    common = ["--tiles", tiles, "--batch-size", 4, "--device", "cpu", "-q"]
+    _run(["train", *common, "--out", tmp_path / "whole", "--steps", 4], processes=2)
+    _run(["train", *common, "--out", tmp_path / "split", "--steps", 2], processes=2)
+    ck = load_file(tmp_path / "split" / "checkpoint.safetensors")
+    assert not torch.equal(ck["rng.dev_gen.0"], ck["rng.dev_gen.1"])
+    _run(["train", "--resume", "--out", tmp_path / "split", "--steps", 4, "--device", "cpu", "-q"], processes=2)
+    a, b = _records(tmp_path / "whole"), _records(tmp_path / "split")
+    assert [r["step"] for r in a] == [r["step"] for r in b]
+    for x, y in zip(a, b):
+        if "loss" in x:
+            assert y["loss"] == pytest.approx(x["loss"], rel=1e-6), x["step"]
+    wa, wb = load_file(tmp_path / "whole" / "model.safetensors"), load_file(tmp_path / "split" / "model.safetensors")
+    for k in wa:
+        assert torch.allclose(wa[k], wb[k], rtol=1e-5, atol=1e-7), k

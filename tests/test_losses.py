@@ -207,3 +207,18 @@ def test_spectral_loss_has_no_structural_term():
                                                            torch.Generator().manual_seed(0)))
         first = "spectral" if gain == 0 else "sure_ms"
         assert torch.allclose(terms[first], full[first])  # the same spectral term as mc's
+
+
+def test_masked_terms_ignore_the_fillers_at_invalid_pixels():
+    from pansharp_cli.losses import mse, tv
+
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.rand(1, 3, 8, 8, generator=g), torch.rand(1, 3, 8, 8, generator=g)
+    w = torch.ones(1, 1, 8, 8)
+    w[..., 2, 5] = 0
+    assert torch.allclose(mse(a, b, torch.ones(1, 1, 8, 8)), mse(a, b))
+    assert torch.allclose(tv(a - b, torch.ones(1, 1, 8, 8)), tv(a - b))
+    a2 = a.clone()
+    a2[..., 2, 5] += 100.0  # a filler's value changes nothing where it is masked
+    assert torch.allclose(mse(a2, b, w), mse(a, b, w)) and torch.allclose(tv(a2 - b, w), tv(a - b, w))
+    assert not torch.allclose(mse(a2, b), mse(a, b))

@@ -170,3 +170,23 @@ def test_a_pure_spectral_rotation_gives_its_angle_as_sam():
                        dtype=torch.float64)
     fused = torch.einsum("ij,bjhw->bihw", rot, ref)
     assert float(metrics.sam_rad(fused, ref)) == pytest.approx(theta, abs=1e-12)
+
+
+# ---------------------------------------------------------------- Scarpa and Ciotola's conventions
+
+
+def test_the_scarpa_ciotola_variants_drop_the_constant_and_clip_rho_at_zero():
+    fused = _smooth(4, 40, 5)
+    pan = _noisy((fused * torch.tensor([0.1, 0.3, 0.4, 0.2], dtype=torch.float64).view(1, 4, 1, 1)).sum(1, True)
+                 + 0.2, 6, 0.2)
+    X = _np(fused).reshape(4, -1).T
+    y = _np(pan).ravel()
+    beta, *_ = np.linalg.lstsq(X, y, rcond=None)  # no constant
+    r2 = 1 - ((y - X @ beta) ** 2).sum() / ((y - y.mean()) ** 2).sum()
+    got = metrics_fr.d_s_r_from_sums(metrics_fr.regression_sums(fused, pan), intercept=False)
+    assert float(got) == pytest.approx(1 - r2, abs=1e-10)
+    assert float(got) > float(metrics_fr.d_s_r(fused, pan))  # the offset 0.2 costs the fit without a constant
+    anti = 1 - fused  # negatively correlated everywhere: ours counts 1 − ρ up to 2, theirs at most 1
+    _, ours, n, _ = metrics_fr.local_corr_sums(anti, pan, 4)
+    _, theirs, n0, _ = metrics_fr.local_corr_sums(anti, pan, 4, floor=0.0)
+    assert float(theirs.sum() / n0.sum()) <= 1 + 1e-12 < float(ours.sum() / n.sum())

@@ -1,0 +1,43 @@
+"""Tests of pansharp_cli.bandcheck: constant bands refused, bands against the pan noted."""
+
+import numpy as np
+from typer.testing import CliRunner
+
+from pansharp_cli.cli import app
+from pansharp_cli.rasters import lr_grid_transform
+
+from conftest import PAN_T, make_pair, write_tif
+
+
+def _pair_with(folder, extra):
+    """A smooth 4-band pair plus a fifth MS band ``extra(ms)`` (uint16)."""
+    import rasterio
+
+    ms, pan = make_pair(folder, size=128)
+    with rasterio.open(ms) as ds:
+        a = ds.read()
+    a = np.concatenate([a, extra(a)[None].astype(a.dtype)])
+    write_tif(ms, a, transform=lr_grid_transform(PAN_T, 4))
+    return ms, pan
+
+
+def test_an_alpha_channel_is_refused_with_the_bands_that_select_the_rest(tmp_path):
+    ms, pan = _pair_with(tmp_path / "s", lambda a: np.full(a.shape[1:], 255))
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--method", "gs"])
+    assert r.exit_code == 1 and not (tmp_path / "f.tif").exists()
+    line = " ".join(r.stderr.split())
+    assert "band 5 is constant over the sampled scene" in line and "select the others with -b 1,2,3,4" in line
+    ok = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"),
+                                  "--method", "gs", "-b", "1,2,3,4"])
+    assert ok.exit_code == 0, ok.stderr
+    p = CliRunner().invoke(app, ["prepare", str(ms), str(tmp_path / "t"), "--mode", "full", "--pan", str(pan)])
+    assert p.exit_code == 1 and "band 5 is constant" in " ".join(p.stderr.split())
+
+
+def test_a_band_against_the_pan_is_fused_with_a_note(tmp_path):
+    ms, pan = _pair_with(tmp_path / "s", lambda a: 2047 - a.mean(0))
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--method", "gs"])
+    assert r.exit_code == 0, r.stderr
+    line = " ".join(r.stderr.split())
+    assert "band 5 correlates negatively with the pan (r = -" in line and "wrong sign" in line
+    assert "band 4 correlates" not in line
