@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/physics_eval.py [--scenes osman-urban,grip-wv2-8band,landsat89-dn,
         landsat8-reflectance,spacenet4] [--mismatch 0.3] [--no-mismatch] [--seed 0]
-        [--spacenet-extra] [--work /tmp/pansharp-physics] [--out benchmarks/results] [--name physics_eval]
+        [--mismatch-scenes osman-urban] [--crime SCENES] [--spacenet-extra] [--work /tmp/pansharp-physics] [--out benchmarks/results] [--name physics_eval]
 
 Wald's protocol with the sensor's MTF (SPEC.md §1): every real pair of ../shared/data is degraded
 by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, whose preset is
@@ -13,11 +13,12 @@ with the WV2 preset (`prepare --sensor WV2`) instead of the paper's σ = 4.
 Every method then fuses the reduced pair with its **own** physics, never told the degradation:
 the classical methods and `--adapt` with the tool's default for a real pair (the reduced files name
 no sensor, so the MTF is estimated from the pair, `--sigma auto`'s estimator); the shipped models
-as they are. `--adapt` is also run told a wrong blur, the degradation's σ × (1 ± mismatch), and
-told the degradation's own blur (`--sensor S`, the inverse crime: an upper bound, not a result).
+as they are. On the --mismatch-scenes `--adapt` is also run told a wrong blur, the degradation's
+σ × (1 ± mismatch), and on the --crime scenes told the degradation's own blur (`--sensor S`, the
+inverse crime: an upper bound, not a result).
 `pansharp score --tiles` gives PSNR, ERGAS, SAM and Q2n against the reference. On the SpaceNet
-tiles only the adaptation with its own estimate runs, unless --spacenet-extra (each adaptation is
-1,000 steps: minutes on a 2-core CPU).
+tiles the adaptation is one `--adapt-shared` run on the 5 test tiles (learning once on all of
+them, then fusing each), and only with its own estimate unless --spacenet-extra; (each adaptation is 1,000 steps: 10–20 minutes on a 2-core CPU).
 
 Every command is printed; finished outputs are reused (delete --work to start over).
 Results: OUT/NAME.jsonl and OUT/NAME.md, with the CPU model and ISA.
@@ -44,7 +45,8 @@ MODELS = {"default model": None, "paper model": ROOT / "models" / "spacenet4-gdd
 METRICS = ("psnr", "ergas", "sam", "q2n")
 
 
-def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: bool = True) -> list[tuple[str, list[str]]]:
+def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: bool = True,
+                scene: str = "") -> list[tuple[str, list[str]]]:
     """``(label, infer arguments)`` of every method run on a reduced pair; ``extra``: also the
     adaptations told a wrong blur and told the degradation's own."""
     out = [(m, ["--method", m]) for m in CLASSICAL]
@@ -54,10 +56,11 @@ def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: 
     out.append(("--adapt (its own estimate)", adapt))
     if not extra:
         return out
-    if not args.no_mismatch:
+    if not args.no_mismatch and scene in args.mismatch_scenes.split(","):
         for f in (1 - args.mismatch, 1 + args.mismatch):
             out.append((f"--adapt --sigma {f * sigma:.3f} (σ_deg × {f:g})", adapt + ["--sigma", f"{f * sigma:.4f}"]))
-    out.append((f"--adapt --sensor {sensor} (told the degradation: inverse crime)", adapt + ["--sensor", sensor]))
+    if scene in args.crime.split(","):
+        out.append((f"--adapt --sensor {sensor} (told the degradation: inverse crime)", adapt + ["--sensor", sensor]))
     return out
 
 
@@ -90,17 +93,37 @@ def degradation(manifest: dict) -> tuple[float, list[float]]:
     return sum(sig) / len(sig), mtf.get("ms_gains") or []
 
 
+def fuse_shared(tiles: Path, keys: list[str], outdir: Path, margs: list[str]) -> list[dict]:
+    """``infer --adapt-shared`` on the tiles ``keys`` (one adaptation on all, then each fused)."""
+    done = outdir / "done.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    outdir.mkdir(parents=True, exist_ok=True)
+    listing = outdir.parent / f"{outdir.name}.txt"
+    listing.write_text("".join(f"{tiles / k}\n" for k in keys))
+    _, _, secs = run(["infer", str(listing), "-o", str(outdir), "--overwrite", "-q", "--device", "cpu",
+                      *margs, "--adapt-shared"], measure=True)
+    infos = [{"seconds": round(secs / len(keys), 1), "mtf": None}] * len(keys)
+    done.write_text(json.dumps(infos))
+    return infos
+
+
 def evaluate(scene: str, tiles: Path, keys: list[str], bands: int, ratio: int, sensor: str, work: Path,
-             args, extra: bool = True) -> list[dict]:
+             args, extra: bool = True, shared: bool = False) -> list[dict]:
     manifest = json.loads((tiles / "manifest.json").read_text())
     sigma, gains = degradation(manifest)
     rows = []
-    for i, (label, margs) in enumerate(methods_for(bands, ratio, sigma, sensor, args, extra)):
-        outs, infos = [], []
-        for key in keys:
-            out = work / f"{key}_{i}.tif"
-            infos.append(fuse(tiles / key, out, margs))
-            outs.append(out)
+    for i, (label, margs) in enumerate(methods_for(bands, ratio, sigma, sensor, args, extra, scene)):
+        if shared and "--adapt" in margs:
+            infos = fuse_shared(tiles, keys, work / f"shared_{i}", margs)
+            outs = [work / f"shared_{i}" / f"{k}.tif" for k in keys]
+            label += f", --adapt-shared on the {len(keys)} tiles"
+        else:
+            outs, infos = [], []
+            for key in keys:
+                out = work / f"{key}_{i}.tif"
+                infos.append(fuse(tiles / key, out, margs))
+                outs.append(out)
         recs = scores(outs, tiles)
         row = {"scene": scene, "bands": bands, "ratio": ratio, "method": label,
                "degradation": {"sensor": sensor, "ms_gains": gains, "ms_sigma_mean": round(sigma, 4)},
@@ -140,7 +163,7 @@ def spacenet(work: Path, args) -> list[dict]:
              "--sensor", DEGRADE["spacenet4"], "-q"])
     test = json.loads((tiles / "manifest.json").read_text())["split"]["test"]
     return evaluate(f"spacenet4 ({len(test)} test tiles, 256 px)", tiles, test, 4, 4, DEGRADE["spacenet4"], d, args,
-                    extra=args.spacenet_extra)
+                    extra=args.spacenet_extra, shared=True)
 
 
 def table(rows: list[dict]) -> list[str]:
@@ -163,7 +186,11 @@ def main() -> None:
     ap.add_argument("--scenes", default=",".join(REAL + ("spacenet4",)))
     ap.add_argument("--mismatch", type=float, default=0.3, help="relative error of the told sigma (±)")
     ap.add_argument("--no-mismatch", action="store_true", help="skip the runs told a wrong sigma")
+    ap.add_argument("--mismatch-scenes", default="osman-urban",
+                    help="scenes where --adapt is also told a wrong sigma (each is 2 more adaptations)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--crime", default="",
+                    help="scenes where --adapt is also told the degradation's own blur (an upper bound)")
     ap.add_argument("--spacenet-extra", action="store_true",
                     help="also the told-sigma adaptations on each SpaceNet tile (15 more adaptations)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-physics"))

@@ -230,3 +230,27 @@ def test_prepare_cli_infers_the_ratio_of_a_real_pair(tmp_path):
                                  "--tile-size", "32", "-q"])
     assert r.exit_code == 0, r.stderr
     assert json.loads((tmp_path / "t" / "manifest.json").read_text())["parameters"]["ratio"] == 2
+
+
+def test_a_folder_of_pairs_with_different_sensor_mtfs_is_prepared_with_the_generic_gains(synthetic_root, tmp_path):
+    """Full mode, no MTF chosen: tileA names QuickBird, tileB no sensor (its MTF an estimate);
+    one folder trains with one MTF, so both get the generic gains, with a note naming each."""
+    import json
+
+    import rasterio
+
+    with rasterio.open(synthetic_root / "MS" / "MS_tileA.tif", "r+") as ds:
+        ds.update_tags(SATELLITEID="QB02")
+    out = tmp_path / "full"
+    rep = prepare(synthetic_root, out, PrepareOptions(mode="full", tile_size=32, test_fraction=0.5, infer_ratio=True,
+                                                      sensor_mtf=True))
+    mtf = json.loads((out / "manifest.json").read_text())["parameters"]["mtf"]
+    assert mtf["sensor"] == "generic" and mtf["ms_gains"] == [0.3] * 4 and mtf["pan_gain"] == 0.15
+    note = next(w for w in rep.warnings if "different MTFs" in w)
+    assert "tileA: sensor preset QB, recognised from SATELLITEID='QB02'" in note and "tileB: no sensor named" in note
+    with rasterio.open(synthetic_root / "MS" / "MS_tileB.tif", "r+") as ds:
+        ds.update_tags(SATELLITEID="QuickBird")
+    same = tmp_path / "same"
+    prepare(synthetic_root, same, PrepareOptions(mode="full", tile_size=32, test_fraction=0.5, infer_ratio=True,
+                                                 sensor_mtf=True))
+    assert json.loads((same / "manifest.json").read_text())["parameters"]["mtf"]["sensor"] == "QB"

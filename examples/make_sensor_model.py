@@ -1,0 +1,181 @@
+"""Make the default model under real-sensor physics, and its card, with the tool's own commands.
+
+    .venv/bin/python examples/make_sensor_model.py [--work runs/sensor] [--steps 1000] [--seed 0]
+
+The shipped `spacenet4-gdd-pan-tilt` (the paper's model: SpaceNet-4 simulated with σ = 4) is
+adapted without any reference on the top 512 pan rows of the real pair osman-urban at full
+resolution, with the tool's default physics for a real pair (the MTF estimated from the pair,
+the SRF regressed, the band-balance prior): `pansharp infer --model BASE --adapt --adapt-save`.
+The weights become `models/spacenet4-osman-sensor-gdd-pan-tilt.safetensors`, the default of
+`infer`. Then, with degradation blur ≠ learning blur (SPEC §1):
+
+1. osman-urban's held-out bottom rows 512–799 at reduced resolution, degraded with the generic
+   gains 0.3 / 0.15 (`prepare --mode reduced --sensor generic`): every classical method, the
+   paper's model, the former default (fine-tuned under σ = 4) and the new one;
+2. the 5 SpaceNet-4 test tiles simulated at 256 px with the WorldView-2 preset (`--sensor WV2`);
+3. over-sharpening at full resolution on the whole of osman-urban: each band's standard
+   deviation over the scene, fused / MS (the MS on its own grid), and a preview of each model.
+
+Writes the card `models/spacenet4-osman-sensor-gdd-pan-tilt.md`. Needs ../shared/data; every
+step is printed as the `pansharp` command it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from make_default_model import COMMANDS, crop_pair, sh  # noqa: E402  (sh prints and records each command)
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data"
+NAME = "spacenet4-osman-sensor-gdd-pan-tilt"
+BASE = ROOT / "models" / "spacenet4-gdd-pan-tilt.safetensors"
+FORMER = ROOT / "models" / "spacenet4-osman-gdd-pan-tilt.safetensors"
+CLASSICAL = ("interp", "brovey", "gs", "hcs")
+
+
+def mean_scores(paths: list[Path], *extra: object) -> dict[str, float]:
+    recs = [json.loads(x) for x in sh("score", *paths, *extra, "--format", "json", capture=True).splitlines()]
+    return {k: float(np.mean([r[k] for r in recs])) for k in ("psnr", "ergas", "sam", "q2n")}
+
+
+def band_std_ratio(fused: Path, ms: Path) -> list[float]:
+    """Per band: std of the fused image over the scene / std of the MS (each at its own scale)."""
+    import rasterio
+
+    with rasterio.open(fused) as f, rasterio.open(ms) as m:
+        a, b = f.read().astype(np.float64), m.read().astype(np.float64)
+    return [round(float(a[i].std() / b[i].std()), 3) for i in range(a.shape[0])]
+
+
+def table(rows: list[tuple[str, dict]]) -> list[str]:
+    fair = {k: (min if k in ("ergas", "sam") else max)(m[k] for _, m in rows) for k in ("psnr", "ergas", "sam", "q2n")}
+    out = ["| method | PSNR | ERGAS | SAM (°) | Q4 |", "|---|---|---|---|---|"]
+    for name, m in rows:
+        cells = [(f"**{m[k]:.{3 if k == 'q2n' else 2}f}**" if m[k] == fair[k] else f"{m[k]:.{3 if k == 'q2n' else 2}f}")
+                 for k in ("psnr", "ergas", "sam", "q2n")]
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, default=ROOT / "runs" / "sensor")
+    ap.add_argument("--steps", type=int, default=None, help="adaptation steps (default: the tool's)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    osman, spacenet = DATA / "osman-urban", DATA / "spacenet4-subset"
+    if not osman.is_dir() or not spacenet.is_dir():
+        sys.exit(f"{DATA} not found: the model is made from the shared data")
+    work = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    top = crop_pair(osman / "ms.tif", osman / "pan.tif", (0, 512), work / "osman-top")
+    bottom = crop_pair(osman / "ms.tif", osman / "pan.tif", (512, 800), work / "osman-bottom")
+    COMMANDS.append(f"# (cropped osman-urban by geotransform: pan rows 0-511 -> {top[1].parent}, "
+                    f"512-799 -> {bottom[1].parent})")
+    weights = work / f"{NAME}.safetensors"
+    if not weights.is_file():
+        steps = ["--adapt-steps", args.steps] if args.steps else []
+        sh("infer", top[0], "--pan", top[1], "-o", work / "top-adapted.tif", "--model", BASE, "--adapt", *steps,
+           "--seed", args.seed, "--adapt-save", weights, "--device", "cpu", "--overwrite", "-q")
+    target = ROOT / "models" / f"{NAME}.safetensors"
+    shutil.copyfile(weights, target)
+    models = [("paper model (`spacenet4-gdd-pan-tilt`, σ = 4)", BASE),
+              ("former default (`spacenet4-osman-gdd-pan-tilt`, fine-tuned at σ = 4)", FORMER),
+              (f"**`{NAME}`** (this model)", target)]
+    methods = [(m, ["--method", m]) for m in CLASSICAL] + [(n, ["--model", w, "--device", "cpu"])
+                                                           for n, w in models if w.is_file()]
+    # 1. held-out rows, reduced resolution, generic gains
+    red = work / "osman-bottom-reduced"
+    if not (red / "manifest.json").is_file():
+        sh("prepare", bottom[0], red, "--mode", "reduced", "--pan", bottom[1], "--sensor", "generic",
+           "--test-fraction", 0, "--tile-size", 100000, "--overwrite", "-q")
+    tile = next(p for p in red.iterdir() if p.is_dir())
+    held = []
+    for i, (label, margs) in enumerate(methods):
+        out = work / "eval" / "held" / f"{i}.tif"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        sh("infer", tile, "-o", out, *margs, "--overwrite", "-q")
+        held.append((label, mean_scores([out], "--tiles", red)))
+    # 2. SpaceNet-4 test tiles, WV2 preset
+    sim = work / "spacenet-wv2"
+    if not (sim / "manifest.json").is_file():
+        sh("prepare", spacenet, sim, "--size", 256, "--split", spacenet / "split.json", "--sensor", "WV2",
+           "--overwrite", "-q")
+    test = json.loads((sim / "manifest.json").read_text())["split"]["test"]
+    sn = []
+    for i, (label, margs) in enumerate(methods):
+        outs = []
+        for key in test:
+            out = work / "eval" / "spacenet" / str(i) / f"{key}.tif"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            sh("infer", sim / key, "-o", out, *margs, "--overwrite", "-q")
+            outs.append(out)
+        sn.append((label, mean_scores(outs, "--tiles", sim)))
+    # 3. over-sharpening at full resolution, previews
+    sharp = []
+    full = [(label, margs, slug) for (label, margs), slug in zip(methods[len(CLASSICAL):], ("paper", "former", "this"))]
+    for label, margs, slug in full + [("interp", ["--method", "interp"], None)]:
+        out = work / "eval" / "full" / f"{slug or 'interp'}.tif"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        preview = out.with_suffix(".png") if slug else None
+        sh("infer", osman / "ms.tif", "--pan", osman / "pan.tif", "-o", out, *margs, "--overwrite", "-q",
+           *(["--preview", preview] if preview else []))
+        shown = None
+        if preview:  # infer never writes into models/: the card's copy
+            shown = ROOT / "models" / f"{NAME}.preview-{slug}.png"
+            shutil.copyfile(preview, shown)
+        sharp.append((label, band_std_ratio(out, osman / "ms.tif"), shown))
+    lines = [f"# Model card: `{NAME}`", "",
+             "The default model of `pansharp infer`: the paper's model (`spacenet4-gdd-pan-tilt`, trained on "
+             "SpaceNet-4 simulated with σ = 4) adapted without any reference to a real 11-bit WorldView-class "
+             "pair under that pair's own physics.", "",
+             f"Weights: `models/{NAME}.safetensors` (safetensors; the metadata holds the model, the physics "
+             "it learnt under and the adaptation's options and report; loading never unpickles).", "",
+             "## Data, physics and radiometry",
+             "- Learnt on: the top 512 pan rows of `../shared/data/osman-urban` at full resolution (11-bit "
+             "uint16, 0.5 m pan, 2 m MS, EPSG:32649; the MS resampled onto the pan-derived grid by the tool). "
+             "The bottom rows 512–799 are held out.",
+             "- Physics: the tool's default for a real pair. The files name no sensor, so the MTF is the one "
+             "estimated from the pair (`--sigma auto`'s estimator), not the paper's σ = 4; the SRF is "
+             "regressed (non-negative, with a constant); the loss is GDD + pan-tilt EI + the band-balance "
+             "prior (`infer --adapt` defaults). The MTF and SRF it learnt under are in the weights' metadata "
+             "(`physics`).",
+             "- Bands, in this order: **blue, green, red, NIR** (4 bands).",
+             "- Radiometry: inputs in [0, 1], each file divided by its scale (11-bit uint16 → 2047).", "",
+             "## Evaluation with degradation blur ≠ learning blur",
+             "`osman-urban`, held-out rows 512–799 at reduced resolution, degraded with the generic gains 0.3 "
+             "(MS) / 0.15 (pan); reference the original MS; best of each column in bold:", "", *table(held), "",
+             "SpaceNet-4 test split (5 tiles, 256 px) simulated with the WorldView-2 preset (MS 0.35, NIR2 0.27; "
+             "pan 0.11) instead of the paper's σ = 4; reference the pan-sharpened product; mean over the tiles:",
+             "", *table(sn), "",
+             "PSNR in dB on [0, 1]; ERGAS with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q4 on 32×32 "
+             "blocks of [0, 1] values (`pansharp score`).", "",
+             "## Over-sharpening at full resolution",
+             "Each band's standard deviation over the whole of `osman-urban`, fused / MS (blue, green, red, NIR; "
+             "1 means the fused bands vary as much as the MS):", "",
+             "| model | std ratio per band | preview |", "|---|---|---|"]
+    for label, ratios, preview in sharp:
+        pv = f"`models/{preview.name}`" if preview else ""
+        lines.append(f"| {label} | {', '.join(f'{r:.2f}' for r in ratios)} | {pv} |")
+    lines += ["", "## Reproduce", "```", shlex.join([Path(sys.executable).name, "examples/make_sensor_model.py",
+                                                   *sys.argv[1:]]), "```", "which ran:", "```", *COMMANDS, "```",
+              f"Measured on {time.strftime('%Y-%m-%d')} on {os.cpu_count()} CPU cores."]
+    text = "\n".join(lines) + "\n"
+    text = text.replace(str(DATA.resolve()), "../shared/data").replace(str(ROOT) + "/", "")
+    (ROOT / "models" / f"{NAME}.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
