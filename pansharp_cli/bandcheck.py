@@ -27,17 +27,18 @@ NEGATIVE = -0.2  # Pearson correlation with the pan at the MS scale
 def band_stats(windows, ratio: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per band: (min, max, correlation with the r×r-averaged pan) over valid pixels of
     ``windows`` (each ``(ms (C, h, w), ms_valid (h, w), pan (1, H, W), pan_valid (H, W))``
-    tensors, ``H = r·h``). Returns three ``(C,)`` float64 arrays; the correlation is NaN where
+    tensors, ``H ≈ r·h``). Returns three ``(C,)`` float64 arrays; the correlation is NaN where
     a band or the pan has no spread."""
     xs, ys = [], []
     for ms, mv, pan, pv in windows:
-        h, w = ms.shape[-2:]
+        # LR pixels whose whole r×r footprint lies in the pan window (a last partial one does not)
+        h, w = min(ms.shape[-2], pan.shape[-2] // ratio), min(ms.shape[-1], pan.shape[-1] // ratio)
         p = pan[..., : h * ratio, : w * ratio].double()
         ok = pv[: h * ratio, : w * ratio].double()
         pan_lr = F.avg_pool2d(p[None] * ok[None, None], ratio)[0, 0]
         frac = F.avg_pool2d(ok[None, None], ratio)[0, 0]
         keep = mv[:h, :w] & (frac > 0.999)
-        xs.append(ms[:, keep].double())
+        xs.append(ms[:, :h, :w][:, keep].double())
         ys.append((pan_lr / frac.clamp_min(1e-12))[keep])
     if not xs:
         raise PansharpError("no window to check the bands on")

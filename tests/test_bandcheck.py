@@ -41,3 +41,18 @@ def test_a_band_against_the_pan_is_fused_with_a_note(tmp_path):
     line = " ".join(r.stderr.split())
     assert "band 5 correlates negatively with the pan (r = -" in line and "wrong sign" in line
     assert "band 4 correlates" not in line
+
+
+def test_a_pan_side_that_is_not_a_multiple_of_the_ratio_is_checked():
+    """A 9×7-pixel MS window over a 17×13 pan at ratio 2 (the last LR row and column only partly
+    covered, as on landsat89-dn): those are left out, not a shape error."""
+    import torch
+
+    from pansharp_cli.bandcheck import band_stats
+
+    g = torch.Generator().manual_seed(0)
+    pan = torch.rand(1, 17, 13, generator=g)
+    ms = torch.nn.functional.avg_pool2d(pan[None], 2, ceil_mode=True)[0].repeat(3, 1, 1)
+    ms[2] = 1 - ms[2]
+    lo, hi, corr = band_stats([(ms, torch.ones(9, 7, dtype=torch.bool), pan, torch.ones(17, 13, dtype=torch.bool))], 2)
+    assert corr[0] > 0.99 and corr[2] < -0.99
