@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/physics_eval.py [--scenes osman-urban,grip-wv2-8band,landsat89-dn,
         landsat8-reflectance,spacenet4] [--mismatch 0.3] [--no-mismatch] [--seed 0]
-        [--mismatch-scenes osman-urban] [--crime SCENES] [--spacenet-extra] [--work /tmp/pansharp-physics] [--out benchmarks/results] [--name physics_eval]
+        [--mismatch-scenes osman-urban] [--crime SCENES] [--balance-scenes SCENES] [--balances 0,0.005,0.1]
+        [--spacenet-extra] [--work /tmp/pansharp-physics] [--out benchmarks/results] [--name physics_eval]
 
 Wald's protocol with the sensor's MTF (SPEC.md §1): every real pair of ../shared/data is degraded
 by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, whose preset is
@@ -18,7 +19,8 @@ as they are. On the --mismatch-scenes `--adapt` is also run told a wrong blur, t
 inverse crime: an upper bound, not a result).
 `pansharp score --tiles` gives PSNR, ERGAS, SAM and Q2n against the reference. On the SpaceNet
 tiles the adaptation is one `--adapt-shared` run on the 5 test tiles (learning once on all of
-them, then fusing each), and only with its own estimate unless --spacenet-extra; (each adaptation is 1,000 steps: 10–20 minutes on a 2-core CPU).
+them, then fusing each), and only with its own estimate unless --spacenet-extra. Each adaptation
+is 1,000 steps: 10–20 minutes on a 2-core CPU.
 
 Every command is printed; finished outputs are reused (delete --work to start over).
 Results: OUT/NAME.jsonl and OUT/NAME.md, with the CPU model and ISA.
@@ -42,6 +44,7 @@ CLASSICAL = ("interp", "brovey", "gs", "hcs")
 REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
 DEGRADE = {"grip-wv2-8band": "WV2", "spacenet4": "WV2"}  # else generic
 MODELS = {"default model": None, "paper model": ROOT / "models" / "spacenet4-gdd-pan-tilt.safetensors"}
+FORMER = ROOT / "models" / "spacenet4-osman-gdd-pan-tilt.safetensors"  # the default until 2026-12-17
 METRICS = ("psnr", "ergas", "sam", "q2n")
 
 
@@ -61,6 +64,11 @@ def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: 
             out.append((f"--adapt --sigma {f * sigma:.3f} (σ_deg × {f:g})", adapt + ["--sigma", f"{f * sigma:.4f}"]))
     if scene in args.crime.split(","):
         out.append((f"--adapt --sensor {sensor} (told the degradation: inverse crime)", adapt + ["--sensor", sensor]))
+    if (bands, ratio) == (4, 4) and FORMER.is_file():  # last, so that the other rows keep their files
+        out.append(("former default (fine-tuned under σ = 4)", ["--model", str(FORMER)]))
+    if scene in args.balance_scenes.split(","):  # the band-balance sweep (default 0.02: the row above)
+        out += [(f"--adapt --adapt-balance {w:g}", adapt + ["--adapt-balance", f"{w:g}"])
+                for w in map(float, args.balances.split(",")) if w != 0.02]
     return out
 
 
@@ -191,6 +199,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--crime", default="",
                     help="scenes where --adapt is also told the degradation's own blur (an upper bound)")
+    ap.add_argument("--balance-scenes", default="", help="scenes where the band-balance weights are swept")
+    ap.add_argument("--balances", default="0,0.005,0.1", help="the swept band-balance weights (0.02 is the default row)")
     ap.add_argument("--spacenet-extra", action="store_true",
                     help="also the told-sigma adaptations on each SpaceNet tile (15 more adaptations)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-physics"))

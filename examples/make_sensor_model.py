@@ -58,6 +58,21 @@ def band_std_ratio(fused: Path, ms: Path) -> list[float]:
     return [round(float(a[i].std() / b[i].std()), 3) for i in range(a.shape[0])]
 
 
+def crop_preview(src: Path, dst: Path, side: int = 320, panels: int = 3, gap: int = 4) -> None:
+    """The top-left ``side``² of each panel of an ``infer --preview`` quicklook (MS, fused, pan
+    side by side, ``gap`` pixels apart), kept at full resolution (the detail is the point), so
+    that the card's copy stays small."""
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(src)
+    width = (img.shape[1] - gap * (panels - 1)) // panels
+    parts = []
+    for k in range(panels):
+        x = k * (width + gap)
+        parts += [img[:side, x: x + side]] + ([np.ones((side, gap, img.shape[2]), img.dtype)] if k < panels - 1 else [])
+    mpimg.imsave(dst, np.concatenate(parts, 1))
+
+
 def table(rows: list[tuple[str, dict]]) -> list[str]:
     fair = {k: (min if k in ("ergas", "sam") else max)(m[k] for _, m in rows) for k in ("psnr", "ergas", "sam", "q2n")}
     out = ["| method | PSNR | ERGAS | SAM (°) | Q4 |", "|---|---|---|---|---|"]
@@ -134,8 +149,18 @@ def main() -> None:
         shown = None
         if preview:  # infer never writes into models/: the card's copy
             shown = ROOT / "models" / f"{NAME}.preview-{slug}.png"
-            shutil.copyfile(preview, shown)
+            crop_preview(preview, shown)
         sharp.append((label, band_std_ratio(out, osman / "ms.tif"), shown))
+    from pansharp_cli.checkpoint import read_metadata
+
+    from pansharp_cli.weights import load_model
+
+    meta = read_metadata(target)
+    params = sum(p.numel() for p in load_model(target)[0].parameters())
+    mtf, rep = meta["physics"]["mtf"], meta["adapt"]["report"]
+    learnt = (f"the MTF of relative Nyquist gain {mtf['ms_gains'][0]:.3f} (σ {mtf['ms_sigmas'][0]:.2f} pan px) for "
+              f"every band, the SRF {', '.join(f'{w:.3f}' for w in meta['physics']['srf'])} (blue, green, red, NIR); "
+              f"{rep['steps']} steps of {rep['tile']}-px tiles in {rep['seconds'] / 60:.0f} min on this machine")
     lines = [f"# Model card: `{NAME}`", "",
              "The default model of `pansharp infer`: the paper's model (`spacenet4-gdd-pan-tilt`, trained on "
              "SpaceNet-4 simulated with σ = 4) adapted without any reference to a real 11-bit WorldView-class "
@@ -151,6 +176,8 @@ def main() -> None:
              "regressed (non-negative, with a constant); the loss is GDD + pan-tilt EI + the band-balance "
              "prior (`infer --adapt` defaults). The MTF and SRF it learnt under are in the weights' metadata "
              "(`physics`).",
+             f"- Learnt under: {learnt}.",
+             f"- Model: {json.dumps(meta['model'])}; {params:,} parameters (the paper model's PanNet, additive detail).",
              "- Bands, in this order: **blue, green, red, NIR** (4 bands).",
              "- Radiometry: inputs in [0, 1], each file divided by its scale (11-bit uint16 → 2047).", "",
              "## Evaluation with degradation blur ≠ learning blur",
@@ -163,11 +190,27 @@ def main() -> None:
              "blocks of [0, 1] values (`pansharp score`).", "",
              "## Over-sharpening at full resolution",
              "Each band's standard deviation over the whole of `osman-urban`, fused / MS (blue, green, red, NIR; "
-             "1 means the fused bands vary as much as the MS):", "",
+             "1 means the fused bands vary as much as the MS). The previews are the top-left 320² pan pixels "
+             "of `infer --preview` (MS, fused, pan):", "",
              "| model | std ratio per band | preview |", "|---|---|---|"]
     for label, ratios, preview in sharp:
         pv = f"`models/{preview.name}`" if preview else ""
         lines.append(f"| {label} | {', '.join(f'{r:.2f}' for r in ratios)} | {pv} |")
+    this, hcs = sn[-1][1], dict(sn)["hcs"]
+    best_sam = min(sn, key=lambda r: r[1]["sam"])
+    lines += ["", "## What is weak"]
+    if best_sam[0] != sn[-1][0]:
+        lines.append(
+            f"- On the SpaceNet-4 tiles its SAM ({this['sam']:.2f}°) is worse than {best_sam[0]}'s "
+            f"({best_sam[1]['sam']:.2f}°; HCS {hcs['sam']:.2f}°), although its ERGAS, PSNR and Q4 are the best. "
+            "It learnt the spectra of one 11-bit scene; the SpaceNet tiles are an 8-bit commercial product (clipped "
+            "at 3000 and rescaled by the paper's authors) of another sensor and place, and a network injects "
+            "detail band by band, while HCS and Brovey keep the spectral angle of interpolation by construction. "
+            "The paper's own model, trained on these very tiles under σ = 4, is far worse there "
+            f"({dict(sn)[models[0][0]]['sam']:.2f}°). `infer --adapt` on the user's own scene is the remedy the tool "
+            "offers (`benchmarks/results/physics_eval.md`).")
+    lines.append("- One scene of one sensor: learnt on 512 × 800 pan pixels of a dense town; other sensors, "
+                 "seasons and land covers are untested. It starts `infer --adapt` for 4-band ratio-4 scenes.")
     lines += ["", "## Reproduce", "```", shlex.join([Path(sys.executable).name, "examples/make_sensor_model.py",
                                                    *sys.argv[1:]]), "```", "which ran:", "```", *COMMANDS, "```",
               f"Measured on {time.strftime('%Y-%m-%d')} on {os.cpu_count()} CPU cores."]

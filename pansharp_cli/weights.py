@@ -37,7 +37,8 @@ def resolve(path: Path) -> Path:
 
 def load_model(path: Path) -> tuple[PanNet, dict]:
     """``(model, info)``; ``info`` is the file's metadata plus ``path``, ``id`` (the file's stem)
-    and ``card`` (a model card ``.md`` beside the weights, when there is one)."""
+    and ``card`` (a model card ``.md`` beside the weights, when there is one): these three are
+    the file's as found, whatever its metadata recorded where it was saved."""
     from . import checkpoint
     from .nets import PanNet, PanNetConfig
 
@@ -59,10 +60,11 @@ def load_model(path: Path) -> tuple[PanNet, dict]:
     card = file.with_suffix(".md")
     if card.is_file():
         info["card"] = str(card.resolve())
-    return model, info | {k: v for k, v in meta.items() if k != "optim"}
+    # the file as found wins over what its metadata says (weights saved elsewhere, then moved)
+    return model, {k: v for k, v in meta.items() if k != "optim"} | info
 
 
-DEFAULT_MODEL_NAME = "spacenet4-osman-gdd-pan-tilt"
+DEFAULT_MODEL_NAME = "spacenet4-osman-sensor-gdd-pan-tilt"  # models/*.md: its card (examples/make_sensor_model.py)
 def default_model() -> Path:
     """The shipped default model (the first of :func:`model_dirs` holding it), or
     ``$PANSHARP_DEFAULT_MODEL``."""

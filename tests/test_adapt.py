@@ -67,7 +67,7 @@ def test_four_bands_at_ratio_four_start_from_the_shipped_model(tmp_path):
     ms, pan = _scene(tmp_path / "s", bands=4, ratio=4, size=96)
     r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), *FAST, "--json"])
     assert r.exit_code == 0, r.stderr
-    assert json.loads(r.stdout)["adapted"]["init"].startswith("spacenet4-osman-gdd-pan-tilt")
+    assert json.loads(r.stdout)["adapted"]["init"].startswith("spacenet4-osman-sensor-gdd-pan-tilt")
 
 
 def test_the_same_seed_gives_the_same_output_and_the_saved_model_reproduces_it(tmp_path):

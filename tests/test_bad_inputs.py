@@ -216,7 +216,7 @@ def _folder_without_config(w: World) -> None:
 
 
 MODELS = Path(__file__).parents[1] / "models"
-DEFAULT = MODELS / "spacenet4-osman-gdd-pan-tilt.safetensors"
+DEFAULT = MODELS / "spacenet4-osman-sensor-gdd-pan-tilt.safetensors"
 ADAPT = ["--adapt", "--adapt-steps", "1", "--device", "cpu"]
 
 

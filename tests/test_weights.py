@@ -85,3 +85,21 @@ def test_shipped_model_windowed_equals_whole_on_the_real_scene(shared_data, tmp_
     with rasterio.open(out) as ds:
         got = ds.read()
     assert rep.windows == 16 and np.abs(got - whole).max() < 1e-5
+
+
+def test_a_moved_weights_file_is_described_by_where_it_is_not_where_it_was_saved(tmp_path):
+    """--adapt-save records the path it wrote; a copy elsewhere (a model shipped in models/) is
+    loaded under its own path and name."""
+    import shutil
+
+    from pansharp_cli.nets import PanNet, PanNetConfig
+    from pansharp_cli.train import save_weights
+    from pansharp_cli.weights import load_model
+
+    a = tmp_path / "a" / "first.safetensors"
+    a.parent.mkdir()
+    save_weights(a, PanNet(PanNetConfig(bands=4)), {"path": str(a), "id": "first"})
+    b = tmp_path / "second.safetensors"
+    shutil.copyfile(a, b)
+    _, info = load_model(b)
+    assert info["path"] == str(b.resolve()) and info["id"] == "second"
