@@ -128,8 +128,9 @@ def evaluate(scene: str, tiles: Path, keys: list[str], bands: int, ratio: int, s
             label += f", --adapt-shared on the {len(keys)} tiles"
         else:
             outs, infos = [], []
+            tag = f"balance{margs[-1]}" if "--adapt-balance" in margs else str(i)  # the sweep: by its weight
             for key in keys:
-                out = work / f"{key}_{i}.tif"
+                out = work / f"{key}_{tag}.tif"
                 infos.append(fuse(tiles / key, out, margs))
                 outs.append(out)
         recs = scores(outs, tiles)
