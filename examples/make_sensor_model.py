@@ -36,6 +36,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from make_default_model import COMMANDS, crop_pair, sh  # noqa: E402  (sh prints and records each command)
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from mtf_estimates import cpu  # noqa: E402  (the CPU model and ISA)
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 NAME = "spacenet4-osman-sensor-gdd-pan-tilt"
@@ -213,7 +216,7 @@ def main() -> None:
                  "seasons and land covers are untested. It starts `infer --adapt` for 4-band ratio-4 scenes.")
     lines += ["", "## Reproduce", "```", shlex.join([Path(sys.executable).name, "examples/make_sensor_model.py",
                                                    *sys.argv[1:]]), "```", "which ran:", "```", *COMMANDS, "```",
-              f"Measured on {time.strftime('%Y-%m-%d')} on {os.cpu_count()} CPU cores."]
+              f"Measured on {time.strftime('%Y-%m-%d')} on {os.cpu_count()} CPU cores ({cpu()})."]
     text = "\n".join(lines) + "\n"
     text = text.replace(str(DATA.resolve()), "../shared/data").replace(str(ROOT) + "/", "")
     (ROOT / "models" / f"{NAME}.md").write_text(text)
