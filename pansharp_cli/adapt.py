@@ -221,15 +221,15 @@ def _srf(opts: AdaptOptions, tiles: list[dict], mtf: MTF, bands: int) -> torch.T
     if opts.srf == "average":
         return physics.srf_average(bands)
     kernel = mtf.pan_kernel().double()
-    sums = []
-    for t in tiles:
+
+    def sample(t: dict) -> tuple[torch.Tensor, torch.Tensor]:
         x, y = t["ms"].reshape(bands, -1), physics.a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1)
         if "ms_valid" in t:  # LR pixels whose MS and whole pan footprint are valid
             pan_ok = -F.max_pool2d(-t["pan_valid"][None], mtf.ratio)[0]
             keep = ((t["ms_valid"] > 0) & (pan_ok > 0)).reshape(-1)
             x, y = x[:, keep], y[keep]
-        sums.append(physics.srf_sums(x, y))
-    return physics.srf_from_sums(sum(s[0] for s in sums), sum(s[1] for s in sums))[0]
+        return x, y
+    return physics.srf_from_samples(sample(t) for t in tiles)
 
 
 def shipped_init(bands: int, ratio: int) -> Path | None:

@@ -523,6 +523,13 @@ def srf_from_sums(xtx: torch.Tensor, xty: torch.Tensor) -> tuple[torch.Tensor, f
     return w, mu_y - float(w @ mu_x)
 
 
+def srf_from_samples(samples) -> torch.Tensor:
+    """The SRF of :func:`srf_from_sums` fitted on every ``(ms_lr (C, N), pan_lr (N,))`` pair of
+    ``samples`` together (tiles, windows): their sums added, then solved once. ``(C,)`` float64."""
+    sums = [srf_sums(x, y) for x, y in samples]
+    return srf_from_sums(sum(s[0] for s in sums), sum(s[1] for s in sums))[0]
+
+
 def srf_regress(ms_lr: torch.Tensor, pan_lr: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """SRF by non-negative least squares of the pan on the MS at reduced resolution, with a
     free constant that is dropped from the SRF (:func:`srf_from_sums`).

@@ -169,10 +169,10 @@ def _srf(cfg: TrainConfig, tiles: TileSet, mtf: MTF) -> torch.Tensor:
     if cfg.srf == "fixed":
         return physics.srf_fixed(list(cfg.srf_weights), bands)
     if cfg.srf == "regress":
-        sums = [physics.srf_sums(it["ms"].reshape(bands, -1), physics.a_sr(
-            it["pan"][None].double(), mtf.pan_kernel().double(), mtf.ratio, mtf.padding).reshape(-1))
-            for it in (tiles[i] for i in range(len(tiles)))]
-        return physics.srf_from_sums(sum(s[0] for s in sums), sum(s[1] for s in sums))[0]
+        kernel = mtf.pan_kernel().double()
+        return physics.srf_from_samples(
+            (it["ms"].reshape(bands, -1), physics.a_sr(it["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1))
+            for it in (tiles[i] for i in range(len(tiles))))
     return physics.srf_average(bands)
 
 
