@@ -58,9 +58,10 @@ CONVENTIONS = {
              "pan), -1, 1); constant windows skipped",
     "d_s_r_sc": "Scarpa & Ciotola's code: D_S^R with the regression of the pan on the fused bands without a "
                 "constant (R^2 against the pan's variance about its mean); ours (d_s_r) fits a constant too",
-    "d_rho_sc": "Scarpa & Ciotola's code: rho clipped at >= 0, windows of 2*ceil(ratio/2); windows inside the "
-                "image only (their code zero-pads the border: it differs on a ring of ratio/2 pixels); ours "
-                "(d_rho) clips at -1",
+    "d_rho_sc": "Scarpa & Ciotola's code (their D_rho, half_width ceil(ratio/2)): 2w x 2w windows, zero padding "
+                "at the border, each pixel minus its window's mean, then the correlation of those over the same "
+                "windows (constant windows: rho 0); mean over every pixel of 1 - clip(rho, -1, 1); ours (d_rho): "
+                "ratio x ratio windows inside the image, the windows' own correlation, constant windows skipped",
     "qnr": "standard (Alparone 2008): alpha=beta=1 on UIQI-block distortions",
     "d_lambda": "standard: UIQI on 32x32 blocks (pan scale) / 32/ratio (MS scale), p=1",
     "qnr_paper": "paper (Wang & Davies 2024): alpha=1, beta=1.5 on SSIM distortions",
@@ -256,6 +257,12 @@ class _TileData:
         P, tt = self.P, self.t
         return t[..., P: P + tt.y1 - tt.y0 + extra, P: P + tt.x1 - tt.x0 + extra]
 
+    def around(self, t: torch.Tensor, before: int, after: int) -> torch.Tensor:
+        """The pan-scale core of an extended array with ``before`` rows and columns before it and
+        ``after`` after it."""
+        P, tt = self.P, self.t
+        return t[..., P - before: P + tt.y1 - tt.y0 + after, P - before: P + tt.x1 - tt.x0 + after]
+
     def core_lr(self, t: torch.Tensor, extra: int = 0) -> torch.Tensor:
         M, tt = self.M, self.t
         return t[..., M: M + tt.u1 - tt.u0 + extra, M: M + tt.v1 - tt.v0 + extra]
@@ -375,11 +382,11 @@ def _main_sums(d: _TileData, cfg: AssessConfig, phases: list[tuple[int, int]], s
     sums.add("d_rho.sum", dsum[0].sum())
     sums.add("d_rho.n", count[0].sum())
     sums.add("d_rho.constant", const[0].sum())
-    w_sc = 2 * math.ceil(r / 2)
-    _, dsum, count, _ = metrics_fr.local_corr_sums(d.core(d.fused, w_sc - 1), d.core(d.pan, w_sc - 1), w_sc,
-                                                   d.core(d.hr_valid, w_sc - 1), floor=0.0)
-    sums.add("d_rho_sc.sum", dsum[0].sum())
-    sums.add("d_rho_sc.n", count[0].sum())
+    rho = metrics_fr.sc_rho(d.around(d.fused, *metrics_fr.sc_margins(r)), d.around(d.pan, *metrics_fr.sc_margins(r)),
+                            r, d.around(d.hr_valid, *metrics_fr.sc_margins(r)))
+    scored = d.core(d.hr_valid)[:, None].expand_as(rho)
+    sums.add("d_rho_sc.sum", torch.where(scored, 1 - rho.clamp(-1, 1), torch.zeros_like(rho)).sum())
+    sums.add("d_rho_sc.n", scored.sum().double())
     if not hasattr(d, "ref"):
         return
     # reference metrics

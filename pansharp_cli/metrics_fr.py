@@ -16,6 +16,13 @@ bool, True where valid.
   correlation coefficient (population moments) on every ``r×r`` window (stride 1) inside the
   image whose pixels are all valid. A window where either image is constant has no ρ: it is
   skipped and counted (their toolbox adds ``1e-20`` to the denominator, counting it as ρ = 0).
+* **D_ρ, Scarpa and Ciotola's code** (:func:`d_rho_sc`; their Python and MATLAB toolboxes'
+  ``D_rho`` with ``half_width = ⌈r/2⌉``): ``w = ⌈r/2⌉``, windows of ``2w × 2w`` covering rows
+  and columns ``[i − w + 1, i + w]`` of pixel ``i``, zero padding outside the image. Two steps:
+  each pixel minus the mean of its own window, ``x_c = x − μ_x`` (zero outside the image); then
+  ``ρ = Σ x_c y_c / (√(max(Σ x_c², ε) · max(Σ y_c², ε)) + ε)`` over the same windows, ε = 1e-20
+  (so a constant window has ρ = 0). ``D_ρ = mean over all pixels and bands of 1 − clip(ρ, −1, 1)``.
+  Both their codes clip at −1, not at 0.
 * Local correlation for the reprojection phase (:func:`local_corr_sums`): the same ρ on
   ``w×w`` windows.
 """
@@ -41,18 +48,17 @@ def _all_true(x: torch.Tensor) -> torch.Tensor:
 # ---------------------------------------------------------------- local correlation
 
 
-def local_corr_sums(a: torch.Tensor, b: torch.Tensor, window: int, mask: torch.Tensor | None = None,
-                    floor: float = -1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def local_corr_sums(a: torch.Tensor, b: torch.Tensor, window: int, mask: torch.Tensor | None = None
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Correlation coefficient of ``a`` and ``b`` on every ``window``×``window`` window (stride 1).
 
     Args:
         a: ``(B, C, H, W)``; b: ``(B, C|1, H, W)`` (a single band is shared by every band of a).
-        window: side in pixels; mask: optional ``(B, H, W)``; floor: ρ is clipped to
-            ``[floor, 1]`` (−1: ours; 0: Scarpa and Ciotola's code).
+        window: side in pixels; mask: optional ``(B, H, W)``.
 
     Returns:
         ``(rho_sum, one_minus_rho_sum, count, constant)``, each ``(B, C)``: the sums of
-        ``clip(ρ, floor, 1)`` and of ``1 − clip(ρ, floor, 1)`` over the windows whose pixels are all
+        ``clip(ρ, −1, 1)`` and of ``1 − clip(ρ, −1, 1)`` over the windows whose pixels are all
         valid and where neither image is constant, their count, and the count of valid windows
         skipped as constant.
     """
@@ -69,13 +75,68 @@ def local_corr_sums(a: torch.Tensor, b: torch.Tensor, window: int, mask: torch.T
     cov = box(x * y) - mx * my
     ok = window_ok(mask if mask is not None else _all_true(a), window)[:, None]  # (B, 1, h, w)
     defined = ok & (vx > VAR_FLOOR) & (vy > VAR_FLOOR)
-    rho = (cov / torch.sqrt((vx * vy).clamp_min(1e-300))).clamp(floor, 1)
+    rho = (cov / torch.sqrt((vx * vy).clamp_min(1e-300))).clamp(-1, 1)
     zero = torch.zeros_like(rho)
     rho_sum = torch.where(defined, rho, zero).flatten(2).sum(-1)
     d_sum = torch.where(defined, 1 - rho, zero).flatten(2).sum(-1)
     count = defined.flatten(2).sum(-1).double()
     constant = (ok & ~defined).flatten(2).sum(-1).double()
     return rho_sum, d_sum, count, constant
+
+
+SC_EPS = 1e-20  # Scarpa and Ciotola's floor and denominator offset (their code's ``ep``)
+
+
+def sc_margins(ratio: int) -> tuple[int, int]:
+    """``(before, after)``: the rows (and columns) :func:`sc_rho` needs before and after the
+    pixels it scores, ``(2w − 2, 2w)`` with ``w = ⌈ratio/2⌉``."""
+    w = math.ceil(ratio / 2)
+    return 2 * w - 2, 2 * w
+
+
+def sc_rho(a: torch.Tensor, b: torch.Tensor, ratio: int, inside: torch.Tensor) -> torch.Tensor:
+    """Scarpa and Ciotola's local correlation (module docstring) of every band of ``a`` with ``b``.
+
+    Args:
+        a: ``(B, C, H, W)``; b: ``(B, 1, H, W)``; inside: ``(B, H, W)`` bool, the pixels that are
+            data; the others count as zeros (their zero padding). ``H, W`` include the margins of
+            :func:`sc_margins`.
+
+    Returns:
+        ``(B, C, H − 4w + 2, W − 4w + 2)`` float64: ρ of the pixels ``[2w − 2, H − 2w)`` (rows and
+        columns), not clipped.
+    """
+    w = math.ceil(ratio / 2)
+    side = 2 * w
+    if min(a.shape[-2:]) < 2 * side - 1:
+        raise PansharpError(f"image {tuple(a.shape[-2:])} is smaller than the margins of Scarpa and Ciotola's D_rho")
+    m = inside[:, None].double()
+    x, y = a.double() * m, b.double() * m
+
+    def box(t: torch.Tensor) -> torch.Tensor:  # the sum over each window, index k: rows [k, k + side)
+        return F.avg_pool2d(t, side, stride=1) * (side * side)
+
+    def centred(t: torch.Tensor) -> torch.Tensor:  # pixels [w − 1, H − w): minus their window's mean
+        return (t[..., w - 1: t.shape[-2] - w, w - 1: t.shape[-1] - w] - box(t) / (side * side)) * core
+    core = m[..., w - 1: m.shape[-2] - w, w - 1: m.shape[-1] - w]
+    xc, yc = centred(x), centred(y)
+    sxx, syy = box(xc * xc).clamp_min(SC_EPS), box(yc * yc).clamp_min(SC_EPS)
+    return box(xc * yc) / (torch.sqrt(sxx * syy) + SC_EPS)
+
+
+def d_rho_sc(fused: torch.Tensor, pan: torch.Tensor, ratio: int, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """D_ρ as Scarpa and Ciotola's code computes it (module docstring), ``(B,)``: zero padding at
+    the border; with ``mask``, invalid pixels count as zeros too and are not scored."""
+    check_shape(pan, [fused.shape[0], 1, fused.shape[2], fused.shape[3]], "pan")
+    before, after = sc_margins(ratio)
+    valid = mask if mask is not None else _all_true(fused)
+
+    def pad(t: torch.Tensor) -> torch.Tensor:
+        return F.pad(t, (before, after, before, after))
+    rho = sc_rho(pad(fused), pad(pan), ratio, pad(valid[:, None].double())[:, 0] > 0)
+    d = torch.where(valid[:, None], 1 - rho.clamp(-1, 1), torch.zeros_like(rho)).flatten(1).sum(-1)
+    n = valid.flatten(1).sum(-1).double() * fused.shape[1]
+    return torch.where(n > 0, d / n.clamp_min(1), torch.full_like(n, math.nan))
 
 
 def d_rho(fused: torch.Tensor, pan: torch.Tensor, ratio: int, mask: torch.Tensor | None = None) -> torch.Tensor:

@@ -46,6 +46,7 @@ def _whole(ref, ms, pan, fused, mtf, valid_hr, valid_lr):
     out["d_lambda_k"] = float(metrics_fr.khan_d_lambda(fused, ms, mk, r, 32 // r, mtf.padding, mk_lr))
     out["d_s_r"] = float(metrics_fr.d_s_r(fused, pan, mh))
     out["d_rho"] = float(metrics_fr.d_rho(fused, pan, r, mh))
+    out["d_rho_sc"] = float(metrics_fr.d_rho_sc(fused, pan, r, mh))
     out["q2n"] = float(q2n(ref, fused, 32, mh))
     out["scc"] = float(metrics_fr.scc(fused, ref, mh))
     bad_pan_b = physics.a_sr(torch.zeros_like(pan).expand(-1, c, -1, -1), mk, r, mtf.padding).amax(1) > 1e-9

@@ -175,7 +175,7 @@ def test_a_pure_spectral_rotation_gives_its_angle_as_sam():
 # ---------------------------------------------------------------- Scarpa and Ciotola's conventions
 
 
-def test_the_scarpa_ciotola_variants_drop_the_constant_and_clip_rho_at_zero():
+def test_the_scarpa_ciotola_d_s_r_drops_the_constant():
     fused = _smooth(4, 40, 5)
     pan = _noisy((fused * torch.tensor([0.1, 0.3, 0.4, 0.2], dtype=torch.float64).view(1, 4, 1, 1)).sum(1, True)
                  + 0.2, 6, 0.2)
@@ -186,7 +186,49 @@ def test_the_scarpa_ciotola_variants_drop_the_constant_and_clip_rho_at_zero():
     got = metrics_fr.d_s_r_from_sums(metrics_fr.regression_sums(fused, pan), intercept=False)
     assert float(got) == pytest.approx(1 - r2, abs=1e-10)
     assert float(got) > float(metrics_fr.d_s_r(fused, pan))  # the offset 0.2 costs the fit without a constant
-    anti = 1 - fused  # negatively correlated everywhere: ours counts 1 − ρ up to 2, theirs at most 1
-    _, ours, n, _ = metrics_fr.local_corr_sums(anti, pan, 4)
-    _, theirs, n0, _ = metrics_fr.local_corr_sums(anti, pan, 4, floor=0.0)
-    assert float(theirs.sum() / n0.sum()) <= 1 + 1e-12 < float(ours.sum() / n.sum())
+
+
+def _d_rho_sc_loop(f: np.ndarray, p: np.ndarray, ratio: int, valid: np.ndarray) -> float:
+    """Scarpa and Ciotola's D_rho written out pixel by pixel: f (C, H, W), p (H, W), valid (H, W)."""
+    w = math.ceil(ratio / 2)
+    c, h, wd = f.shape
+
+    def at(img, i, j):  # zero padding outside the image and on invalid pixels
+        return img[i, j] if 0 <= i < h and 0 <= j < wd and valid[i, j] else 0.0
+
+    def window(i, j):
+        return [(a, b) for a in range(i - w + 1, i + w + 1) for b in range(j - w + 1, j + w + 1)]
+
+    def centred(img):
+        out = np.zeros((h, wd))
+        for i in range(h):
+            for j in range(wd):
+                if valid[i, j]:
+                    out[i, j] = img[i, j] - np.mean([at(img, a, b) for a, b in window(i, j)])
+        return out
+    pc, total, n = centred(p), 0.0, 0
+    for k in range(c):
+        fc = centred(f[k])
+        for i in range(h):
+            for j in range(wd):
+                if not valid[i, j]:
+                    continue
+                sxy = sum(at(fc, a, b) * at(pc, a, b) for a, b in window(i, j))
+                sxx = max(sum(at(fc, a, b) ** 2 for a, b in window(i, j)), 1e-20)
+                syy = max(sum(at(pc, a, b) ** 2 for a, b in window(i, j)), 1e-20)
+                total += 1 - min(max(sxy / (math.sqrt(sxx * syy) + 1e-20), -1), 1)
+                n += 1
+    return total / n
+
+
+@pytest.mark.parametrize("ratio", [4, 3, 2])
+def test_the_scarpa_ciotola_d_rho_matches_a_pixel_by_pixel_loop(ratio):
+    fused = _smooth(2, 14, ratio)[..., :13, :11]
+    pan = _noisy(fused.mean(1, keepdim=True), ratio, 0.05)
+    valid = np.ones((13, 11), bool)
+    valid[4:6, 7:9] = False  # nodata inside counts as zeros, like the padding, and is not scored
+    want = _d_rho_sc_loop(_np(fused).reshape(2, 13, 11), _np(pan).reshape(13, 11), ratio, valid)
+    got = metrics_fr.d_rho_sc(fused, pan, ratio, torch.from_numpy(valid)[None])
+    assert float(got) == pytest.approx(want, abs=1e-12)
+    anti = 1 - fused  # negatively correlated inside; the zero padding makes an edge that both share
+    assert float(metrics_fr.d_rho_sc(anti, pan, ratio)) > float(metrics_fr.d_rho_sc(fused, pan, ratio)) + 0.3
