@@ -369,10 +369,11 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                                 f"{first.bands} at ratio {first.ratio}; one adapted model serves one kind of scene")
     bands, ratio = first.bands, first.ratio
     dev = resolve_device(device)
-    m = mtf_for_pair(mtf, first)
+    mtfs = [mtf_for_pair(mtf, p) for p in pairs]  # each scene's own physics (a delivery may mix sensors)
+    m = mtfs[0]
     side = min(_tile_side(p, opts.tile) for p in pairs)
-    for p in pairs:
-        m.check_fits((side, side), bands, p.pan_path)
+    for p, mk in zip(pairs, mtfs, strict=True):
+        mk.check_fits((side, side), bands, p.pan_path)
     for p in pairs:  # the file at fault is named: an MS without data, before the pan's level
         with SceneReader(p) as reader:
             check_ms_has_data(reader, p)
@@ -381,14 +382,17 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     per_scene = max(1, math.ceil(opts.tiles / len(pairs)))
     tiles = []
     for k, (p, level) in enumerate(zip(pairs, levels, strict=True)):
-        tiles += sample_tiles(p, input_level / level, side, per_scene, opts.seed + k)
+        tiles += [t | {"scene": k} for t in sample_tiles(p, input_level / level, side, per_scene, opts.seed + k)]
     tiles = tiles[: opts.tiles]
     if not tiles:
         raise PansharpError(f"{first.pan_path}: no {side}×{side} window with at most {MAX_INVALID:.0%} nodata to learn "
                             "from (a smaller --adapt-tile finds room between the holes)")
-    srf = _srf(opts, tiles, m, bands)
-    gain = opts.gain * input_level / levels[0]  # the Poisson gain at the network's level
-    phys = TrainPhysics(ratio, m.ms_kernel(bands), m.pan_kernel(), srf.float(), m.padding, gain, gain > 0).to(dev)
+    srfs = [_srf(opts, [t for t in tiles if t["scene"] == k] or tiles, mk, bands) for k, mk in enumerate(mtfs)]
+    srf = srfs[0]
+    gains = [opts.gain * input_level / level for level in levels]  # the Poisson gain at the network's level
+    phys = [TrainPhysics(ratio, mk.ms_kernel(bands), mk.pan_kernel(), sk.float(), mk.padding, g, g > 0).to(dev)
+            for mk, sk, g in zip(mtfs, srfs, gains, strict=True)]
+    gain = gains[0]
     loss = build_loss("gdd", opts.group, opts.range_fraction, bands=bands)
     if opts.balance > 0 and bands > 1:
         loss.parts.append(BandBalanceLoss(opts.balance))
@@ -396,7 +400,8 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     net = net.to(dev).train()
     st = _State(net, torch.optim.Adam(net.parameters(), lr=opts.lr, weight_decay=1e-8),
                 torch.Generator().manual_seed(opts.seed + 1), torch.Generator(device=dev).manual_seed(opts.seed + 2))
-    key = adaptation_key(pairs, opts, m.describe(bands), init_file, dev.type, side)
+    described = [mk.describe(bands) for mk in mtfs]
+    key = adaptation_key(pairs, opts, described[0] if len(pairs) == 1 else described, init_file, dev.type, side)
     if before_training is not None:
         before_training(key)
     resumed = checkpoint is not None and _load_state(checkpoint, key, st)
@@ -447,20 +452,25 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                          *loss_curve(losses))
     info = {"id": "adapted", "input_level": input_level,
             "physics": {"ratio": ratio, "mtf": m.describe(bands), "gain": opts.gain, "noisy": gain > 0,
-                        "srf_mode": opts.srf, "srf": report.srf},
+                        "srf_mode": opts.srf, "srf": report.srf,
+                        **({"per_scene": [{"scene": str(p.ms_path), "mtf": d, "srf": [float(v) for v in sk]}
+                                          for p, d, sk in zip(pairs, described, srfs, strict=True)]}
+                           if len(pairs) > 1 else {})},
             "adapt": {"options": {k: v for k, v in asdict(opts).items()}, "report": report.describe(),
                       "scenes": [str(p.ms_path) for p in pairs], "resumed_from": resumed_from, "key": key,
                       "init_file": str(init_file) if init_file is not None else None}}
     return net, info, report
 
 
-def _step(st: _State, tiles: list[dict], loss, phys: TrainPhysics, dev: torch.device, seed: int) -> None:
-    """One optimiser step on the tile the seeded order gives step ``st.step``."""
+def _step(st: _State, tiles: list[dict], loss, phys: list[TrainPhysics], dev: torch.device, seed: int) -> None:
+    """One optimiser step on the tile the seeded order gives step ``st.step``, under the physics
+    of the tile's scene (``phys[tile["scene"]]``)."""
     epoch, within = divmod(st.step, len(tiles))
     order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
     t = tiles[int(order[within])]
     masks = {k: t[k][None].to(dev) for k in ("ms_valid", "pan_valid") if k in t}
-    ctx = LossContext(st.net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys, st.gen, st.dev_gen, **masks)
+    ctx = LossContext(st.net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys[t["scene"]], st.gen, st.dev_gen,
+                      **masks)
     value = sum(loss(ctx).values())
     if not torch.isfinite(value):
         raise PansharpError(f"adaptation diverged at step {st.step + 1} (loss {float(value)}); lower the learning "

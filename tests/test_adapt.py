@@ -139,6 +139,27 @@ def test_many_scenes_adapt_each_or_once_for_all(tmp_path):
     assert hidden == [], hidden  # every checkpoint goes once its outputs are written
 
 
+def test_a_shared_adaptation_learns_each_scene_under_its_own_srf_and_mtf(tmp_path):
+    """Two scenes whose pans see different bands (two sensors in one delivery): each keeps the
+    SRF regressed on its own tiles, recorded per scene, instead of one compromise."""
+    pairs = []
+    for k, weights in enumerate(([0.8, 0.2, 0.0], [0.0, 0.2, 0.8])):
+        ms, pan = _scene(tmp_path / f"s{k}", bands=3, ratio=2, size=96, seed=k)
+        with rasterio.open(ms) as a:
+            x = a.read().astype(np.float64)
+        up = np.repeat(np.repeat(x, 2, 1), 2, 2)  # the pan: a band mix on the pan grid, sharp enough
+        with rasterio.open(pan, "r+") as d:
+            d.write(np.round(np.tensordot(np.array(weights), up, 1))[None].astype(d.dtypes[0]))
+        pairs.append(pair_scene(ms, pan))
+    net, info, rep = adapt.adapt(pairs, MTFSettings(), adapt.AdaptOptions(steps=1, tile=32, tiles=8), "cpu")
+    per = info["physics"]["per_scene"]
+    assert [x["scene"] for x in per] == [str(p.ms_path) for p in pairs]
+    assert np.argmax(per[0]["srf"]) == 0 and np.argmax(per[1]["srf"]) == 2, per
+    assert info["physics"]["srf"] == per[0]["srf"] and "ms_gains" in per[1]["mtf"]
+    _, one, _ = adapt.adapt(pairs[:1], MTFSettings(), adapt.AdaptOptions(steps=1, tile=32, tiles=8), "cpu")
+    assert "per_scene" not in one["physics"]
+
+
 def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):
     ms, pan = _scene(tmp_path / "s", bands=4, ratio=2, size=128)
     with rasterio.open(pan, "r+") as ds:
