@@ -44,7 +44,7 @@ def qnr(path: Path) -> float:
 
 
 def main() -> None:
-    from pansharp_cli.adapt import DEFAULT_BALANCE, AdaptOptions
+    from pansharp_cli.adapt import AdaptOptions
     from pansharp_cli.classical import ClassicalOptions
     from pansharp_cli.infer import adapt_fuser, classical_fuser, fuse_files
     from pansharp_cli.layouts import SceneFiles
@@ -68,7 +68,7 @@ def main() -> None:
     rows = [{"detail": "interp (reference)", "balance": None, "clipped": clipped_shares(out), "qnr": qnr(out),
              "seconds": None}]
     for detail in ("add", "mul"):
-        for balance in (0.0, DEFAULT_BALANCE):
+        for balance in (0.0, 0.02):  # 0.02: --adapt-balance's default until 2026-12-17
             opts = AdaptOptions(steps=args.steps, seed=0, init="scratch", detail=detail, balance=balance)
             out = args.work / f"{detail}_{balance:g}.tif"
             t = time.perf_counter()

@@ -209,7 +209,9 @@ class MCLoss(Loss):
         return {"mc": mse(ctx.physics.A(ctx.x_hat), ctx.ms, ctx.ms_valid)}
 
 
-BALANCE_WEIGHT = 0.02  # the band-balance prior's default weight: --adapt-balance (benchmarks/adapt_quality.py)
+BALANCE_WEIGHT = 0.0  # --adapt-balance's default: off. The sweep 0 / 0.005 / 0.02 / 0.1 under the sensor's
+# physics (benchmarks/results/physics_eval.md) found 0 best or tied on ERGAS on every real scene and best on SAM on 3 of 4;
+# the prior was added (at 0.02) against halos when the learning blur was sigma = r (benchmarks/adapt_quality.py).
 
 
 class BandBalanceLoss(Loss):
@@ -223,7 +225,7 @@ class BandBalanceLoss(Loss):
     measurements ask for it. Values are floored at ``floor`` before the logs.
     """
 
-    def __init__(self, weight: float = BALANCE_WEIGHT, floor: float = 1e-3):
+    def __init__(self, weight: float, floor: float = 1e-3):
         super().__init__()
         self.weight, self.floor = weight, floor
 

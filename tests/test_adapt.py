@@ -160,6 +160,18 @@ def test_a_shared_adaptation_learns_each_scene_under_its_own_srf_and_mtf(tmp_pat
     assert "per_scene" not in one["physics"]
 
 
+def test_the_band_balance_prior_is_off_by_default_and_adds_its_term_when_asked(tmp_path):
+    from pansharp_cli import losses
+
+    pair = pair_scene(*_scene(tmp_path / "s", bands=3, ratio=2, size=64))
+    _, off, rep_off = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=1, tile=32, tiles=2), "cpu")
+    assert off["adapt"]["options"]["balance"] == losses.BALANCE_WEIGHT == 0
+    opts = adapt.AdaptOptions(steps=1, tile=32, tiles=2, balance=0.5)
+    _, on, rep_on = adapt.adapt([pair], MTFSettings(), opts, "cpu")
+    assert on["adapt"]["options"]["balance"] == 0.5 and on["adapt"]["key"] != off["adapt"]["key"]
+    assert rep_on.first_loss > rep_off.first_loss  # the same start and tile, plus the prior's term
+
+
 def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):
     ms, pan = _scene(tmp_path / "s", bands=4, ratio=2, size=128)
     with rasterio.open(pan, "r+") as ds:
