@@ -71,16 +71,19 @@ def table(rows: list[tuple[str, dict]], keys: list[str]) -> list[str]:
     return out
 
 
-def crop_pair(ms: Path, pan: Path, rows: tuple[int, int], out: Path) -> tuple[Path, Path]:
-    """Pan rows ``rows`` of a pair and the MS under them (by geotransform), as new GeoTIFFs."""
+def crop_pair(ms: Path, pan: Path, rows: tuple[int, int], out: Path,
+              cols: tuple[int, int] | None = None) -> tuple[Path, Path]:
+    """Pan rows ``rows`` (and columns ``cols``, default all) of a pair and the MS under them (by
+    geotransform), as new GeoTIFFs."""
     import rasterio
     from rasterio.windows import Window, from_bounds
 
     out.mkdir(parents=True, exist_ok=True)
     with rasterio.open(pan) as p:
-        win = Window(0, rows[0], p.width, rows[1] - rows[0])
+        c0, c1 = cols or (0, p.width)
+        win = Window(c0, rows[0], c1 - c0, rows[1] - rows[0])
         bounds = rasterio.windows.bounds(win, p.transform)
-        prof = p.profile | {"height": win.height, "transform": rasterio.windows.transform(win, p.transform)}
+        prof = p.profile | {"height": win.height, "width": win.width, "transform": rasterio.windows.transform(win, p.transform)}
         with rasterio.open(out / "pan.tif", "w", **prof) as d:
             d.write(p.read(window=win))
     with rasterio.open(ms) as m:

@@ -1,20 +1,29 @@
 """Make the default model under real-sensor physics, and its card, with the tool's own commands.
 
     .venv/bin/python examples/make_sensor_model.py [--work runs/sensor] [--steps 1000] [--seed 0]
+        [--balance 0] [--previous OLD.safetensors]
 
 The shipped `spacenet4-gdd-pan-tilt` (the paper's model: SpaceNet-4 simulated with σ = 4) is
-adapted without any reference on the top 512 pan rows of the real pair osman-urban at full
-resolution, with the tool's default physics for a real pair (the MTF estimated from the pair,
-the SRF regressed, the band-balance prior): `pansharp infer --model BASE --adapt --adapt-save`.
-The weights become `models/spacenet4-osman-sensor-gdd-pan-tilt.safetensors`, the default of
-`infer`. Then, with degradation blur ≠ learning blur (SPEC §1):
+adapted without any reference, once, on two kinds of 4-band ratio-4 data (`pansharp infer LIST
+--model BASE --adapt --adapt-shared --adapt-save`): the top 512 pan rows of the real pair
+osman-urban at full resolution, cut into 6 pieces, and the 10 SpaceNet-4 train tiles simulated at
+256 px with the WorldView-2 preset (their LR MS and pan; never their reference). The physics is the
+tool's default for a real pair, from the first piece of osman (its MTF estimated from the pair, as
+no sensor is named; the SRF regressed over all tiles); the band-balance prior is `--balance`
+(default 0, chosen from the sweep of `benchmarks/results/physics_eval.md`). The weights become
+`models/spacenet4-osman-sensor-gdd-pan-tilt.safetensors`, the default of `infer`. Then, with
+degradation blur ≠ learning blur (SPEC §1):
 
 1. osman-urban's held-out bottom rows 512–799 at reduced resolution, degraded with the generic
    gains 0.3 / 0.15 (`prepare --mode reduced --sensor generic`): every classical method, the
-   paper's model, the former default (fine-tuned under σ = 4) and the new one;
+   paper's model, the former default (fine-tuned under σ = 4), `--previous` (an older version of
+   this model, e.g. `git show 7e22357:models/spacenet4-osman-sensor-gdd-pan-tilt.safetensors`)
+   and the new one;
 2. the 5 SpaceNet-4 test tiles simulated at 256 px with the WorldView-2 preset (`--sensor WV2`);
 3. over-sharpening at full resolution on the whole of osman-urban: each band's standard
-   deviation over the scene, fused / MS (the MS on its own grid), and a preview of each model.
+   deviation over the scene, fused / MS (the MS on its own grid), and a preview of each model;
+4. clipping at full resolution on the 4-band cut of grip-wv2-8band (`-b 2,3,5,7`), a scene no
+   model learnt on: the share of each band's pixels set to 0.
 
 Writes the card `models/spacenet4-osman-sensor-gdd-pan-tilt.md`. Needs ../shared/data; every
 step is printed as the `pansharp` command it runs.
@@ -61,6 +70,14 @@ def band_std_ratio(fused: Path, ms: Path) -> list[float]:
     return [round(float(a[i].std() / b[i].std()), 3) for i in range(a.shape[0])]
 
 
+def zero_share(fused: Path) -> list[float]:
+    """Per band: the percentage of pixels at 0 (clipped there by the writer: detail below black)."""
+    import rasterio
+
+    with rasterio.open(fused) as f:
+        return [round(100 * float((f.read(b) == 0).mean()), 2) for b in range(1, f.count + 1)]
+
+
 def crop_preview(src: Path, dst: Path, side: int = 320, panels: int = 3, gap: int = 4) -> None:
     """The top-left ``side``² of each panel of an ``infer --preview`` quicklook (MS, fused, pan
     side by side, ``gap`` pixels apart), kept at full resolution (the detail is the point), so
@@ -91,6 +108,9 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=ROOT / "runs" / "sensor")
     ap.add_argument("--steps", type=int, default=None, help="adaptation steps (default: the tool's)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--previous", type=Path, default=None, help="an older version of this model, to compare")
+    ap.add_argument("--balance", type=float, default=0.0,
+                    help="--adapt-balance (default 0: the sweep of benchmarks/results/physics_eval.md)")
     args = ap.parse_args()
     osman, spacenet = DATA / "osman-urban", DATA / "spacenet4-subset"
     if not osman.is_dir() or not spacenet.is_dir():
@@ -101,16 +121,29 @@ def main() -> None:
     bottom = crop_pair(osman / "ms.tif", osman / "pan.tif", (512, 800), work / "osman-bottom")
     COMMANDS.append(f"# (cropped osman-urban by geotransform: pan rows 0-511 -> {top[1].parent}, "
                     f"512-799 -> {bottom[1].parent})")
+    pieces = [crop_pair(top[0], top[1], (r, r + 256), work / "osman-pieces" / f"r{r}c{c}", cols=(c, c + w))
+              for r in (0, 256) for c, w in ((0, 268), (268, 268), (536, 264))]
+    COMMANDS.append(f"# (osman-top cut into {len(pieces)} pieces of 256 x ~266 pan pixels -> {work / 'osman-pieces'})")
+    sim = work / "spacenet-wv2"  # the SpaceNet-4 tiles simulated with the WV2 preset: train split to learn, test to score
+    if not (sim / "manifest.json").is_file():
+        sh("prepare", spacenet, sim, "--size", 256, "--split", spacenet / "split.json", "--sensor", "WV2",
+           "--overwrite", "-q")
+    split = json.loads((sim / "manifest.json").read_text())["split"]
+    listing = work / "learn-on.txt"  # osman first: its estimated MTF is the one the shared adaptation learns under
+    listing.write_text("".join(f"{ms.parent}\n" for ms, _ in pieces) + "".join(f"{sim / k}\n" for k in split["train"]))
+    COMMANDS.append(f"# ({listing}: the {len(pieces)} osman pieces, then the {len(split['train'])} SpaceNet train tiles)")
     weights = work / f"{NAME}.safetensors"
     if not weights.is_file():
         steps = ["--adapt-steps", args.steps] if args.steps else []
-        sh("infer", top[0], "--pan", top[1], "-o", work / "top-adapted.tif", "--model", BASE, "--adapt", *steps,
-           "--seed", args.seed, "--adapt-save", weights, "--device", "cpu", "--overwrite", "-q")
+        sh("infer", listing, "-o", work / "learn-on-adapted", "--model", BASE, "--adapt", "--adapt-shared", *steps,
+           "--adapt-balance", f"{args.balance:g}", "--seed", args.seed, "--adapt-save", weights, "--device", "cpu", "--overwrite", "-q")
     target = ROOT / "models" / f"{NAME}.safetensors"
     shutil.copyfile(weights, target)
     models = [("paper model (`spacenet4-gdd-pan-tilt`, σ = 4)", BASE),
-              ("former default (`spacenet4-osman-gdd-pan-tilt`, fine-tuned at σ = 4)", FORMER),
-              (f"**`{NAME}`** (this model)", target)]
+              ("former default (`spacenet4-osman-gdd-pan-tilt`, fine-tuned at σ = 4)", FORMER)]
+    if args.previous is not None:
+        models.append(("previous version (osman's top rows only, band-balance 0.02)", args.previous))
+    models.append((f"**`{NAME}`** (this model)", target))
     methods = [(m, ["--method", m]) for m in CLASSICAL] + [(n, ["--model", w, "--device", "cpu"])
                                                            for n, w in models if w.is_file()]
     # 1. held-out rows, reduced resolution, generic gains
@@ -126,11 +159,7 @@ def main() -> None:
         sh("infer", tile, "-o", out, *margs, "--overwrite", "-q")
         held.append((label, mean_scores([out], "--tiles", red)))
     # 2. SpaceNet-4 test tiles, WV2 preset
-    sim = work / "spacenet-wv2"
-    if not (sim / "manifest.json").is_file():
-        sh("prepare", spacenet, sim, "--size", 256, "--split", spacenet / "split.json", "--sensor", "WV2",
-           "--overwrite", "-q")
-    test = json.loads((sim / "manifest.json").read_text())["split"]["test"]
+    test = split["test"]
     sn = []
     for i, (label, margs) in enumerate(methods):
         outs = []
@@ -142,7 +171,8 @@ def main() -> None:
         sn.append((label, mean_scores(outs, "--tiles", sim)))
     # 3. over-sharpening at full resolution, previews
     sharp = []
-    full = [(label, margs, slug) for (label, margs), slug in zip(methods[len(CLASSICAL):], ("paper", "former", "this"))]
+    slugs = ("paper", "former") + (("previous",) if args.previous is not None else ()) + ("this",)
+    full = [(label, margs, slug) for (label, margs), slug in zip(methods[len(CLASSICAL):], slugs)]
     for label, margs, slug in full + [("interp", ["--method", "interp"], None)]:
         out = work / "eval" / "full" / f"{slug or 'interp'}.tif"
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -150,10 +180,17 @@ def main() -> None:
         sh("infer", osman / "ms.tif", "--pan", osman / "pan.tif", "-o", out, *margs, "--overwrite", "-q",
            *(["--preview", preview] if preview else []))
         shown = None
-        if preview:  # infer never writes into models/: the card's copy
+        if preview and slug != "previous":  # infer never writes into models/: the card's copy
             shown = ROOT / "models" / f"{NAME}.preview-{slug}.png"
             crop_preview(preview, shown)
         sharp.append((label, band_std_ratio(out, osman / "ms.tif"), shown))
+    # 4. clipping on a scene no model learnt on
+    grip, clipped = DATA / "grip-wv2-8band", []
+    for label, margs, slug in full + [("interp", ["--method", "interp"], "interp")]:
+        out = work / "eval" / "grip4" / f"{slug}.tif"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        sh("infer", grip / "ms.tif", "--pan", grip / "pan.tif", "-b", "2,3,5,7", "-o", out, *margs, "--overwrite", "-q")
+        clipped.append((label, zero_share(out)))
     from pansharp_cli.checkpoint import read_metadata
 
     from pansharp_cli.weights import load_model
@@ -161,24 +198,30 @@ def main() -> None:
     meta = read_metadata(target)
     params = sum(p.numel() for p in load_model(target)[0].parameters())
     mtf, rep = meta["physics"]["mtf"], meta["adapt"]["report"]
-    learnt = (f"the MTF of relative Nyquist gain {mtf['ms_gains'][0]:.3f} (σ {mtf['ms_sigmas'][0]:.2f} pan px) for "
+    learnt = (f"(the first osman piece) the MTF of relative Nyquist gain {mtf['ms_gains'][0]:.3f} (σ {mtf['ms_sigmas'][0]:.2f} pan px) for "
               f"every band, the SRF {', '.join(f'{w:.3f}' for w in meta['physics']['srf'])} (blue, green, red, NIR); "
               f"{rep['steps']} steps of {rep['tile']}-px tiles in {rep['seconds'] / 60:.0f} min on this machine")
     lines = [f"# Model card: `{NAME}`", "",
              "The default model of `pansharp infer`: the paper's model (`spacenet4-gdd-pan-tilt`, trained on "
-             "SpaceNet-4 simulated with σ = 4) adapted without any reference to a real 11-bit WorldView-class "
-             "pair under that pair's own physics.", "",
+             "SpaceNet-4 simulated with σ = 4) adapted without any reference, under a real pair's own physics, "
+             "to a real 11-bit WorldView-class pair and to the SpaceNet-4 training tiles.", "",
              f"Weights: `models/{NAME}.safetensors` (safetensors; the metadata holds the model, the physics "
              "it learnt under and the adaptation's options and report; loading never unpickles).", "",
              "## Data, physics and radiometry",
-             "- Learnt on: the top 512 pan rows of `../shared/data/osman-urban` at full resolution (11-bit "
-             "uint16, 0.5 m pan, 2 m MS, EPSG:32649; the MS resampled onto the pan-derived grid by the tool). "
-             "The bottom rows 512–799 are held out.",
-             "- Physics: the tool's default for a real pair. The files name no sensor, so the MTF is the one "
-             "estimated from the pair (`--sigma auto`'s estimator), not the paper's σ = 4; the SRF is "
-             "regressed (non-negative, with a constant); the loss is GDD + pan-tilt EI + the band-balance "
-             "prior (`infer --adapt` defaults). The MTF and SRF it learnt under are in the weights' metadata "
-             "(`physics`).",
+             "- Learnt on, in one shared adaptation (`--adapt-shared`, 3 tiles of each scene): the top 512 pan "
+             "rows of `../shared/data/osman-urban` at full resolution (11-bit uint16, 0.5 m pan, 2 m MS, "
+             "EPSG:32649; the MS resampled onto the pan-derived grid by the tool), cut into 6 pieces of 256 × "
+             "~266 pan pixels; and the 10 SpaceNet-4 train tiles (8-bit product, the paper's split) simulated "
+             "at 256 px with the WorldView-2 preset, their LR MS and pan only. Held out: osman's rows 512–799 "
+             "and the 5 SpaceNet-4 test tiles.",
+             "- Physics: the tool's default for a real pair, each scene's own: the files name no sensor, so each "
+             "scene's MTF is the one estimated from it (`--sigma auto`'s estimator), not the paper's σ = 4 nor "
+             "the WV2 preset the SpaceNet tiles were simulated with, and its SRF is regressed on its own tiles "
+             "(non-negative, with a constant); the loss is GDD + pan-tilt EI"
+             + (f" + the band-balance prior at {args.balance:g}" if args.balance > 0 else
+                ", without the band-balance prior (`--adapt-balance 0`: the sweep in "
+                "`benchmarks/results/physics_eval.md`)") + ". The MTF and SRF of every scene are in the "
+             "weights' metadata (`physics.per_scene`).",
              f"- Learnt under: {learnt}.",
              f"- Model: {json.dumps(meta['model'])}; {params:,} parameters (the paper model's PanNet, additive detail).",
              "- Bands, in this order: **blue, green, red, NIR** (4 bands).",
@@ -199,6 +242,11 @@ def main() -> None:
     for label, ratios, preview in sharp:
         pv = f"`models/{preview.name}`" if preview else ""
         lines.append(f"| {label} | {', '.join(f'{r:.2f}' for r in ratios)} | {pv} |")
+    lines += ["", "## Clipping at full resolution",
+              "The 4-band cut of `grip-wv2-8band` (`-b 2,3,5,7`: blue, green, red, NIR1), which no model learnt "
+              "on: the share of each band's pixels at 0 (detail that pushed a band below black, clipped by the "
+              "writer):", "", "| model | pixels at 0 per band (%) |", "|---|---|"]
+    lines += [f"| {label} | {', '.join(f'{z:.2f}' for z in zs)} |" for label, zs in clipped]
     this, hcs = sn[-1][1], dict(sn)["hcs"]
     best_sam = min(sn, key=lambda r: r[1]["sam"])
     lines += ["", "## What is weak"]
@@ -206,16 +254,20 @@ def main() -> None:
         lines.append(
             f"- On the SpaceNet-4 tiles its SAM ({this['sam']:.2f}°) is worse than {best_sam[0]}'s "
             f"({best_sam[1]['sam']:.2f}°; HCS {hcs['sam']:.2f}°), although its ERGAS, PSNR and Q4 are the best. "
-            "It learnt the spectra of one 11-bit scene; the SpaceNet tiles are an 8-bit commercial product (clipped "
-            "at 3000 and rescaled by the paper's authors) of another sensor and place, and a network injects "
-            "detail band by band, while HCS and Brovey keep the spectral angle of interpolation by construction. "
-            "The paper's own model, trained on these very tiles under σ = 4, is far worse there "
+            "The SpaceNet tiles are an 8-bit commercial product (clipped at 3000 and rescaled by the paper's "
+            "authors), and a network injects detail band by band, while HCS and Brovey keep the spectral angle of "
+            "interpolation by construction. The paper's own model, trained on these very tiles under σ = 4, is far "
+            "worse there "
             f"({dict(sn)[models[0][0]]['sam']:.2f}°). `infer --adapt` on the user's own scene is the remedy the tool "
             "offers (`benchmarks/results/physics_eval.md`).")
-    lines.append("- One scene of one sensor: learnt on 512 × 800 pan pixels of a dense town; other sensors, "
-                 "seasons and land covers are untested. It starts `infer --adapt` for 4-band ratio-4 scenes.")
+    lines.append("- Two sources: 512 × 800 pan pixels of one dense town and 10 tiles of Atlanta; other sensors, "
+                 "seasons and land covers are untested. One MTF for all bands of a scene (each scene's estimate, which varies between pieces of one scene). "
+                 "It starts `infer --adapt` for 4-band ratio-4 scenes.")
     lines += ["", "## Reproduce", "```", shlex.join([Path(sys.executable).name, "examples/make_sensor_model.py",
-                                                   *sys.argv[1:]]), "```", "which ran:", "```", *COMMANDS, "```",
+                                                   *sys.argv[1:]]), "```",
+              *(["`--previous` is the version of commit 7e22357: `git show 7e22357:models/"
+                 f"{NAME}.safetensors > previous.safetensors`."] if args.previous is not None else []),
+              "which ran:", "```", *COMMANDS, "```",
               f"Measured on {time.strftime('%Y-%m-%d')} on {os.cpu_count()} CPU cores ({cpu()})."]
     text = "\n".join(lines) + "\n"
     text = text.replace(str(DATA.resolve()), "../shared/data").replace(str(ROOT) + "/", "")
