@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/physics_eval.py [--scenes osman-urban,grip-wv2-8band,landsat89-dn,
         landsat8-reflectance,spacenet4] [--mismatch 0.3] [--no-mismatch] [--seed 0]
-        [--mismatch-scenes osman-urban] [--crime SCENES] [--balance-scenes SCENES] [--balances 0,0.005,0.1]
+        [--mismatch-scenes osman-urban] [--crime SCENES] [--balance-scenes SCENES] [--balances 0,0.005,0.02,0.1]
+        [--adapt-start WEIGHTS] [--balance-start WEIGHTS]
         [--spacenet-extra] [--work /tmp/pansharp-physics] [--out benchmarks/results] [--name physics_eval]
 
 Wald's protocol with the sensor's MTF (SPEC.md §1): every real pair of ../shared/data is degraded
@@ -29,6 +30,7 @@ Results: OUT/NAME.jsonl and OUT/NAME.md, with the CPU model and ISA.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -37,6 +39,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from adapt_quality import run  # noqa: E402  (prints and runs one pansharp command)
 from mtf_estimates import cpu  # noqa: E402
+
+from pansharp_cli.losses import BALANCE_WEIGHT  # noqa: E402  (the --adapt default)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
@@ -55,21 +59,39 @@ def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: 
     out = [(m, ["--method", m]) for m in CLASSICAL]
     if (bands, ratio) == (4, 4):
         out += [(k, ["--model", str(v)] if v else []) for k, v in MODELS.items()]
-    adapt = ["--adapt", "--seed", str(args.seed)]
-    out.append(("--adapt (its own estimate)", adapt))
+    start = ["--model", str(args.adapt_start)] if args.adapt_start and (bands, ratio) == (4, 4) else []
+    adapt = ["--adapt", "--seed", str(args.seed)]  # the band-balance weight always explicit: it names the cache
+    own = ["--adapt-balance", f"{BALANCE_WEIGHT:g}"] + start
+    out.append(("--adapt (its own estimate)", adapt + own))
     if not extra:
         return out
     if not args.no_mismatch and scene in args.mismatch_scenes.split(","):
         for f in (1 - args.mismatch, 1 + args.mismatch):
-            out.append((f"--adapt --sigma {f * sigma:.3f} (σ_deg × {f:g})", adapt + ["--sigma", f"{f * sigma:.4f}"]))
+            out.append((f"--adapt --sigma {f * sigma:.3f} (σ_deg × {f:g})", adapt + ["--sigma", f"{f * sigma:.4f}"] + own))
     if scene in args.crime.split(","):
-        out.append((f"--adapt --sensor {sensor} (told the degradation: inverse crime)", adapt + ["--sensor", sensor]))
-    if (bands, ratio) == (4, 4) and FORMER.is_file():  # last, so that the other rows keep their files
+        out.append((f"--adapt --sensor {sensor} (told the degradation: inverse crime)", adapt + ["--sensor", sensor] + own))
+    if (bands, ratio) == (4, 4) and FORMER.is_file():
         out.append(("former default (fine-tuned under σ = 4)", ["--model", str(FORMER)]))
-    if scene in args.balance_scenes.split(","):  # the band-balance sweep (default 0.02: the row above)
-        out += [(f"--adapt --adapt-balance {w:g}", adapt + ["--adapt-balance", f"{w:g}"])
-                for w in map(float, args.balances.split(",")) if w != 0.02]
+    if scene in args.balance_scenes.split(","):  # the band-balance sweep (the default weight: the row above)
+        other = ["--model", str(args.balance_start)] if args.balance_start and (bands, ratio) == (4, 4) else start
+        named = f" (from `{args.balance_start.name}`)" if other != start else ""
+        out += [(f"--adapt --adapt-balance {w:g}{named}", adapt + ["--adapt-balance", f"{w:g}"] + other)
+                for w in map(float, args.balances.split(",")) if w != BALANCE_WEIGHT or other != start]
     return out
+
+
+def cache_tag(margs: list[str], bands: int, ratio: int) -> str:
+    """The name of a row's cached output: what its result depends on, the ``infer`` arguments with
+    every weights file by its bytes, and the default model's bytes where the row uses it (4 bands
+    at ratio 4, no --method or --model: the fuser, or the start of --adapt)."""
+    from pansharp_cli.fsutil import sha256
+    from pansharp_cli.weights import default_model
+
+    weights = [a for a in margs if a.endswith(".safetensors")]
+    if "--method" not in margs and "--model" not in margs and (bands, ratio) == (4, 4):
+        weights.append(str(default_model()))
+    doc = [[a for a in margs if not a.endswith(".safetensors")], [sha256(Path(w)) for w in weights]]
+    return hashlib.sha256(json.dumps(doc).encode()).hexdigest()[:12]
 
 
 def fuse(tile: Path, out: Path, margs: list[str]) -> dict:
@@ -121,14 +143,15 @@ def evaluate(scene: str, tiles: Path, keys: list[str], bands: int, ratio: int, s
     manifest = json.loads((tiles / "manifest.json").read_text())
     sigma, gains = degradation(manifest)
     rows = []
-    for i, (label, margs) in enumerate(methods_for(bands, ratio, sigma, sensor, args, extra, scene)):
+    for label, margs in methods_for(bands, ratio, sigma, sensor, args, extra, scene):
         if shared and "--adapt" in margs:
-            infos = fuse_shared(tiles, keys, work / f"shared_{i}", margs)
-            outs = [work / f"shared_{i}" / f"{k}.tif" for k in keys]
+            tag = cache_tag(margs, bands, ratio)
+            infos = fuse_shared(tiles, keys, work / f"shared_{tag}", margs)
+            outs = [work / f"shared_{tag}" / f"{k}.tif" for k in keys]
             label += f", --adapt-shared on the {len(keys)} tiles"
         else:
             outs, infos = [], []
-            tag = f"balance{margs[-1]}" if "--adapt-balance" in margs else str(i)  # the sweep: by its weight
+            tag = cache_tag(margs, bands, ratio)
             for key in keys:
                 out = work / f"{key}_{tag}.tif"
                 infos.append(fuse(tiles / key, out, margs))
@@ -201,13 +224,21 @@ def main() -> None:
     ap.add_argument("--crime", default="",
                     help="scenes where --adapt is also told the degradation's own blur (an upper bound)")
     ap.add_argument("--balance-scenes", default="", help="scenes where the band-balance weights are swept")
-    ap.add_argument("--balances", default="0,0.005,0.1", help="the swept band-balance weights (0.02 is the default row)")
+    ap.add_argument("--balances", default="0,0.005,0.02,0.1", help="the swept band-balance weights")
+    ap.add_argument("--adapt-start", type=Path, default=None,
+                    help="weights every --adapt starts from on 4-band ratio-4 scenes (default: the default model, "
+                         "as --adapt does)")
+    ap.add_argument("--balance-start", type=Path, default=None,
+                    help="weights the sweep's adaptations start from on 4-band ratio-4 scenes (default: as --adapt); "
+                         "then every weight of --balances is run")
     ap.add_argument("--spacenet-extra", action="store_true",
                     help="also the told-sigma adaptations on each SpaceNet tile (15 more adaptations)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-physics"))
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--name", default="physics_eval")
     args = ap.parse_args()
+    from pansharp_cli.fsutil import sha256
+
     if not SHARED.is_dir():
         sys.exit(f"the real data is not available at {SHARED}; this benchmark needs it")
     args.work.mkdir(parents=True, exist_ok=True)
@@ -222,7 +253,10 @@ def main() -> None:
     lines = [f"# Reduced resolution, degradation blur ≠ learning blur ({meta['date']}, {meta['cpu']}, seed {args.seed})",
              "", "Reference: the original MS (SpaceNet: the pan-sharpened product). PSNR in dB over [0, 1]; ERGAS "
              "with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q2n on 32×32 blocks of [0, 1] values. "
-             "Best of the methods not told the degradation in bold; time is the whole `infer` process.", "",
+             "Best of the methods not told the degradation in bold; time is the whole `infer` process. "
+             + (f"On the 4-band ratio-4 scenes every `--adapt` starts from `{args.adapt_start.name}` (sha256 "
+                f"{sha256(args.adapt_start)[:12]}), not from the default model." if args.adapt_start else
+                "On the 4-band ratio-4 scenes `--adapt` starts from the default model."), "",
              *table(rows), "",
              "Command: " + " ".join([Path(sys.executable).name, "benchmarks/physics_eval.py", *sys.argv[1:]])]
     (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
