@@ -382,8 +382,8 @@ def _main_sums(d: _TileData, cfg: AssessConfig, phases: list[tuple[int, int]], s
     sums.add("d_rho.sum", dsum[0].sum())
     sums.add("d_rho.n", count[0].sum())
     sums.add("d_rho.constant", const[0].sum())
-    rho = metrics_fr.sc_rho(d.around(d.fused, *metrics_fr.sc_margins(r)), d.around(d.pan, *metrics_fr.sc_margins(r)),
-                            r, d.around(d.hr_valid, *metrics_fr.sc_margins(r)))
+    margins = metrics_fr.sc_margins(r)  # their zero padding: outside the image hr_valid is False
+    rho = metrics_fr.sc_rho(d.around(d.fused, *margins), d.around(d.pan, *margins), r, d.around(d.hr_valid, *margins))
     scored = d.core(d.hr_valid)[:, None].expand_as(rho)
     sums.add("d_rho_sc.sum", torch.where(scored, 1 - rho.clamp(-1, 1), torch.zeros_like(rho)).sum())
     sums.add("d_rho_sc.n", scored.sum().double())
