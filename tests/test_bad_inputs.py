@@ -622,10 +622,11 @@ def test_bad_input_matrix(case, tmp_path, monkeypatch):
     if case.stdout is not None:
         assert case.stdout in r.stdout, r.stdout
     after = snapshot(tmp_path)
-    changed = sorted(k for k in before if after.get(k) != before[k])
-    assert not changed, f"inputs or earlier files changed: {changed}"
     allowed = {str(q.relative_to(tmp_path)) for p in case.outputs(w) for q in (p, *p.parents)
                if q != tmp_path and tmp_path in q.parents}
+    # a case's own outputs may be rewritten (--overwrite of an earlier identical run: a new "created" time)
+    changed = sorted(k for k in before if after.get(k) != before[k] and k not in allowed)
+    assert not changed, f"inputs or earlier files changed: {changed}"
     new = sorted(set(after) - set(before) - allowed)
     assert not new, f"left behind: {new}"
     for p in case.outputs(w):
