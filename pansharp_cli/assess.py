@@ -254,8 +254,7 @@ class _TileData:
 
     def core(self, t: torch.Tensor, extra: int = 0) -> torch.Tensor:
         """The pan-scale core (plus ``extra`` rows and columns past it) of an extended array."""
-        P, tt = self.P, self.t
-        return t[..., P: P + tt.y1 - tt.y0 + extra, P: P + tt.x1 - tt.x0 + extra]
+        return self.around(t, 0, extra)
 
     def around(self, t: torch.Tensor, before: int, after: int) -> torch.Tensor:
         """The pan-scale core of an extended array with ``before`` rows and columns before it and
