@@ -1,11 +1,14 @@
 """Make the default model under real-sensor physics, and its card, with the tool's own commands.
 
-    .venv/bin/python examples/make_sensor_model.py [--work runs/sensor] [--steps 1000] [--seed 0]
-        [--balance 0] [--previous OLD.safetensors]
+    .venv/bin/python examples/make_sensor_model.py [--work runs/sensor] [--start scratch] [--steps 2000]
+        [--seed 0] [--balance 0] [--previous-commit SHA]
 
-The shipped `spacenet4-gdd-pan-tilt` (the paper's model: SpaceNet-4 simulated with σ = 4) is
-adapted without any reference, once, on two kinds of 4-band ratio-4 data (`pansharp infer LIST
---model BASE --adapt --adapt-shared --adapt-save`): the top 512 pan rows of the real pair
+A PanNet is learnt without any reference, once, on two kinds of 4-band ratio-4 data (`pansharp
+infer LIST --model scratch --adapt --adapt-shared --adapt-save`): from scratch with multiplicative
+detail (`up(ms) · exp(g)`, the detail of every model `--adapt` makes from scratch) and 2,000 steps,
+or from `--start WEIGHTS` (e.g. the shipped paper model, `models/spacenet4-gdd-pan-tilt.safetensors`,
+additive detail; the version of commit 267af10 was made so, 1,000 steps, and lost SAM to HCS on the
+SpaceNet tiles, 2.98° against 2.45°). The data: the top 512 pan rows of the real pair
 osman-urban at full resolution, cut into 6 pieces, and the 10 SpaceNet-4 train tiles simulated at
 256 px with the WorldView-2 preset (their LR MS and pan; never their reference). The physics is the
 tool's default for a real pair, from the first piece of osman (its MTF estimated from the pair, as
@@ -16,8 +19,8 @@ degradation blur ≠ learning blur (SPEC §1):
 
 1. osman-urban's held-out bottom rows 512–799 at reduced resolution, degraded with the generic
    gains 0.3 / 0.15 (`prepare --mode reduced --sensor generic`): every classical method, the
-   paper's model, the former default (fine-tuned under σ = 4), `--previous` (an older version of
-   this model, e.g. `git show 7e22357:models/spacenet4-osman-sensor-gdd-pan-tilt.safetensors`)
+   paper's model, the former default (fine-tuned under σ = 4), `--previous-commit`'s version of
+   this model (read with `git show SHA:models/spacenet4-osman-sensor-gdd-pan-tilt.safetensors`)
    and the new one;
 2. the 5 SpaceNet-4 test tiles simulated at 256 px with the WorldView-2 preset (`--sensor WV2`);
 3. over-sharpening at full resolution on the whole of osman-urban: each band's standard
@@ -36,6 +39,7 @@ import json
 import os
 import shlex
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -106,9 +110,10 @@ def table(rows: list[tuple[str, dict]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "runs" / "sensor")
-    ap.add_argument("--steps", type=int, default=None, help="adaptation steps (default: the tool's)")
+    ap.add_argument("--start", default="scratch", help="scratch (multiplicative detail) or the weights to start from")
+    ap.add_argument("--steps", type=int, default=2000, help="adaptation steps")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--previous", type=Path, default=None, help="an older version of this model, to compare")
+    ap.add_argument("--previous-commit", default=None, help="compare with this commit's version of the model")
     ap.add_argument("--balance", type=float, default=0.0,
                     help="--adapt-balance (default 0: the sweep of benchmarks/results/physics_eval.md)")
     args = ap.parse_args()
@@ -117,6 +122,13 @@ def main() -> None:
         sys.exit(f"{DATA} not found: the model is made from the shared data")
     work = args.work
     work.mkdir(parents=True, exist_ok=True)
+    previous = None
+    if args.previous_commit:
+        previous = work / f"previous-{args.previous_commit}.safetensors"
+        blob = subprocess.run(["git", "-C", str(ROOT), "show", f"{args.previous_commit}:models/{NAME}.safetensors"],
+                              capture_output=True, check=True).stdout
+        previous.write_bytes(blob)
+        COMMANDS.append(f"git show {args.previous_commit}:models/{NAME}.safetensors > {previous}")
     top = crop_pair(osman / "ms.tif", osman / "pan.tif", (0, 512), work / "osman-top")
     bottom = crop_pair(osman / "ms.tif", osman / "pan.tif", (512, 800), work / "osman-bottom")
     COMMANDS.append(f"# (cropped osman-urban by geotransform: pan rows 0-511 -> {top[1].parent}, "
@@ -134,15 +146,15 @@ def main() -> None:
     COMMANDS.append(f"# ({listing}: the {len(pieces)} osman pieces, then the {len(split['train'])} SpaceNet train tiles)")
     weights = work / f"{NAME}.safetensors"
     if not weights.is_file():
-        steps = ["--adapt-steps", args.steps] if args.steps else []
-        sh("infer", listing, "-o", work / "learn-on-adapted", "--model", BASE, "--adapt", "--adapt-shared", *steps,
+        sh("infer", listing, "-o", work / "learn-on-adapted", "--model", args.start, "--adapt", "--adapt-shared",
+           "--adapt-steps", args.steps,
            "--adapt-balance", f"{args.balance:g}", "--seed", args.seed, "--adapt-save", weights, "--device", "cpu", "--overwrite", "-q")
     target = ROOT / "models" / f"{NAME}.safetensors"
     shutil.copyfile(weights, target)
     models = [("paper model (`spacenet4-gdd-pan-tilt`, σ = 4)", BASE),
               ("former default (`spacenet4-osman-gdd-pan-tilt`, fine-tuned at σ = 4)", FORMER)]
-    if args.previous is not None:
-        models.append(("previous version (osman's top rows only, band-balance 0.02)", args.previous))
+    if previous is not None:
+        models.append((f"previous version (commit {args.previous_commit})", previous))
     models.append((f"**`{NAME}`** (this model)", target))
     methods = [(m, ["--method", m]) for m in CLASSICAL] + [(n, ["--model", w, "--device", "cpu"])
                                                            for n, w in models if w.is_file()]
@@ -171,7 +183,7 @@ def main() -> None:
         sn.append((label, mean_scores(outs, "--tiles", sim)))
     # 3. over-sharpening at full resolution, previews
     sharp = []
-    slugs = ("paper", "former") + (("previous",) if args.previous is not None else ()) + ("this",)
+    slugs = ("paper", "former") + (("previous",) if previous is not None else ()) + ("this",)
     full = [(label, margs, slug) for (label, margs), slug in zip(methods[len(CLASSICAL):], slugs)]
     for label, margs, slug in full + [("interp", ["--method", "interp"], None)]:
         out = work / "eval" / "full" / f"{slug or 'interp'}.tif"
@@ -201,10 +213,11 @@ def main() -> None:
     learnt = (f"(the first osman piece) the MTF of relative Nyquist gain {mtf['ms_gains'][0]:.3f} (σ {mtf['ms_sigmas'][0]:.2f} pan px) for "
               f"every band, the SRF {', '.join(f'{w:.3f}' for w in meta['physics']['srf'])} (blue, green, red, NIR); "
               f"{rep['steps']} steps of {rep['tile']}-px tiles in {rep['seconds'] / 60:.0f} min on this machine")
+    scratch = args.start == "scratch"
+    start = ("learnt from scratch" if scratch else f"`{Path(args.start).stem}` adapted")
     lines = [f"# Model card: `{NAME}`", "",
-             "The default model of `pansharp infer`: the paper's model (`spacenet4-gdd-pan-tilt`, trained on "
-             "SpaceNet-4 simulated with σ = 4) adapted without any reference, under a real pair's own physics, "
-             "to a real 11-bit WorldView-class pair and to the SpaceNet-4 training tiles.", "",
+             f"The default model of `pansharp infer`: a PanNet {start} without any reference, under a real "
+             "pair's own physics, on a real 11-bit WorldView-class pair and on the SpaceNet-4 training tiles.", "",
              f"Weights: `models/{NAME}.safetensors` (safetensors; the metadata holds the model, the physics "
              "it learnt under and the adaptation's options and report; loading never unpickles).", "",
              "## Data, physics and radiometry",
@@ -223,7 +236,11 @@ def main() -> None:
                 "`benchmarks/results/physics_eval.md`)") + ". The MTF and SRF of every scene are in the "
              "weights' metadata (`physics.per_scene`).",
              f"- Learnt under: {learnt}.",
-             f"- Model: {json.dumps(meta['model'])}; {params:,} parameters (the paper model's PanNet, additive detail).",
+             f"- Model: {json.dumps(meta['model'])}; {params:,} parameters (PanNet; "
+             + ("multiplicative detail, `up(ms) · exp(g)`: a band's detail scales with its level, so dark bands "
+                "stay above 0 and each pixel's spectral angle is interpolation's unless the network turns it; "
+                f"started from scratch, seed {args.seed})." if meta["model"]["detail"] == "mul" else
+                f"additive detail, `up(ms) + g`; started from `{Path(args.start).name}`)."),
              "- Bands, in this order: **blue, green, red, NIR** (4 bands).",
              "- Radiometry: inputs in [0, 1], each file divided by its scale (11-bit uint16 → 2047).", "",
              "## Evaluation with degradation blur ≠ learning blur",
@@ -247,26 +264,23 @@ def main() -> None:
               "on: the share of each band's pixels at 0 (detail that pushed a band below black, clipped by the "
               "writer):", "", "| model | pixels at 0 per band (%) |", "|---|---|"]
     lines += [f"| {label} | {', '.join(f'{z:.2f}' for z in zs)} |" for label, zs in clipped]
-    this, hcs = sn[-1][1], dict(sn)["hcs"]
-    best_sam = min(sn, key=lambda r: r[1]["sam"])
     lines += ["", "## What is weak"]
-    if best_sam[0] != sn[-1][0]:
-        lines.append(
-            f"- On the SpaceNet-4 tiles its SAM ({this['sam']:.2f}°) is worse than {best_sam[0]}'s "
-            f"({best_sam[1]['sam']:.2f}°; HCS {hcs['sam']:.2f}°), although its ERGAS, PSNR and Q4 are the best. "
-            "The SpaceNet tiles are an 8-bit commercial product (clipped at 3000 and rescaled by the paper's "
-            "authors), and a network injects detail band by band, while HCS and Brovey keep the spectral angle of "
-            "interpolation by construction. The paper's own model, trained on these very tiles under σ = 4, is far "
-            "worse there "
-            f"({dict(sn)[models[0][0]]['sam']:.2f}°). `infer --adapt` on the user's own scene is the remedy the tool "
-            "offers (`benchmarks/results/physics_eval.md`).")
+    for where, rows in (("osman-urban's held-out rows", held), ("the SpaceNet-4 test tiles", sn)):
+        this = rows[-1][1]
+        for k, name in (("ergas", "ERGAS"), ("sam", "SAM")):
+            best = min(rows[:len(CLASSICAL)], key=lambda r: r[1][k])
+            if this[k] >= best[1][k]:
+                lines.append(f"- On {where} its {name} ({this[k]:.2f}) does not beat {best[0]}'s ({best[1][k]:.2f}).")
+        for label, m in rows[len(CLASSICAL):-1]:
+            worse = [f"{name} {m[k]:.2f} against {this[k]:.2f}" for k, name in (("ergas", "ERGAS"), ("sam", "SAM°"))
+                     if m[k] < this[k]]
+            if worse:
+                lines.append(f"- On {where} the {label} is better on {', '.join(worse)}.")
     lines.append("- Two sources: 512 × 800 pan pixels of one dense town and 10 tiles of Atlanta; other sensors, "
                  "seasons and land covers are untested. One MTF for all bands of a scene (each scene's estimate, which varies between pieces of one scene). "
                  "It starts `infer --adapt` for 4-band ratio-4 scenes.")
     lines += ["", "## Reproduce", "```", shlex.join([Path(sys.executable).name, "examples/make_sensor_model.py",
                                                    *sys.argv[1:]]), "```",
-              *(["`--previous` is the version of commit 7e22357: `git show 7e22357:models/"
-                 f"{NAME}.safetensors > previous.safetensors`."] if args.previous is not None else []),
               "which ran:", "```", *COMMANDS, "```",
               f"Measured on {time.strftime('%Y-%m-%d')} on {os.cpu_count()} CPU cores ({cpu()})."]
     text = "\n".join(lines) + "\n"
