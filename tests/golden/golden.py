@@ -12,7 +12,9 @@ with and without a reference.
 What is recorded, per command: its exit code; for every file it wrote, a digest that leaves out
 only what may differ between two runs of the same code: a raster's band data (sha256 of each
 band's bytes), dtype, shape, CRS, transform, nodata and tags (every JSON value with the keys in
-VOLATILE dropped and the work folder and repository written as $WORK and $ROOT); a PNG's pixels;
+VOLATILE dropped, the work folder and repository written as $WORK and $ROOT, and numbers to 12
+significant digits: a float64 sum such as a regressed SRF weight varies in its last bits between
+two runs of the same code, as numpy's pairwise sums follow memory alignment); a PNG's pixels;
 the tensors of a safetensors file (sha256 each) and its metadata treated as a JSON tag; any other
 JSON by its normalised content; `score`'s standard output line by line, normalised the same way.
 Network outputs are float computations: byte identity holds on one machine and one torch build,
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import os
 import platform
 import shutil
@@ -39,7 +42,8 @@ ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT.parent / "shared" / "data"
 # the CLI of the repository this script sits in (a worktree of an older commit records that one)
 PANSHARP = [sys.executable, "-c", "import sys; from pansharp_cli.cli import app; sys.argv[0] = 'pansharp'; app()"]
-VOLATILE = {"seconds", "created", "elapsed", "wall_s", "started", "finished", "time", "date"}
+VOLATILE = {"seconds", "created", "elapsed", "wall_s", "started", "finished", "time", "date",
+            "manifest_sha256"}  # a hash of a manifest, which holds its creation time
 CLASSICAL = ("interp", "brovey", "gs", "hcs")
 MODELS = ("spacenet4-gdd-pan-tilt", "spacenet4-osman-gdd-pan-tilt")  # beside the default model
 
@@ -75,12 +79,13 @@ def commands(w: Path) -> list[tuple[str, list[str]]]:
                              "-o", str(w / "osman-adapt.tif")]),
         ("adapt-grip256-scratch", g + ["--adapt", "--adapt-steps", "20", "--seed", "0", "--device", "cpu",
                                        "-o", str(w / "grip256-adapt.tif")]),
-        ("infer-reduced-gs", ["infer", str(w / "red"), "-o", str(w / "red-gs"), "--method", "gs"]),
+        ("infer-reduced-gs", ["infer", str(w / "red" / "osman-urban_r00000_c00000"), "-o", str(w / "red-gs.tif"),
+                              "--method", "gs"]),
     ]
     fused = [str(w / f"osman-{m}.tif") for m in ("gs", "hcs", "default")]
     for fmt in ("table", "json", "csv"):
         out.append((f"score-osman-{fmt}", ["score", *fused, "--format", fmt]))
-    out.append(("score-reduced-json", ["score", str(w / "red-gs"), "--tiles", str(w / "red"), "--format", "json"]))
+    out.append(("score-reduced-json", ["score", str(w / "red-gs.tif"), "--tiles", str(w / "red"), "--format", "json"]))
     return [(n, a + (["-q"] if a[0] != "score" else [])) for n, a in out]
 
 
@@ -92,6 +97,8 @@ def normalise(value, w: Path):
         return [normalise(v, w) for v in value]
     if isinstance(value, str):
         return value.replace(str(w), "$WORK").replace(str(ROOT), "$ROOT")
+    if isinstance(value, float) and math.isfinite(value):
+        return float(f"{value:.12g}")  # the last bits of float64 sums vary from run to run
     return value
 
 
@@ -138,16 +145,26 @@ def snapshot(w: Path) -> dict[str, float]:
     return {str(p): p.stat().st_mtime_ns for p in w.rglob("*") if p.is_file()}
 
 
+def crop(src: Path, dst: Path, side: int) -> None:
+    """The top-left ``side``² pixels of a raster (grip-wv2-8band has no geotransform to crop by)."""
+    import rasterio
+    from rasterio.windows import Window
+
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with rasterio.open(src) as s:
+        prof = s.profile | {"height": side, "width": side}
+        with rasterio.open(dst, "w", **prof) as d:
+            d.write(s.read(window=Window(0, 0, side, side)))
+
+
 def record(w: Path) -> dict:
     """Run every command in a fresh ``w``; returns ``{name: {rc, files, stdout}}``."""
-    sys.path.insert(0, str(ROOT / "examples"))
-    from make_default_model import crop_pair  # a crop by geotransform, rasterio only
-
     if w.exists():
         shutil.rmtree(w)
     w.mkdir(parents=True)
-    grip = DATA / "grip-wv2-8band"
-    crop_pair(grip / "ms.tif", grip / "pan.tif", (0, 256), w / "grip256", cols=(0, 256))
+    grip = DATA / "grip-wv2-8band"  # ratio 4: pan 1280², MS 320²
+    crop(grip / "pan.tif", w / "grip256" / "pan.tif", 256)
+    crop(grip / "ms.tif", w / "grip256" / "ms.tif", 64)
     out = {}
     for name, args in commands(w):
         print("$ pansharp " + " ".join(args), flush=True)
@@ -174,6 +191,8 @@ def differences(old: dict, new: dict, where: str = "") -> list[str]:
         return diffs
     if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
         return [d for i, (a, b) in enumerate(zip(old, new)) for d in differences(a, b, f"{where}[{i}]")]
+    if isinstance(old, float) and isinstance(new, float) and math.isnan(old) and math.isnan(new):
+        return []  # nodata NaN
     return [] if old == new else [f"{where}: {json.dumps(old)[:120]} -> {json.dumps(new)[:120]}"]
 
 
