@@ -43,7 +43,8 @@ DATA = ROOT.parent / "shared" / "data"
 # the CLI of the repository this script sits in (a worktree of an older commit records that one)
 PANSHARP = [sys.executable, "-c", "import sys; from pansharp_cli.cli import app; sys.argv[0] = 'pansharp'; app()"]
 VOLATILE = {"seconds", "created", "elapsed", "wall_s", "started", "finished", "time", "date",
-            "manifest_sha256"}  # a hash of a manifest, which holds its creation time
+            "manifest_sha256",  # a hash of a manifest, which holds its creation time
+            "git_commit"}  # of the code that ran, which the change being checked changes
 CLASSICAL = ("interp", "brovey", "gs", "hcs")
 MODELS = ("spacenet4-gdd-pan-tilt", "spacenet4-osman-gdd-pan-tilt")  # beside the default model
 
@@ -224,6 +225,7 @@ def main() -> int:
               f"{sum(len(r['files']) for r in rec['commands'].values())} files")
     if args.check:
         old = json.loads(args.check.read_text())
+        old["commands"] = normalise(old["commands"], args.work.resolve())  # VOLATILE may have grown since
         if (old["cpu"], old["torch"]) != (rec["cpu"], rec["torch"]):
             print(f"note: recorded on {old['cpu']} / torch {old['torch']}, run on {rec['cpu']} / torch {rec['torch']}")
         diffs = differences(old["commands"], rec["commands"])
