@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))  # this repository's package, in this process too (benchmarks/ imports it)
 DATA = ROOT.parent / "shared" / "data"
 # the CLI of the repository this script sits in (a worktree of an older commit records that one)
 PANSHARP = [sys.executable, "-c", "import sys; from pansharp_cli.cli import app; sys.argv[0] = 'pansharp'; app()"]
