@@ -16,7 +16,8 @@ VOLATILE dropped, the work folder and repository written as $WORK and $ROOT, and
 significant digits: a float64 sum such as a regressed SRF weight varies in its last bits between
 two runs of the same code, as numpy's pairwise sums follow memory alignment); a PNG's pixels;
 the tensors of a safetensors file (sha256 each) and its metadata treated as a JSON tag; any other
-JSON by its normalised content; `score`'s standard output line by line, normalised the same way.
+JSON by its normalised content; `score`'s standard output line by line, normalised the same way (a table's runs of spaces and
+rules collapsed, as its column widths follow the work folder's name).
 Network outputs are float computations: byte identity holds on one machine and one torch build,
 not across CPUs (the recording names the CPU). The commands run this repository's code (its
 folder first on PYTHONPATH), so a `git worktree` of the commit before a change records that
@@ -31,6 +32,7 @@ import json
 import math
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -143,6 +145,12 @@ def digest(path: Path, w: Path):
     return {"bytes": sha(path.read_bytes())}
 
 
+def table_line(line: str) -> str:
+    """A line of a Rich table with its runs of spaces and rules collapsed: column widths follow
+    the length of the work folder's path."""
+    return re.sub(r"([ ─━])\1+", r"\1", line)
+
+
 def snapshot(w: Path) -> dict[str, float]:
     return {str(p): p.stat().st_mtime_ns for p in w.rglob("*") if p.is_file()}
 
@@ -177,7 +185,7 @@ def record(w: Path) -> dict:
         written = sorted(p for p, t in after.items() if before.get(p) != t)
         if res.returncode != 0:
             print(res.stderr[-2000:], file=sys.stderr)
-        stdout = [tag(x, w) for x in res.stdout.splitlines()] if args[0] == "score" else []
+        stdout = [tag(table_line(x), w) for x in res.stdout.splitlines()] if args[0] == "score" else []
         out[name] = {"rc": res.returncode, "stdout": stdout,
                      "files": {str(Path(p).relative_to(w)): digest(Path(p), w) for p in written}}
     return out
@@ -216,7 +224,7 @@ def main() -> int:
     import torch
 
     rec = {"cpu": cpu(), "torch": torch.__version__, "python": platform.python_version(),
-           "commands": record(args.work.resolve())}
+           "commands": normalise(record(args.work.resolve()), args.work.resolve())}
     failed = [n for n, r in rec["commands"].items() if r["rc"] != 0]
     if failed:
         print(f"commands that failed: {', '.join(failed)}", file=sys.stderr)
@@ -227,6 +235,8 @@ def main() -> int:
     if args.check:
         old = json.loads(args.check.read_text())
         old["commands"] = normalise(old["commands"], args.work.resolve())  # VOLATILE may have grown since
+        for r in old["commands"].values():
+            r["stdout"] = [table_line(x) if isinstance(x, str) else x for x in r["stdout"]]
         if (old["cpu"], old["torch"]) != (rec["cpu"], rec["torch"]):
             print(f"note: recorded on {old['cpu']} / torch {old['torch']}, run on {rec['cpu']} / torch {rec['torch']}")
         diffs = differences(old["commands"], rec["commands"])
