@@ -44,11 +44,11 @@ def qnr(path: Path) -> float:
 
 
 def main() -> None:
-    from pansharp_cli.adapt import AdaptOptions
-    from pansharp_cli.classical import ClassicalOptions
-    from pansharp_cli.infer import adapt_fuser, classical_fuser, fuse_files
-    from pansharp_cli.layouts import SceneFiles
-    from pansharp_cli.physics import MTFSettings
+    from pansharp_cli.learn.adapt import AdaptOptions
+    from pansharp_cli.methods.classical import ClassicalOptions
+    from pansharp_cli.pipelines.infer import adapt_fuser, classical_fuser, fuse_files
+    from pansharp_cli.io.layouts import SceneFiles
+    from pansharp_cli.physics.operators import MTFSettings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="grip-wv2-8band")

@@ -25,7 +25,7 @@ import rasterio
 from rasterio.transform import Affine
 from rasterio.windows import Window
 
-from pansharp_cli.rasters import lr_grid_transform, output_profile, pair_scene, SceneReader
+from pansharp_cli.io.rasters import lr_grid_transform, output_profile, pair_scene, SceneReader
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "osman-urban"
@@ -45,9 +45,9 @@ def source_arrays() -> tuple[np.ndarray, np.ndarray, object, Affine, str]:
             pan, _ = r.read_pan(Window(0, 0, *pair.pan_shape[::-1]))
         to_dn = lambda a: np.round(a * 2047).astype(np.uint16)  # noqa: E731
         return to_dn(pan), to_dn(ms), pair.crs, pair.pan_transform, "osman-urban (real), mirror-tiled"
-    from pansharp_cli.synthetic import CRS_UTM, synthetic_hrms
+    from pansharp_cli.experiments.synthetic import CRS_UTM, synthetic_hrms
     import torch
-    from pansharp_cli import physics
+    from pansharp_cli.physics import operators as physics
     print("../shared/data/osman-urban not found: using a SYNTHETIC scene")
     x = torch.from_numpy(synthetic_hrms(800, 0))[None]
     ms = physics.a_sr(x, physics.MTF().ms_kernel(4), 4)[0].numpy()

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import rasterio
 
-from pansharp_cli import mtf_estimate, physics
-from pansharp_cli.rasters import lr_grid_transform, pair_scene
+from pansharp_cli.physics import mtf_estimate, operators as physics
+from pansharp_cli.io.rasters import lr_grid_transform, pair_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -64,7 +64,7 @@ def wv2_expected(ratio: int = 4) -> tuple[float, float]:
 
 def spacenet_simulated(work: Path) -> Path | None:
     """One SpaceNet-4 test tile prepared with the paper's simulation (sigma = 4), or None."""
-    from pansharp_cli.tiles import PrepareOptions, prepare
+    from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 
     src = DATA / "spacenet4-subset"
     if not src.is_dir():
@@ -79,7 +79,7 @@ def mirrored(size: int, work: Path) -> tuple[Path, Path]:
     pair = pair_scene(DATA / "osman-urban" / "ms.tif", DATA / "osman-urban" / "pan.tif")
     from rasterio.windows import Window
 
-    from pansharp_cli.rasters import SceneReader
+    from pansharp_cli.io.rasters import SceneReader
 
     with SceneReader(pair) as rd:
         h, w = pair.lr_shape

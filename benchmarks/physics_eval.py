@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from adapt_quality import run  # noqa: E402  (prints and runs one pansharp command)
 from mtf_estimates import cpu  # noqa: E402
 
-from pansharp_cli.losses import BALANCE_WEIGHT  # noqa: E402  (the --adapt default)
+from pansharp_cli.learn.losses import BALANCE_WEIGHT  # noqa: E402  (the --adapt default)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
@@ -84,8 +84,8 @@ def cache_tag(margs: list[str], bands: int, ratio: int) -> str:
     """The name of a row's cached output: what its result depends on, the ``infer`` arguments with
     every weights file by its bytes, and the default model's bytes where the row uses it (4 bands
     at ratio 4, no --method or --model: the fuser, or the start of --adapt)."""
-    from pansharp_cli.fsutil import sha256
-    from pansharp_cli.weights import default_model
+    from pansharp_cli.io.fsutil import sha256
+    from pansharp_cli.learn.weights import default_model
 
     weights = [a for a in margs if a.endswith(".safetensors")]
     if "--method" not in margs and "--model" not in margs and (bands, ratio) == (4, 4):
@@ -237,7 +237,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--name", default="physics_eval")
     args = ap.parse_args()
-    from pansharp_cli.fsutil import sha256
+    from pansharp_cli.io.fsutil import sha256
 
     if not SHARED.is_dir():
         sys.exit(f"the real data is not available at {SHARED}; this benchmark needs it")

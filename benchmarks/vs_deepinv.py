@@ -68,10 +68,10 @@ def conv_gflops(size: int, repeats: int) -> float:
 
 class Ours:
     def __init__(self, size: int, loss: str):
-        from pansharp_cli import physics
-        from pansharp_cli.losses import TrainPhysics
-        from pansharp_cli.nets import PanNet, PanNetConfig, highpass_size
-        from pansharp_cli.objectives import build_loss
+        from pansharp_cli.physics import operators as physics
+        from pansharp_cli.learn.losses import TrainPhysics
+        from pansharp_cli.learn.nets import PanNet, PanNetConfig, highpass_size
+        from pansharp_cli.learn.objectives import build_loss
 
         torch.manual_seed(0)
         mtf = physics.MTF(ratio=4)
@@ -85,7 +85,7 @@ class Ours:
         self.gen, self.dev_gen = torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)
 
     def step(self) -> None:
-        from pansharp_cli.losses import LossContext
+        from pansharp_cli.learn.losses import LossContext
 
         ctx = LossContext(self.net, self.ms, self.pan, self.phys, self.gen, self.dev_gen, None)
         total = sum(self.loss(ctx).values())

@@ -41,7 +41,7 @@ def sh(*args: object, capture: bool = False) -> str:
 
 
 def synthetic_data(out: Path) -> tuple[Path, list[str], Path, Path]:
-    from pansharp_cli.synthetic import write_synthetic_scene
+    from pansharp_cli.experiments.synthetic import write_synthetic_scene
 
     print("demo: ../shared/data not found -> generating a small SYNTHETIC scene (procedural, "
           "not real imagery; the numbers below only show that the pipeline runs)")

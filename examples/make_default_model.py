@@ -98,7 +98,7 @@ def crop_pair(ms: Path, pan: Path, rows: tuple[int, int], out: Path,
 
 
 def card(name: str, run: Path, weights: Path, title: str, data: list[str], tables: str, extra: list[str]) -> Path:
-    from pansharp_cli.weights import load_model
+    from pansharp_cli.learn.weights import load_model
 
     cfg = json.loads((run / "config.json").read_text())
     params = sum(p.numel() for p in load_model(weights)[0].parameters())

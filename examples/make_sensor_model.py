@@ -203,9 +203,9 @@ def main() -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
         sh("infer", grip / "ms.tif", "--pan", grip / "pan.tif", "-b", "2,3,5,7", "-o", out, *margs, "--overwrite", "-q")
         clipped.append((label, zero_share(out)))
-    from pansharp_cli.checkpoint import read_metadata
+    from pansharp_cli.learn.checkpoint import read_metadata
 
-    from pansharp_cli.weights import load_model
+    from pansharp_cli.learn.weights import load_model
 
     meta = read_metadata(target)
     params = sum(p.numel() for p in load_model(target)[0].parameters())

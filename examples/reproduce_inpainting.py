@@ -33,13 +33,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pansharp_cli import checkpoint, metrics
-from pansharp_cli.competitors import SupervisedLoss
-from pansharp_cli.fsutil import atomic_file, write_json
-from pansharp_cli.groups import Group
-from pansharp_cli.inpainting import InpaintingPhysics, load_rgb, random_mask
-from pansharp_cli.losses import CompositeLoss, EILoss, LossContext, MCLoss
-from pansharp_cli.nets import UNet, count_parameters
+from pansharp_cli.learn import checkpoint
+
+from pansharp_cli.metrics import indices as metrics
+from pansharp_cli.learn.competitors import SupervisedLoss
+from pansharp_cli.io.fsutil import atomic_file, write_json
+from pansharp_cli.transforms.groups import Group
+from pansharp_cli.experiments.inpainting import InpaintingPhysics, load_rgb, random_mask
+from pansharp_cli.learn.losses import CompositeLoss, EILoss, LossContext, MCLoss
+from pansharp_cli.learn.nets import UNet, count_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT.parent / "shared" / "data" / "urban100-256"

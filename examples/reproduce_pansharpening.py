@@ -349,7 +349,7 @@ def grid(work: Work, results: dict[str, list[dict]], png: Path) -> None:
     import matplotlib.pyplot as plt
     import rasterio
 
-    from pansharp_cli.fsutil import atomic_file
+    from pansharp_cli.io.fsutil import atomic_file
 
     key = work.test_keys("noiseless")[0]
     ref = work.tiles("noiseless") / key / "ref.tif"
@@ -477,7 +477,7 @@ def main(argv: list[str] | None = None) -> None:
     ablations = {name: run_rows(work, "noiseless", rows, args.ablation_seeds)
                  for name, rows in ABLATIONS.items()} if args.ablations else {}
     minutes = (time.perf_counter() - t0) / 60
-    from pansharp_cli.fsutil import atomic_file, write_json
+    from pansharp_cli.io.fsutil import atomic_file, write_json
 
     history = args.work / "invocations.json"  # every invocation's wall time, so the page can state the total
     past = json.loads(history.read_text()) if history.is_file() else []

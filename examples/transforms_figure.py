@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pansharp_cli.groups import GROUPS, Group, warp
-from pansharp_cli.rasters import open_raster, radiometry, read_window
-from pansharp_cli.resample import resize
+from pansharp_cli.transforms.groups import GROUPS, Group, warp
+from pansharp_cli.io.rasters import open_raster, radiometry, read_window
+from pansharp_cli.physics.resample import resize
 
 ROOT = Path(__file__).resolve().parents[1]
 TILE = ROOT.parent / "shared" / "data" / "spacenet4-subset" / "Pan-Sharpen" / "Pan-Sharpen_Atlanta_nadir42_tile000.tif"
@@ -29,7 +29,7 @@ def load_tile(size: int) -> tuple[torch.Tensor, str]:
             a = radiometry(ds, TILE).to_unit(read_window(ds, None, TILE))
         x, label = torch.from_numpy(a)[None], f"SpaceNet-4 {TILE.stem.split('_', 1)[1]}"
     else:
-        from pansharp_cli.synthetic import synthetic_hrms
+        from pansharp_cli.experiments.synthetic import synthetic_hrms
         print("../shared/data not found: using a SYNTHETIC scene")
         x, label = torch.from_numpy(synthetic_hrms(size, 0))[None], "synthetic scene (not real imagery)"
     return resize(x, (size, size)).clamp(0, 1), label

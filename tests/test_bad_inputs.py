@@ -37,12 +37,12 @@ from rasterio.crs import CRS
 from rasterio.transform import Affine
 from typer.testing import CliRunner
 
-from pansharp_cli import runlog
+from pansharp_cli.learn import runlog
 from pansharp_cli.cli import app
-from pansharp_cli.rasters import lr_grid_transform
-from pansharp_cli.synthetic import write_synthetic_scene
-from pansharp_cli.tiles import PrepareOptions, prepare
-from pansharp_cli.train import TrainConfig, train
+from pansharp_cli.io.rasters import lr_grid_transform
+from pansharp_cli.experiments.synthetic import write_synthetic_scene
+from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
+from pansharp_cli.pipelines.train import TrainConfig, train
 
 from conftest import PAN_T, make_pair, write_tif
 
@@ -751,7 +751,7 @@ def test_sigkilled_infer_temporary_is_removed_by_the_next_run(tmp_path):
 
 
 def test_a_live_writers_temporary_is_never_removed(tmp_path):
-    from pansharp_cli.fsutil import remove_stale_temporaries, temp_path_for
+    from pansharp_cli.io.fsutil import remove_stale_temporaries, temp_path_for
 
     target = tmp_path / "f.tif"
     mine = temp_path_for(target)
@@ -827,10 +827,10 @@ def test_a_full_disk_is_named_once_and_leaves_nothing(tmp_path, full_disk):
 
 def test_the_library_option_types_refuse_the_numbers_the_cli_refuses(tmp_path):
     """The checks live in the option types, so the Python API gets them too (issue 17 §3)."""
-    from pansharp_cli.adapt import AdaptOptions
+    from pansharp_cli.learn.adapt import AdaptOptions
     from pansharp_cli.errors import UsageError
-    from pansharp_cli.infer import parse_shard
-    from pansharp_cli.physics import MTF, MTFSettings
+    from pansharp_cli.pipelines.infer import parse_shard
+    from pansharp_cli.physics.operators import MTF, MTFSettings
 
     inf = float("inf")
     for make, match in ((lambda: MTFSettings(sigma=inf), "--sigma"), (lambda: MTFSettings(sigma=1e400), "--sigma"),

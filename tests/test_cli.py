@@ -103,8 +103,8 @@ def test_usage_errors_exit_2(pair, tmp_path):
 def test_without_a_method_infer_uses_the_default_model(pair, tmp_path, monkeypatch):
     import torch
 
-    from pansharp_cli.nets import PanNet, PanNetConfig
-    from pansharp_cli.train import save_weights
+    from pansharp_cli.learn.nets import PanNet, PanNetConfig
+    from pansharp_cli.learn.weights import save_weights
 
     monkeypatch.setenv("PANSHARP_DEFAULT_MODEL", str(tmp_path / "missing.safetensors"))
     _one_line_error(run("infer", pair[0], "-o", tmp_path / "o.tif"), "default model is not installed", "--method")
@@ -159,8 +159,8 @@ def test_cog_and_preview(pair, tmp_path):
 def test_infer_with_a_model_checks_bands_and_usage(pair, tmp_path):
     import torch
 
-    from pansharp_cli.nets import PanNet, PanNetConfig
-    from pansharp_cli.train import save_weights
+    from pansharp_cli.learn.nets import PanNet, PanNetConfig
+    from pansharp_cli.learn.weights import save_weights
 
     torch.manual_seed(0)
     w3 = tmp_path / "three_band.safetensors"
@@ -180,7 +180,7 @@ def test_ms_block_through_infer_and_score(tmp_path):
     from rasterio.transform import Affine
 
     from conftest import PAN_T, write_tif
-    from pansharp_cli.rasters import lr_grid_transform
+    from pansharp_cli.io.rasters import lr_grid_transform
 
     rng = np.random.default_rng(0)
     blocky = np.kron(rng.uniform(100, 1500, (4, 16, 16)).astype(np.uint16), np.ones((1, 2, 2), np.uint16))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pansharp_cli.synthetic import write_synthetic_scene
+from pansharp_cli.experiments.synthetic import write_synthetic_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,5 @@
-"""The package's shape: its modules import each other without cycles, and nothing imports the CLI."""
+"""The package's shape, read from its imports (function-level ones included): layers that only
+look down, no cycles, no pipeline that uses another, nothing that imports the CLI, short modules."""
 
 import ast
 from pathlib import Path
@@ -6,22 +7,54 @@ from pathlib import Path
 import pansharp_cli
 
 PACKAGE = Path(pansharp_cli.__file__).resolve().parent  # the package imported, wherever it is
+LOW = ("io", "physics", "transforms", "tiling", "metrics")  # know nothing of learning, methods or jobs
+ABOVE_LOW = ("learn", "methods", "pipelines", "cli", "experiments")
+# Modules allowed past ~500 lines, each with its reason.
+LONG = {
+    "cli": "the Typer app: every option of four subcommands (being split into cli/ modules, issue 19)",
+    "pipelines.infer": "one scene, many scenes, the fusers and the writer (being split, issue 19)",
+    "io.rasters": "reading, pairing and aligning rasters (being split into reading / pairing, issue 19)",
+    "pipelines.train": "the training loop with resume, evaluation and data parallelism (being split, issue 19)",
+    "physics.operators": "MTF kernels, A_SR and its adjoint, SRF, noise (being split by topic, issue 19)",
+    "metrics.tiled": "every metric of score accumulated tile by tile (being merged with the whole-image "
+                     "functions, issue 19)",
+}
+
+
+def _name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
 def _imports() -> dict[str, set[str]]:
-    """Module → the package modules it imports (at the top or inside functions)."""
+    """Module (dotted, under the package; a package by its ``__init__``) → the package modules it
+    imports, at the top or inside functions."""
+    files = {_name(p): p for p in PACKAGE.rglob("*.py")}
     graph = {}
-    for path in PACKAGE.glob("*.py"):
+    for name, path in files.items():
+        here = name.split(".") if name else []
+        package = here if path.name == "__init__.py" else here[:-1]
         deps = set()
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.level == 1:
-                if node.module:
-                    deps.add(node.module.split(".")[0])
-                else:
-                    deps |= {a.name for a in node.names}
-        graph[path.stem] = deps & {p.stem for p in PACKAGE.glob("*.py")}
-    assert {"cli", "infer", "losses", "competitors"} <= graph.keys(), PACKAGE  # never vacuous
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level == 0:
+                if not (node.module or "").startswith("pansharp_cli"):
+                    continue
+                base = node.module.split(".")[1:]
+            else:
+                base = package[:len(package) - (node.level - 1)] + (node.module.split(".") if node.module else [])
+            target = ".".join(base)
+            for alias in node.names:
+                sub = f"{target}.{alias.name}" if target else alias.name
+                deps.add(sub if sub in files else target)
+        graph[name] = {d for d in deps if d in files and d != name}
+    assert {"cli", "pipelines.infer", "learn.losses", "io.rasters", "metrics.tiled"} <= graph.keys(), PACKAGE
     return graph
+
+
+def _room(module: str) -> str:
+    return module.split(".")[0]
 
 
 def test_no_import_cycles():
@@ -42,5 +75,49 @@ def test_no_import_cycles():
         visit(m, [])
 
 
-def test_nothing_imports_the_cli():
-    assert [m for m, deps in _imports().items() if "cli" in deps] == []
+def test_the_low_layers_know_nothing_of_learning_methods_or_jobs():
+    bad = {m: sorted(d for d in deps if _room(d) in ABOVE_LOW)
+           for m, deps in _imports().items() if _room(m) in LOW}
+    assert {m: d for m, d in bad.items() if d} == {}
+
+
+ORDER = ("experiments", "cli", "pipelines", "methods", "learn", "metrics", "physics", "transforms", "tiling", "io")
+
+
+def test_each_folder_imports_only_the_folders_below_it():
+    """The README's Layout lists the folders in this order."""
+    graph = _imports()
+    assert {_room(m) for m in graph if m and not (PACKAGE / f"{m}.py").is_file()} == set(ORDER)
+    bad = {m: sorted(d for d in deps if _room(d) in ORDER and ORDER.index(_room(d)) < ORDER.index(_room(m)))
+           for m, deps in graph.items() if _room(m) in ORDER}
+    assert {m: d for m, d in bad.items() if d} == {}
+
+
+def test_learning_uses_no_method_or_job_and_methods_no_job():
+    graph = _imports()
+    bad = {m: sorted(d for d in deps if _room(d) in ("methods", "pipelines", "cli", "experiments"))
+           for m, deps in graph.items() if _room(m) == "learn"}
+    bad |= {m: sorted(d for d in deps if _room(d) in ("pipelines", "cli", "experiments"))
+            for m, deps in graph.items() if _room(m) == "methods"}
+    assert {m: d for m, d in bad.items() if d} == {}
+
+
+def test_no_pipeline_uses_another_and_nothing_imports_the_cli():
+    graph = _imports()
+    pipelines = {m: sorted(d for d in deps if _room(d) == "pipelines" and d != "pipelines")
+                 for m, deps in graph.items() if _room(m) == "pipelines"}
+    assert {m: d for m, d in pipelines.items() if d} == {}
+    assert sorted(m for m, deps in graph.items() if _room(m) != "cli" and any(_room(d) == "cli" for d in deps)) == []
+
+
+def test_the_top_level_modules_import_only_each_other():
+    graph = _imports()
+    top = {m for m in graph if "." not in m and (PACKAGE / f"{m}.py").is_file()}
+    assert {"errors", "choices", "installed", "signals"} <= top
+    assert {m: sorted(graph[m] - top - {""}) for m in top if graph[m] - top - {""}} == {}
+
+
+def test_no_module_past_about_500_lines_without_a_reason():
+    lines = {_name(p): len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
+    assert sorted(m for m, n in lines.items() if n > 520 and m not in LONG) == []
+    assert sorted(m for m in LONG if lines.get(m, 0) <= 520) == []  # a reason that no longer applies goes

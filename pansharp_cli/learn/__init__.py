@@ -1,0 +1,1 @@
+"""Networks, losses, objectives, weights and checkpoints, precision, distributed training, run logs."""

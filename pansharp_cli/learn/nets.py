@@ -1,0 +1,200 @@
+"""PanNet (Yang et al. 2017), the common backbone of every loss in the paper (``SPEC.md`` §4).
+
+``x̂ = up(y_ms) + g([hp(pan), up(hp(y_ms))])`` where ``g`` is conv3×3 → ReLU → residual blocks
+(conv-ReLU-conv + skip) → conv3×3 to C bands, ``hp(z) = z − box_k(z)`` and ``up`` is
+:func:`resample.upsample` (bicubic, intensities kept; not the adjoint of decimation).
+
+Shapes: ``ms`` ``(B, C, h, w)``, ``pan`` ``(B, 1, H, W)`` with ``H ≤ r·h``; output ``(B, C, H, W)``.
+Fully convolutional: any tile size works. The high-pass box is ``k`` pan pixels (the paper's
+51 at 1024 px; :func:`highpass_size` scales it with the tile) and ``odd(k / r)`` LR pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..errors import PansharpError, check_shape
+from ..physics.resample import upsample
+
+
+DETAIL_MODES = ("add", "mul")
+TRUNK_TILE = 384  # pan pixels: the convolutions run on tiles of this side (see PanNet._trunk)
+MAX_LOG_GAIN = 4.0  # "mul": a pixel's value is scaled by at most e^4 either way
+
+
+def highpass_size(tile: int) -> int:
+    """Odd box size ≈ tile / 20 (51 at 1024 px, 13 at 256 px), at least 3."""
+    k = max(3, round(tile / 20))
+    return k if k % 2 else k + 1
+
+
+def _odd(n: float) -> int:
+    k = max(1, round(n))
+    return k if k % 2 else k + 1
+
+
+@dataclass(frozen=True)
+class PanNetConfig:
+    """Everything needed to rebuild a PanNet (stored beside its weights)."""
+
+    bands: int = 4
+    ratio: int = 4
+    features: int = 32
+    blocks: int = 4
+    batch_norm: bool = False
+    highpass: int = 51  # box side at pan scale, odd
+    upsample: str = "bicubic"
+    detail: str = "add"  # "add": up(ms) + g(...) (PanNet); "mul": up(ms) · exp(g(...))
+
+    def __post_init__(self) -> None:
+        if self.highpass < 1 or self.highpass % 2 == 0:
+            raise PansharpError(f"high-pass box size must be odd, got {self.highpass}")
+        if self.detail not in DETAIL_MODES:
+            raise PansharpError(f"unknown detail mode {self.detail!r}; choose from {', '.join(DETAIL_MODES)}")
+
+    @property
+    def highpass_lr(self) -> int:
+        return _odd(self.highpass / self.ratio)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def box_highpass(z: torch.Tensor, size: int) -> torch.Tensor:
+    """``z − mean_{size×size}(z)`` with reflect padding (replicate when the image is too small);
+    the mean is taken as a row mean of column means (the same up to float rounding)."""
+    if size == 1:
+        return torch.zeros_like(z)
+    p = size // 2
+    mode = "reflect" if min(z.shape[-2:]) > p else "replicate"
+    padded = F.pad(z, (p, p, p, p), mode=mode)
+    # The box is separable: two 1-D means cost 2k per pixel instead of k² (51×51 at 1024 px was
+    # half the network's forward time).
+    return z - F.avg_pool2d(F.avg_pool2d(padded, (1, size), stride=1), (size, 1), stride=1)
+
+
+class _ResBlock(nn.Module):
+    def __init__(self, n: int, batch_norm: bool):
+        super().__init__()
+        layers: list[nn.Module] = [nn.Conv2d(n, n, 3, padding=1)]
+        if batch_norm:
+            layers.append(nn.BatchNorm2d(n))
+        layers.append(nn.ReLU(inplace=True))
+        layers.append(nn.Conv2d(n, n, 3, padding=1))
+        if batch_norm:
+            layers.append(nn.BatchNorm2d(n))
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.body(x).add_(x)  # in place: the last conv's output is not needed for its backward
+
+
+class PanNet(nn.Module):
+    """PanNet; see the module docstring. About 77k parameters for 4 bands."""
+
+    def __init__(self, config: PanNetConfig):
+        super().__init__()
+        self.config = config
+        c, n = config.bands, config.features
+        self.head = nn.Sequential(nn.Conv2d(c + 1, n, 3, padding=1), nn.ReLU(inplace=True))
+        self.blocks = nn.Sequential(*[_ResBlock(n, config.batch_norm) for _ in range(config.blocks)])
+        self.tail = nn.Conv2d(n, c, 3, padding=1)
+
+    def forward(self, ms: torch.Tensor, pan: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        check_shape(ms, ["B", cfg.bands, "h", "w"], "ms")
+        check_shape(pan, [ms.shape[0], 1, "H", "W"], "pan")
+        size = tuple(pan.shape[-2:])
+        up = upsample(ms, cfg.ratio, cfg.upsample, size=size)
+        hp_ms = upsample(box_highpass(ms, cfg.highpass_lr), cfg.ratio, cfg.upsample, size=size)
+        g = self._trunk(torch.cat([box_highpass(pan, cfg.highpass), hp_ms], 1))
+        if cfg.detail == "mul":
+            return up * torch.exp(g.clamp(-MAX_LOG_GAIN, MAX_LOG_GAIN))
+        return up + g
+
+    def _trunk(self, z: torch.Tensor) -> torch.Tensor:
+        """The convolutions ``g``: ``(B, C+1, H, W)`` → ``(B, C, H, W)``, run channels-last and,
+        past ``TRUNK_TILE`` pixels, on ``TRUNK_TILE``² tiles each read with a halo of one pixel
+        per convolution (the receptive field), so every output pixel sees exactly the inputs it
+        sees on the whole image (zero padding only at the image's own border).
+
+        Convention: the same values as one pass up to float rounding (≤ 1e-6 measured). Why:
+        on this CPU a 3×3 32→32 convolution runs ~300 GFLOP/s channels-last on tiles up to 384
+        px but ~105 GFLOP/s in NCHW at any size and ~190 channels-last at 512 px and above (its
+        activations leave the cache), so the cost per pixel would grow with the image.
+        Batch norm in training mode normalises over what it is given: then one pass.
+        """
+        z = z.contiguous(memory_format=torch.channels_last)
+        h, w = z.shape[-2:]
+        if (h <= TRUNK_TILE and w <= TRUNK_TILE) or (self.config.batch_norm and self.training):
+            return self._convs(z)
+        halo = 2 + 2 * self.config.blocks
+        rows = []
+        for y0 in range(0, h, TRUNK_TILE):
+            y1 = min(y0 + TRUNK_TILE, h)
+            a, b = max(0, y0 - halo), min(h, y1 + halo)
+            cols = []
+            for x0 in range(0, w, TRUNK_TILE):
+                x1 = min(x0 + TRUNK_TILE, w)
+                c, d = max(0, x0 - halo), min(w, x1 + halo)
+                t = self._convs(z[..., a:b, c:d])
+                cols.append(t[..., y0 - a: y1 - a, x0 - c: x1 - c])
+            rows.append(torch.cat(cols, -1))
+        return torch.cat(rows, -2)
+
+    def _convs(self, z: torch.Tensor) -> torch.Tensor:
+        return self.tail(self.blocks(self.head(z)))
+
+    def halo(self) -> int:
+        """Pan pixels beyond which a pixel's output does not depend on the input (receptive
+        field of the convolutions plus the high-pass boxes and the bicubic support)."""
+        cfg = self.config
+        convs = 2 + 2 * cfg.blocks
+        lr = (cfg.highpass_lr // 2 + 3) * cfg.ratio
+        return convs + max(cfg.highpass // 2, lr) + cfg.ratio
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+class UNet(nn.Module):
+    """A small U-Net of ``levels`` levels (the paper's inpainting network, ``SPEC.md`` §4):
+    ``x̂ = y + u(y)``, ``u`` = per level two conv3×3-ReLU, 2×2 average pooling down, bilinear ×2
+    up with the skip concatenated, features ``base · 2^level``.
+
+    Shapes: ``(B, C, H, W)`` → ``(B, C, H, W)``, ``H`` and ``W`` divisible by ``2^(levels−1)``.
+    """
+
+    def __init__(self, channels: int = 3, base: int = 16, levels: int = 4):
+        super().__init__()
+        if levels < 1:
+            raise PansharpError(f"a U-Net needs at least one level (got {levels})")
+        self.channels, self.base, self.levels = channels, base, levels
+        width = [base * 2 ** i for i in range(levels)]
+
+        def double(a: int, b: int) -> nn.Sequential:
+            return nn.Sequential(nn.Conv2d(a, b, 3, padding=1), nn.ReLU(inplace=True),
+                                 nn.Conv2d(b, b, 3, padding=1), nn.ReLU(inplace=True))
+
+        self.down = nn.ModuleList([double(channels if i == 0 else width[i - 1], width[i]) for i in range(levels)])
+        self.up = nn.ModuleList([double(width[i + 1] + width[i], width[i]) for i in range(levels - 1)])
+        self.out = nn.Conv2d(width[0], channels, 1)
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        check_shape(y, ["B", self.channels, "H", "W"], "y")
+        k = 2 ** (self.levels - 1)
+        if y.shape[-2] % k or y.shape[-1] % k:
+            raise PansharpError(f"a {self.levels}-level U-Net needs sides divisible by {k} (got {tuple(y.shape[-2:])})")
+        skips, z = [], y
+        for i, block in enumerate(self.down):
+            z = block(z if i == 0 else F.avg_pool2d(z, 2))
+            skips.append(z)
+        for i in reversed(range(self.levels - 1)):
+            z = F.interpolate(z, scale_factor=2, mode="bilinear", align_corners=False)
+            z = self.up[i](torch.cat([z, skips[i]], 1))
+        return y + self.out(z)

@@ -1,0 +1,93 @@
+"""The network's arithmetic at inference: one context manager for fp32, tf32 and bf16.
+
+- ``fp32``: IEEE float32 everywhere. On GPUs this turns off the TensorFloat-32 convolutions
+  that cuDNN uses by default, so that ``fp32`` means the same on every device.
+- ``tf32``: float32 tensors, convolutions and matrix products on TensorFloat-32 tensor cores
+  (10-bit mantissa; NVIDIA Ampere and later). A GPU format: refused on other devices.
+- ``bf16``: bfloat16 autocast (oneDNN's AMX kernels on CPUs that have them, tensor cores on
+  GPUs). Its effect on quality is measured in ``benchmarks/README.md``.
+
+The flags are torch's process-wide ``fp32_precision`` settings (torch ≥ 2.9; the older
+``allow_tf32`` flags before), restored on exit.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import torch
+
+from ..choices import PRECISIONS
+from ..errors import UsageError
+
+CPUINFO = Path("/proc/cpuinfo")
+FAST_BF16_FLAGS = ("amx_bf16", "avx512_bf16")  # the CPU flags that make bfloat16 arithmetic fast
+
+
+def cpu_bf16_fast(cpuinfo: Path = CPUINFO) -> bool | None:
+    """Whether this CPU does bfloat16 in hardware (AMX-BF16 or AVX512-BF16, from the Linux
+    ``/proc/cpuinfo`` flags): True, False, or None where it cannot tell (no such file).
+
+    Measured (benchmarks/README.md): bf16 inference is about 2.6× faster than fp32 with AMX,
+    and 6.5× slower on an AMD EPYC with AVX2 only, where the bf16 arithmetic is emulated.
+    """
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return None
+    flags = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags |= set(line.split(":", 1)[-1].split())
+    if not flags:
+        return None
+    return any(f in flags for f in FAST_BF16_FLAGS)
+
+
+def notes(precision: str, device: torch.device | str) -> list[str]:
+    """What to say about ``precision`` on ``device`` before running: bf16 on a CPU without
+    hardware bfloat16 is several times slower than fp32."""
+    if precision != "bf16" or torch.device(device).type != "cpu" or cpu_bf16_fast() is not False:
+        return []
+    return [f"--precision bf16 on this CPU ({torch.backends.cpu.get_cpu_capability()}, no AMX-BF16 or "
+            "AVX512-BF16) is emulated: about 6.5x slower than fp32 on an AMD EPYC with AVX2 (measured); "
+            "bf16 pays only on CPUs with AMX or AVX512-BF16 and on GPUs"]
+
+
+
+def check(precision: str, device: torch.device | str) -> None:
+    """Raise :class:`UsageError` unless ``precision`` is known and runs on ``device``."""
+    if precision not in PRECISIONS:
+        raise UsageError(f"unknown precision {precision!r}; choose from {', '.join(PRECISIONS)}")
+    kind = torch.device(device).type
+    if precision == "tf32" and kind != "cuda":
+        raise UsageError(f"--precision tf32 is a GPU format (TensorFloat-32 tensor cores) and the network runs "
+                         f"on {kind} here: use fp32, or bf16 on a CPU with AMX")
+
+
+def _flag_owners() -> tuple[tuple[object, str], tuple[object, str]]:
+    """The (object, attribute) of the convolution and the matrix-product TF32 flags: the
+    ``fp32_precision`` settings where torch has them ("tf32" / "ieee"), else ``allow_tf32``."""
+    conv = getattr(torch.backends.cudnn, "conv", None)
+    if conv is not None and hasattr(conv, "fp32_precision"):
+        return (conv, "fp32_precision"), (torch.backends.cuda.matmul, "fp32_precision")
+    return (torch.backends.cudnn, "allow_tf32"), (torch.backends.cuda.matmul, "allow_tf32")
+
+
+@contextmanager
+def arithmetic(precision: str, device: torch.device | str) -> Iterator[None]:
+    """Run the enclosed network calls in ``precision`` on ``device`` (see the module's doc)."""
+    check(precision, device)
+    device = torch.device(device)
+    owners = _flag_owners()
+    saved = [getattr(o, a) for o, a in owners]
+    tf32 = precision == "tf32"
+    for o, a in owners:
+        setattr(o, a, ("tf32" if tf32 else "ieee") if a == "fp32_precision" else tf32)
+    try:
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+            yield
+    finally:
+        for (o, a), v in zip(owners, saved):
+            setattr(o, a, v)

@@ -1,0 +1,1 @@
+"""The fusion methods that need no learning (interp, Brovey, GS, HCS)."""

@@ -1,0 +1,78 @@
+"""Bands that are not spectral bands the pan can sharpen: constant ones, and ones against the pan.
+
+An alpha or mask channel (255 everywhere) in a delivery passes every check of the pairing, and
+a fusion then treats it as a colour: the pan's detail is injected into it, the metrics average
+it in. A band whose values fall where the pan's rise (a wrong band order, an index product)
+gets detail of the wrong sign. Both are found on a sample of the scene: the windows that the
+MTF estimate reads (:func:`mtf_estimate.sample_windows`, at most 16 of 512² pan pixels), with
+the pan averaged over each MS pixel's r×r footprint.
+
+Conventions: a band is constant when its valid sampled values span less than ``CONSTANT`` in
+[0, 1] units (the file's value / its scale); it is against the pan when its Pearson correlation
+with the averaged pan, over valid pixels, is below ``NEGATIVE``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..errors import PansharpError
+
+CONSTANT = 1e-6  # spread of values, [0, 1] units
+NEGATIVE = -0.2  # Pearson correlation with the pan at the MS scale
+
+
+def band_stats(windows, ratio: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per band: (min, max, correlation with the r×r-averaged pan) over valid pixels of
+    ``windows`` (each ``(ms (C, h, w), ms_valid (h, w), pan (1, H, W), pan_valid (H, W))``
+    tensors, ``H ≈ r·h``). Returns three ``(C,)`` float64 arrays; the correlation is NaN where
+    a band or the pan has no spread."""
+    xs, ys = [], []
+    for ms, mv, pan, pv in windows:
+        # LR pixels whose whole r×r footprint lies in the pan window (a last partial one does not)
+        h, w = min(ms.shape[-2], pan.shape[-2] // ratio), min(ms.shape[-1], pan.shape[-1] // ratio)
+        p = pan[..., : h * ratio, : w * ratio].double()
+        ok = pv[: h * ratio, : w * ratio].double()
+        pan_lr = F.avg_pool2d(p[None] * ok[None, None], ratio)[0, 0]
+        frac = F.avg_pool2d(ok[None, None], ratio)[0, 0]
+        keep = mv[:h, :w] & (frac > 0.999)
+        xs.append(ms[:, :h, :w][:, keep].double())
+        ys.append((pan_lr / frac.clamp_min(1e-12))[keep])
+    if not xs:
+        raise PansharpError("no window to check the bands on")
+    x, y = torch.cat(xs, 1).numpy(), torch.cat(ys).numpy()
+    if x.shape[1] < 2:
+        c = x.shape[0]
+        return np.full(c, np.nan), np.full(c, np.nan), np.full(c, np.nan)
+    xc, yc = x - x.mean(1, keepdims=True), y - y.mean()
+    den = np.sqrt((xc * xc).sum(1) * (yc * yc).sum())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = np.where(den > 0, (xc @ yc) / np.where(den > 0, den, 1), np.nan)
+    return x.min(1), x.max(1), corr
+
+
+def check_bands(pair, windows=None) -> list[str]:
+    """Refuse a pair with a constant MS band, naming the ``-b`` that selects the others; return
+    a note for each band against the pan. ``pair`` is a :class:`rasters.ScenePair`; ``windows``
+    default to :func:`mtf_estimate.sample_windows` of it."""
+    from .mtf_estimate import sample_windows
+
+    windows = sample_windows(pair) if windows is None else windows
+    lo, hi, corr = band_stats(windows, pair.ratio)
+    file_bands = list(pair.ms_bands) if pair.ms_bands else list(range(1, pair.bands + 1))
+    constant = [b for b, a, z in zip(file_bands, lo, hi, strict=True) if np.isfinite(a) and z - a < CONSTANT]
+    if constant:
+        rest = [b for b in file_bands if b not in constant]
+        names = ", ".join(map(str, constant))
+        fix = (f"select the others with -b {','.join(map(str, rest))}" if rest
+               else "no band varies: nothing to sharpen")
+        raise PansharpError(f"{pair.ms_path}: band{'s' if len(constant) > 1 else ''} {names} "
+                            f"{'are' if len(constant) > 1 else 'is'} constant over the sampled scene "
+                            f"(value {lo[file_bands.index(constant[0])]:.4g} of the file's scale): not a spectral "
+                            f"band (an alpha or mask channel?); {fix}")
+    return [f"{pair.ms_path.name}: band {b} correlates negatively with the pan (r = {c:.2f} at the MS scale): "
+            "fusion will inject the pan's detail into it with the wrong sign; check the band order, or leave "
+            "it out with -b"
+            for b, c in zip(file_bands, corr, strict=True) if np.isfinite(c) and c < NEGATIVE]

@@ -1,0 +1,300 @@
+"""The MTF of a real MS/pan pair, estimated from the pair itself (``--sigma auto``).
+
+Model (``SPEC.md`` §1): the MS is the high-resolution scene blurred by a Gaussian MTF and
+decimated, ``ms = (k_σ * x)↓r``, and the pan is close to a linear mix of the scene's bands. If σ
+is the MS's blur relative to the pan, the pan degraded by the same blur, ``A_SR(pan; σ)``, is then
+a linear combination of the MS bands plus a constant; at any other σ it is not. σ is therefore
+found by a 1-D search: at each σ of a grid, the least-squares fit of ``A_SR(pan; σ)`` on the MS
+bands and a constant (the SRF regressed at each σ), and the σ of the smallest relative residual,
+refined by a parabola in ``log σ``. Estimating the blur that relates the pan to the MS from the
+pair alone is the idea of semiblind estimation (Vivone, Simões, Dalla Mura et al., "Pansharpening
+based on semiblind deconvolution", IEEE TGRS 2015); this search is our own, simpler form of it.
+
+One σ serves every MS band: the per-band differences of the sensor presets (QuickBird's NIR at
+0.22 against 0.30–0.34) are not resolved by this fit, whose regression weights absorb them.
+
+Conventions:
+
+* σ in pan pixels; the gain is the Nyquist gain of the MS relative to the pan,
+  ``G = exp(−π²σ²/(2r²))`` (:func:`physics.sigma_from_gain` inverted). The pan is degraded with
+  the same kernel (the estimate is the blur between the two).
+* Decimation keeps LR pixel ``i`` at pan pixel ``r·i`` (as :func:`physics.a_sr`); reflect padding.
+* Bounded cost: at most :data:`MAX_WINDOWS` windows of :data:`WINDOW` pan pixels on a grid over the
+  scene (a smaller scene is one window); in each, LR pixels within the largest kernel's reach of a
+  window edge or of an invalid pixel are not counted; the normal equations are summed over windows.
+* Falls back to the toolboxes' generic gains, 0.3 (MS) and 0.15 (pan), when the scene has too few
+  valid LR pixels, no spatial detail, or the smallest residual lies at an end of the grid, and
+  says why (:attr:`MTFEstimate.fallback`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from . import operators as physics
+
+GAIN_RANGE = (0.95, 0.002)  # the searched relative Nyquist gains (σ from 0.10·r to 1.12·r)
+COARSE, FINE = 20, 9  # grid points: the whole range, then between the neighbours of the best
+WINDOW, MAX_WINDOWS = 512, 16  # pan pixels; windows read
+MIN_SAMPLES = 256  # valid LR pixels needed
+GENERIC_MS_GAIN, GENERIC_PAN_GAIN = 0.3, 0.15  # the toolboxes' defaults for an unknown sensor
+
+
+@dataclass(frozen=True)
+class MTFEstimate:
+    """What :func:`estimate` found (or why it fell back to the generic gains)."""
+
+    ms_gain: float  # relative Nyquist gain of every MS band
+    pan_gain: float  # the pan's kernel (the same as the MS's for an estimate)
+    sigma: float | None  # pan pixels; None when it fell back
+    residual: float | None  # relative residual of the fit at sigma
+    samples: int  # LR pixels used
+    windows: int
+    ratio: int
+    fallback: str | None = None  # why the generic gains were used
+
+    def describe_line(self) -> str:
+        if self.fallback is not None:
+            return (f"generic Nyquist gains {self.ms_gain:g} (MS) and {self.pan_gain:g} (pan): no estimate from the "
+                    f"pair ({self.fallback})")
+        return (f"estimated from the pair: relative Nyquist gain {self.ms_gain:.3f} (sigma {self.sigma:.3f} pan px, "
+                f"ratio {self.ratio}) for every MS band and the pan; fit residual {self.residual:.4f} on "
+                f"{self.samples} LR pixels of {self.windows} window(s)")
+
+
+def _degrade(pan: torch.Tensor, sigma: float, ratio: int, radius: int) -> torch.Tensor:
+    """``A_SR(pan; σ)`` computed at the decimated positions only: ``(1, 1, H, W)`` →
+    ``(1, 1, ⌈H/r⌉, ⌈W/r⌉)``, reflect padding by ``radius`` (≥ the kernel's)."""
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    g = torch.from_numpy(np.exp(-x * x / (2 * sigma * sigma)))
+    g = (g / g.sum()).to(pan.dtype)
+    p = F.pad(pan, (radius, radius, radius, radius), mode="reflect")
+    p = F.conv2d(p, g.view(1, 1, 1, -1), stride=(1, ratio))
+    return F.conv2d(p, g.view(1, 1, -1, 1), stride=(ratio, 1))
+
+
+class _Sums:
+    """Normal equations of ``A_SR(pan; σ) ≈ Σ_c w_c ms_c + b``, one set per σ."""
+
+    def __init__(self, sigmas: np.ndarray, bands: int):
+        p = bands + 1
+        self.sigmas = sigmas
+        self.xtx = torch.zeros(len(sigmas), p, p, dtype=torch.float64)
+        self.xty = torch.zeros(len(sigmas), p, dtype=torch.float64)
+        self.yy = torch.zeros(len(sigmas), dtype=torch.float64)
+        self.y = torch.zeros(len(sigmas), dtype=torch.float64)
+        self.n = 0
+
+    def residuals(self) -> np.ndarray:
+        """Relative residual per σ: RSS / total sum of squares about the mean."""
+        out = []
+        for k in range(len(self.sigmas)):
+            beta = torch.linalg.lstsq(self.xtx[k], self.xty[k].unsqueeze(-1)).solution.squeeze(-1)
+            rss = float(self.yy[k] - self.xty[k] @ beta)
+            tss = float(self.yy[k] - self.y[k] ** 2 / self.n)
+            out.append(max(rss, 0.0) / tss if tss > 0 else math.nan)
+        return np.array(out)
+
+
+def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
+    """``(h, w)`` bool: True within ``radius`` pixels (a square) of a True pixel; a square max
+    is separable, so two 1-D passes."""
+    if radius <= 0 or not bool(bad.any()):
+        return bad
+    x = bad[None, None].float()
+    x = F.max_pool2d(x, (1, 2 * radius + 1), stride=1, padding=(0, radius))
+    return F.max_pool2d(x, (2 * radius + 1, 1), stride=1, padding=(radius, 0))[0, 0] > 0
+
+
+@dataclass
+class _Window:
+    """One window ready for every σ: the pan, the LR pixels counted and their design matrix."""
+
+    pan: torch.Tensor  # (1, 1, H, W) float32
+    keep: torch.Tensor  # (h, w) bool
+    x: torch.Tensor  # (C+1, n) float64: the MS bands and a constant
+    xtx: torch.Tensor  # (C+1, C+1)
+
+
+def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_valid: torch.Tensor, ratio: int,
+             radius: int) -> _Window | None:
+    """``ms (C, h, w)``, ``ms_valid (h, w)``, ``pan (1, H, W)``, ``pan_valid (H, W)`` with
+    ``H = r·h``: the LR pixels away from the window's edges and from invalid pixels by a kernel's
+    reach (``radius`` pan pixels); None when none is left."""
+    c, h, w = ms.shape
+    reach = -(-radius // ratio) + 1  # LR pixels a kernel reaches
+    if h <= 2 * reach or w <= 2 * reach:
+        return None
+    bad = _dilate(~pan_valid, radius)[::ratio, ::ratio][:h, :w] | _dilate(~ms_valid, reach)
+    keep = ~bad
+    keep[:reach] = keep[-reach:] = False
+    keep[:, :reach] = keep[:, -reach:] = False
+    n = int(keep.sum())
+    if n == 0:
+        return None
+    x = torch.cat([ms.double()[:, keep], torch.ones(1, n, dtype=torch.float64)])
+    return _Window(pan[None].float(), keep, x, x @ x.T)  # the blur in float32, the sums in float64
+
+
+def _accumulate(sums: _Sums, win: _Window, ratio: int, radius: int) -> None:
+    """Add one prepared window's normal equations at every σ of ``sums``."""
+    h, w = win.keep.shape
+    for k, sigma in enumerate(sums.sigmas):
+        y = _degrade(win.pan, float(sigma), ratio, radius)[0, 0, :h, :w][win.keep].double()
+        sums.xtx[k] += win.xtx
+        sums.xty[k] += win.x @ y
+        sums.yy[k] += y @ y
+        sums.y[k] += y.sum()
+    sums.n += win.x.shape[1]
+
+
+def _best(sigmas: np.ndarray, res: np.ndarray) -> tuple[int, float]:
+    """Index of the smallest residual and the σ of a parabola's vertex through it and its
+    neighbours, in ``log σ`` (the grid point itself at an end or a flat spot)."""
+    i = int(np.nanargmin(res))
+    if i == 0 or i == len(sigmas) - 1:
+        return i, float(sigmas[i])
+    x, y = np.log(sigmas[i - 1:i + 2]), res[i - 1:i + 2]
+    den = (x[0] - x[1]) * (x[0] - x[2]) * (x[1] - x[2])
+    a = (x[2] * (y[1] - y[0]) + x[1] * (y[0] - y[2]) + x[0] * (y[2] - y[1])) / den
+    b = (x[2] ** 2 * (y[0] - y[1]) + x[1] ** 2 * (y[2] - y[0]) + x[0] ** 2 * (y[1] - y[2])) / den
+    if a <= 0:
+        return i, float(sigmas[i])
+    return i, float(np.exp(np.clip(-b / (2 * a), x[0], x[2])))
+
+
+def _fallback(ratio: int, samples: int, windows: int, why: str) -> MTFEstimate:
+    return MTFEstimate(GENERIC_MS_GAIN, GENERIC_PAN_GAIN, None, None, samples, windows, ratio, why)
+
+
+def estimate(windows, ratio: int) -> MTFEstimate:
+    """Estimate the relative MTF from ``windows``: a list of ``(ms (C, h, w), ms_valid (h, w),
+    pan (1, r·h, r·w), pan_valid (r·h, r·w))`` tensors (see the module docstring)."""
+    windows = list(windows)
+    gains = np.exp(np.linspace(math.log(GAIN_RANGE[0]), math.log(GAIN_RANGE[1]), COARSE))
+    coarse = np.array([physics.sigma_from_gain(g, ratio) for g in gains])
+    bands = windows[0][0].shape[0] if windows else 1
+    radius = physics.kernel_radius(float(coarse.max()))
+    ready = [p for p in (_prepare(*win, ratio, radius) for win in windows) if p is not None]
+    used = len(ready)
+
+    def search(sigmas: np.ndarray) -> tuple[_Sums, int]:
+        sums = _Sums(sigmas, bands)
+        for win in ready:
+            _accumulate(sums, win, ratio, radius)
+        return sums, used
+
+    sums, used = search(coarse)
+    if sums.n < MIN_SAMPLES:
+        return _fallback(ratio, sums.n, used, f"{sums.n} valid LR pixels away from edges and nodata, "
+                                              f"{MIN_SAMPLES} needed")
+    res = sums.residuals()
+    if not np.isfinite(res).any() or float(np.nanmax(res) - np.nanmin(res)) < 1e-3 * float(np.nanmax(res)):
+        return _fallback(ratio, sums.n, used, "no spatial detail to fit: the residual does not depend on the blur")
+    i, _ = _best(coarse, res)
+    if i == 0 or i == len(coarse) - 1:
+        end = "sharper" if i == 0 else "blurrier"
+        return _fallback(ratio, sums.n, used, f"the best fit lies at the {end} end of the searched range "
+                                              f"(gains {GAIN_RANGE[0]}..{GAIN_RANGE[1]})")
+    fine = np.exp(np.linspace(math.log(coarse[i - 1]), math.log(coarse[i + 1]), FINE))
+    sums, used = search(fine)
+    res = sums.residuals()
+    j, sigma = _best(fine, res)
+    gain = math.exp(-(math.pi * sigma) ** 2 / (2 * ratio * ratio))
+    return MTFEstimate(gain, gain, sigma, float(res[j]), sums.n, used, ratio)
+
+
+def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
+    """The windows :func:`estimate` takes, read with :class:`rasters.SceneReader`: the whole
+    scene when it is no larger than ``count`` windows of ``side`` pan pixels, else ``count``
+    windows of ``side`` (aligned to the ratio) on an even grid over it."""
+    from rasterio.windows import Window
+
+    from ..io.rasters import SceneReader
+
+    r = pair.ratio
+    h, w = pair.lr_shape
+    if (r * h) * (r * w) <= count * side * side:
+        boxes = [(0, 0, w, h)]  # (x, y, width, height) in LR pixels
+    else:
+        n = max(1, side // r)
+        per_axis = max(1, int(math.sqrt(count)))
+
+        def starts(size: int) -> list[int]:
+            last = max(0, size - n)
+            return sorted({round(last * i / (per_axis - 1)) for i in range(per_axis)}) if per_axis > 1 else [0]
+
+        boxes = [(x, y, min(n, w), min(n, h)) for y in starts(h) for x in starts(w)]
+    out = []
+    with SceneReader(pair) as reader:
+        for x, y, bw, bh in boxes:
+            ms, mv = reader.read_ms(Window(x, y, bw, bh))
+            pan, pv = reader.read_pan(Window(x * r, y * r, bw * r, bh * r))
+            out.append((torch.from_numpy(ms), torch.from_numpy(mv), torch.from_numpy(pan), torch.from_numpy(pv)))
+    return out
+
+
+def mtf_for_pair(settings: physics.MTFSettings, pair) -> physics.MTF:
+    """The MTF ``settings`` give a :class:`rasters.ScenePair`.
+
+    * ``--sigma auto`` (``estimate``): the one :func:`estimate_pair` measures on it;
+    * a ``--sigma``, ``--sensor`` or recorded gains: those (``settings.for_pair``);
+    * nothing chosen: :func:`sensor_mtf`, the sensor's MTF (the default for real pairs).
+    """
+    if settings.estimate:
+        return _estimated(settings, pair, "")
+    if settings.given:
+        return settings.for_pair(pair)
+    return sensor_mtf(settings, pair)
+
+
+def sensor_mtf(settings: physics.MTFSettings, pair) -> physics.MTF:
+    """The default MTF of a real pair (``SPEC.md`` §1): the preset of the sensor its metadata
+    names (:func:`sensors.recognise`: MS first, then pan) when the preset has the pair's bands,
+    else the estimate from the pair (:func:`estimate_pair`, which itself falls back to the
+    generic gains). ``origin`` says which, and why."""
+    from .sensors import SENSORS, recognise
+
+    found = recognise(pair.ms_path, pair.pan_path)
+    if found is not None and found.sensor is not None:
+        preset = SENSORS[found.sensor]
+        fits = preset.gains_for(pair.bands) is not None or (
+            pair.ms_bands is not None and pair.source_bands in preset.ms_gains)
+        if fits:
+            m = settings.for_pair(pair)
+            return physics.MTF(ratio=m.ratio, sensor=found.sensor, padding=m.padding, selection=m.selection,
+                               source_bands=m.source_bands,
+                               origin=f"sensor preset {found.sensor}, recognised from {found.describe()}")
+        why = f"{found.describe()} names {found.sensor}, whose preset has no {pair.bands}-band gains; "
+    elif found is not None:
+        why = f"{found.describe()} names a platform without an MTF preset; "
+    else:
+        why = "no sensor named in the files' metadata; "
+    return _estimated(settings, pair, why)
+
+
+def _estimated(settings: physics.MTFSettings, pair, why: str) -> physics.MTF:
+    est = estimate_pair(pair)
+    return physics.MTF(ratio=pair.ratio, padding=settings.padding, gains=(est.ms_gain,), pan_gain=est.pan_gain,
+                       origin=why + est.describe_line())
+
+
+_CACHE: dict[tuple, MTFEstimate] = {}
+
+
+def estimate_pair(pair) -> MTFEstimate:
+    """:func:`estimate` on :func:`sample_windows` of a :class:`rasters.ScenePair`, once per pair
+    of files as they are (cached by their fingerprints and how they are read)."""
+    from ..io.fsutil import fingerprint
+
+    key = (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
+           fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.ms_radiometry.scale,
+           pair.pan_radiometry.scale)
+    if key not in _CACHE:
+        _CACHE[key] = estimate(sample_windows(pair), pair.ratio)
+    return _CACHE[key]

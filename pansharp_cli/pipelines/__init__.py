@@ -1,0 +1,1 @@
+"""One module per job (prepare, train, adapt, infer, score), built on the layers below."""

@@ -1,0 +1,1 @@
+"""Walking a raster in windows with halos, in bounded memory."""

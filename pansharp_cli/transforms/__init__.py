@@ -1,0 +1,1 @@
+"""The homography group of the equivariance loss: sampling and warping."""

@@ -1,0 +1,95 @@
+"""The network's arithmetic: flags set inside, restored after; tf32 refused off GPUs."""
+import pytest
+import torch
+
+from pansharp_cli.errors import UsageError
+from pansharp_cli.learn.precision import arithmetic, check
+
+
+def _flags():
+    return torch.backends.cudnn.conv.fp32_precision, torch.backends.cuda.matmul.fp32_precision
+
+
+def test_fp32_is_ieee_inside_and_the_flags_are_restored():
+    before = _flags()
+    with arithmetic("fp32", "cpu"):
+        assert _flags() == ("ieee", "ieee")
+        assert not torch.is_autocast_enabled("cpu")
+    assert _flags() == before
+
+
+def test_bf16_autocasts_the_network_and_restores_on_error():
+    before = _flags()
+    conv = torch.nn.Conv2d(2, 3, 3)
+    with pytest.raises(RuntimeError, match="inside"):
+        with arithmetic("bf16", "cpu"):
+            assert conv(torch.randn(1, 2, 8, 8)).dtype == torch.bfloat16
+            raise RuntimeError("inside")
+    assert _flags() == before and conv(torch.randn(1, 2, 8, 8)).dtype == torch.float32
+
+
+def test_tf32_is_refused_off_a_gpu_and_unknown_names_are_named():
+    with pytest.raises(UsageError, match="tf32 is a GPU format.*runs on cpu"):
+        check("tf32", "cpu")
+    with pytest.raises(UsageError, match="unknown precision 'fp16'"):
+        check("fp16", "cpu")
+    check("bf16", "cpu")
+
+
+def test_infer_refuses_tf32_on_cpu_in_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from conftest import make_pair
+    from pansharp_cli.cli import app
+    ms, pan = make_pair(tmp_path / "s", size=64)
+    out = tmp_path / "o.tif"
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--precision", "tf32",
+                                 "--device", "cpu"])
+    assert r.exit_code != 0 and "tf32 is a GPU format" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_older_torch_uses_the_allow_tf32_flags(monkeypatch):
+    from types import SimpleNamespace
+
+    from pansharp_cli.learn import precision
+    conv, matmul = SimpleNamespace(allow_tf32=True), SimpleNamespace(allow_tf32=False)
+    monkeypatch.setattr(precision, "_flag_owners", lambda: ((conv, "allow_tf32"), (matmul, "allow_tf32")))
+    with precision.arithmetic("fp32", "cpu"):
+        assert (conv.allow_tf32, matmul.allow_tf32) == (False, False)
+    assert (conv.allow_tf32, matmul.allow_tf32) == (True, False)
+    monkeypatch.setattr(precision, "check", lambda p, d: None)  # tf32 itself needs a GPU
+    with precision.arithmetic("tf32", "cpu"):
+        assert (conv.allow_tf32, matmul.allow_tf32) == (True, True)
+    assert (conv.allow_tf32, matmul.allow_tf32) == (True, False)
+
+
+def test_bf16_speed_is_told_from_the_cpu_flags(tmp_path, monkeypatch):
+    from pansharp_cli.learn import precision
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor : 0\nflags : fpu sse avx2 fma\n")
+    assert precision.cpu_bf16_fast(info) is False
+    info.write_text("flags : fpu avx512f avx512_bf16 amx_tile amx_bf16\n")
+    assert precision.cpu_bf16_fast(info) is True
+    assert precision.cpu_bf16_fast(tmp_path / "none") is None
+    monkeypatch.setattr(precision, "cpu_bf16_fast", lambda: False)
+    (note,) = precision.notes("bf16", "cpu")
+    assert "emulated" in note and "6.5x slower" in note and "AMX" in note
+    assert precision.notes("fp32", "cpu") == []
+
+
+def test_infer_bf16_on_a_cpu_without_bf16_says_so(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from pansharp_cli.learn import precision
+    from pansharp_cli.cli import app
+
+    from conftest import make_pair
+
+    monkeypatch.setattr(precision, "cpu_bf16_fast", lambda: False)
+    ms, pan = make_pair(tmp_path / "s")
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"),
+                                 "--precision", "bf16", "--device", "cpu"])
+    assert r.exit_code == 0, r.stderr
+    assert any(ln.startswith("note: --precision bf16") and "emulated" in ln for ln in r.stderr.splitlines())
