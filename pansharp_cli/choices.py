@@ -7,14 +7,14 @@ The CLI builds its choice types from these tuples, so that ``pansharp --version`
 
 from __future__ import annotations
 
-METHODS = ("interp", "brovey", "gs", "hcs")  # classical.py
-HCS_MODES = ("smart", "naive")  # classical.py
-GROUPS = ("shift", "rotation", "scale", "similarity", "affine", "pan-tilt", "perspective", "homography")  # groups.py
-LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc", "spectral")  # objectives.py
-PADDINGS = ("reflect", "circular")  # physics.py
-SRF_MODES = ("average", "fixed", "regress")  # physics.py
+METHODS = ("interp", "brovey", "gs", "hcs")  # methods/classical.py
+HCS_MODES = ("smart", "naive")  # methods/classical.py
+GROUPS = ("shift", "rotation", "scale", "similarity", "affine", "pan-tilt", "perspective", "homography")  # transforms/groups.py
+LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc", "spectral")  # learn/objectives.py
+PADDINGS = ("reflect", "circular")  # physics/operators.py
+SRF_MODES = ("average", "fixed", "regress")  # physics/operators.py
 SENSOR_NAMES = ("QB", "IKONOS", "GE1", "WV2", "WV3", "Pleiades", "generic")  # sensors.SENSORS, in its order
-PREPARE_MODES = ("simulate", "full", "reduced")  # tiles.py
-NOISE = ("auto", "none", "poisson")  # train.py
-TRAIN_SRF = ("average", "fixed", "regress", "joint")  # train.py
-PRECISIONS = ("fp32", "tf32", "bf16")  # precision.py
+PREPARE_MODES = ("simulate", "full", "reduced")  # pipelines/prepare.py
+NOISE = ("auto", "none", "poisson")  # pipelines/train.py
+TRAIN_SRF = ("average", "fixed", "regress", "joint")  # pipelines/train.py
+PRECISIONS = ("fp32", "tf32", "bf16")  # learn/precision.py

@@ -1,7 +1,7 @@
 """Where pansharp's own files live once installed: the folders of the shipped models.
 
-A light module (no torch): the file-system checks (:mod:`fsutil`) keep every output out of these
-folders, and :mod:`weights` looks for the default model in them.
+A light module (no torch): the file-system checks (:mod:`io.fsutil`) keep every output out of these
+folders, and :mod:`learn.weights` looks for the default model in them.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ temporary file stays behind and a training run loses its last steps. Two ways to
 
 * :func:`raising` — SIGTERM and SIGHUP raise :class:`Interrupted` (a :class:`KeyboardInterrupt`)
   wherever the program is, like SIGINT does; temporary files and staged folders are removed by
-  the ``except BaseException`` of :mod:`fsutil`. The CLI runs every command inside it.
+  the ``except BaseException`` of :mod:`io.fsutil`. The CLI runs every command inside it.
 * :func:`deferred` — SIGINT, SIGTERM and SIGHUP only record that a stop was asked for; the
   training loop checks at each step boundary and stops there, so its checkpoint holds a state an
   uninterrupted run also passes through. A second signal raises at once.

@@ -169,7 +169,7 @@ def _sigma(value: str | None) -> float | str | None:
     return _positive(number)
 
 
-Sigma = Annotated[str | None, typer.Option("--sigma", callback=_sigma, metavar="SIGMA|auto", help="Gaussian MTF std in pan pixels, > 0 (at most 0.3 × the image side), or auto: estimated from each MS/pan pair (one Nyquist gain for every band; mtf_estimate.py). Default for real pairs: the sensor's MTF (a preset named in the files' metadata, else estimated from the pair); for simulation: the ratio (the paper's).")]
+Sigma = Annotated[str | None, typer.Option("--sigma", callback=_sigma, metavar="SIGMA|auto", help="Gaussian MTF std in pan pixels, > 0 (at most 0.3 × the image side), or auto: estimated from each MS/pan pair (one Nyquist gain for every band; physics/mtf_estimate.py). Default for real pairs: the sensor's MTF (a preset named in the files' metadata, else estimated from the pair); for simulation: the ratio (the paper's).")]
 SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains (generic: 0.3 for every MS band, 0.15 for the pan).")]
 PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling of the MTF blur.")]
 Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,

@@ -13,7 +13,7 @@ Conventions:
   refused. Outputs are written back in the MS dtype and scale (its units), clipped to
   [0, 1]·scale.
 * **Grids.** The LR-MS grid is derived from the pan grid: LR pixel ``i`` is centred on pan
-  pixel ``r·i`` (the decimation convention of :mod:`physics`), so its geotransform is
+  pixel ``r·i`` (the decimation convention of :mod:`physics.operators`), so its geotransform is
   ``pan.transform · translate(−(r−1)/2) · scale(r)``. An MS on exactly that grid (or an integer
   LR-pixel offset from it) is read directly; any other MS is resampled onto it by its
   geotransform (GDAL cubic), provided the CRS is the same and the inferred ratio is within

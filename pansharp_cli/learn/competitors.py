@@ -1,5 +1,5 @@
 """Competitor losses of the paper's Table 3, on the same backbone and signature as
-:mod:`losses` (``forward(ctx) -> {name: scalar}``). Our implementations after the cited papers;
+:mod:`learn.losses` (``forward(ctx) -> {name: scalar}``). Our implementations after the cited papers;
 weights and window sizes not fixed by ``SPEC.md`` are our choices and are stated here.
 
 * Z-PNN (Ciotola et al. 2022): L1 spectral MC ``mean|A x̂ − y_ms|`` + local-correlation

@@ -17,7 +17,7 @@ Shapes: ``ms`` ``(B, C, h, w)`` (the measured LR-MS), ``pan`` ``(B, 1, H, W)``, 
 * EI: ``x' = T_g x̂`` and ``T_g y_pan`` without gradient; ``y' = (η(A_SR x'), T_g y_pan)`` (η
   only when the data are noisy); ``‖f_θ(y') − x'‖²``.
 
-Competitor losses live in :mod:`competitors` (which imports this module, never the reverse);
+Competitor losses live in :mod:`learn.competitors` (which imports this module, never the reverse);
 :func:`objectives.build_loss` assembles any of them with EI.
 """
 

@@ -1,7 +1,7 @@
 """A training objective by name: a measurement-consistency or competitor loss, plus EI.
 
-:mod:`losses` holds the paper's own terms (GDD, MC, SURE, EI), :mod:`competitors` the losses of
-the methods it compares with (importing :mod:`losses`); this module imports both, so neither
+:mod:`learn.losses` holds the paper's own terms (GDD, MC, SURE, EI), :mod:`learn.competitors` the losses of
+the methods it compares with (importing :mod:`learn.losses`); this module imports both, so neither
 needs the other's registry.
 """
 

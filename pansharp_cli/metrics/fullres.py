@@ -1,7 +1,7 @@
 """The current assessment set beyond the classic QNR (``SPEC.md`` §6b), as pure functions.
 
 Each metric comes in two forms: a ``*_sums`` function returning the partial sums of one part
-of a scene (they add up over parts, which is how :mod:`assess` scores a scene window by
+of a scene (they add up over parts, which is how :mod:`metrics.tiled` scores a scene window by
 window), and a whole-image function returning ``(B,)`` float64. Data are on [0, 1] in float64.
 Shapes: ``fused``/``ref``: ``(B, C, H, W)``; ``pan``: ``(B, 1, H, W)``; ``mask``: ``(B, H, W)``
 bool, True where valid.

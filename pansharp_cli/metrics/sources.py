@@ -1,4 +1,4 @@
-"""Rasters read window by window for :mod:`assess`: in memory or from files, with the scene's
+"""Rasters read window by window for :mod:`metrics.tiled`: in memory or from files, with the scene's
 padding rule applied by index past its edges.
 
 Convention: ``reflect`` mirrors about the edge pixel (index −k reads k, as

@@ -7,13 +7,13 @@ correlation windows); positions outside the scene take the scene's padding rule 
 circular, by index, as the whole-image blur pads), and an ``inside`` mask keeps windowed
 metrics to windows inside the scene. Each tile contributes partial sums; a window, block or
 pixel is counted by the tile holding its top-left pixel. So the result equals the whole-scene
-computation (:mod:`metrics`, :mod:`metrics_fr`, :mod:`q2n`) up to the order of summation, for
+computation (:mod:`metrics.indices`, :mod:`metrics.fullres`, :mod:`metrics.q2n`) up to the order of summation, for
 any tile size; memory depends on the tile, not the scene.
 
 Two passes: the first chooses each band's reprojection phase from the MS and the pan alone;
 the second computes everything else.
 
-Sources (:mod:`sources`) give ``(C, h, w)`` float64 on [0, 1] and a validity mask for any
+Sources (:mod:`metrics.sources`) give ``(C, h, w)`` float64 on [0, 1] and a validity mask for any
 window inside them; invalid pixels hold 0.
 """
 

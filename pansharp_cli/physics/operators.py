@@ -21,7 +21,7 @@ import torch.nn.functional as F
 
 from ..choices import PADDINGS, SRF_MODES  # noqa: F401  (SRF_MODES: re-exported, classical reads it)
 from ..errors import PansharpError, UsageError, check_shape
-from .sensors import GENERIC, SENSORS, SensorPreset  # noqa: F401  (re-exported: the presets live in sensors.py)
+from .sensors import GENERIC, SENSORS, SensorPreset  # noqa: F401  (re-exported: the presets live in physics/sensors.py)
 
 
 def sigma_from_gain(gain: float, ratio: int) -> float:
@@ -74,7 +74,7 @@ class MTF:
 
     At most one of ``sigma`` (HR pixels, all bands; default ``ratio`` as in the paper),
     ``sensor`` (a key of :data:`SENSORS`) or ``gains`` (Nyquist gains: one for every MS band or
-    one per band, with ``pan_gain`` for the pan; what :mod:`mtf_estimate` measures on a pair,
+    one per band, with ``pan_gain`` for the pan; what :mod:`physics.mtf_estimate` measures on a pair,
     which ``origin`` then describes) determines the kernels.
     """
 

@@ -150,7 +150,7 @@ class ModelFuser:
 
     ``gain`` multiplies the inputs and divides the output: ``f(g·ms, g·pan)/g``, with
     ``g = input_level / scene level`` for models that record the level they were trained at
-    (:mod:`adapt`), so that the network sees every scene at that level; 1 for the others.
+    (:mod:`learn.adapt`), so that the network sees every scene at that level; 1 for the others.
     """
 
     needs_stats = False

@@ -6,8 +6,8 @@ which also gives the reference and the MTF of the simulation. The MTF used to de
 for ``D_s`` comes from ``--sigma/--sensor`` if given, else the tags, else the manifest, else
 the paper's Gaussian with σ = ratio.
 
-Convention: the scene is scored window by window (:mod:`assess`, bounded memory), in float64
-on [0, 1] data: the MS and pan by their pair's scale (:mod:`rasters`), the fused and reference
+Convention: the scene is scored window by window (:mod:`metrics.tiled`, bounded memory), in float64
+on [0, 1] data: the MS and pan by their pair's scale (:mod:`io.rasters`), the fused and reference
 files by their ``PANSHARP_SCALE`` tag, else by the MS's scale (they are in its units);
 ``--scale`` sets one scale for all. Pixels that are nodata or NaN in any input are masked. A
 georeferenced fused file covering part of the pan grid is scored on the overlap.

@@ -8,7 +8,7 @@ Run folder: ``config.json`` (everything needed to rebuild the model and repeat t
 the git commit), ``checkpoint.safetensors`` (model, optimisers, generator states, step; written
 atomically every ``checkpoint_every`` steps, at the end and when stopped by
 Ctrl-C, SIGTERM or SIGHUP at the end of the step in progress), ``model.safetensors``
-(final weights with their config), ``metrics.jsonl`` and ``curve.png`` (:mod:`runlog`).
+(final weights with their config), ``metrics.jsonl`` and ``curve.png`` (:mod:`learn.runlog`).
 
 Determinism: the network is initialised from ``seed``; the order of epoch ``e`` is a
 permutation drawn from a generator seeded by ``(seed, e)``; transforms, noise and SURE probes
@@ -483,7 +483,7 @@ def train(cfg: TrainConfig, run: Path, *, device: str = "auto", overwrite: bool 
     """Start a new run in ``run`` (refused if it holds anything, unless ``overwrite``; refused
     always when it is, holds or lies inside the tiles, or holds the ``init`` weights). The run
     folder and its parents are created only once the tiles and options have been checked.
-    With several processes (:mod:`distributed`), each calls this; rank 0 writes the folder."""
+    With several processes (:mod:`learn.distributed`), each calls this; rank 0 writes the folder."""
     run = Path(run)
 
     def check() -> None:
