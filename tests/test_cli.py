@@ -275,7 +275,7 @@ def test_train_help_says_when_tiles_are_required():
 
 def test_progress_lines_in_a_log_are_bounded_in_rate(monkeypatch):
     """Without a terminal: a line per new tenth (from 5 s on) or after 30 s of silence."""
-    from pansharp_cli import cli
+    from pansharp_cli.cli import common as cli
 
     now = [0.0]
     printed = []

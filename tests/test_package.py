@@ -11,7 +11,6 @@ LOW = ("io", "physics", "transforms", "tiling", "metrics")  # know nothing of le
 ABOVE_LOW = ("learn", "methods", "pipelines", "cli", "experiments")
 # Modules allowed past ~500 lines, each with its reason.
 LONG = {
-    "cli": "the Typer app: every option of four subcommands (being split into cli/ modules, issue 19)",
     "pipelines.infer": "one scene, many scenes, the fusers and the writer (being split, issue 19)",
     "io.rasters": "reading, pairing and aligning rasters (being split into reading / pairing, issue 19)",
     "pipelines.train": "the training loop with resume, evaluation and data parallelism (being split, issue 19)",

@@ -1,0 +1,314 @@
+"""What every subcommand shares: the Typer app and its conventions, the option types, the
+consoles, progress, and the mapping of errors to exit codes.
+
+Exit codes: 0 success; 1 a data or runtime error (one line on stderr); 2 a usage error.
+Data goes to stdout, progress and messages to stderr.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from contextlib import contextmanager
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from typer import _click  # the Click Typer vendors (its exception types)
+from typer.core import TyperCommand, TyperGroup
+
+from .. import __version__, signals
+from ..choices import (GROUPS, HCS_MODES, LOSSES, METHODS, NOISE, PADDINGS, PRECISIONS,
+                       PREPARE_MODES, SENSOR_NAMES, SRF_MODES, TRAIN_SRF)
+from ..errors import PansharpError, UsageError
+
+# torch and rasterio are imported by the commands that use them, not here: `pansharp --version`
+# and `--help` answer without them (tested).
+EXIT_BROKEN_PIPE = 128 + 13  # what a shell reports for a tool killed by SIGPIPE (`cat big | head -1`)
+
+
+class _Conventions:
+    """What every pansharp command shares, on top of Typer's command and group classes:
+
+    * flags are shown as flags in ``--help`` (Typer 0.29 prints ``<bool>`` after them, as if
+      they took a value);
+    * SIGTERM and SIGHUP stop a command the way Ctrl-C does, so that its temporary files are
+      removed and a training run checkpoints (:mod:`signals`);
+    * when stdout is closed early (``pansharp score ... | head -1``) the command stops quietly
+      with the exit code of a tool killed by SIGPIPE, as Unix tools do (Typer would exit 1).
+    """
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for p in params:
+            if getattr(p, "is_flag", False) and p.metavar is None:
+                p.metavar = ""
+        return params
+
+    def parse_args(self, ctx, args):
+        flags = {o for p in self.get_params(ctx) if getattr(p, "is_flag", False) for o in p.opts}
+        for flag, value in zip(args, args[1:]):
+            if flag in flags and value.lower() in ("true", "false", "yes", "no", "on", "off", "1", "0"):
+                raise typer.BadParameter(f"{flag} is a flag and takes no value: write {flag} alone "
+                                         f"(or leave it out), not {flag} {value}", ctx=ctx)
+        return super().parse_args(ctx, args)
+
+    def invoke(self, ctx):
+        try:
+            with signals.raising():
+                rv = super().invoke(ctx)
+                sys.stdout.flush()
+                return rv
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # the interpreter's last flush must not fail again
+            raise typer.Exit(EXIT_BROKEN_PIPE) from None
+
+
+class _Command(_Conventions, TyperCommand):
+    pass
+
+
+class _Group(_Conventions, TyperGroup):
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """Usage errors as one ``error: …`` line naming the option (Typer draws a box of 3–5
+        lines), so that ``grep ^error:`` finds every mistake; exit code 2 as before."""
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _click.exceptions.ClickException as e:
+            where = e.ctx.command_path if getattr(e, "ctx", None) is not None else "pansharp"
+            _fail(f"{e.format_message()} (see: {where} --help)")
+            sys.exit(e.exit_code)
+        except typer.Abort:
+            err.print("[bold red]aborted[/]")
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _rank() -> int:
+    """This process's rank under ``torchrun`` (0 otherwise): only rank 0 prints usage errors."""
+    try:
+        return int(os.environ.get("RANK", "0"))
+    except ValueError:
+        return 0
+
+
+app = typer.Typer(
+    name="pansharp", no_args_is_help=True, pretty_exceptions_show_locals=False, cls=_Group,
+    help="Unsupervised pansharpening of satellite tiles: prepare tiles, fuse scenes, score results.",
+)
+command = app.command(cls=_Command)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
+out = Console(highlight=False, soft_wrap=True)
+
+
+def _choices(name: str, values) -> type[Enum]:
+    """A str Enum of the library's own choice list (so the CLI never disagrees with it)."""
+    return Enum(name, {v.replace("-", "_"): v for v in values}, type=str)
+
+
+Method = _choices("Method", METHODS + ("model",))
+GroupName = _choices("GroupName", ("none",) + GROUPS)
+LossName = _choices("LossName", LOSSES)
+Noise = _choices("Noise", NOISE)
+Device = _choices("Device", ("auto", "cpu", "cuda"))
+TrainSrf = _choices("TrainSrf", TRAIN_SRF)
+Padding = _choices("Padding", PADDINGS)
+Sensor = _choices("Sensor", SENSOR_NAMES)
+Srf = _choices("Srf", SRF_MODES)
+HcsMode = _choices("HcsMode", HCS_MODES)
+Format = _choices("Format", ("table", "json", "csv"))
+PrepMode = _choices("PrepMode", PREPARE_MODES)
+Precision = _choices("Precision", PRECISIONS)
+
+
+def _positive(value: float | None) -> float | None:
+    """Option callback: a finite number above 0 (Typer's ``min`` cannot exclude 0, and lets
+    ``inf`` and ``1e400`` through)."""
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise typer.BadParameter(f"{value:g} is not a finite number above 0")
+    return value
+
+
+def _finite(value: float | None) -> float | None:
+    """Option callback: a finite number (with the option's own ``min``)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value:g} is not a finite number")
+    return value
+
+
+SEED_MAX = 2**63 - 1  # torch's generators take seeds in [0, 2**63)
+
+
+# Options defined once, reused by every subcommand that takes them.
+OutputFile = Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF.", show_default=False)]
+Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing output.")]
+CreationOpt = Annotated[list[str] | None, typer.Option("--co", metavar="NAME=VALUE",
+                                                        help="GDAL creation option (repeatable).")]
+Quiet = Annotated[bool, typer.Option("-q", "--quiet", help="No progress bar or summary on stderr.")]
+Ratio = Annotated[int | None, typer.Option("--ratio", min=1, help="Resolution ratio (default: inferred).")]
+def _sigma(value: str | None) -> float | str | None:
+    """``--sigma``: a finite number above 0 (pan pixels), or ``auto`` (estimated from each pair)."""
+    if value is None or value.strip().lower() == "auto":
+        return value and "auto"
+    try:
+        number = float(value)
+    except ValueError:
+        raise typer.BadParameter(f"{value!r} is neither a number nor auto") from None
+    return _positive(number)
+
+
+Sigma = Annotated[str | None, typer.Option("--sigma", callback=_sigma, metavar="SIGMA|auto", help="Gaussian MTF std in pan pixels, > 0 (at most 0.3 × the image side), or auto: estimated from each MS/pan pair (one Nyquist gain for every band; physics/mtf_estimate.py). Default for real pairs: the sensor's MTF (a preset named in the files' metadata, else estimated from the pair); for simulation: the ratio (the paper's).")]
+SensorOpt = Annotated[Sensor | None, typer.Option("--sensor", help="MTF from a sensor's Nyquist gains (generic: 0.3 for every MS band, 0.15 for the pan).")]
+PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling of the MTF blur.")]
+Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,
+                                             help="Value that maps to 1.0, > 0 (default: from bit depth).")]
+Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
+MsBlock = Annotated[int, typer.Option("--ms-block", min=1, help="The MS was nearest-upsampled by its provider into KxK blocks of equal pixels: read it at its true resolution.")]
+DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]
+SrfWeights = Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")]
+PanOpt = Annotated[Path | None, typer.Option("--pan", help="The pan GeoTIFF (default: found by SpaceNet conventions).")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        out.print(f"pansharp {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                               help="Print the version and exit.")] = False) -> None:
+    """pansharp: unsupervised pansharpening of satellite tiles."""
+
+
+def _fail(message: str, code: int = 1) -> typer.Exit:
+    """Print ``error: MESSAGE`` on one line (once under torchrun: rank 0; every process gets the
+    same message there); return the exit to raise."""
+    if _rank() == 0:
+        err.print(f"[bold red]error:[/] {escape(' '.join(str(message).split()))}")
+    return typer.Exit(code)
+
+
+@contextmanager
+def _errors():
+    """Turn data/runtime errors into one line on stderr and exit code 1 (2 for a usage error);
+    an interruption exits with ``128 + signal``."""
+    from rasterio.errors import RasterioError
+
+    try:
+        yield
+    except UsageError as e:
+        raise _fail(str(e), 2) from None
+    except PansharpError as e:
+        raise _fail(str(e)) from None
+    except RasterioError as e:
+        raise _fail(f"raster error: {e}") from None
+    except KeyboardInterrupt as e:
+        code = signals.exit_code(e)
+        note = getattr(e, "note", "")
+        err.print(("[bold red]interrupted[/]" if code == 130 else f"[bold red]stopped by {escape(str(e))}[/]")
+                  + (f"; {escape(note)}" if note else ""))
+        raise typer.Exit(code) from None
+
+
+class _LogLines:
+    """Progress as plain lines when stderr is not a terminal (a log file, a batch job): a line
+    when a new tenth of the work is done (from 5 s after the start) or 30 s after the last line,
+    as GDAL's ``-progress`` and rsync do in logs; a bar cannot redraw there."""
+
+    EVERY, QUIET_START = 30.0, 5.0
+
+    def __init__(self, what: str, clock=time.monotonic):
+        self.what, self.clock = what, clock
+        self.start = self.last = clock()
+        self.tenth: dict[str, int] = {}
+
+    def __call__(self, stage: str, done: int, total: int, extra: str = "") -> None:
+        now = self.clock()
+        tenth = 10 * done // total if total and done <= total else -1
+        new_tenth = tenth > self.tenth.get(stage, 0)
+        if not (now - self.last >= self.EVERY or (new_tenth and now - self.start >= self.QUIET_START)):
+            return
+        self.tenth[stage] = max(tenth, self.tenth.get(stage, 0))
+        self.last = now
+        share = f" ({100 * done // total}%)" if tenth >= 0 else ""
+        label = f"{self.what} {stage}" if stage and stage != self.what else self.what
+        err.print(f"progress: {escape(label)} {done}/{total}{share}, {now - self.start:.0f} s"
+                  + (f", {escape(extra)}" if extra else ""))
+
+
+@contextmanager
+def _progress(quiet: bool, what: str):
+    """A rich progress bar on stderr when it is a terminal, else :class:`_LogLines`; yields a
+    ``(stage, done, total)`` callback (None when quiet)."""
+    if quiet:
+        yield None
+        return
+    if not err.is_terminal:
+        yield _LogLines(what)
+        return
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=err, transient=True) as bar:
+        tasks: dict[str, int] = {}
+
+        def update(stage: str, done: int, total: int) -> None:
+            label = f"{what} {stage}" if stage in ("statistics", "fusing", "adapting") else what
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=total)
+            bar.update(tasks[label], completed=done)
+        yield update
+
+
+def _mtf_settings(sigma: float | str | None, sensor: Sensor | None, padding: Padding):
+    from ..physics.operators import MTFSettings
+    if sigma is not None and sensor is not None:
+        raise typer.BadParameter("give --sigma or --sensor, not both")
+    auto = sigma == "auto"
+    return MTFSettings(None if auto else sigma, sensor.value if sensor else None, padding.value, estimate=auto)
+
+
+def _warn(notes: list[str], quiet: bool) -> None:
+    if not quiet:
+        for n in notes:
+            err.print(f"[yellow]note:[/] {escape(n)}")
+
+
+def _srf_weights(value: str | None, srf: str) -> tuple[float, ...] | None:
+    """``--srf-weights w1,w2,...`` (for ``--srf fixed`` only), checked by the library's rule."""
+    from ..physics.operators import check_srf_weights
+
+    if not value:
+        return None
+    if srf != "fixed":
+        raise typer.BadParameter(f"--srf-weights is used by --srf fixed only (got --srf {srf})")
+    try:
+        weights = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"--srf-weights {value!r} is not a comma-separated list of numbers") from None
+    try:
+        check_srf_weights(weights)
+    except UsageError as e:
+        raise typer.BadParameter(str(e)) from None
+    return weights
+
+
+def _bidx(value: str | None) -> tuple[int, ...] | None:
+    if value is None:
+        return None
+    try:
+        bands = tuple(int(v) for v in value.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"--bidx {value!r} is not a comma-separated list of band numbers") from None
+    if len(set(bands)) != len(bands):
+        raise typer.BadParameter(f"--bidx {value!r} repeats a band")
+    return bands

@@ -1,0 +1,75 @@
+"""``pansharp prepare``: make training/evaluation tiles."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from .common import (MsBlock, Overwrite, Padding, PaddingOpt, PanOpt, PrepMode, Quiet, SEED_MAX,
+                     Scale, SensorOpt, Sigma, _errors, _finite, _mtf_settings, _progress, _warn,
+                     command, err)
+
+
+@command
+def prepare(
+    src: Annotated[Path, typer.Argument(metavar="SRC", help="SpaceNet-style folder (or, with --mode full/reduced, an MS GeoTIFF).")],
+    out_dir: Annotated[Path, typer.Argument(metavar="OUT", help="Output folder (created).")],
+    mode: Annotated[PrepMode, typer.Option("--mode", help="simulate: the paper's protocol; full: real pairs, no reference; reduced: Wald's protocol on real pairs (the MS is the reference).")] = PrepMode.simulate,
+    pan: PanOpt = None,
+    size: Annotated[int, typer.Option("--size", min=0, help="Simulate: resize tiles to SIZE pan pixels (0 keeps native).")] = 1024,
+    ratio: Annotated[int | None, typer.Option("--ratio", min=1, help="Resolution ratio (simulate: default 4; full/reduced: default from the geotransforms).")] = None,
+    sigma: Sigma = None,
+    sensor: SensorOpt = None,
+    padding: PaddingOpt = Padding.reflect,
+    gain: Annotated[float, typer.Option("--gain", min=0.0, callback=_finite, help="Poisson gain γ (0: noiseless; the paper's noisy runs: 0.02).")] = 0.0,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of the noise and of the split.")] = 0,
+    split: Annotated[Path | None, typer.Option("--split", help='JSON {"train": [...], "test": [...]} of keys.')] = None,
+    test_fraction: Annotated[float, typer.Option("--test-fraction", min=0.0, max=0.99, help="Test share without --split.")] = 0.1,
+    ms_block: MsBlock = 1,
+    tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full/reduced mode: tile side in output pan pixels (MS pixels in reduced mode).")] = 256,
+    scale: Scale = None,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
+) -> None:
+    """Make training/evaluation tiles: simulate LR-MS from pan-sharpened products, or cut real pairs."""
+    from ..pipelines.prepare import PrepareOptions
+    from ..pipelines.prepare import prepare as run
+
+    with _errors():
+        infer_ratio = ratio is None and mode != PrepMode.simulate
+        settings = _mtf_settings(sigma, sensor, padding)
+        mtf = replace(settings, estimate=False).build(ratio or 4)  # with --sigma auto: each pair's, estimated
+        opts = PrepareOptions(mode=mode.value, size=size, mtf=mtf, gain=gain, estimate_mtf=settings.estimate,
+                              sensor_mtf=mode != PrepMode.simulate and not settings.given,
+                              infer_ratio=infer_ratio, ms_block=ms_block,
+                              seed=seed, test_fraction=test_fraction, split_file=split, tile_size=tile_size,
+                              scale=scale)
+        with _progress(quiet, "tiles") as cb:
+            report = run(src, out_dir, opts, pan=pan, overwrite=overwrite, progress=cb)
+        _warn(report.warnings, quiet)
+        if not quiet:
+            _prepare_summary(report)
+        for row in report.errors:
+            err.print(f"[bold red]error:[/] {escape(row.status)}")
+        if report.errors:
+            raise typer.Exit(1)
+
+
+def _prepare_summary(report) -> None:
+    ok = [r for r in report.rows if r.status == "ok"]
+    table = Table(title=f"prepare → {escape(str(report.output))}", title_justify="left")
+    for col in ("split", "tiles", "size (pan px)"):
+        table.add_column(col)
+    for name in sorted({r.split for r in ok}):
+        rows = [r for r in ok if r.split == name]
+        sizes = sorted({f"{r.shape[0]}x{r.shape[1]}" for r in rows})
+        table.add_row(name, str(len(rows)), ", ".join(sizes))
+    if report.errors:
+        table.add_row("[red]failed[/]", str(len(report.errors)), "")
+    err.print(table)
+    err.print(f"{len(ok)} tiles and manifest.json written in {report.seconds:.1f} s")
