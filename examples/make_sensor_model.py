@@ -11,8 +11,8 @@ additive detail; the version of commit 267af10 was made so, 1,000 steps, and los
 SpaceNet tiles, 2.98° against 2.45°). The data: the top 512 pan rows of the real pair
 osman-urban at full resolution, cut into 6 pieces, and the 10 SpaceNet-4 train tiles simulated at
 256 px with the WorldView-2 preset (their LR MS and pan; never their reference). The physics is the
-tool's default for a real pair, from the first piece of osman (its MTF estimated from the pair, as
-no sensor is named; the SRF regressed over all tiles); the band-balance prior is `--balance`
+tool's default for a real pair, each scene's own (its MTF estimated from it, as no sensor is
+named; its SRF regressed on its own tiles); the band-balance prior is `--balance`
 (default 0, chosen from the sweep of `benchmarks/results/physics_eval.md`). The weights become
 `models/spacenet4-osman-sensor-gdd-pan-tilt.safetensors`, the default of `infer`. Then, with
 degradation blur ≠ learning blur (SPEC §1):
