@@ -46,7 +46,8 @@ def qnr(path: Path) -> float:
 def main() -> None:
     from pansharp_cli.learn.adapt import AdaptOptions
     from pansharp_cli.methods.classical import ClassicalOptions
-    from pansharp_cli.pipelines.infer import adapt_fuser, classical_fuser, fuse_files
+    from pansharp_cli.pipelines.infer import fuse_files
+    from pansharp_cli.methods.fusers import adapt_fuser, classical_fuser
     from pansharp_cli.io.layouts import SceneFiles
     from pansharp_cli.physics.operators import MTFSettings
 

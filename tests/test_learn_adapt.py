@@ -234,7 +234,8 @@ def test_dark_bands_are_not_clipped_to_zero(tmp_path):
     import torch
 
     from pansharp_cli.physics import operators as physics
-    from pansharp_cli.pipelines.infer import ModelFuser, fuse_scene
+    from pansharp_cli.pipelines.infer import fuse_scene
+    from pansharp_cli.methods.fusers import ModelFuser
 
     x = synthetic_hrms(128, 3, bands=4)
     x = np.concatenate([x, x[:2] * 0.08])  # six bands, two of them dark

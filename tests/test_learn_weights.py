@@ -9,7 +9,8 @@ from rasterio.windows import Window
 from typer.testing import CliRunner
 
 from pansharp_cli.cli import app
-from pansharp_cli.pipelines.infer import ModelFuser, fuse_scene, fuse_whole
+from pansharp_cli.pipelines.infer import fuse_scene
+from pansharp_cli.methods.fusers import ModelFuser, fuse_whole
 from pansharp_cli.physics.operators import MTF
 from pansharp_cli.io.rasters import SceneReader, pair_scene
 from pansharp_cli.pipelines.prepare import PrepareOptions, prepare

@@ -11,7 +11,6 @@ LOW = ("io", "physics", "transforms", "tiling", "metrics")  # know nothing of le
 ABOVE_LOW = ("learn", "methods", "pipelines", "cli", "experiments")
 # Modules allowed past ~500 lines, each with its reason.
 LONG = {
-    "pipelines.infer": "one scene, many scenes, the fusers and the writer (being split, issue 19)",
     "io.rasters": "reading, pairing and aligning rasters (being split into reading / pairing, issue 19)",
     "pipelines.train": "the training loop with resume, evaluation and data parallelism (being split, issue 19)",
     "physics.operators": "MTF kernels, A_SR and its adjoint, SRF, noise (being split by topic, issue 19)",

@@ -10,7 +10,8 @@ from rasterio.windows import Window
 
 from pansharp_cli.methods.classical import ClassicalOptions
 from pansharp_cli.errors import PansharpError
-from pansharp_cli.pipelines.infer import fuse_scene, fuse_whole
+from pansharp_cli.pipelines.infer import fuse_scene
+from pansharp_cli.methods.fusers import fuse_whole
 from pansharp_cli.physics.operators import MTF
 from pansharp_cli.io.rasters import SceneReader, pair_scene
 from pansharp_cli.experiments.synthetic import write_synthetic_scene
@@ -122,7 +123,7 @@ def test_model_windowed_equals_whole_image(tmp_path):
     # to 1e-5 in [0, 1] units, everywhere including window borders.
     import torch
 
-    from pansharp_cli.pipelines.infer import ModelFuser
+    from pansharp_cli.methods.fusers import ModelFuser
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
     from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 
@@ -151,7 +152,9 @@ def test_the_python_api_fuses_with_a_model_as_infer_does(tmp_path):
     # infer's model wiring lives in the library: a weights file in, a fused GeoTIFF out.
     import torch
 
-    from pansharp_cli.pipelines.infer import classical_fuser, fuse_files, model_fuser
+    from pansharp_cli.pipelines.infer import fuse_files
+
+    from pansharp_cli.methods.fusers import classical_fuser, model_fuser
     from pansharp_cli.io.layouts import SceneFiles
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
     from pansharp_cli.physics.operators import MTFSettings
@@ -203,7 +206,7 @@ def test_pixels_marked_valid_do_not_depend_on_nodata_beside_them(tmp_path, metho
     import torch
 
     from conftest import write_tif
-    from pansharp_cli.pipelines.infer import ModelFuser
+    from pansharp_cli.methods.fusers import ModelFuser
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
     from pansharp_cli.io.rasters import lr_grid_transform
 
@@ -275,7 +278,8 @@ def test_a_float_output_marks_pixels_without_input_as_nan_nodata(tmp_path):
     """NaN pixels of a float32 MS, no --nodata: the output writes NaN there and tags NaN as its
     nodata (0.0 would be read as a dark pixel)."""
     from conftest import PAN_T, write_tif
-    from pansharp_cli.pipelines.infer import classical_fuser, fuse_files
+    from pansharp_cli.pipelines.infer import fuse_files
+    from pansharp_cli.methods.fusers import classical_fuser
     from pansharp_cli.io.layouts import SceneFiles
     from pansharp_cli.physics.operators import MTFSettings
     from pansharp_cli.io.rasters import lr_grid_transform

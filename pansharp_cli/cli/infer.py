@@ -66,7 +66,8 @@ def infer(
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None
     from ..methods.classical import ClassicalOptions
-    from ..pipelines.infer import classical_fuser, fuse_files, model_fuser
+    from ..pipelines.infer import fuse_files
+    from ..methods.fusers import classical_fuser, model_fuser
     from ..io.layouts import resolve_scene, tile_folder
     from ..io.rasters import check_creation_options, parse_creation_options
 
@@ -99,7 +100,7 @@ def infer(
         inputs: tuple[Path, ...] = ()
         if adapt:
             from ..learn.adapt import DEFAULT_BALANCE, DEFAULT_STEPS, DEFAULT_TILE, AdaptOptions
-            from ..pipelines.infer import adapt_fuser
+            from ..methods.fusers import adapt_fuser
 
             if adapt_save is not None and many and not adapt_shared:
                 raise typer.BadParameter("--adapt-save with many scenes needs --adapt-shared (one model for all)")
@@ -182,7 +183,8 @@ def infer(
 def _shared_adapter(source: Path, settings, opts, device: str, save: Path | None, overwrite: bool, quiet: bool,
                     ratio, scale, bands, ms_block, checkpoint: Path | None = None):
     """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
-    from ..pipelines.infer import list_scenes, shared_adapt_fuser
+    from ..pipelines.infer import list_scenes
+    from ..methods.fusers import shared_adapt_fuser
     from ..io.rasters import pair_scene
 
     pairs, skipped = [], []

@@ -4,8 +4,8 @@ Memory is bounded by the window size, not the scene: each window is read from di
 halo wide enough for every operator (a fuser's :meth:`halo`), fused, cropped to its core and
 written. Methods that need scene statistics make a first streaming pass
 (:class:`classical.Moments`) before the writing pass, so the result does not depend on the
-window size (tested). A fuser is a classical method (:class:`ClassicalFuser`) or a trained
-network (:class:`ModelFuser`, :mod:`models`); both take the same path.
+window size (tested). A fuser (:mod:`methods.fusers`) is a classical method or a trained
+network; both take the same path.
 """
 
 from __future__ import annotations
@@ -25,202 +25,18 @@ import torch.nn.functional as F
 
 from .. import __version__
 from ..methods import classical
-from ..physics import operators as physics
 from ..methods.classical import ClassicalOptions, Moments
 from ..errors import PansharpError, UsageError
 from ..physics.bandcheck import check_bands
-from ..physics.mtf_estimate import mtf_for_pair
-from ..physics.operators import MTF, MTFSettings
-from ..learn.precision import arithmetic, check as check_precision
+from ..physics.operators import MTF
 from ..io.layouts import SceneFiles
 from ..io.rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, check_creation_options,
                       check_ms_has_data, check_nodata, output_profile, pair_scene)
-from ..physics.resample import upsample
 from ..tiling.windows import SceneWindow, count_windows, iter_scene_windows, round_up
+from ..methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, accumulate, prepare_tensors)
 
 Progress = Callable[[str, int, int], None]  # (stage, windows done, windows total)
 DEFAULT_WINDOW = 1024
-
-
-@dataclass
-class WindowTensors:
-    """One window's inputs as ``(1, ·, ·, ·)`` float32 tensors plus validity masks."""
-
-    ms_lr: torch.Tensor  # (1, C, h, w)
-    ms_up: torch.Tensor  # (1, C, H, W)
-    pan: torch.Tensor  # (1, 1, H, W)
-    valid: torch.Tensor  # (H, W) bool: pan valid and MS valid under the interpolation
-    ms_valid: torch.Tensor  # (h, w) bool
-    pan_valid: torch.Tensor  # (H, W) bool
-    pan_smooth: torch.Tensor | None = None
-
-
-def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
-    """``(h, w)`` bool: True within ``radius`` pixels (a square) of a True pixel."""
-    if radius <= 0 or not bad.any():
-        return bad
-    return F.max_pool2d(bad[None, None].float(), 2 * radius + 1, stride=1, padding=radius)[0, 0] > 0
-
-
-def _bicubic_taps(bad_lr: torch.Tensor) -> torch.Tensor:
-    """``(h, w)`` bool: LR pixel ``k`` is True when any of ``k − 1 … k + 2`` (both axes) is:
-    the taps the bicubic interpolation reads for the pan pixels ``r·k … r·k + r − 1``."""
-    if not bad_lr.any():
-        return bad_lr
-    x = F.pad(bad_lr[None, None].float(), (1, 2, 1, 2), value=0.0)
-    return F.max_pool2d(x, 4, stride=1)[0, 0] > 0
-
-
-def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-                    ratio: int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0)) -> WindowTensors:
-    """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs.
-
-    The ``valid`` mask covers every pixel the method reads, ``support = (ms, pan)``: on the MS,
-    ``None`` means the bicubic taps (pan pixel ``j`` reads LR pixels ``⌊j/r⌋ − 1 … ⌊j/r⌋ + 2``),
-    an integer that no invalid LR pixel (covering pan pixels ``r·i … r·i + r − 1``) lies
-    within that many pan pixels; on the pan, that no invalid pan pixel lies within ``pan``
-    pixels. A fuser's support stays within its halo, so windowed masks equal whole-image ones.
-    """
-    ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
-    pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
-    H, W = pan_t.shape[-2:]
-    ms_up = upsample(ms_t, ratio, opts.upsample, size=(H, W))
-    bad_lr = ~torch.from_numpy(ms_valid)
-    if support[0] is None:
-        bad_lr = _bicubic_taps(bad_lr)
-    bad_up = bad_lr.repeat_interleave(ratio, 0).repeat_interleave(ratio, 1)[:H, :W]
-    if support[0] is not None:
-        bad_up = _dilate(bad_up, support[0])
-    pan_ok = torch.from_numpy(pan_valid)
-    valid = ~(bad_up | _dilate(~pan_ok, support[1]))
-    ps = classical.box_smooth(pan_t, opts.hcs_smooth) if opts.needs_smooth_pan else None
-    return WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps)
-
-
-def accumulate(m: Moments, t: WindowTensors, mtf: MTF, ratio: int,
-               inner: tuple[slice, slice], inner_lr: tuple[slice, slice]) -> None:
-    """Add the core region of one window to the scene moments.
-
-    LR pixels count for the regression only where the MS is valid and the pan's MTF footprint
-    holds no invalid pan pixel.
-    """
-    rs, cs = inner
-    lrs, lcs = inner_lr
-    kernel = mtf.pan_kernel()
-    pan_lr = physics.a_sr(t.pan, kernel, ratio, mtf.padding)
-    pan_bad_lr = physics.a_sr((~t.pan_valid).float()[None, None], kernel, ratio, mtf.padding)[0, 0]
-    valid_lr = t.ms_valid & (pan_bad_lr < 1e-6)
-    m.add(t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
-          t.ms_lr[0][:, lrs, lcs], pan_lr[0][:, lrs, lcs], valid_lr[lrs, lcs],
-          None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs])
-
-
-class ClassicalFuser:
-    """A classical method as a fuser: global fit over the scene, local apply per window."""
-
-    def __init__(self, opts: ClassicalOptions, mtf: MTF):
-        self.opts, self.mtf, self.params = opts, mtf, None
-        self.name = opts.method
-
-    @property
-    def needs_stats(self) -> bool:
-        return self.opts.needs_stats
-
-    def halo(self, ratio: int) -> int:
-        return self.opts.halo(ratio, physics.kernel_radius(self.mtf.pan_sigma()))
-
-    def support(self, ratio: int) -> tuple[int | None, int]:
-        """``(ms, pan)`` of :func:`prepare_tensors`: the MS through the bicubic taps, the pan
-        pixel by pixel or through HCS's smoothing box."""
-        return None, (self.opts.hcs_smooth // 2 if self.opts.needs_smooth_pan else 0)
-
-    def fit(self, m: Moments | None, bands: int) -> None:
-        self.params = classical.fit(self.opts, m, bands)
-
-    def apply(self, t: WindowTensors) -> torch.Tensor:
-        return classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth)
-
-    def tags(self) -> dict[str, str]:
-        return {"METHOD": self.opts.method, "OPTIONS": json.dumps(dict(self.opts.__dict__)),
-                "PARAMS": json.dumps(classical.describe_params(self.params))}
-
-
-class ModelFuser:
-    """A trained PanNet as a fuser (no scene statistics); runs on ``device``.
-
-    ``gain`` multiplies the inputs and divides the output: ``f(g·ms, g·pan)/g``, with
-    ``g = input_level / scene level`` for models that record the level they were trained at
-    (:mod:`learn.adapt`), so that the network sees every scene at that level; 1 for the others.
-    """
-
-    needs_stats = False
-    opts = ClassicalOptions(method="interp")  # window tensors need no smoothed pan
-
-    def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
-                 scene_level: float | None = None, precision: str = "fp32", adapted: dict | None = None,
-                 checkpoint: Path | None = None):
-        check_precision(precision, device)
-        self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
-        self.gain, self.scene_level, self.precision = float(gain), scene_level, precision
-        self.name = "model"
-        self.adapted = adapted  # what adapting on this scene did; None for a model loaded as it is
-        self.checkpoint = checkpoint  # the adaptation's checkpoint, removed once the output is written
-
-    def halo(self, ratio: int) -> int:
-        return self.model.halo()
-
-    def support(self, ratio: int) -> tuple[int, int]:
-        """The network's receptive field (its halo), on the MS and the pan alike."""
-        return self.model.halo(), self.model.halo()
-
-    def fit(self, m: Moments | None, bands: int) -> None:
-        return None
-
-    def apply(self, t: WindowTensors) -> torch.Tensor:
-        g = self.gain
-        with torch.no_grad(), arithmetic(self.precision, self.device):
-            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g).float().cpu()
-        return out if g == 1.0 else out / g
-
-    def tags(self) -> dict[str, str]:
-        tags = {"METHOD": "model", "MODEL": json.dumps(self.info), "PRECISION": self.precision}
-        if self.scene_level is not None:
-            tags["NORMALISATION"] = json.dumps({"input_level": self.info.get("input_level"),
-                                                "scene_level": round(self.scene_level, 6), "gain": round(self.gain, 6),
-                                                "rule": "network(gain*ms, gain*pan)/gain, gain = input_level / "
-                                                        "mean valid pan of the scene in [0, 1] units"})
-        return tags
-
-
-def level_gain(info: dict, pair: ScenePair) -> tuple[float, float | None]:
-    """``(gain, scene level)`` for a model: ``input_level / scene level`` when the model records
-    its input level, else ``(1, None)`` (the shipped models fuse their scenes as they were)."""
-    from ..io.rasters import scene_level
-
-    if info.get("input_level") is None:
-        return 1.0, None
-    level = scene_level(pair)
-    return float(info["input_level"]) / level, level
-
-
-Fuser = ClassicalFuser | ModelFuser
-
-
-def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-               ratio: int, fuser: Fuser | ClassicalOptions, mtf: MTF) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fuse a whole image held in memory (the reference the windowed path must equal).
-
-    Returns ``(fused (1, C, H, W), valid (H, W))``.
-    """
-    if isinstance(fuser, ClassicalOptions):
-        fuser = ClassicalFuser(fuser, mtf)
-    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, ratio, fuser.opts, fuser.support(ratio))
-    m = None
-    if fuser.needs_stats:
-        m = Moments(ms_lr.shape[0])
-        accumulate(m, t, mtf, ratio, (slice(None), slice(None)), (slice(None), slice(None)))
-    fuser.fit(m, ms_lr.shape[0])
-    return fuser.apply(t), t.valid
 
 
 @dataclass
@@ -417,104 +233,6 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                       out_nodata, time.perf_counter() - start, notes, adapted)
 
 
-MakeFuser = Callable[[ScenePair, Path | None], tuple["Fuser", MTF]]  # (pair, the output it is for)
-
-
-def classical_fuser(opts: ClassicalOptions, mtf: MTFSettings) -> MakeFuser:
-    """A factory of classical fusers: the method of ``opts`` with the MTF of ``mtf`` at each
-    pair's ratio."""
-    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
-        m = mtf_for_pair(mtf, pair)
-        return ClassicalFuser(opts, m), m
-    return make
-
-
-def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str = "auto",
-                precision: str = "fp32") -> tuple[MakeFuser, Path]:
-    """A factory of network fusers, and the weights file it loaded (once; the shipped default
-    model when ``path`` is None). Each pair's band count and ratio are checked against the
-    model. The MTF recorded with the output (what ``score`` measures with) is ``mtf`` when it
-    was chosen, else the pair's sensor MTF (:func:`mtf_estimate.mtf_for_pair`)."""
-    from ..learn.device import resolve_device
-    from ..learn.weights import default_model, load_model
-
-    shipped = path is None
-    path = Path(path) if path is not None else default_model()
-    net, info = load_model(path)
-    dev = resolve_device(device)
-    cfg = net.config
-    ways = ("learn on the scene itself with --adapt, or name a classical --method" if shipped
-            else "name a classical --method, or learn on the scene with --adapt")
-
-    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
-        if cfg.bands != pair.bands:
-            raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model expects {cfg.bands} MS bands, "
-                                f"{pair.ms_path} has {pair.bands}: {ways} (or select bands with -b/--bidx)")
-        if cfg.ratio != pair.ratio:
-            raise PansharpError(f"{path}: the {'shipped default ' if shipped else ''}model was trained at ratio "
-                                f"{cfg.ratio}, the scene's ratio is {pair.ratio}: {ways}")
-        m = mtf_for_pair(mtf, pair)  # chosen, else the sensor's (not the model's training blur)
-        gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level, precision), m
-    return make, Path(info["path"])
-
-
-def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None, overwrite: bool = False,
-                progress: Callable[[int, int, float], None] | None = None, resumable: bool = True) -> MakeFuser:
-    """A factory of fusers that first learn on each pair (:func:`adapt.adapt`), then fuse it
-    with what they learnt; ``save`` also writes the adapted weights (``--adapt-save``). With
-    ``resumable``, the training checkpoints beside the output (:func:`adapt.checkpoint_path`),
-    so that the identical command continues a stopped run; the checkpoint goes once the output
-    is written."""
-    from ..learn import adapt as adapt_mod
-    from ..learn.device import resolve_device
-
-    dev = resolve_device(device)
-
-    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
-        ckpt = adapt_mod.checkpoint_path(output) if resumable and output is not None else None
-        net, info, report = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
-        level = report.levels[0]
-        return (ModelFuser(net, info, dev, report.input_level / level, level, adapted=info["adapt"]["report"],
-                           checkpoint=ckpt), mtf_for_pair(mtf, pair))
-    return make
-
-
-def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.device, progress,
-                    checkpoint: Path | None, save: Path | None, overwrite: bool):
-    """:func:`adapt.adapt` on ``pairs``, then ``save`` the weights (``--adapt-save``), checked
-    before the first step against the adaptation's key; never over the scenes or the weights
-    the adaptation starts from. Returns ``(net, info, report)``."""
-    from ..learn import adapt as adapt_mod
-
-    inputs = [f for p in pairs for f in (p.ms_path, p.pan_path)] + adapt_mod.starting_weights(opts)
-
-    def check(key: str) -> None:
-        if save is not None:
-            adapt_mod.check_save(save, overwrite, inputs, key)
-
-    net, info, report = adapt_mod.adapt(pairs, mtf, opts, str(dev), progress, checkpoint, check)
-    if save is not None:
-        info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
-        adapt_mod.save(save, net, info, overwrite, inputs=inputs)
-    return net, info, report
-
-
-def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None,
-                       overwrite: bool = False, progress: Callable[[int, int, float], None] | None = None,
-                       checkpoint: Path | None = None) -> MakeFuser:
-    """Learn once on tiles of all ``pairs`` (``--adapt-shared``), then fuse each scene with that
-    model at its own level; ``save`` writes the weights; ``checkpoint`` makes the learning
-    resumable (the caller removes it once the batch is done)."""
-    from ..learn.device import resolve_device
-
-    dev = resolve_device(device)
-    net, info, report = _adapt_and_save(pairs, mtf, opts, dev, progress, checkpoint, save, overwrite)
-
-    def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
-        gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level, adapted=info["adapt"]["report"]), mtf_for_pair(mtf, pair)
-    return make
 WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
 
 
