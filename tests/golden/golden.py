@@ -151,7 +151,7 @@ def table_line(line: str) -> str:
     return re.sub(r"([ ─━])\1+", r"\1", line)
 
 
-def snapshot(w: Path) -> dict[str, float]:
+def snapshot(w: Path) -> dict[str, int]:
     return {str(p): p.stat().st_mtime_ns for p in w.rglob("*") if p.is_file()}
 
 
