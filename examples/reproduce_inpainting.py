@@ -5,7 +5,7 @@
 
 The same group and EI loss as pansharpening, through another operator: `inpainting.InpaintingPhysics`
 (`y = M ⊙ x`, a fixed seeded mask per image) with the library's `MCLoss`, `EILoss` and the oracle
-`SupervisedLoss`, on a 4-level U-Net (`nets.UNet`). Methods: MC, oracle supervised, and shift,
+`SupervisedLoss`, on a 4-level U-Net (`experiments.inpainting.UNet`). Methods: MC, oracle supervised, and shift,
 rotation, pan-tilt, similarity and perspective EI (MC + EI), each at 10 % and 100 % of the
 transform ranges. Data: `../shared/data/urban100-256` (100 RGB crops of 256 px), split 90 train
 / 10 test by a seeded permutation of the sorted names. Writes OUT/inpainting.md (PSNR and SSIM
@@ -41,7 +41,8 @@ from pansharp_cli.io.fsutil import atomic_file, write_json
 from pansharp_cli.transforms.groups import Group
 from pansharp_cli.experiments.inpainting import InpaintingPhysics, load_rgb, random_mask
 from pansharp_cli.learn.losses import CompositeLoss, EILoss, LossContext, MCLoss
-from pansharp_cli.learn.nets import UNet, count_parameters
+from pansharp_cli.experiments.inpainting import UNet
+from pansharp_cli.learn.nets import count_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT.parent / "shared" / "data" / "urban100-256"

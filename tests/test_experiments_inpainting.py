@@ -7,9 +7,8 @@ import torch
 
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.transforms.groups import Group, warp
-from pansharp_cli.experiments.inpainting import InpaintingPhysics, load_rgb, random_mask
+from pansharp_cli.experiments.inpainting import InpaintingPhysics, UNet, load_rgb, random_mask
 from pansharp_cli.learn.losses import CompositeLoss, EILoss, LossContext, MCLoss
-from pansharp_cli.learn.nets import UNet
 
 URBAN = Path(__file__).resolve().parents[2] / "shared" / "data" / "urban100-256"
 
