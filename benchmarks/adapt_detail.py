@@ -49,7 +49,7 @@ def main() -> None:
     from pansharp_cli.pipelines.infer import fuse_files
     from pansharp_cli.methods.fusers import adapt_fuser, classical_fuser
     from pansharp_cli.io.layouts import SceneFiles
-    from pansharp_cli.physics.operators import MTFSettings
+    from pansharp_cli.physics.kernels import MTFSettings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="grip-wv2-8band")

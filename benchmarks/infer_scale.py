@@ -47,10 +47,10 @@ def source_arrays() -> tuple[np.ndarray, np.ndarray, object, Affine, str]:
         return to_dn(pan), to_dn(ms), pair.crs, pair.pan_transform, "osman-urban (real), mirror-tiled"
     from pansharp_cli.experiments.synthetic import CRS_UTM, synthetic_hrms
     import torch
-    from pansharp_cli.physics import operators as physics
+    from pansharp_cli.physics import operators as physics, kernels
     print("../shared/data/osman-urban not found: using a SYNTHETIC scene")
     x = torch.from_numpy(synthetic_hrms(800, 0))[None]
-    ms = physics.a_sr(x, physics.MTF().ms_kernel(4), 4)[0].numpy()
+    ms = physics.a_sr(x, kernels.MTF().ms_kernel(4), 4)[0].numpy()
     pan = x.mean(1).numpy()
     return (np.round(pan * 2047).astype(np.uint16), np.round(ms * 2047).astype(np.uint16), CRS_UTM,
             Affine(0.5, 0, 500000.0, 0, -0.5, 4000000.0), "synthetic, mirror-tiled")

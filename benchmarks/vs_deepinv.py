@@ -68,15 +68,15 @@ def conv_gflops(size: int, repeats: int) -> float:
 
 class Ours:
     def __init__(self, size: int, loss: str):
-        from pansharp_cli.physics import operators as physics
+        from pansharp_cli.physics import operators as physics, kernels, spectral
         from pansharp_cli.learn.losses import TrainPhysics
         from pansharp_cli.learn.nets import PanNet, PanNetConfig, highpass_size
         from pansharp_cli.learn.objectives import build_loss
 
         torch.manual_seed(0)
-        mtf = physics.MTF(ratio=4)
+        mtf = kernels.MTF(ratio=4)
         self.net = PanNet(PanNetConfig(bands=4, ratio=4, highpass=highpass_size(size)))
-        self.phys = TrainPhysics(4, mtf.ms_kernel(4), mtf.pan_kernel(), physics.srf_average(4).float())
+        self.phys = TrainPhysics(4, mtf.ms_kernel(4), mtf.pan_kernel(), spectral.srf_average(4).float())
         self.loss = build_loss(loss, "pan-tilt", 0.1, 1.0, bands=4)
         self.opt = torch.optim.Adam(self.net.parameters(), 1e-3)
         x = torch.rand(1, 4, size, size)

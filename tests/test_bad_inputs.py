@@ -830,7 +830,7 @@ def test_the_library_option_types_refuse_the_numbers_the_cli_refuses(tmp_path):
     from pansharp_cli.learn.adapt import AdaptOptions
     from pansharp_cli.errors import UsageError
     from pansharp_cli.pipelines.infer import parse_shard
-    from pansharp_cli.physics.operators import MTF, MTFSettings
+    from pansharp_cli.physics.kernels import MTF, MTFSettings
 
     inf = float("inf")
     for make, match in ((lambda: MTFSettings(sigma=inf), "--sigma"), (lambda: MTFSettings(sigma=1e400), "--sigma"),

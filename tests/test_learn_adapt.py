@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from pansharp_cli.learn import adapt
 from pansharp_cli.cli import app
-from pansharp_cli.physics.operators import MTFSettings
+from pansharp_cli.physics.kernels import MTFSettings
 from pansharp_cli.io.rasters import lr_grid_transform, pair_scene
 from pansharp_cli.experiments.synthetic import synthetic_hrms
 
@@ -27,12 +27,12 @@ def _scene(folder, bands=8, ratio=2, size=96, dtype="uint16", scale=2047.0, seed
     """A procedural scene of any band count and ratio: MS = A_SR(x), pan = a mix of the bands."""
     import torch
 
-    from pansharp_cli.physics import operators as physics
+    from pansharp_cli.physics import operators as physics, kernels
 
     x = synthetic_hrms(size, seed, bands=4)
     x = np.concatenate([x, x[::-1]] * (bands // 8 + 1))[:bands] if bands > 4 else x[:bands]
     xt = torch.from_numpy(np.ascontiguousarray(x))[None]
-    ms = physics.a_sr(xt, physics.MTF(ratio=ratio).ms_kernel(bands), ratio)[0].numpy()
+    ms = physics.a_sr(xt, kernels.MTF(ratio=ratio).ms_kernel(bands), ratio)[0].numpy()
     pan = x.mean(0, keepdims=True)
     folder.mkdir(parents=True, exist_ok=True)
     conv = (lambda a: np.round(a * scale).astype(dtype)) if np.dtype(dtype).kind in "ui" else \
@@ -233,13 +233,13 @@ def test_dark_bands_are_not_clipped_to_zero(tmp_path):
     # (detail="mul"): here 0 % of the dark bands' values clip, against over 5 % with additive detail.
     import torch
 
-    from pansharp_cli.physics import operators as physics
+    from pansharp_cli.physics import kernels, operators as physics
     from pansharp_cli.pipelines.infer import fuse_scene
     from pansharp_cli.methods.fusers import ModelFuser
 
     x = synthetic_hrms(128, 3, bands=4)
     x = np.concatenate([x, x[:2] * 0.08])  # six bands, two of them dark
-    ms = physics.a_sr(torch.from_numpy(x)[None], physics.MTF(ratio=4).ms_kernel(6), 4)[0].numpy()
+    ms = physics.a_sr(torch.from_numpy(x)[None], kernels.MTF(ratio=4).ms_kernel(6), 4)[0].numpy()
     pan = np.clip(x[:4].mean(0, keepdims=True) * 1.3, 0, 1)
     msp = write_tif(tmp_path / "ms.tif", np.round(ms * 2047).astype("uint16"), transform=lr_grid_transform(PAN_T, 4))
     pp = write_tif(tmp_path / "pan.tif", np.round(pan * 2047).astype("uint16"), transform=PAN_T)

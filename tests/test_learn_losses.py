@@ -7,7 +7,7 @@ from torch.func import functional_call
 
 from pansharp_cli.learn import competitors, losses
 
-from pansharp_cli.physics import operators as physics
+from pansharp_cli.physics import operators as physics, kernels, spectral
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.transforms.groups import Group
 from pansharp_cli.learn.losses import LossContext, TrainPhysics
@@ -37,14 +37,14 @@ def _data(seed=0, dtype=torch.float64):
     g = torch.Generator().manual_seed(seed)
     x = torch.nn.functional.interpolate(torch.rand(1, C, H // 8, H // 8, generator=g, dtype=dtype), size=(H, H),
                                         mode="bicubic", align_corners=False).clamp(0.02, 1)
-    kernel = physics.gaussian_kernel((0.5,) * C).to(dtype)
+    kernel = kernels.gaussian_kernel((0.5,) * C).to(dtype)
     ms = physics.a_sr(x, kernel, R)
-    pan = physics.apply_srf(x, physics.srf_average(C))
+    pan = spectral.apply_srf(x, spectral.srf_average(C))
     return x, ms, pan, kernel
 
 
 def _physics(kernel, gain=0.0, dtype=torch.float64):
-    return TrainPhysics(R, kernel, kernel[:1], physics.srf_average(C).to(dtype), "reflect", gain, gain > 0)
+    return TrainPhysics(R, kernel, kernel[:1], spectral.srf_average(C).to(dtype), "reflect", gain, gain > 0)
 
 
 LOSS_CASES = [("gdd", 0.0), ("gdd", 0.02), ("mc", 0.0), ("spectral", 0.0), ("spectral", 0.02), ("zpnn", 0.0),

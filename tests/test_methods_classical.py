@@ -6,15 +6,15 @@ from pansharp_cli.methods import classical
 
 from pansharp_cli.metrics import indices as metrics
 
-from pansharp_cli.physics import operators as physics, resample
+from pansharp_cli.physics import operators as physics, kernels, spectral, resample
 from pansharp_cli.methods.classical import ClassicalOptions, Moments
 from pansharp_cli.experiments.synthetic import PAN_WEIGHTS, synthetic_hrms
 
 
 def _scene(size=128, seed=0):
     x = torch.from_numpy(synthetic_hrms(size, seed))[None].double()
-    pan = physics.apply_srf(x, torch.tensor(PAN_WEIGHTS, dtype=torch.float64))
-    mtf = physics.MTF(ratio=4)
+    pan = spectral.apply_srf(x, torch.tensor(PAN_WEIGHTS, dtype=torch.float64))
+    mtf = kernels.MTF(ratio=4)
     ms = physics.a_sr(x, mtf.ms_kernel(4).double(), 4)
     return x, ms, pan, mtf
 
@@ -45,7 +45,7 @@ def test_brovey_with_the_true_srf_pan_of_the_upsampled_ms_changes_nothing():
     _, ms, _, _ = _scene(64)
     up = resample.upsample(ms, 4)
     w = torch.tensor(PAN_WEIGHTS, dtype=torch.float64)
-    assert torch.allclose(classical.brovey(up, physics.apply_srf(up, w), w), up, atol=1e-12)
+    assert torch.allclose(classical.brovey(up, spectral.apply_srf(up, w), w), up, atol=1e-12)
 
 
 def test_regressed_srf_recovers_the_simulated_weights():
@@ -59,7 +59,7 @@ def test_gsa_equalised_pan_equal_to_intensity_returns_the_ms():
     _, ms, pan, mtf = _scene(64)
     up, m = _moments(ms, pan, mtf)
     prm = classical.fit_gsa(m)
-    intensity = physics.apply_srf(up, prm.alpha[:-1]) + prm.alpha[-1]
+    intensity = spectral.apply_srf(up, prm.alpha[:-1]) + prm.alpha[-1]
     fake_pan = (intensity - prm.i_mean) * (prm.pan_std / prm.i_std) + prm.pan_mean
     assert torch.allclose(classical.gsa(up, fake_pan, prm), up, atol=1e-10)
 

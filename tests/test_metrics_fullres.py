@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from pansharp_cli.metrics import indices as metrics, fullres as metrics_fr
-from pansharp_cli.physics.operators import MTF, a_sr
+from pansharp_cli.physics.kernels import MTF
+from pansharp_cli.physics.operators import a_sr
 
 from test_metrics_q2n import _noisy, _q2n_loop, _smooth
 

@@ -9,7 +9,7 @@ import torch
 
 from pansharp_cli.metrics import tiled as assess, indices as metrics, fullres as metrics_fr, sources
 
-from pansharp_cli.physics import operators as physics
+from pansharp_cli.physics import operators as physics, kernels
 from pansharp_cli.metrics.q2n import q2n
 
 from test_metrics_q2n import _noisy, _smooth
@@ -18,7 +18,7 @@ from test_metrics_q2n import _noisy, _smooth
 def _scene(bands, size, ratio, sensor, padding, seed=0, holes=False):
     h, w = size
     ref = _smooth(bands, max(h, w), seed)[..., :h, :w]
-    mtf = physics.MTF(ratio=ratio, sensor=sensor, padding=padding)
+    mtf = kernels.MTF(ratio=ratio, sensor=sensor, padding=padding)
     ms = physics.a_sr(ref, mtf.ms_kernel(bands).double(), ratio, padding)
     pan = _noisy(ref.mean(1, keepdim=True), seed + 1, 0.02)
     fused = _noisy(ref, seed + 2, 0.05)

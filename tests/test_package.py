@@ -13,7 +13,6 @@ ABOVE_LOW = ("learn", "methods", "pipelines", "cli", "experiments")
 LONG = {
     "io.rasters": "reading, pairing and aligning rasters (being split into reading / pairing, issue 19)",
     "pipelines.train": "the training loop with resume, evaluation and data parallelism (being split, issue 19)",
-    "physics.operators": "MTF kernels, A_SR and its adjoint, SRF, noise (being split by topic, issue 19)",
     "metrics.tiled": "every metric of score accumulated tile by tile (being merged with the whole-image "
                      "functions, issue 19)",
 }

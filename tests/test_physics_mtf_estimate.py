@@ -196,7 +196,7 @@ def test_real_pairs_default_to_the_sensor_mtf_named_in_metadata_else_an_estimate
 def test_an_unreadable_platform_or_a_preset_without_the_bands_falls_back_to_the_estimate(tmp_path):
     import rasterio
 
-    from pansharp_cli.physics.operators import MTFSettings
+    from pansharp_cli.physics.kernels import MTFSettings
     from pansharp_cli.io.rasters import pair_scene
 
     ms, pan, sigma = _pair_on_disk(tmp_path / "s")

@@ -12,7 +12,7 @@ from pansharp_cli.methods.classical import ClassicalOptions
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.pipelines.infer import fuse_scene
 from pansharp_cli.methods.fusers import fuse_whole
-from pansharp_cli.physics.operators import MTF
+from pansharp_cli.physics.kernels import MTF
 from pansharp_cli.io.rasters import SceneReader, pair_scene
 from pansharp_cli.experiments.synthetic import write_synthetic_scene
 
@@ -157,7 +157,7 @@ def test_the_python_api_fuses_with_a_model_as_infer_does(tmp_path):
     from pansharp_cli.methods.fusers import classical_fuser, model_fuser
     from pansharp_cli.io.layouts import SceneFiles
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
-    from pansharp_cli.physics.operators import MTFSettings
+    from pansharp_cli.physics.kernels import MTFSettings
     from pansharp_cli.learn.weights import save_weights
 
     ms, pan = make_pair(tmp_path / "s")
@@ -281,7 +281,7 @@ def test_a_float_output_marks_pixels_without_input_as_nan_nodata(tmp_path):
     from pansharp_cli.pipelines.infer import fuse_files
     from pansharp_cli.methods.fusers import classical_fuser
     from pansharp_cli.io.layouts import SceneFiles
-    from pansharp_cli.physics.operators import MTFSettings
+    from pansharp_cli.physics.kernels import MTFSettings
     from pansharp_cli.io.rasters import lr_grid_transform
 
     rng = np.random.default_rng(1)

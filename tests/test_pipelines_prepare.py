@@ -7,10 +7,10 @@ import pytest
 import rasterio
 import torch
 
-from pansharp_cli.physics import operators as physics
+from pansharp_cli.physics import operators as physics, kernels
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.io.fsutil import sha256
-from pansharp_cli.physics.operators import MTF
+from pansharp_cli.physics.kernels import MTF
 from pansharp_cli.io.rasters import lr_grid_transform
 from pansharp_cli.pipelines.prepare import PrepareOptions, make_split, prepare
 
@@ -133,7 +133,7 @@ def test_native_size_and_recorded_mtf(synthetic_root, tmp_path):
         assert r.shape == (64, 64) and m.shape == (16, 16)
         mtf = json.loads(m.tags()["PANSHARP_MTF"])
     assert mtf["sensor"] == "WV2" and mtf["ms_gains"] == [0.35] * 4
-    assert mtf["ms_sigmas"][0] == pytest.approx(physics.sigma_from_gain(0.35, 4), abs=1e-6)
+    assert mtf["ms_sigmas"][0] == pytest.approx(kernels.sigma_from_gain(0.35, 4), abs=1e-6)
 
 
 def test_reduced_mode_keeps_the_ms_as_reference(tmp_path):

@@ -8,9 +8,9 @@ from pansharp_cli.methods.classical import ClassicalOptions
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.pipelines.infer import fuse_scene
 from pansharp_cli.io.layouts import resolve_scene
-from pansharp_cli.physics.operators import MTF
+from pansharp_cli.physics.kernels import MTF
 from pansharp_cli.io.rasters import pair_scene
-from pansharp_cli.physics.operators import MTFSettings
+from pansharp_cli.physics.kernels import MTFSettings
 from pansharp_cli.pipelines.score import resolve_job, score_job
 from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 

@@ -270,7 +270,7 @@ def _progress(quiet: bool, what: str):
 
 
 def _mtf_settings(sigma: float | str | None, sensor: Sensor | None, padding: Padding):
-    from ..physics.operators import MTFSettings
+    from ..physics.kernels import MTFSettings
     if sigma is not None and sensor is not None:
         raise typer.BadParameter("give --sigma or --sensor, not both")
     auto = sigma == "auto"
@@ -285,7 +285,7 @@ def _warn(notes: list[str], quiet: bool) -> None:
 
 def _srf_weights(value: str | None, srf: str) -> tuple[float, ...] | None:
     """``--srf-weights w1,w2,...`` (for ``--srf fixed`` only), checked by the library's rule."""
-    from ..physics.operators import check_srf_weights
+    from ..physics.spectral import check_srf_weights
 
     if not value:
         return None

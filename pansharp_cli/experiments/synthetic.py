@@ -19,7 +19,7 @@ import torch
 from rasterio.crs import CRS
 from rasterio.transform import Affine
 
-from ..physics import operators as physics
+from ..physics import operators as physics, kernels, spectral
 from ..io.rasters import lr_grid_transform, write_array
 
 BANDS = ("blue", "green", "red", "nir")
@@ -70,8 +70,8 @@ def write_synthetic_scene(root: Path, size: int = 256, ratio: int = 4, seed: int
     root = Path(root)
     x = synthetic_hrms(size, seed)
     xt = torch.from_numpy(x)[None]
-    pan = physics.apply_srf(xt, torch.tensor(PAN_WEIGHTS[: x.shape[0]]))[0].numpy()
-    ms = physics.a_sr(xt, physics.MTF(ratio=ratio).ms_kernel(x.shape[0]), ratio)[0].numpy()
+    pan = spectral.apply_srf(xt, torch.tensor(PAN_WEIGHTS[: x.shape[0]]))[0].numpy()
+    ms = physics.a_sr(xt, kernels.MTF(ratio=ratio).ms_kernel(x.shape[0]), ratio)[0].numpy()
     pan_t = Affine(pixel, 0, 741000.0, 0, -pixel, 3737000.0)
     to_dn = lambda a: np.clip(np.rint(a * 2047), 0, 2047).astype(np.uint16)  # noqa: E731
     out = {}

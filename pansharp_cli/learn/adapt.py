@@ -52,18 +52,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from rasterio.windows import Window
 
 from .. import __version__, signals
-from ..physics import operators as physics
+from ..physics import spectral
 from ..errors import PansharpError, UsageError
 from .losses import BALANCE_WEIGHT, BandBalanceLoss, LossContext, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
 from ..physics.mtf_estimate import mtf_for_pair
-from ..physics.operators import MTF, MTFSettings
-from ..io.rasters import SceneReader, ScenePair, check_ms_has_data, iter_blocks, scene_level
+from ..physics.kernels import MTFSettings
+from ..io.rasters import SceneReader, ScenePair, check_ms_has_data, scene_level
 
 DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
@@ -200,23 +199,6 @@ def _filled(ms: np.ndarray, mv: np.ndarray, pan: np.ndarray, pv: np.ndarray, gai
     return {"ms": torch.from_numpy(ms.astype(np.float32)) * gain, "pan": torch.from_numpy(pan.astype(np.float32)) * gain,
             "ms_valid": torch.from_numpy(mv.astype(np.float32))[None],
             "pan_valid": torch.from_numpy(pv.astype(np.float32))[None]}
-
-
-def _srf(opts: AdaptOptions, tiles: list[dict], mtf: MTF, bands: int) -> torch.Tensor:
-    if opts.srf == "fixed":
-        return physics.srf_fixed(list(opts.srf_weights), bands)
-    if opts.srf == "average":
-        return physics.srf_average(bands)
-    kernel = mtf.pan_kernel().double()
-
-    def sample(t: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        x, y = t["ms"].reshape(bands, -1), physics.a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1)
-        if "ms_valid" in t:  # LR pixels whose MS and whole pan footprint are valid
-            pan_ok = -F.max_pool2d(-t["pan_valid"][None], mtf.ratio)[0]
-            keep = ((t["ms_valid"] > 0) & (pan_ok > 0)).reshape(-1)
-            x, y = x[:, keep], y[keep]
-        return x, y
-    return physics.srf_from_samples(sample(t) for t in tiles)
 
 
 def shipped_init(bands: int, ratio: int) -> Path | None:
@@ -374,7 +356,8 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     if not tiles:
         raise PansharpError(f"{first.pan_path}: no {side}×{side} window with at most {MAX_INVALID:.0%} nodata to learn "
                             "from (a smaller --adapt-tile finds room between the holes)")
-    srfs = [_srf(opts, [t for t in tiles if t["scene"] == k] or tiles, mk, bands) for k, mk in enumerate(mtfs)]
+    srfs = [spectral.srf_for_tiles(opts.srf, bands, [t for t in tiles if t["scene"] == k] or tiles, mk, opts.srf_weights)
+            for k, mk in enumerate(mtfs)]
     srf = srfs[0]
     gains = [opts.gain * input_level / level for level in levels]  # the Poisson gain at the network's level
     phys = [TrainPhysics(ratio, mk.ms_kernel(bands), mk.pan_kernel(), sk.float(), mk.padding, g, g > 0).to(dev)

@@ -30,7 +30,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..physics import operators as physics
+from ..physics import operators as physics, spectral
 from ..transforms.groups import Group, warp
 
 SURE_TAU = 0.01
@@ -63,7 +63,7 @@ class TrainPhysics:
 
     def R(self, x: torch.Tensor) -> torch.Tensor:
         """``R_pan``: ``(B, C, H, W)`` → ``(B, 1, H, W)``."""
-        return physics.apply_srf(x, self.srf)
+        return spectral.apply_srf(x, self.srf)
 
     def degrade_pan(self, pan: torch.Tensor) -> torch.Tensor:
         """The pan through its own MTF and decimation: ``(B, 1, H, W)`` → ``(B, 1, h, w)``."""

@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from ..physics import operators as physics
-from ..choices import HCS_MODES, METHODS
+from ..physics import spectral
+from ..choices import HCS_MODES, METHODS, SRF_MODES
 from ..errors import PansharpError, UsageError, check_shape
 
 EPS = 1e-6
@@ -48,8 +48,8 @@ class ClassicalOptions:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise PansharpError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
-        if self.srf not in physics.SRF_MODES:
-            raise PansharpError(f"unknown SRF mode {self.srf!r}; choose from {', '.join(physics.SRF_MODES)}")
+        if self.srf not in SRF_MODES:
+            raise PansharpError(f"unknown SRF mode {self.srf!r}; choose from {', '.join(SRF_MODES)}")
         if self.srf == "fixed" and not self.srf_weights:
             raise PansharpError("--srf fixed needs --srf-weights")
         if self.hcs_mode not in HCS_MODES:
@@ -184,12 +184,12 @@ class Moments:
     def regression(self, intercept: bool) -> torch.Tensor:
         """Least squares of ``pan_lr`` on the LR-MS and a constant: ``(C+1,)`` with the intercept
         last; without ``intercept``, the non-negative SRF ``(C,)`` of the same fit, its constant
-        dropped (:func:`physics.srf_from_sums`)."""
+        dropped (:func:`spectral.srf_from_sums`)."""
         if self.n_lr < self.bands + 1:
             raise PansharpError("too few valid LR pixels to regress the pan on the MS")
         if intercept:
-            return physics.solve_normal_equations(self.xtx, self.xty)
-        return physics.srf_from_sums(self.xtx, self.xty)[0]  # an SRF: w >= 0, the constant dropped
+            return spectral.solve_normal_equations(self.xtx, self.xty)
+        return spectral.srf_from_sums(self.xtx, self.xty)[0]  # an SRF: w >= 0, the constant dropped
 
 
 # ---------------------------------------------------------------- the methods (apply)
@@ -198,7 +198,7 @@ class Moments:
 def brovey(ms_up: torch.Tensor, pan: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """Weighted Brovey: ``F_c = M_c · P / Σ_k w_k M_k``; where the synthetic pan is ~0, ``F = M``."""
     check_shape(pan, [ms_up.shape[0], 1, ms_up.shape[2], ms_up.shape[3]], "pan")
-    synth = physics.apply_srf(ms_up, weights)
+    synth = spectral.apply_srf(ms_up, weights)
     ratio = torch.where(synth > EPS, pan / synth.clamp_min(EPS), torch.ones_like(synth))
     return ms_up * ratio
 
@@ -230,7 +230,7 @@ def fit_gsa(m: Moments) -> GSAParams:
 
 def gsa(ms_up: torch.Tensor, pan: torch.Tensor, prm: GSAParams) -> torch.Tensor:
     """Gram-Schmidt adaptive: ``F_c = M_c + g_c (P_eq − I)``."""
-    intensity = physics.apply_srf(ms_up, prm.alpha[:-1]) + prm.alpha[-1]
+    intensity = spectral.apply_srf(ms_up, prm.alpha[:-1]) + prm.alpha[-1]
     p_eq = (pan - prm.pan_mean) * (prm.i_std / prm.pan_std) + prm.i_mean
     return ms_up + prm.gains.to(ms_up.dtype).view(1, -1, 1, 1) * (p_eq - intensity)
 
@@ -299,9 +299,9 @@ def fit(opts: ClassicalOptions, m: Moments | None, bands: int):
     """The method's global parameters (None for the purely local ones)."""
     if opts.method == "brovey":
         if opts.srf == "average":
-            return physics.srf_average(bands)
+            return spectral.srf_average(bands)
         if opts.srf == "fixed":
-            return physics.srf_fixed(list(opts.srf_weights), bands)
+            return spectral.srf_fixed(list(opts.srf_weights), bands)
         return m.regression(intercept=False)
     if opts.method == "gs":
         return fit_gsa(m)

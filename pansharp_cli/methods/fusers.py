@@ -18,11 +18,11 @@ import torch
 import torch.nn.functional as F
 
 from . import classical
-from ..physics import operators as physics
+from ..physics import operators as physics, kernels
 from .classical import ClassicalOptions, Moments
 from ..errors import PansharpError
 from ..physics.mtf_estimate import mtf_for_pair
-from ..physics.operators import MTF, MTFSettings
+from ..physics.kernels import MTF, MTFSettings
 from ..learn.precision import arithmetic, check as check_precision
 from ..io.rasters import ScenePair
 from ..physics.resample import upsample
@@ -95,7 +95,7 @@ def accumulate(m: Moments, t: WindowTensors, mtf: MTF, ratio: int,
     kernel = mtf.pan_kernel()
     pan_lr = physics.a_sr(t.pan, kernel, ratio, mtf.padding)
     pan_bad_lr = physics.a_sr((~t.pan_valid).float()[None, None], kernel, ratio, mtf.padding)[0, 0]
-    valid_lr = t.ms_valid & (pan_bad_lr < 1e-6)
+    valid_lr = t.ms_valid & physics.valid_after_blur(pan_bad_lr)
     m.add(t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
           t.ms_lr[0][:, lrs, lcs], pan_lr[0][:, lrs, lcs], valid_lr[lrs, lcs],
           None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs])
@@ -113,7 +113,7 @@ class ClassicalFuser:
         return self.opts.needs_stats
 
     def halo(self, ratio: int) -> int:
-        return self.opts.halo(ratio, physics.kernel_radius(self.mtf.pan_sigma()))
+        return self.opts.halo(ratio, kernels.kernel_radius(self.mtf.pan_sigma()))
 
     def support(self, ratio: int) -> tuple[int | None, int]:
         """``(ms, pan)`` of :func:`prepare_tensors`: the MS through the bicubic taps, the pan

@@ -29,7 +29,7 @@ import torch
 
 from . import indices as metrics, fullres as metrics_fr
 from ..errors import PansharpError
-from ..physics.operators import blur_valid
+from ..physics.operators import blur_valid, valid_after_blur
 from .q2n import padded_bands, q2n_blocks
 from .sources import Source, array_source, read_clipped, read_extended  # noqa: F401 (array_source: the API)
 
@@ -234,7 +234,7 @@ class _TileData:
                              cfg.pan_kernel.double())
         nh, nw = t.u1 - t.u0 + 2 * M, t.v1 - t.v0 + 2 * M
         lr = _poly(blurred, P - r * M - kp, r, nh, nw, [(0, 0), (0, 0)])
-        return lr[:, :1], self.ms_valid & (lr[:, 1] < 1e-9)
+        return lr[:, :1], self.ms_valid & valid_after_blur(lr[:, 1])
 
     @property
     def pan_lr(self) -> torch.Tensor:
@@ -275,7 +275,7 @@ class _TileData:
         blurred = self._fused_blurred
         n, m = self.t.u1 - self.t.u0 + extra, self.t.v1 - self.t.v0 + extra
         out = _poly(blurred, self.P - k, cfg.ratio, n, m, phases + phases)
-        valid = (out[:, c:] < 1e-9).all(1) & self.core_lr(self.ms_valid, extra)
+        valid = valid_after_blur(out[:, c:]).all(1) & self.core_lr(self.ms_valid, extra)
         return out[:, :c], valid
 
 
@@ -295,7 +295,7 @@ def _phase_sums(d: _TileData, cfg: AssessConfig, sums: Sums) -> None:
     for py in range(r):
         for px in range(r):
             lr = _poly(blurred, d.P - k, r, n, m, [(py, px)] * (2 * c))
-            mask = d.core_lr(d.ms_valid, w - 1) & (lr[:, c:] < 1e-9).all(1)
+            mask = d.core_lr(d.ms_valid, w - 1) & valid_after_blur(lr[:, c:]).all(1)
             if min(ms.shape[-2:]) < w:
                 continue
             rs, _, count, _ = metrics_fr.local_corr_sums(ms, lr[:, :c], w, mask)

@@ -16,7 +16,7 @@ One σ serves every MS band: the per-band differences of the sensor presets (Qui
 Conventions:
 
 * σ in pan pixels; the gain is the Nyquist gain of the MS relative to the pan,
-  ``G = exp(−π²σ²/(2r²))`` (:func:`physics.sigma_from_gain` inverted). The pan is degraded with
+  ``G = exp(−π²σ²/(2r²))`` (:func:`kernels.sigma_from_gain` inverted). The pan is degraded with
   the same kernel (the estimate is the blur between the two).
 * Decimation keeps LR pixel ``i`` at pan pixel ``r·i`` (as :func:`physics.a_sr`); reflect padding.
 * Bounded cost: at most :data:`MAX_WINDOWS` windows of :data:`WINDOW` pan pixels on a grid over the
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from . import operators as physics
+from . import kernels
 
 GAIN_RANGE = (0.95, 0.002)  # the searched relative Nyquist gains (σ from 0.10·r to 1.12·r)
 COARSE, FINE = 20, 9  # grid points: the whole range, then between the neighbours of the best
@@ -177,9 +177,9 @@ def estimate(windows, ratio: int) -> MTFEstimate:
     pan (1, r·h, r·w), pan_valid (r·h, r·w))`` tensors (see the module docstring)."""
     windows = list(windows)
     gains = np.exp(np.linspace(math.log(GAIN_RANGE[0]), math.log(GAIN_RANGE[1]), COARSE))
-    coarse = np.array([physics.sigma_from_gain(g, ratio) for g in gains])
+    coarse = np.array([kernels.sigma_from_gain(g, ratio) for g in gains])
     bands = windows[0][0].shape[0] if windows else 1
-    radius = physics.kernel_radius(float(coarse.max()))
+    radius = kernels.kernel_radius(float(coarse.max()))
     ready = [p for p in (_prepare(*win, ratio, radius) for win in windows) if p is not None]
     used = len(ready)
 
@@ -239,7 +239,7 @@ def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
     return out
 
 
-def mtf_for_pair(settings: physics.MTFSettings, pair) -> physics.MTF:
+def mtf_for_pair(settings: kernels.MTFSettings, pair) -> kernels.MTF:
     """The MTF ``settings`` give a :class:`rasters.ScenePair`.
 
     * ``--sigma auto`` (``estimate``): the one :func:`estimate_pair` measures on it;
@@ -253,7 +253,7 @@ def mtf_for_pair(settings: physics.MTFSettings, pair) -> physics.MTF:
     return sensor_mtf(settings, pair)
 
 
-def sensor_mtf(settings: physics.MTFSettings, pair) -> physics.MTF:
+def sensor_mtf(settings: kernels.MTFSettings, pair) -> kernels.MTF:
     """The default MTF of a real pair (``SPEC.md`` §1): the preset of the sensor its metadata
     names (:func:`sensors.recognise`: MS first, then pan) when the preset has the pair's bands,
     else the estimate from the pair (:func:`estimate_pair`, which itself falls back to the
@@ -267,7 +267,7 @@ def sensor_mtf(settings: physics.MTFSettings, pair) -> physics.MTF:
             pair.ms_bands is not None and pair.source_bands in preset.ms_gains)
         if fits:
             m = settings.for_pair(pair)
-            return physics.MTF(ratio=m.ratio, sensor=found.sensor, padding=m.padding, selection=m.selection,
+            return kernels.MTF(ratio=m.ratio, sensor=found.sensor, padding=m.padding, selection=m.selection,
                                source_bands=m.source_bands,
                                origin=f"sensor preset {found.sensor}, recognised from {found.describe()}")
         why = f"{found.describe()} names {found.sensor}, whose preset has no {pair.bands}-band gains; "
@@ -278,9 +278,9 @@ def sensor_mtf(settings: physics.MTFSettings, pair) -> physics.MTF:
     return _estimated(settings, pair, why)
 
 
-def _estimated(settings: physics.MTFSettings, pair, why: str) -> physics.MTF:
+def _estimated(settings: kernels.MTFSettings, pair, why: str) -> kernels.MTF:
     est = estimate_pair(pair)
-    return physics.MTF(ratio=pair.ratio, padding=settings.padding, gains=(est.ms_gain,), pan_gain=est.pan_gain,
+    return kernels.MTF(ratio=pair.ratio, padding=settings.padding, gains=(est.ms_gain,), pan_gain=est.pan_gain,
                        origin=why + est.describe_line())
 
 

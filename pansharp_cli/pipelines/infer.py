@@ -28,7 +28,7 @@ from ..methods import classical
 from ..methods.classical import ClassicalOptions, Moments
 from ..errors import PansharpError, UsageError
 from ..physics.bandcheck import check_bands
-from ..physics.operators import MTF
+from ..physics.kernels import MTF
 from ..io.layouts import SceneFiles
 from ..io.rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, check_creation_options,
                       check_ms_has_data, check_nodata, output_profile, pair_scene)

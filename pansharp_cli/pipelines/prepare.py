@@ -41,7 +41,7 @@ from ..io.fsutil import check_not_an_input, sha256, staged_dir, write_json
 from ..io.layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
 from ..physics.bandcheck import check_bands
 from ..physics.mtf_estimate import mtf_for_pair
-from ..physics.operators import MTF, MTFSettings
+from ..physics.kernels import MTF, MTFSettings
 from ..io.rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transform, open_raster,
                       pair_radiometry, pair_scene, read_window, write_array)
 from ..physics.resample import resize
@@ -324,8 +324,8 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                 if not (pv.all() and mv.all()):
                     bad_ms = physics.a_sr(torch.from_numpy(~mv).float()[None, None], ms_kernel[:1], r, mtf.padding)
                     bad_pan = physics.a_sr(torch.from_numpy(~pv).float()[None, None], pan_kernel, r, mtf.padding)
-                    ms[:, bad_ms[0, 0].numpy() > 1e-6] = np.nan
-                    pan[:, bad_pan[0, 0].numpy() > 1e-6] = np.nan
+                    ms[:, ~physics.valid_after_blur(bad_ms[0, 0]).numpy()] = np.nan
+                    pan[:, ~physics.valid_after_blur(bad_pan[0, 0]).numpy()] = np.nan
                     ref = ref.copy()
                     ref[:, ~mv] = np.nan
             key = f"{scene.key}_r{r0:05d}_c{c0:05d}"

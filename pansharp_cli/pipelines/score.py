@@ -27,7 +27,7 @@ from ..metrics import tiled as assess, sources
 from ..errors import PansharpError
 from ..io.layouts import tile_folder
 from ..physics.mtf_estimate import mtf_for_pair
-from ..physics.operators import MTFSettings
+from ..physics.kernels import MTFSettings
 from ..io.rasters import (TAG_PREFIX, Radiometry, SceneReader, bounded_gdal_cache, is_georeferenced, open_raster,
                       pair_scene, radiometry)
 from ..io.layouts import MANIFEST, read_manifest

@@ -32,7 +32,7 @@ import torch
 from .. import __version__, signals
 from ..learn import checkpoint, distributed, runlog
 from ..metrics import indices as metrics
-from ..physics import operators as physics
+from ..physics import operators as physics, spectral
 from ..learn.data import TileSet
 from ..learn.distributed import SINGLE, World
 from ..choices import NOISE, TRAIN_SRF
@@ -42,7 +42,7 @@ from ..transforms.groups import GROUPS
 from ..learn.losses import LossContext, TrainPhysics
 from ..learn.objectives import LOSSES, build_loss
 from ..learn.nets import PanNet, PanNetConfig, highpass_size
-from ..physics.operators import MTF, MTFSettings
+from ..physics.kernels import MTF, MTFSettings
 from ..learn.weights import load_model
 from ..learn.weights import resolve as weights_resolve
 from ..learn.device import resolve_device
@@ -159,18 +159,6 @@ def _mtf(params: dict) -> MTF:
     return MTFSettings.from_record(params.get("mtf", {})).build(int(params.get("ratio", 4)))
 
 
-def _srf(cfg: TrainConfig, tiles: TileSet, mtf: MTF) -> torch.Tensor:
-    bands = tiles.bands
-    if cfg.srf == "fixed":
-        return physics.srf_fixed(list(cfg.srf_weights), bands)
-    if cfg.srf == "regress":
-        kernel = mtf.pan_kernel().double()
-        return physics.srf_from_samples(
-            (it["ms"].reshape(bands, -1), physics.a_sr(it["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1))
-            for it in (tiles[i] for i in range(len(tiles))))
-    return physics.srf_average(bands)
-
-
 @dataclass
 class _Run:
     """Everything a training run holds in memory."""
@@ -241,7 +229,9 @@ def _build(cfg: TrainConfig, run: Path, device_name: str, world: World = SINGLE)
     else:
         model = PanNet(PanNetConfig(bands=train_set.bands, ratio=mtf.ratio, features=cfg.features, blocks=cfg.blocks,
                                     batch_norm=cfg.batch_norm, highpass=highpass)).to(device)
-    srf = _srf(cfg, train_set, mtf)
+    tiles = (train_set[i] for i in range(len(train_set)))
+    srf_mode = "average" if cfg.srf == "joint" else cfg.srf  # joint: learnt jointly, from the average
+    srf = spectral.srf_for_tiles(srf_mode, train_set.bands, tiles, mtf, cfg.srf_weights)
     srf_t = torch.nn.Parameter(srf.float().to(device)) if cfg.srf == "joint" else srf.float().to(device)
     phys = TrainPhysics(mtf.ratio, mtf.ms_kernel(train_set.bands), mtf.pan_kernel(), srf_t, mtf.padding,
                         train_set.gain, noisy).to(device)
