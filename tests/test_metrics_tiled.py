@@ -38,8 +38,9 @@ def _whole(ref, ms, pan, fused, mtf, valid_hr, valid_lr):
     pk, mk = mtf.pan_kernel().double(), mtf.ms_kernel(c).double()
     pan_lr = physics.a_sr(pan, pk, r, mtf.padding)
     mh = torch.from_numpy(valid_hr)[None]
-    bad_pan = physics.a_sr(torch.zeros_like(pan), pk, r, mtf.padding)[:, 0] > 1e-9
-    bad_f = physics.a_sr((~mh).double()[:, None].expand(-1, c, -1, -1), mk, r, mtf.padding).amax(1) > 1e-9
+    bad_pan = ~physics.valid_after_blur(physics.a_sr(torch.zeros_like(pan), pk, r, mtf.padding)[:, 0])
+    bad_hr = (~mh).double()[:, None].expand(-1, c, -1, -1)
+    bad_f = ~physics.valid_after_blur(physics.a_sr(bad_hr, mk, r, mtf.padding).amax(1))
     ml = torch.from_numpy(valid_lr)[None] & ~bad_pan
     inputs = metrics.MetricInputs(ms=ms, pan=pan, pan_lr=pan_lr, ratio=r, ref=ref, mask_hr=mh[:, None],
                                   mask_lr=ml[:, None])
@@ -51,11 +52,11 @@ def _whole(ref, ms, pan, fused, mtf, valid_hr, valid_lr):
     out["d_rho_sc"] = float(metrics_fr.d_rho_sc(fused, pan, r, mh))
     out["q2n"] = float(q2n(ref, fused, 32, mh))
     out["scc"] = float(metrics_fr.scc(fused, ref, mh))
-    bad_pan_b = physics.a_sr(torch.zeros_like(pan).expand(-1, c, -1, -1), mk, r, mtf.padding).amax(1) > 1e-9
+    bad_pan_b = ~physics.valid_after_blur(physics.a_sr(torch.zeros_like(pan).expand(-1, c, -1, -1), mk, r, mtf.padding).amax(1))
     phases = metrics_fr.reprojection_phases(ms, pan, mk, r, 4, mtf.padding, torch.from_numpy(valid_lr)[None] & ~bad_pan_b)
     rep = metrics_fr.degrade_at(fused, mk, r, phases, mtf.padding)
     bad_rep = metrics_fr.degrade_at((~mh).double()[:, None].expand(-1, c, -1, -1), mk, r, phases, mtf.padding)
-    mr = torch.from_numpy(valid_lr)[None] & (bad_rep < 1e-9).all(1)
+    mr = torch.from_numpy(valid_lr)[None] & physics.valid_after_blur(bad_rep).all(1)
     out["r_q2n"] = float(q2n(ms, rep, 32, mr))
     out["r_sam"] = float(metrics.sam(rep, ms, mr[:, None]))
     out["r_ergas"] = float(metrics.ergas(rep, ms, r, mr[:, None]))

@@ -12,7 +12,6 @@ ABOVE_LOW = ("learn", "methods", "pipelines", "cli", "experiments")
 # Modules allowed past ~500 lines, each with its reason.
 LONG = {
     "io.rasters": "reading, pairing and aligning rasters (being split into reading / pairing, issue 19)",
-    "pipelines.train": "the training loop with resume, evaluation and data parallelism (being split, issue 19)",
     "metrics.tiled": "every metric of score accumulated tile by tile (being merged with the whole-image "
                      "functions, issue 19)",
 }
@@ -99,9 +98,14 @@ def test_learning_uses_no_method_or_job_and_methods_no_job():
     assert {m: d for m, d in bad.items() if d} == {}
 
 
+def _job(module: str) -> str:
+    """``pipelines.infer.request`` → ``pipelines.infer``: a job is a module or package of ``pipelines``."""
+    return ".".join(module.split(".")[:2])
+
+
 def test_no_pipeline_uses_another_and_nothing_imports_the_cli():
     graph = _imports()
-    pipelines = {m: sorted(d for d in deps if _room(d) == "pipelines" and d != "pipelines")
+    pipelines = {m: sorted(d for d in deps if _room(d) == "pipelines" and d != "pipelines" and _job(d) != _job(m))
                  for m, deps in graph.items() if _room(m) == "pipelines"}
     assert {m: d for m, d in pipelines.items() if d} == {}
     assert sorted(m for m, deps in graph.items() if _room(m) != "cli" and any(_room(d) == "cli" for d in deps)) == []
@@ -118,3 +122,13 @@ def test_no_module_past_about_500_lines_without_a_reason():
     lines = {_name(p): len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
     assert sorted(m for m, n in lines.items() if n > 520 and m not in LONG) == []
     assert sorted(m for m in LONG if lines.get(m, 0) <= 520) == []  # a reason that no longer applies goes
+
+
+def test_the_cli_imports_the_pipelines_only():
+    """A command parses, builds one request, calls one pipeline and maps errors: it needs nothing
+    else of the library but its errors, option names and signals (issue 19)."""
+    graph = _imports()
+    allowed = {"", "errors", "choices", "signals"}
+    bad = {m: sorted(d for d in deps if _room(d) not in ("cli", "pipelines") and d not in allowed)
+           for m, deps in graph.items() if _room(m) == "cli"}
+    assert {m: d for m, d in bad.items() if d} == {}

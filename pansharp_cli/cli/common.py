@@ -269,37 +269,20 @@ def _progress(quiet: bool, what: str):
         yield update
 
 
-def _mtf_settings(sigma: float | str | None, sensor: Sensor | None, padding: Padding):
-    from ..physics.kernels import MTFSettings
-    if sigma is not None and sensor is not None:
-        raise typer.BadParameter("give --sigma or --sensor, not both")
-    auto = sigma == "auto"
-    return MTFSettings(None if auto else sigma, sensor.value if sensor else None, padding.value, estimate=auto)
-
-
 def _warn(notes: list[str], quiet: bool) -> None:
     if not quiet:
         for n in notes:
             err.print(f"[yellow]note:[/] {escape(n)}")
 
 
-def _srf_weights(value: str | None, srf: str) -> tuple[float, ...] | None:
-    """``--srf-weights w1,w2,...`` (for ``--srf fixed`` only), checked by the library's rule."""
-    from ..physics.spectral import check_srf_weights
-
+def _srf_weights(value: str | None) -> tuple[float, ...] | None:
+    """``--srf-weights w1,w2,...`` as numbers (the library checks them and their ``--srf``)."""
     if not value:
         return None
-    if srf != "fixed":
-        raise typer.BadParameter(f"--srf-weights is used by --srf fixed only (got --srf {srf})")
     try:
-        weights = tuple(float(v) for v in value.split(","))
+        return tuple(float(v) for v in value.split(","))
     except ValueError:
         raise typer.BadParameter(f"--srf-weights {value!r} is not a comma-separated list of numbers") from None
-    try:
-        check_srf_weights(weights)
-    except UsageError as e:
-        raise typer.BadParameter(str(e)) from None
-    return weights
 
 
 def _bidx(value: str | None) -> tuple[int, ...] | None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -11,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from .common import (MsBlock, Overwrite, Padding, PaddingOpt, PanOpt, PrepMode, Quiet, SEED_MAX,
-                     Scale, SensorOpt, Sigma, _errors, _finite, _mtf_settings, _progress, _warn,
+                     Scale, SensorOpt, Sigma, _errors, _finite, _progress, _warn,
                      command, err)
 
 
@@ -41,14 +40,10 @@ def prepare(
     from ..pipelines.prepare import prepare as run
 
     with _errors():
-        infer_ratio = ratio is None and mode != PrepMode.simulate
-        settings = _mtf_settings(sigma, sensor, padding)
-        mtf = replace(settings, estimate=False).build(ratio or 4)  # with --sigma auto: each pair's, estimated
-        opts = PrepareOptions(mode=mode.value, size=size, mtf=mtf, gain=gain, estimate_mtf=settings.estimate,
-                              sensor_mtf=mode != PrepMode.simulate and not settings.given,
-                              infer_ratio=infer_ratio, ms_block=ms_block,
-                              seed=seed, test_fraction=test_fraction, split_file=split, tile_size=tile_size,
-                              scale=scale)
+        opts = PrepareOptions.from_choices(mode=mode.value, ratio=ratio, sigma=sigma, sensor=sensor.value if sensor else None,
+                                           padding=padding.value, size=size, gain=gain, ms_block=ms_block, seed=seed,
+                                           test_fraction=test_fraction, split_file=split, tile_size=tile_size,
+                                           scale=scale)
         with _progress(quiet, "tiles") as cb:
             report = run(src, out_dir, opts, pan=pan, overwrite=overwrite, progress=cb)
         _warn(report.warnings, quiet)

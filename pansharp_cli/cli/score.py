@@ -13,8 +13,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from ..errors import UsageError
 from .common import (Format, Padding, Quiet, Scale, SensorOpt, Sigma, _bidx, _errors,
-                     _mtf_settings, _progress, _warn, command, err, out)
+                     _progress, _warn, command, err, out)
 
 
 # The table's columns: the headline of each family (every metric is in --format json/csv).
@@ -69,8 +70,7 @@ def score(
 ) -> None:
     """Score fused images: HQNR, Khan's D_λ, D_S^R, RQNR, reprojection metrics, D_ρ, the classic and the
     paper's QNR (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q/Q2n/SCC. Memory stays bounded."""
-    from ..io.fsutil import check_not_an_input, check_output_file, check_suffix
-    from ..pipelines.score import METRIC_ORDER, input_files, score_many
+    from ..pipelines.score import METRIC_ORDER, check_plot, plot_scores, score_many, score_options
 
     paths = []
     for p in fused:
@@ -78,16 +78,14 @@ def score(
         paths += [ln.strip() for ln in sys.stdin if ln.strip() and not ln.strip().startswith("#")] if p == "-" else [p]
     if not paths:
         raise typer.BadParameter("no fused files given")
-    override = _mtf_settings(sigma, sensor, padding or Padding.reflect)
-    override = override if override.given else None
-    bands = _bidx(bidx)
-    kwargs = dict(ms=ms, pan=pan, ref=ref, tiles=tiles, mtf=override, scale=scale, ms_block=ms_block,
-                  padding=padding.value if padding else None, bidx=bands)
+    try:
+        kwargs = score_options(sigma, sensor.value if sensor else None, padding.value if padding else None, ms=ms,
+                               pan=pan, ref=ref, tiles=tiles, scale=scale, ms_block=ms_block, bidx=_bidx(bidx))
+    except UsageError as e:
+        raise typer.BadParameter(str(e)) from None
     if plot is not None:
         with _errors():
-            check_not_an_input(plot, [*map(Path, paths), *input_files(paths, kwargs)], option="--plot")
-            check_suffix(plot, (".png",), "--plot", "a PNG chart")
-            check_output_file(plot, overwrite)
+            check_plot(plot, paths, kwargs, overwrite)
     records, failed = [], []
     writer = csv.writer(sys.stdout) if fmt == Format.csv else None
     if writer:
@@ -117,7 +115,6 @@ def score(
     if fmt == Format.table and records:
         _score_table(records)
     if plot is not None and records:
-        from ..metrics.plot import plot_scores
         with _errors():
             plot_scores(records, plot, overwrite)
         if not quiet:

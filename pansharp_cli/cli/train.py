@@ -11,14 +11,10 @@ import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from ..errors import UsageError
 from .common import (Device, DeviceOpt, GroupName, JsonOpt, LossName, Noise, Overwrite, Quiet,
                      SEED_MAX, SrfWeights, TrainSrf, _LogLines, _errors, _finite, _srf_weights,
                      _warn, command, err, out)
-
-
-# Options of a new run; `--resume` continues a run with its own (only its length may change).
-RUN_SETTINGS = ("group", "loss", "noise", "batch_size", "lr", "seed", "eval_every", "checkpoint_every",
-                "range_fraction", "ei_weight", "srf", "srf_weights", "batch_norm", "init", "overwrite")
 
 
 @command
@@ -49,39 +45,24 @@ def train(
     as_json: JsonOpt = False,
 ) -> None:
     """Train PanNet without ground truth: MC loss + perspective-equivariance (SURE in noise)."""
-    import time as _time
+    from ..pipelines.train import RUN_SETTINGS, RunComplete, TrainingInterrupted, TrainRequest, run_training
 
-    from ..learn import distributed
-    from ..pipelines.train import RunComplete, TrainConfig, TrainingInterrupted, resolve_device
-    from ..pipelines.train import resume as resume_run
-    from ..pipelines.train import train as run_train
-
-    world = distributed.from_environment()  # several processes under torchrun
-    if world.parallel and out_dir is None:
-        raise typer.BadParameter("data-parallel training needs --out (every process must name the same run folder)")
+    values = dict(group=group, loss=loss, noise=noise, batch_size=batch_size, lr=lr, seed=seed,
+                  eval_every=eval_every, checkpoint_every=checkpoint_every, range_fraction=range_fraction,
+                  ei_weight=ei_weight, srf=srf, srf_weights=_srf_weights(srf_weights), batch_norm=batch_norm, init=init)
+    values = {n: v.value if isinstance(v, Enum) else str(v) if isinstance(v, Path) else v for n, v in values.items()}
+    if resume:  # only what was given again: compared with the run's own settings by the library
+        values = {n: v for n, v in values.items()
+                  if n in RUN_SETTINGS and ctx.get_parameter_source(n).name not in ("DEFAULT", "DEFAULT_MAP")}
+    try:
+        req = TrainRequest(tiles=tiles, out=out_dir, resume=resume, steps=steps, epochs=epochs, device=device.value,
+                           overwrite=overwrite, settings=values)
+    except UsageError as e:
+        raise typer.BadParameter(str(e)) from None
+    world = req.world
     quiet = quiet or not world.main
     as_json = as_json and world.main
-
-    weights = _srf_weights(srf_weights, srf.value)
-    if epochs is not None and steps is not None:
-        raise typer.BadParameter("give --epochs or --steps, not both")
-    if resume and out_dir is None:
-        raise typer.BadParameter("--resume needs --out RUN_FOLDER")
-    if not resume and tiles is None:
-        raise typer.BadParameter("--tiles is required (a prepare folder)")
-    given: dict = {}
-    if resume:  # compared with the run's own settings by the library: equal ones are accepted
-        values = dict(group=group, loss=loss, noise=noise, batch_size=batch_size, lr=lr, seed=seed,
-                      eval_every=eval_every, checkpoint_every=checkpoint_every, range_fraction=range_fraction,
-                      ei_weight=ei_weight, srf=srf, srf_weights=weights, batch_norm=batch_norm, init=init,
-                      overwrite=overwrite)
-        for n in RUN_SETTINGS:
-            if ctx.get_parameter_source(n).name not in ("DEFAULT", "DEFAULT_MAP"):
-                v = values[n]
-                given[n] = v.value if isinstance(v, Enum) else str(v) if isinstance(v, Path) else v
     with _errors():
-        if world.parallel:
-            distributed.init(world, resolve_device(distributed.device_for(world, device.value)))
         bar = None if quiet or not err.is_terminal else Progress(
             TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[terms]}"),
             TimeElapsedColumn(), console=err, transient=True)
@@ -102,19 +83,7 @@ def train(
         try:
             if bar is not None:
                 bar.start()
-            if resume:
-                report = resume_run(out_dir, steps=steps, epochs=epochs, device=device.value, progress=update,
-                                    tiles=tiles, world=world, settings=given)
-            else:
-                cfg = TrainConfig(tiles=str(tiles), group=group.value, loss=loss.value, noise=noise.value,
-                                  epochs=epochs, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
-                                  eval_every=eval_every, checkpoint_every=checkpoint_every,
-                                  range_fraction=range_fraction, ei_weight=ei_weight, srf=srf.value,
-                                  srf_weights=weights, batch_norm=batch_norm,
-                                  init=str(init) if init is not None else None)
-                run = out_dir or Path("runs") / f"{loss.value}-{group.value}-{_time.strftime('%Y%m%d-%H%M%S')}"
-                report = run_train(cfg, run, device=device.value, overwrite=overwrite, progress=update,
-                                   world=world)
+            report = run_training(req, update)
         except TrainingInterrupted as e:
             if bar is not None:
                 bar.stop()
@@ -129,7 +98,6 @@ def train(
         finally:
             if bar is not None:
                 bar.stop()
-            distributed.close(world)
         if not quiet:
             ev = report.final_eval or {}
             shown = ", ".join(f"{k} {ev[k]:.4g}" for k in ("psnr", "ergas", "sam", "qnr", "qnr_paper") if k in ev)

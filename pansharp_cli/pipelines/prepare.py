@@ -88,6 +88,22 @@ class PrepareOptions:
         if not 0 <= self.seed < 2**63:
             raise UsageError(f"--seed {self.seed}: must be from 0 to 2**63 - 1")
 
+    @staticmethod
+    def from_choices(mode: str = "simulate", ratio: int | None = None, sigma: float | str | None = None,
+                     sensor: str | None = None, padding: str = "reflect", **options) -> PrepareOptions:
+        """The options of a command line: ``ratio`` None (full/reduced) reads each pair's from its
+        geotransforms; ``sigma`` a number (pan pixels) or ``"auto"`` (estimated from each pair);
+        with neither ``sigma`` nor ``sensor``, a real pair's sensor MTF and a simulation's σ =
+        ratio. ``options``: the other fields (size, gain, seed, test_fraction, split_file, ...)."""
+        if sigma is not None and sensor is not None:
+            raise UsageError("give --sigma or --sensor, not both")
+        auto = sigma == "auto"
+        settings = MTFSettings(None if auto else sigma, sensor, padding, estimate=auto)
+        mtf = replace(settings, estimate=False).build(ratio or 4)  # with --sigma auto: each pair's, estimated
+        return PrepareOptions(mode=mode, mtf=mtf, estimate_mtf=settings.estimate,
+                              sensor_mtf=mode != "simulate" and not settings.given,
+                              infer_ratio=ratio is None and mode != "simulate", **options)
+
 
 @dataclass
 class TileRow:

@@ -24,7 +24,7 @@ from pathlib import Path
 from rasterio.errors import RasterioError
 
 from ..metrics import tiled as assess, sources
-from ..errors import PansharpError
+from ..errors import PansharpError, UsageError
 from ..io.layouts import tile_folder
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
@@ -308,6 +308,37 @@ def score_job(job: ScoreJob, progress=None) -> dict:
     if notes:
         record["notes"] = notes
     return record
+
+
+def score_options(sigma: float | str | None = None, sensor: str | None = None, padding: str | None = None,
+                  **options) -> dict:
+    """The keyword arguments of :func:`score_many` from a command line's choices: ``sigma``
+    (pan pixels, or ``"auto"``) or ``sensor`` replace the MTF kernels an output records,
+    ``padding`` its border rule; ``options``: ms, pan, ref, tiles, scale, ms_block, bidx."""
+    if sigma is not None and sensor is not None:
+        raise UsageError("give --sigma or --sensor, not both")
+    bidx = options.get("bidx")
+    if bidx is not None and len(set(bidx)) != len(bidx):
+        raise UsageError(f"--bidx {','.join(map(str, bidx))!r} repeats a band")
+    auto = sigma == "auto"
+    override = MTFSettings(None if auto else sigma, sensor, padding or "reflect", estimate=auto)
+    return dict(options, mtf=override if override.given else None, padding=padding)
+
+
+def check_plot(plot: Path, paths: list[str], kwargs: dict, overwrite: bool) -> None:
+    """Refuse a ``--plot`` path before any scoring: one of the inputs, not a PNG, or existing."""
+    from ..io.fsutil import check_not_an_input, check_output_file, check_suffix
+
+    check_not_an_input(plot, [*map(Path, paths), *input_files(paths, kwargs)], option="--plot")
+    check_suffix(plot, (".png",), "--plot", "a PNG chart")
+    check_output_file(plot, overwrite)
+
+
+def plot_scores(records: list[dict], plot: Path, overwrite: bool) -> None:
+    """The chart of ``score --plot`` (:func:`metrics.plot.plot_scores`)."""
+    from ..metrics.plot import plot_scores as plot_them
+
+    plot_them(records, plot, overwrite)
 
 
 def input_files(paths: list[str], kwargs: dict) -> list[Path]:

@@ -1,0 +1,281 @@
+"""``infer`` as one typed request: every option, checked when the request is made, and the one
+function that runs it (a classical method, a model or ``--adapt``; one scene or many).
+
+The CLI builds an :class:`InferRequest` from its options and calls :func:`run_infer`; a Python
+caller does the same, and a bad combination is refused with the same message
+(:class:`errors.UsageError`, naming the option as the command line spells it). What the run
+tells its user on the way (notes, progress, one-line summaries) goes through a
+:class:`Reporter`; the default one says nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ...choices import HCS_MODES, METHODS, PRECISIONS, SRF_MODES
+from ...errors import PansharpError, UsageError
+from ...physics.kernels import MTFSettings
+from .batch import SceneOutcome, fuse_many, list_scenes, parse_shard, select_shard
+from .scene import FuseReport, fuse_files
+
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+class Reporter:
+    """What a run says on the way; this one says nothing (subclass it to show things)."""
+
+    def notes(self, notes: list[str]) -> None:
+        """Remarks on the data or the settings (a pan found by convention, a window widened...)."""
+
+    def info(self, line: str) -> None:
+        """A line of what was done (a shard's share, a shared adaptation)."""
+
+    def progress(self, what: str) -> AbstractContextManager[Progress | None]:
+        """A context that yields a ``(stage, done, total)`` callback for ``what``, or None."""
+        return nullcontext(None)
+
+
+@dataclass(frozen=True)
+class InferRequest:
+    """Everything ``pansharp infer`` takes, in the library's own types (see ``pansharp infer
+    --help`` for each option). ``method`` None is the shipped model; ``srf`` None is ``regress``
+    with ``adapt``, else ``average``; ``sigma`` is a number (pan pixels) or ``"auto"``;
+    ``shard`` is ``"K/N"`` or ``(K, N)``; ``creation_options`` are GDAL's ``KEY=VALUE``.
+
+    Raises :class:`UsageError` on a contradiction between options, before any raster is read
+    (it looks only at whether ``scene`` is a folder or a list of scenes).
+    """
+
+    scene: Path
+    output: Path
+    pan: Path | None = None
+    bidx: tuple[int, ...] | None = None
+    ms_block: int = 1
+    method: str | None = None
+    model: Path | None = None
+    device: str = "auto"
+    ratio: int | None = None
+    sigma: float | str | None = None
+    sensor: str | None = None
+    padding: str = "reflect"
+    srf: str | None = None
+    srf_weights: tuple[float, ...] | None = None
+    adapt: bool = False
+    adapt_steps: int | None = None
+    adapt_minutes: float | None = None
+    adapt_save: Path | None = None
+    adapt_tile: int | None = None
+    adapt_balance: float | None = None
+    adapt_shared: bool = False
+    seed: int = 0
+    gain: float = 0.0
+    hcs_mode: str = "smart"
+    hcs_smooth: int = 7
+    window: int = 1024
+    batch_windows: int | None = None
+    creation_options: tuple[str, ...] | None = None
+    nodata: float | None = None
+    scale: float | None = None
+    cog: bool = False
+    preview: Path | None = None
+    precision: str = "fp32"
+    shard: str | tuple[int, int] | None = None
+    overwrite: bool = False
+    mtf: MTFSettings = field(init=False)
+    shard_kn: tuple[int, int] | None = field(init=False)
+    many: bool = field(init=False)  # a folder of scenes or a .txt/.lst list of them
+
+    def __post_init__(self) -> None:
+        if isinstance(self.shard, str):
+            object.__setattr__(self, "shard_kn", parse_shard(self.shard))
+        else:
+            object.__setattr__(self, "shard_kn", None if self.shard is None else tuple(self.shard))
+        if self.bidx is not None and len(set(self.bidx)) != len(self.bidx):
+            raise UsageError(f"--bidx {','.join(map(str, self.bidx))!r} repeats a band")
+        if self.method is not None and self.method not in METHODS + ("model",):
+            raise UsageError(f"--method {self.method!r}: choose from {', '.join(METHODS + ('model',))}")
+        for name, value, allowed in (("--srf", self.srf, SRF_MODES), ("--hcs-mode", self.hcs_mode, HCS_MODES),
+                                     ("--precision", self.precision, PRECISIONS)):
+            if value is not None and value not in allowed:
+                raise UsageError(f"{name} {value!r}: choose from {', '.join(allowed)}")
+        if self.model is not None and self.method not in (None, "model"):
+            raise UsageError(f"--model runs the network; it cannot be combined with --method {self.method}")
+        if self.adapt and self.method not in (None, "model"):
+            raise UsageError(f"--adapt trains the network; it cannot be combined with --method {self.method}")
+        adapting_only = [n for n, v in (("--adapt-steps", self.adapt_steps), ("--adapt-minutes", self.adapt_minutes),
+                                        ("--adapt-balance", self.adapt_balance), ("--adapt-tile", self.adapt_tile),
+                                        ("--adapt-save", self.adapt_save), ("--adapt-shared", self.adapt_shared or None),
+                                        ("--gain", self.gain or None)) if v is not None]
+        if adapting_only and not self.adapt:
+            raise UsageError(f"{', '.join(adapting_only)}: only with --adapt")
+        if self.adapt_steps is not None and self.adapt_minutes is not None:
+            raise UsageError("give --adapt-steps or --adapt-minutes, not both")
+        if self.precision != "fp32" and (self.adapt or not self.use_model):
+            raise UsageError(f"--precision {self.precision} runs a trained network: it applies to --model or "
+                             "the default model (not to a classical --method, nor to --adapt)")
+        if self.srf_weights is not None:
+            from ...physics.spectral import check_srf_weights
+
+            if self.srf_mode != "fixed":
+                raise UsageError(f"--srf-weights is used by --srf fixed only (got --srf {self.srf_mode})")
+            check_srf_weights(self.srf_weights)
+        if self.sigma is not None and self.sensor is not None:
+            raise UsageError("give --sigma or --sensor, not both")
+        auto = self.sigma == "auto"
+        object.__setattr__(self, "mtf", MTFSettings(None if auto else self.sigma, self.sensor, self.padding,
+                                                    estimate=auto))
+        from ...io.layouts import tile_folder
+
+        s = Path(self.scene)  # many scenes: a folder of them, or a .txt/.lst list
+        many = (s.is_dir() and (tile_folder(s) is None or tile_folder(s).ms is None)) or \
+            (s.is_file() and s.suffix.lower() in (".txt", ".lst"))
+        object.__setattr__(self, "many", many)
+        if self.adapt and self.adapt_save is not None and many and not self.adapt_shared:
+            raise UsageError("--adapt-save with many scenes needs --adapt-shared (one model for all)")
+        if self.pan is not None and many:
+            raise UsageError("--pan names the pan of one scene; with many scenes each is found by its layout")
+        if self.shard is not None and not many:
+            raise UsageError("--shard splits many scenes (a folder or a list); this is one scene")
+        if self.adapt_shared and not many:
+            raise UsageError("--adapt-shared is for many scenes (a folder or a list)")
+
+    @property
+    def use_model(self) -> bool:
+        return self.adapt or self.model is not None or self.method in (None, "model")
+
+    @property
+    def srf_mode(self) -> str:
+        return self.srf or ("regress" if self.adapt else "average")
+
+
+@dataclass
+class InferResult:
+    """What :func:`run_infer` did: one scene's report, or a batch's outcomes."""
+
+    report: FuseReport | None = None  # one scene
+    outcomes: list[SceneOutcome] | None = None  # many scenes (those of this shard)
+    failed: list[SceneOutcome] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResult:
+    """Fuse what ``req`` names. One scene: its :class:`FuseReport` (a data error raises); many:
+    every scene's :class:`SceneOutcome` (a failing scene is reported in ``failed``, not raised)."""
+    from ...io.rasters import check_creation_options, parse_creation_options
+    from ...methods.classical import ClassicalOptions
+    from ...methods.fusers import classical_fuser, model_fuser
+
+    rep = reporter or Reporter()
+    creation = parse_creation_options(list(req.creation_options) if req.creation_options else None)
+    check_creation_options(creation, "COG" if req.cog else "GTiff")
+    settings = req.mtf
+    inputs: tuple[Path, ...] = ()
+    progress_to: dict = {}
+    opts = None
+    if req.adapt:
+        from ...learn.adapt import DEFAULT_BALANCE, DEFAULT_STEPS, DEFAULT_TILE, AdaptOptions, starting_weights
+        from ...methods.fusers import adapt_fuser
+
+        opts = AdaptOptions(steps=req.adapt_steps or DEFAULT_STEPS, minutes=req.adapt_minutes, seed=req.seed,
+                            srf=req.srf_mode, srf_weights=req.srf_weights, gain=req.gain,
+                            init=str(req.model) if req.model is not None else None,
+                            balance=DEFAULT_BALANCE if req.adapt_balance is None else req.adapt_balance,
+                            tile=req.adapt_tile or DEFAULT_TILE)
+
+        def adapt_progress(step: int, total: int, loss: float) -> None:
+            if progress_to.get("cb"):
+                progress_to["cb"]("adapting", step, total)
+
+        make_fuser = adapt_fuser(settings, opts, req.device, req.adapt_save, req.overwrite, adapt_progress)
+        inputs = tuple(starting_weights(opts))  # never an output, whatever --overwrite says
+    elif req.use_model:
+        from ...learn.device import resolve_device
+        from ...learn.precision import check as check_precision
+        from ...learn.precision import notes as precision_notes
+
+        check_precision(req.precision, resolve_device(req.device))
+        rep.notes(precision_notes(req.precision, resolve_device(req.device)))
+        make_fuser, weights_file = model_fuser(req.model, settings, req.device, req.precision)
+        inputs = (weights_file,)
+    else:
+        make_fuser = classical_fuser(ClassicalOptions(method=req.method, srf=req.srf_mode, srf_weights=req.srf_weights,
+                                                      hcs_mode=req.hcs_mode, hcs_smooth=req.hcs_smooth), settings)
+    batch_windows = req.batch_windows
+    if batch_windows is None:
+        from ...learn.device import resolve_device
+        batch_windows = 4 if req.use_model and resolve_device(req.device).type == "cuda" else 1
+    kwargs = dict(ratio=req.ratio, scale=req.scale, bidx=req.bidx, ms_block=req.ms_block, window=req.window,
+                  creation_options=creation, nodata=req.nodata, cog=req.cog, batch=batch_windows, inputs=inputs)
+    if req.many:
+        return _run_many(req, rep, make_fuser, opts, kwargs)
+    from ...io.layouts import resolve_scene
+
+    files = resolve_scene(req.scene, req.pan)
+    found = [] if req.pan is not None else [
+        f"using the pan {files.pan} (found by the SpaceNet conventions; --pan chooses another)"]
+    rep.notes(found)
+    if req.adapt_save is not None:  # before any training: refused at once (the final check knows the run)
+        from ...learn.adapt import check_save
+        check_save(req.adapt_save, req.overwrite, (files.ms, files.pan, files.ref, req.output, req.preview, *inputs))
+    with rep.progress("model" if req.use_model else req.method) as cb:
+        progress_to["cb"] = cb
+        report = fuse_files(files, req.output, make_fuser, overwrite=req.overwrite, preview=req.preview, progress=cb,
+                            **kwargs)
+    rep.notes(report.notes)
+    report.notes[:0] = found
+    return InferResult(report=report)
+
+
+def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) -> InferResult:
+    shared_ckpt = None
+    if req.adapt and req.adapt_shared:
+        from ...learn.adapt import checkpoint_path
+
+        shared_ckpt = checkpoint_path(req.adapt_save if req.adapt_save is not None else req.output)
+        if not shared_ckpt.parent.is_dir():  # made only once the batch starts: not resumable then
+            shared_ckpt = None
+        make_fuser = _shared_adapter(req, rep, opts, shared_ckpt)
+    listed = list_scenes(req.scene)
+    if req.shard_kn is not None:
+        k, n = req.shard_kn
+        total, listed = len(listed), select_shard(listed, k, n)
+        rep.info(f"shard {k}/{n}: {len(listed)} of {total} scenes")
+        if not listed:
+            return InferResult(outcomes=[])
+    with rep.progress("scenes") as cb:
+        outcomes = fuse_many(listed, req.output, make_fuser, preview_dir=req.preview, overwrite=req.overwrite,
+                             source=req.scene, on_scene=(lambda o, k, n: cb(o.key, k, n)) if cb else None, **kwargs)
+    failed = [o for o in outcomes if o.status not in ("ok", "skipped (exists)")]
+    if shared_ckpt is not None and not failed:
+        shared_ckpt.unlink(missing_ok=True)  # every scene is fused: the shared learning is done
+    return InferResult(outcomes=outcomes, failed=failed)
+
+
+def _shared_adapter(req: InferRequest, rep: Reporter, opts, checkpoint: Path | None):
+    """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
+    from ...io.rasters import pair_scene
+    from ...methods.fusers import shared_adapt_fuser
+
+    pairs, skipped = [], []
+    for x in list_scenes(req.scene):
+        if x.files is None or x.problem:
+            continue
+        try:
+            pairs.append(pair_scene(x.files.ms, x.files.pan, req.ratio, req.scale, bidx=req.bidx,
+                                    ms_block=req.ms_block))
+        except PansharpError as e:
+            skipped.append(f"{x.key}: not learnt from ({e})")
+    if not pairs:
+        raise PansharpError(f"{req.scene}: no scene to learn from")
+    rep.notes(skipped)
+    with rep.progress("shared model") as cb:
+        make = shared_adapt_fuser(pairs, req.mtf, opts, req.device, req.adapt_save, req.overwrite,
+                                  (lambda s, n, loss: cb("adapting", s, n)) if cb else None, checkpoint)
+    rep.info(f"adapted once on {len(pairs)} scenes" + (f"; weights {req.adapt_save}" if req.adapt_save else ""))
+    return make
