@@ -25,7 +25,9 @@ import rasterio
 from rasterio.transform import Affine
 from rasterio.windows import Window
 
-from pansharp_cli.io.rasters import lr_grid_transform, output_profile, pair_scene, SceneReader
+from pansharp_cli.io.pairing import lr_grid_transform, pair_scene, SceneReader
+
+from pansharp_cli.io.writing import output_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "osman-urban"

@@ -32,7 +32,7 @@ import numpy as np
 import rasterio
 
 from pansharp_cli.physics import mtf_estimate, operators as physics
-from pansharp_cli.io.rasters import lr_grid_transform, pair_scene
+from pansharp_cli.io.pairing import lr_grid_transform, pair_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -79,7 +79,7 @@ def mirrored(size: int, work: Path) -> tuple[Path, Path]:
     pair = pair_scene(DATA / "osman-urban" / "ms.tif", DATA / "osman-urban" / "pan.tif")
     from rasterio.windows import Window
 
-    from pansharp_cli.io.rasters import SceneReader
+    from pansharp_cli.io.pairing import SceneReader
 
     with SceneReader(pair) as rd:
         h, w = pair.lr_shape

@@ -10,7 +10,7 @@ import rasterio
 from rasterio.crs import CRS
 from rasterio.transform import Affine
 
-from pansharp_cli.io.rasters import lr_grid_transform
+from pansharp_cli.io.pairing import lr_grid_transform
 from pansharp_cli.experiments.synthetic import write_synthetic_scene
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

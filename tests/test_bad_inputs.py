@@ -39,7 +39,7 @@ from typer.testing import CliRunner
 
 from pansharp_cli.learn import runlog
 from pansharp_cli.cli import app
-from pansharp_cli.io.rasters import lr_grid_transform
+from pansharp_cli.io.pairing import lr_grid_transform
 from pansharp_cli.experiments.synthetic import write_synthetic_scene
 from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 from pansharp_cli.pipelines.train import TrainConfig, train

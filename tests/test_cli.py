@@ -180,7 +180,7 @@ def test_ms_block_through_infer_and_score(tmp_path):
     from rasterio.transform import Affine
 
     from conftest import PAN_T, write_tif
-    from pansharp_cli.io.rasters import lr_grid_transform
+    from pansharp_cli.io.pairing import lr_grid_transform
 
     rng = np.random.default_rng(0)
     blocky = np.kron(rng.uniform(100, 1500, (4, 16, 16)).astype(np.uint16), np.ones((1, 2, 2), np.uint16))

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from pansharp_cli.learn import adapt
 from pansharp_cli.cli import app
 from pansharp_cli.physics.kernels import MTFSettings
-from pansharp_cli.io.rasters import lr_grid_transform, pair_scene
+from pansharp_cli.io.pairing import lr_grid_transform, pair_scene
 from pansharp_cli.experiments.synthetic import synthetic_hrms
 
 from conftest import PAN_T, write_tif

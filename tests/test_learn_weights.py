@@ -12,7 +12,7 @@ from pansharp_cli.cli import app
 from pansharp_cli.pipelines.infer import fuse_scene
 from pansharp_cli.methods.fusers import ModelFuser, fuse_whole
 from pansharp_cli.physics.kernels import MTF
-from pansharp_cli.io.rasters import SceneReader, pair_scene
+from pansharp_cli.io.pairing import SceneReader, pair_scene
 from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 from pansharp_cli.learn.weights import DEFAULT_MODEL_NAME, MODELS_DIR, default_model, load_model
 

@@ -11,7 +11,6 @@ LOW = ("io", "physics", "transforms", "tiling", "metrics")  # know nothing of le
 ABOVE_LOW = ("learn", "methods", "pipelines", "cli", "experiments")
 # Modules allowed past ~500 lines, each with its reason.
 LONG = {
-    "io.rasters": "reading, pairing and aligning rasters (being split into reading / pairing, issue 19)",
     "metrics.tiled": "every metric of score accumulated tile by tile (being merged with the whole-image "
                      "functions, issue 19)",
 }
@@ -77,7 +76,7 @@ def test_the_low_layers_know_nothing_of_learning_methods_or_jobs():
     assert {m: d for m, d in bad.items() if d} == {}
 
 
-ORDER = ("experiments", "cli", "pipelines", "methods", "learn", "metrics", "physics", "transforms", "tiling", "io")
+ORDER = ("experiments", "cli", "pipelines", "methods", "learn", "metrics", "physics", "transforms", "io", "tiling")
 
 
 def test_each_folder_imports_only_the_folders_below_it():

@@ -4,7 +4,7 @@ import numpy as np
 from typer.testing import CliRunner
 
 from pansharp_cli.cli import app
-from pansharp_cli.io.rasters import lr_grid_transform
+from pansharp_cli.io.pairing import lr_grid_transform
 
 from conftest import PAN_T, make_pair, write_tif
 

@@ -69,7 +69,7 @@ def test_a_scene_without_detail_or_too_small_falls_back_to_the_generic_gains():
 def test_a_pair_on_disk_is_sampled_in_windows_and_estimated_once(tmp_path):
     import rasterio  # noqa: F401  (the files are written with rasterio by write_tif)
 
-    from pansharp_cli.io.rasters import lr_grid_transform, pair_scene
+    from pansharp_cli.io.pairing import lr_grid_transform, pair_scene
 
     from conftest import PAN_T, write_tif
 
@@ -93,7 +93,7 @@ def test_a_pair_on_disk_is_sampled_in_windows_and_estimated_once(tmp_path):
 
 
 def _pair_on_disk(folder, gain=0.3, size=256):
-    from pansharp_cli.io.rasters import lr_grid_transform
+    from pansharp_cli.io.pairing import lr_grid_transform
 
     from conftest import PAN_T, write_tif
 
@@ -197,7 +197,7 @@ def test_an_unreadable_platform_or_a_preset_without_the_bands_falls_back_to_the_
     import rasterio
 
     from pansharp_cli.physics.kernels import MTFSettings
-    from pansharp_cli.io.rasters import pair_scene
+    from pansharp_cli.io.pairing import pair_scene
 
     ms, pan, sigma = _pair_on_disk(tmp_path / "s")
     with rasterio.open(pan, "r+") as ds:

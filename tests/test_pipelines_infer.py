@@ -13,7 +13,7 @@ from pansharp_cli.errors import PansharpError
 from pansharp_cli.pipelines.infer import fuse_scene
 from pansharp_cli.methods.fusers import fuse_whole
 from pansharp_cli.physics.kernels import MTF
-from pansharp_cli.io.rasters import SceneReader, pair_scene
+from pansharp_cli.io.pairing import SceneReader, pair_scene
 from pansharp_cli.experiments.synthetic import write_synthetic_scene
 
 from conftest import PAN_T, make_pair
@@ -185,7 +185,7 @@ def test_float_output_values_clipped_to_a_zero_nodata_stay_data(tmp_path):
     pan = np.kron(ms.mean(0), np.ones((4, 4))).astype(np.float32)[None]
     pan[:, :8, :8] = 0.0
     from conftest import write_tif
-    from pansharp_cli.io.rasters import lr_grid_transform
+    from pansharp_cli.io.pairing import lr_grid_transform
 
     msp = write_tif(d / "ms.tif", ms, transform=lr_grid_transform(PAN_T, 4), nodata=0.0)
     pp = write_tif(d / "pan.tif", pan, transform=PAN_T)
@@ -208,7 +208,7 @@ def test_pixels_marked_valid_do_not_depend_on_nodata_beside_them(tmp_path, metho
     from conftest import write_tif
     from pansharp_cli.methods.fusers import ModelFuser
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
-    from pansharp_cli.io.rasters import lr_grid_transform
+    from pansharp_cli.io.pairing import lr_grid_transform
 
     rng = np.random.default_rng(1)
     ms = rng.uniform(0.2, 0.6, (4, 32, 32)).astype(np.float32)
@@ -282,7 +282,7 @@ def test_a_float_output_marks_pixels_without_input_as_nan_nodata(tmp_path):
     from pansharp_cli.methods.fusers import classical_fuser
     from pansharp_cli.io.layouts import SceneFiles
     from pansharp_cli.physics.kernels import MTFSettings
-    from pansharp_cli.io.rasters import lr_grid_transform
+    from pansharp_cli.io.pairing import lr_grid_transform
 
     rng = np.random.default_rng(1)
     ms = rng.uniform(0.1, 0.9, (4, 16, 16)).astype(np.float32)
@@ -299,3 +299,72 @@ def test_a_float_output_marks_pixels_without_input_as_nan_nodata(tmp_path):
         assert ds.nodata is not None and np.isnan(ds.nodata)
     assert np.isnan(a[:, 17:23, 17:23]).all()  # the pan pixels under the NaN MS pixels (taps included)
     assert np.isfinite(a[:, :8, :8]).all() and not (a[:, :8, :8] == 0).any()
+
+
+# The request behind `pansharp infer`: the Python API refuses what the command line refuses,
+# with the same message (issue 19: no validation that the library lacks).
+BAD_REQUESTS = [
+    (dict(method="gs", model="m.safetensors"), [], "--model runs the network; it cannot be combined with --method gs"),
+    (dict(method="brovey", adapt=True), [], "--adapt trains the network; it cannot be combined with --method brovey"),
+    (dict(adapt_steps=5, gain=0.1), [], "--adapt-steps, --gain: only with --adapt"),
+    (dict(adapt=True, adapt_steps=5, adapt_minutes=1.0), [], "give --adapt-steps or --adapt-minutes, not both"),
+    (dict(method="gs", precision="bf16"), [], "--precision bf16 runs a trained network"),
+    (dict(method="brovey", srf_weights=(1.0, 1.0)), [], "--srf-weights is used by --srf fixed only (got --srf average)"),
+    (dict(method="brovey", srf="fixed", srf_weights=(1.0, -1.0)), [], "weights must not be negative"),
+    (dict(method="gs", sigma=2.0, sensor="WV2"), [], "give --sigma or --sensor, not both"),
+    (dict(method="gs", bidx=(1, 1)), [], "--bidx '1,1' repeats a band"),
+    (dict(method="gs", shard="2/1"), [], "--shard"),
+    (dict(method="gs", shard="1/2"), [], "--shard splits many scenes (a folder or a list); this is one scene"),
+    (dict(adapt=True, adapt_shared=True), [], "--adapt-shared is for many scenes"),
+]
+
+
+def _cli_args(kw: dict) -> list[str]:
+    args = []
+    for k, v in kw.items():
+        flag = "--" + k.replace("_", "-")
+        if v is True:
+            args.append(flag)
+        elif isinstance(v, tuple):
+            args += ["-b" if k == "bidx" else flag, ",".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v)]
+        else:
+            args += [flag, str(v)]
+    return args
+
+
+@pytest.mark.parametrize("kw,_,message", BAD_REQUESTS, ids=lambda x: None)
+def test_the_request_refuses_what_the_command_line_refuses_with_the_same_message(tmp_path, kw, _, message):
+    from typer.testing import CliRunner
+
+    from pansharp_cli.cli import app
+    from pansharp_cli.errors import UsageError
+    from pansharp_cli.pipelines.infer import InferRequest
+
+    files = write_synthetic_scene(tmp_path / "sn", size=32, seed=1, key="s")
+    with pytest.raises(UsageError) as e:
+        InferRequest(scene=files["ms"], output=tmp_path / "o.tif", pan=files["pan"], **kw)
+    assert message in str(e.value)
+    r = CliRunner().invoke(app, ["infer", str(files["ms"]), "--pan", str(files["pan"]), "-o", str(tmp_path / "o.tif"),
+                                 *_cli_args(kw)])
+    assert r.exit_code == 2 and " ".join(message.split()) in " ".join(r.stderr.split()), r.stderr
+    assert not (tmp_path / "o.tif").exists()
+
+
+def test_run_infer_fuses_a_scene_and_says_what_it_did_through_its_reporter(tmp_path):
+    from pansharp_cli.pipelines.infer import InferRequest, Reporter, run_infer
+
+    files = write_synthetic_scene(tmp_path / "sn", size=64, seed=2, key="s")
+    said = []
+
+    class Collect(Reporter):
+        def notes(self, notes):
+            said.extend(notes)
+
+    out = tmp_path / "gs.tif"
+    result = run_infer(InferRequest(scene=files["ms"], output=out, pan=files["pan"], method="gs", window=32), Collect())
+    assert result.ok and result.report.output == out and result.report.method == "gs"
+    with rasterio.open(out) as ds:
+        assert ds.count == result.report.shape[0] and ds.tags()["PANSHARP_METHOD"] == "gs"
+    assert any("window" in n for n in said)  # 32 is narrower than twice GS's halo: widened, with a note
+    with pytest.raises(PansharpError, match="exists"):  # no --overwrite: the output stays
+        run_infer(InferRequest(scene=files["ms"], output=out, pan=files["pan"], method="gs"))

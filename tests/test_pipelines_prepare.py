@@ -11,7 +11,7 @@ from pansharp_cli.physics import operators as physics, kernels
 from pansharp_cli.errors import PansharpError
 from pansharp_cli.io.fsutil import sha256
 from pansharp_cli.physics.kernels import MTF
-from pansharp_cli.io.rasters import lr_grid_transform
+from pansharp_cli.io.pairing import lr_grid_transform
 from pansharp_cli.pipelines.prepare import PrepareOptions, make_split, prepare
 
 from conftest import make_pair
@@ -181,7 +181,7 @@ def test_small_scene_with_nodata_is_kept_whole_in_reduced_mode(tmp_path):
 def test_reduced_osman_pair_scores_reference_metrics(shared_data, tmp_path):
     from pansharp_cli.methods.classical import ClassicalOptions
     from pansharp_cli.pipelines.infer import fuse_scene
-    from pansharp_cli.io.rasters import pair_scene
+    from pansharp_cli.io.pairing import pair_scene
     from pansharp_cli.pipelines.score import resolve_job, score_job
 
     d = shared_data / "osman-urban"

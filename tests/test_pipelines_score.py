@@ -9,7 +9,7 @@ from pansharp_cli.errors import PansharpError
 from pansharp_cli.pipelines.infer import fuse_scene
 from pansharp_cli.io.layouts import resolve_scene
 from pansharp_cli.physics.kernels import MTF
-from pansharp_cli.io.rasters import pair_scene
+from pansharp_cli.io.pairing import pair_scene
 from pansharp_cli.physics.kernels import MTFSettings
 from pansharp_cli.pipelines.score import resolve_job, score_job
 from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
@@ -462,7 +462,7 @@ def test_hqnr_on_osman_urban_matches_an_independent_toolbox_computation(shared_d
     import rasterio
     from rasterio.windows import Window
 
-    from pansharp_cli.io.rasters import SceneReader
+    from pansharp_cli.io.pairing import SceneReader
 
     pytest.importorskip("sewar")
     d = shared_data / "osman-urban"

@@ -238,3 +238,23 @@ def test_fine_tuning_starts_from_the_given_weights(tiles, tmp_path, synthetic_ro
         from pansharp_cli.learn.weights import save_weights
         save_weights(tmp_path / "w3.safetensors", PanNet(PanNetConfig(bands=3, highpass=5)), {})
         train(TrainConfig(tiles=str(tiles), steps=1, init=str(tmp_path / "w3.safetensors")), tmp_path / "bad")
+
+
+@pytest.mark.parametrize("kw,message", [
+    (dict(resume=True), "--resume needs --out RUN_FOLDER"),
+    (dict(), "--tiles is required (a prepare folder)"),
+    (dict(tiles="t", steps=2, epochs=1), "give --epochs or --steps, not both"),
+    (dict(tiles="t", settings={"srf": "average", "srf_weights": (1.0, 2.0)}),
+     "--srf-weights is used by --srf fixed only (got --srf average)"),
+    (dict(tiles="t", settings={"srf": "fixed"}), "--srf fixed needs --srf-weights"),
+    (dict(tiles="t", settings={"lr": -1.0}), "--lr -1: must be a finite number >= 0"),
+    (dict(tiles="t", settings={"tile": 3}), "not settings of a run: tile"),
+])
+def test_the_train_request_refuses_what_the_command_line_refuses(kw, message):
+    """Issue 19: the checks of `pansharp train` live in the library's request."""
+    from pansharp_cli.errors import UsageError
+    from pansharp_cli.pipelines.train import TrainRequest
+
+    with pytest.raises(UsageError) as e:
+        TrainRequest(**kw)
+    assert message in str(e.value)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from pansharp_cli.errors import PansharpError
 from pansharp_cli.tiling.windows import count_windows, iter_scene_windows
 
 
@@ -24,3 +25,21 @@ def test_cores_tile_the_scene_once_and_reads_contain_them(shape, size, halo):
         assert c.row_off - rd.row_off >= min(-(-halo // r) * r, c.row_off)
         assert c.col_off - rd.col_off >= min(-(-halo // r) * r, c.col_off)
     assert (hits == 1).all()
+
+
+def test_the_grid_walkers_cover_each_pixel_once_in_row_major_order():
+    from pansharp_cli.tiling.windows import cells, iter_blocks, spans, whole_tiles, with_halo
+
+    assert spans(10, 4) == [(0, 4), (4, 8), (8, 10)] and spans(0, 4) == []
+    covered = np.zeros((10, 7), int)
+    order = []
+    for (r0, r1), (c0, c1) in cells(10, 7, 4):
+        covered[r0:r1, c0:c1] += 1
+        order.append((r0, c0))
+    assert (covered == 1).all() and order == sorted(order)
+    assert [(w.row_off, w.col_off, w.height, w.width) for w in iter_blocks(5, 3, 4)] == [(0, 0, 4, 3), (4, 0, 1, 3)]
+    assert with_halo(4, 8, 3, 10) == (1, 10) and with_halo(0, 4, 3, 10) == (0, 7)
+    assert whole_tiles(10, 9, 4) == [(0, 0), (0, 4), (4, 0), (4, 4)]  # only tiles wholly inside
+    assert whole_tiles(10, 9, 4, offset=2) == [(2, 2), (6, 2)] and whole_tiles(3, 9, 4) == []
+    with pytest.raises(PansharpError):
+        spans(5, 0)

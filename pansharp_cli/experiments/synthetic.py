@@ -7,7 +7,7 @@ say so in their key (``synthetic_...``).
 
 Physics: the HRMS ``x`` is drawn first; the pan is ``R_pan x`` with fixed weights; the MS is
 ``A_SR x`` (Gaussian MTF, σ = ratio, reflect padding), so the MS lies on the LR grid derived
-from the pan (:func:`rasters.lr_grid_transform`). Values are written as 11-bit uint16.
+from the pan (:func:`pairing.lr_grid_transform`). Values are written as 11-bit uint16.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from rasterio.crs import CRS
 from rasterio.transform import Affine
 
 from ..physics import operators as physics, kernels, spectral
-from ..io.rasters import lr_grid_transform, write_array
+from ..io.pairing import lr_grid_transform
+from ..io.writing import write_array
 
 BANDS = ("blue", "green", "red", "nir")
 PAN_WEIGHTS = (0.15, 0.3, 0.3, 0.25)

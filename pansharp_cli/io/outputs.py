@@ -22,7 +22,8 @@ from rasterio.windows import from_bounds
 
 from ..errors import PansharpError
 from .fsutil import atomic_file
-from .rasters import ScenePair, open_raster, radiometry
+from .pairing import ScenePair
+from .rasters import open_raster, radiometry
 
 COG_DEFAULTS = {"COMPRESS": "DEFLATE", "BLOCKSIZE": "512", "OVERVIEWS": "AUTO", "RESAMPLING": "AVERAGE"}
 

@@ -62,7 +62,8 @@ from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
-from ..io.rasters import SceneReader, ScenePair, check_ms_has_data, scene_level
+from ..io.pairing import SceneReader, ScenePair, check_ms_has_data, scene_level
+from ..tiling.windows import whole_tiles
 
 DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
@@ -175,7 +176,7 @@ def sample_tiles(pair: ScenePair, gain: float, side: int, count: int, seed: int)
     r = pair.ratio
     H, W = pair.pan_shape
     half = (side // 2) - (side // 2) % r
-    origins = {(y, x) for off in (0, half) for y in range(off, H - side + 1, side) for x in range(off, W - side + 1, side)}
+    origins = {o for off in (0, half) for o in whole_tiles(H, W, side, off)}
     order = sorted(origins)
     random.Random(seed).shuffle(order)
     clean, holed = [], []

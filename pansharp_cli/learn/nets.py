@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from ..errors import PansharpError, check_shape
 from ..physics.resample import upsample
+from ..tiling.windows import spans, with_halo
 
 
 DETAIL_MODES = ("add", "mul")
@@ -134,13 +135,11 @@ class PanNet(nn.Module):
             return self._convs(z)
         halo = 2 + 2 * self.config.blocks
         rows = []
-        for y0 in range(0, h, TRUNK_TILE):
-            y1 = min(y0 + TRUNK_TILE, h)
-            a, b = max(0, y0 - halo), min(h, y1 + halo)
+        for y0, y1 in spans(h, TRUNK_TILE):
+            a, b = with_halo(y0, y1, halo, h)
             cols = []
-            for x0 in range(0, w, TRUNK_TILE):
-                x1 = min(x0 + TRUNK_TILE, w)
-                c, d = max(0, x0 - halo), min(w, x1 + halo)
+            for x0, x1 in spans(w, TRUNK_TILE):
+                c, d = with_halo(x0, x1, halo, w)
                 t = self._convs(z[..., a:b, c:d])
                 cols.append(t[..., y0 - a: y1 - a, x0 - c: x1 - c])
             rows.append(torch.cat(cols, -1))

@@ -24,7 +24,7 @@ from ..errors import PansharpError
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTF, MTFSettings
 from ..learn.precision import arithmetic, check as check_precision
-from ..io.rasters import ScenePair
+from ..io.pairing import ScenePair
 from ..physics.resample import upsample
 
 
@@ -181,7 +181,7 @@ class ModelFuser:
 def level_gain(info: dict, pair: ScenePair) -> tuple[float, float | None]:
     """``(gain, scene level)`` for a model: ``input_level / scene level`` when the model records
     its input level, else ``(1, None)`` (the shipped models fuse their scenes as they were)."""
-    from ..io.rasters import scene_level
+    from ..io.pairing import scene_level
 
     if info.get("input_level") is None:
         return 1.0, None

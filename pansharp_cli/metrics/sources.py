@@ -109,7 +109,7 @@ def file_source(ds, path: Path, rad: Radiometry, rows: tuple[int, int], cols: tu
 
 
 def reader_source(read, rows: tuple[int, int], cols: tuple[int, int], bands: int) -> Source:
-    """A :class:`Source` over the range ``rows × cols`` of a :class:`rasters.SceneReader` method
+    """A :class:`Source` over the range ``rows × cols`` of a :class:`pairing.SceneReader` method
     (``read_pan`` on the pan grid, ``read_ms`` on the LR grid), which maps its files to [0, 1]."""
     def window(r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
         a, ok = read(Window(cols[0] + c0, rows[0] + r0, c1 - c0, r1 - r0))

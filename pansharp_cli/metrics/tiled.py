@@ -32,6 +32,7 @@ from ..errors import PansharpError
 from ..physics.operators import blur_valid, valid_after_blur
 from .q2n import padded_bands, q2n_blocks
 from .sources import Source, array_source, read_clipped, read_extended  # noqa: F401 (array_source: the API)
+from ..tiling.windows import cells
 
 # The CSV's column order: the columns of earlier versions first (shell pipelines that cut by
 # position keep working), the current set after them.
@@ -181,12 +182,9 @@ def tiles(height: int, width: int, lr_shape: tuple[int, int], side: int, ratio: 
     """The tiles of a pan grid, row-major; the MS range of each is ``[y0/r, y1/r)`` (the last
     one runs to the MS's last row or column)."""
     h, w = lr_shape
-    for y0 in range(0, height, side):
-        y1 = min(y0 + side, height)
-        for x0 in range(0, width, side):
-            x1 = min(x0 + side, width)
-            yield _Tile(y0, y1, x0, x1, y0 // ratio, h if y1 == height else min(y1 // ratio, h),
-                        x0 // ratio, w if x1 == width else min(x1 // ratio, w))
+    for (y0, y1), (x0, x1) in cells(height, width, side):
+        yield _Tile(y0, y1, x0, x1, y0 // ratio, h if y1 == height else min(y1 // ratio, h),
+                    x0 // ratio, w if x1 == width else min(x1 // ratio, w))
 
 
 def _t(a: np.ndarray) -> torch.Tensor:

@@ -55,7 +55,7 @@ def band_stats(windows, ratio: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 def check_bands(pair, windows=None) -> list[str]:
     """Refuse a pair with a constant MS band, naming the ``-b`` that selects the others; return
-    a note for each band against the pan. ``pair`` is a :class:`rasters.ScenePair`; ``windows``
+    a note for each band against the pan. ``pair`` is a :class:`pairing.ScenePair`; ``windows``
     default to :func:`mtf_estimate.sample_windows` of it."""
     from .mtf_estimate import sample_windows
 

@@ -222,7 +222,7 @@ class MTFSettings:
                    origin=self.origin)
 
     def for_pair(self, pair) -> MTF:
-        """The MTF of a :class:`rasters.ScenePair`: its ratio and its selected bands (an
+        """The MTF of a :class:`pairing.ScenePair`: its ratio and its selected bands (an
         estimate, ``estimate``, is made by :func:`mtf_estimate.mtf_for_pair`)."""
         return self.build(pair.ratio, pair.ms_bands, pair.source_bands)
 

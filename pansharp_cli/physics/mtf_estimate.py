@@ -210,12 +210,12 @@ def estimate(windows, ratio: int) -> MTFEstimate:
 
 
 def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
-    """The windows :func:`estimate` takes, read with :class:`rasters.SceneReader`: the whole
+    """The windows :func:`estimate` takes, read with :class:`pairing.SceneReader`: the whole
     scene when it is no larger than ``count`` windows of ``side`` pan pixels, else ``count``
     windows of ``side`` (aligned to the ratio) on an even grid over it."""
     from rasterio.windows import Window
 
-    from ..io.rasters import SceneReader
+    from ..io.pairing import SceneReader
 
     r = pair.ratio
     h, w = pair.lr_shape
@@ -240,7 +240,7 @@ def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
 
 
 def mtf_for_pair(settings: kernels.MTFSettings, pair) -> kernels.MTF:
-    """The MTF ``settings`` give a :class:`rasters.ScenePair`.
+    """The MTF ``settings`` give a :class:`pairing.ScenePair`.
 
     * ``--sigma auto`` (``estimate``): the one :func:`estimate_pair` measures on it;
     * a ``--sigma``, ``--sensor`` or recorded gains: those (``settings.for_pair``);
@@ -288,7 +288,7 @@ _CACHE: dict[tuple, MTFEstimate] = {}
 
 
 def estimate_pair(pair) -> MTFEstimate:
-    """:func:`estimate` on :func:`sample_windows` of a :class:`rasters.ScenePair`, once per pair
+    """:func:`estimate` on :func:`sample_windows` of a :class:`pairing.ScenePair`, once per pair
     of files as they are (cached by their fingerprints and how they are read)."""
     from ..io.fsutil import fingerprint
 

@@ -42,8 +42,10 @@ from ..io.layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
 from ..physics.bandcheck import check_bands
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTF, MTFSettings
-from ..io.rasters import (TAG_PREFIX, SceneReader, is_georeferenced, lr_grid_transform, open_raster,
-                      pair_radiometry, pair_scene, read_window, write_array)
+from ..tiling.windows import whole_tiles
+from ..io.rasters import TAG_PREFIX, is_georeferenced, open_raster, pair_radiometry, read_window
+from ..io.pairing import SceneReader, lr_grid_transform, pair_scene
+from ..io.writing import write_array
 from ..physics.resample import resize
 from ..io.layouts import MANIFEST, read_manifest
 
@@ -246,7 +248,7 @@ def _tile_origins(shape: tuple[int, int], ts: int, r: int, key: str, warnings: l
     one tile becomes a single tile (cropped to a multiple of ``r``)."""
     H, W = shape
     if H >= ts and W >= ts:
-        return [(r0, c0) for r0 in range(0, H - ts + 1, ts) for c0 in range(0, W - ts + 1, ts)], ts, ts
+        return whole_tiles(H, W, ts), ts, ts
     th, tw = H - H % r, W - W % r
     if th < r or tw < r:
         raise PansharpError(f"{key}: scene of {H}x{W} pixels is too small to tile")

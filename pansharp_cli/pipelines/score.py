@@ -28,8 +28,8 @@ from ..errors import PansharpError, UsageError
 from ..io.layouts import tile_folder
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
-from ..io.rasters import (TAG_PREFIX, Radiometry, SceneReader, bounded_gdal_cache, is_georeferenced, open_raster,
-                      pair_scene, radiometry)
+from ..io.rasters import TAG_PREFIX, Radiometry, bounded_gdal_cache, is_georeferenced, open_raster, radiometry
+from ..io.pairing import SceneReader, pair_scene
 from ..io.layouts import MANIFEST, read_manifest
 
 METRIC_ORDER = assess.METRIC_ORDER

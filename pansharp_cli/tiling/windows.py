@@ -1,4 +1,7 @@
-"""Windows with a halo, aligned to the resolution ratio, for bounded-memory scene processing.
+"""The one place that walks grids: covering cells (the last ones clipped), whole tiles, and
+windows with a halo aligned to the resolution ratio, for bounded-memory scene processing.
+Inference, scoring, preparation, adaptation, block reads and the network's own cache tiles
+all walk their grids here.
 
 Convention: window origins and halos are multiples of the ratio ``r`` in pan pixels, so the
 LR window ``[row0/r, ceil(row1/r))`` decimates exactly like the whole image (index-0 phase).
@@ -39,6 +42,41 @@ def round_up(n: int, multiple: int) -> int:
     return int(math.ceil(n / multiple) * multiple)
 
 
+def spans(length: int, size: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` spans of ``size`` covering ``[0, length)`` in order, the last one clipped."""
+    if size <= 0:
+        raise PansharpError(f"a grid step must be positive, got {size}")
+    return [(a, min(a + size, length)) for a in range(0, length, size)]
+
+
+def cells(height: int, width: int, size: int) -> Iterator[tuple[tuple[int, int], tuple[int, int]]]:
+    """Row-major cells ``((r0, r1), (c0, c1))`` of ``size``² covering a ``height × width`` grid
+    (the last row and column of cells clipped)."""
+    cols = spans(width, size)
+    for rows in spans(height, size):
+        for c in cols:
+            yield rows, c
+
+
+def with_halo(start: int, stop: int, halo: int, length: int) -> tuple[int, int]:
+    """``[start, stop)`` widened by ``halo`` on both sides, clipped to ``[0, length)``."""
+    return max(0, start - halo), min(length, stop + halo)
+
+
+def whole_tiles(height: int, width: int, side: int, offset: int = 0) -> list[tuple[int, int]]:
+    """Row-major origins ``(y, x)`` of the ``side``² tiles of stride ``side`` from ``(offset,
+    offset)`` that lie wholly inside a ``height × width`` grid (none when it is smaller)."""
+    if side <= 0:
+        raise PansharpError(f"a tile side must be positive, got {side}")
+    return [(y, x) for y in range(offset, height - side + 1, side) for x in range(offset, width - side + 1, side)]
+
+
+def iter_blocks(height: int, width: int, size: int) -> Iterator[Window]:
+    """Row-major windows of at most ``size``×``size`` covering a raster."""
+    for (r0, r1), (c0, c1) in cells(height, width, size):
+        yield Window(c0, r0, c1 - c0, r1 - r0)
+
+
 def iter_scene_windows(shape: tuple[int, int], ratio: int, size: int, halo: int) -> Iterator[SceneWindow]:
     """Row-major windows over a ``shape = (H, W)`` pan grid.
 
@@ -53,23 +91,20 @@ def iter_scene_windows(shape: tuple[int, int], ratio: int, size: int, halo: int)
     H, W = shape
     size, halo = round_up(size, ratio), round_up(max(halo, 0), ratio)
     h, w = math.ceil(H / ratio), math.ceil(W / ratio)
-    for r0 in range(0, H, size):
-        r1 = min(H, r0 + size)
-        for c0 in range(0, W, size):
-            c1 = min(W, c0 + size)
-            rr0, rr1 = max(0, r0 - halo), min(H, r1 + halo)
-            cc0, cc1 = max(0, c0 - halo), min(W, c1 + halo)
-            lr0, lr1 = rr0 // ratio, min(h, math.ceil(rr1 / ratio))
-            lc0, lc1 = cc0 // ratio, min(w, math.ceil(cc1 / ratio))
-            core_lr_r0, core_lr_r1 = r0 // ratio, math.ceil(r1 / ratio)
-            core_lr_c0, core_lr_c1 = c0 // ratio, math.ceil(c1 / ratio)
-            yield SceneWindow(
-                core=Window(c0, r0, c1 - c0, r1 - r0),
-                read=Window(cc0, rr0, cc1 - cc0, rr1 - rr0),
-                read_lr=Window(lc0, lr0, lc1 - lc0, lr1 - lr0),
-                inner=(slice(r0 - rr0, r1 - rr0), slice(c0 - cc0, c1 - cc0)),
-                inner_lr=(slice(core_lr_r0 - lr0, core_lr_r1 - lr0), slice(core_lr_c0 - lc0, core_lr_c1 - lc0)),
-            )
+    for (r0, r1), (c0, c1) in cells(H, W, size):
+        rr0, rr1 = with_halo(r0, r1, halo, H)
+        cc0, cc1 = with_halo(c0, c1, halo, W)
+        lr0, lr1 = rr0 // ratio, min(h, math.ceil(rr1 / ratio))
+        lc0, lc1 = cc0 // ratio, min(w, math.ceil(cc1 / ratio))
+        core_lr_r0, core_lr_r1 = r0 // ratio, math.ceil(r1 / ratio)
+        core_lr_c0, core_lr_c1 = c0 // ratio, math.ceil(c1 / ratio)
+        yield SceneWindow(
+            core=Window(c0, r0, c1 - c0, r1 - r0),
+            read=Window(cc0, rr0, cc1 - cc0, rr1 - rr0),
+            read_lr=Window(lc0, lr0, lc1 - lc0, lr1 - lr0),
+            inner=(slice(r0 - rr0, r1 - rr0), slice(c0 - cc0, c1 - cc0)),
+            inner_lr=(slice(core_lr_r0 - lr0, core_lr_r1 - lr0), slice(core_lr_c0 - lc0, core_lr_c1 - lc0)),
+        )
 
 
 def count_windows(shape: tuple[int, int], ratio: int, size: int) -> int:

@@ -167,7 +167,7 @@ class InferResult:
 def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResult:
     """Fuse what ``req`` names. One scene: its :class:`FuseReport` (a data error raises); many:
     every scene's :class:`SceneOutcome` (a failing scene is reported in ``failed``, not raised)."""
-    from ...io.rasters import check_creation_options, parse_creation_options
+    from ...io.writing import check_creation_options, parse_creation_options
     from ...methods.classical import ClassicalOptions
     from ...methods.fusers import classical_fuser, model_fuser
 
@@ -259,7 +259,7 @@ def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) 
 
 def _shared_adapter(req: InferRequest, rep: Reporter, opts, checkpoint: Path | None):
     """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
-    from ...io.rasters import pair_scene
+    from ...io.pairing import pair_scene
     from ...methods.fusers import shared_adapt_fuser
 
     pairs, skipped = [], []

@@ -27,8 +27,9 @@ from ...errors import PansharpError
 from ...physics.bandcheck import check_bands
 from ...physics.kernels import MTF
 from ...io.layouts import SceneFiles
-from ...io.rasters import (TAG_PREFIX, RasterWriter, SceneReader, ScenePair, bounded_gdal_cache, check_creation_options,
-                      check_ms_has_data, check_nodata, output_profile, pair_scene)
+from ...io.rasters import TAG_PREFIX, bounded_gdal_cache
+from ...io.writing import RasterWriter, check_creation_options, check_nodata, output_profile
+from ...io.pairing import SceneReader, ScenePair, check_ms_has_data, pair_scene
 from ...tiling.windows import SceneWindow, count_windows, iter_scene_windows, round_up
 from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, accumulate, prepare_tensors)
 

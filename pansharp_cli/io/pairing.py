@@ -1,0 +1,333 @@
+"""MS/pan pairing: the LR grid a pan implies, aligning an MS onto it, and the windowed reader of
+a pair (what every job reads a scene through).
+
+Conventions:
+
+* **Grids.** The LR-MS grid is derived from the pan grid: LR pixel ``i`` is centred on pan
+  pixel ``r·i`` (the decimation convention of :mod:`physics.operators`), so its geotransform is
+  ``pan.transform · translate(−(r−1)/2) · scale(r)``. An MS on exactly that grid (or an integer
+  LR-pixel offset from it) is read directly; any other MS is resampled onto it by its
+  geotransform (GDAL cubic), provided the CRS is the same and the inferred ratio is within
+  :data:`RATIO_TOLERANCE` of an integer.
+* **Validity.** A pixel is invalid where any band equals the file's nodata, is NaN, or lies
+  outside the MS coverage after alignment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.enums import Resampling
+from rasterio.errors import RasterioIOError
+from rasterio.transform import Affine
+from rasterio.vrt import WarpedVRT
+from rasterio.windows import Window
+
+from .rasters import DN_MIN_BITS, Radiometry, first_line, is_georeferenced, open_raster, pair_radiometry, read_window
+from ..errors import PansharpError, UsageError
+from ..tiling.windows import iter_blocks
+
+
+RATIO_TOLERANCE = 0.02  # relative deviation of the inferred ratio from an integer
+ALIGN_TOLERANCE = 1e-3  # in MS pixels, for "already on the LR grid"
+
+
+@dataclass
+class ScenePair:
+    """An MS/pan pair checked and aligned onto the LR grid derived from the pan grid."""
+
+    ms_path: Path
+    pan_path: Path
+    ratio: int
+    pan_shape: tuple[int, int]
+    lr_shape: tuple[int, int]
+    bands: int
+    crs: object
+    pan_transform: Affine | None
+    lr_transform: Affine | None
+    georeferenced: bool
+    ms_offset: tuple[int, int] | None  # (row, col) of the LR grid in the MS file; None: warp
+    ms_radiometry: Radiometry
+    pan_radiometry: Radiometry
+    descriptions: tuple[str | None, ...]
+    notes: list[str] = field(default_factory=list)
+    ms_bands: tuple[int, ...] | None = None  # 1-based MS bands used; None: all
+    source_bands: int | None = None  # band count of the MS file
+    ms_block: int = 1  # > 1: the MS is read in blocks of ms_block² pixels (--ms-block)
+
+    def describe(self) -> dict:
+        """Plain-JSON summary for metadata and manifests."""
+        return {"ms": str(self.ms_path), "pan": str(self.pan_path), "ratio": self.ratio,
+                "pan_shape": list(self.pan_shape), "lr_shape": list(self.lr_shape),
+                "bands": self.bands, "georeferenced": self.georeferenced,
+                "crs": self.crs.to_string() if self.crs else None,
+                "ms_bands": list(self.ms_bands) if self.ms_bands else None,
+                "ms_resampled": self.ms_offset is None, "ms_block": self.ms_block,
+                "ms_scale": self.ms_radiometry.scale, "pan_scale": self.pan_radiometry.scale,
+                "notes": list(self.notes)}
+
+
+def block_vrt(path: Path, block: int) -> str:
+    """A GDAL VRT (XML text, which GDAL opens as a dataset) of ``path`` with every ``block`` ×
+    ``block`` group of pixels averaged into one: the true grid of an MS that its provider
+    nearest-upsampled (``--ms-block``). The geotransform is scaled accordingly; a partial last
+    row or column of blocks is dropped."""
+    from xml.sax.saxutils import escape as xml_escape
+
+    with open_raster(path) as ds:
+        w, h = ds.width // block, ds.height // block
+        if w < 1 or h < 1:
+            raise PansharpError(f"{path}: {ds.height}x{ds.width} pixels hold no {block}x{block} block (--ms-block)")
+        t = ds.transform @ Affine.scale(block)
+        types = {"uint8": "Byte", "uint16": "UInt16", "int16": "Int16", "uint32": "UInt32", "int32": "Int32",
+                 "float32": "Float32", "float64": "Float64"}
+        src = xml_escape(str(Path(path).resolve()))
+        crs = f"<SRS>{xml_escape(ds.crs.to_wkt())}</SRS>" if ds.crs else ""
+        bands = []
+        for i in range(1, ds.count + 1):
+            nd = f"<NoDataValue>{ds.nodata!r}</NoDataValue>" if ds.nodata is not None else ""
+            desc = f' description="{xml_escape(ds.descriptions[i - 1])}"' if ds.descriptions[i - 1] else ""
+            bands.append(f'<VRTRasterBand dataType="{types[ds.dtypes[i - 1]]}" band="{i}"{desc}>{nd}'
+                         f'<ComplexSource resampling="average"><SourceFilename relativeToVRT="0">{src}</SourceFilename>'
+                         f'<SourceBand>{i}</SourceBand><SrcRect xOff="0" yOff="0" xSize="{w * block}" ySize="{h * block}"/>'
+                         f'<DstRect xOff="0" yOff="0" xSize="{w}" ySize="{h}"/>{nd and f"<NODATA>{ds.nodata!r}</NODATA>"}'
+                         '</ComplexSource></VRTRasterBand>')
+        gt = ", ".join(repr(v) for v in t.to_gdal())
+        return (f'<VRTDataset rasterXSize="{w}" rasterYSize="{h}">{crs}<GeoTransform>{gt}</GeoTransform>'
+                + "".join(bands) + "</VRTDataset>")
+
+
+def open_ms(pair_or_path, block: int = 1):
+    """Open an MS as the pair reads it: the file, or its :func:`block_vrt` when ``block`` > 1."""
+    path = getattr(pair_or_path, "ms_path", pair_or_path)
+    block = getattr(pair_or_path, "ms_block", block)
+    if block == 1:
+        return open_raster(path)
+    try:
+        return rasterio.open(block_vrt(path, block))
+    except RasterioIOError as e:
+        raise PansharpError(f"{path}: cannot read it in {block}x{block} blocks ({first_line(e)})") from None
+
+
+def detect_block(ds, path: Path) -> int | None:
+    """The ``k`` (2 to 4) when an MS looks nearest-upsampled by its provider: in a central
+    window, every ``k`` × ``k`` block holds one value and the image is not flat; else None."""
+    h, w = min(ds.height, 96), min(ds.width, 96)
+    if h < 8 or w < 8:
+        return None
+    win = Window((ds.width - w) // 2, (ds.height - h) // 2, w, h)
+    a = read_window(ds, win, path, [1]).astype(np.float64)[0]
+    if np.ptp(a) == 0:
+        return None
+    for k in (4, 3, 2):
+        for dy in range(k):  # the window may start mid-block: try every phase
+            for dx in range(k):
+                c = a[dy:, dx:]
+                hh, ww = (c.shape[0] // k) * k, (c.shape[1] // k) * k
+                if hh < 2 * k or ww < 2 * k:
+                    continue
+                b = c[:hh, :ww].reshape(hh // k, k, ww // k, k)
+                if np.all(b == b[:, :1, :, :1]):
+                    return k
+    return None
+
+
+def lr_grid_transform(pan_transform: Affine, ratio: int) -> Affine:
+    """Geotransform of the LR grid whose pixel ``i`` is centred on pan pixel ``r·i``."""
+    return pan_transform @ Affine.translation(-(ratio - 1) / 2, -(ratio - 1) / 2) @ Affine.scale(ratio)
+
+
+def _check_axis_aligned(t: Affine, path: Path) -> None:
+    if abs(t.b) > 1e-12 or abs(t.d) > 1e-12:
+        raise PansharpError(f"{path}: rotated or sheared geotransforms are not supported")
+
+
+def _overlap(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Length of the intersection of two intervals given in either order (≤ 0: disjoint)."""
+    return min(max(a), max(b)) - max(min(a), min(b))
+
+
+def _centre_coverage(lr_t: Affine, h: int, w: int, bounds) -> float:
+    """Fraction of the LR grid's pixel centres that fall inside ``bounds``."""
+    xs = lr_t.c + (np.arange(w) + 0.5) * lr_t.a
+    ys = lr_t.f + (np.arange(h) + 0.5) * lr_t.e
+    fx = np.mean((xs >= min(bounds.left, bounds.right)) & (xs <= max(bounds.left, bounds.right)))
+    fy = np.mean((ys >= min(bounds.top, bounds.bottom)) & (ys <= max(bounds.top, bounds.bottom)))
+    return float(fx * fy)
+
+
+def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: float | None = None,
+               tolerance: float = RATIO_TOLERANCE, bidx: tuple[int, ...] | None = None,
+               ms_block: int = 1) -> ScenePair:
+    """Check an MS/pan pair and work out how the MS maps onto the LR grid.
+
+    Refuses (one-line :class:`PansharpError` naming both files) a pan with more than one band,
+    different CRSs, a ratio further than ``tolerance`` from an
+    integer (or from ``ratio`` when given), grids that do not overlap, and a pair where only one
+    file is georeferenced. ``bidx`` selects MS bands (1-based). ``ms_block`` > 1 declares an MS
+    nearest-upsampled by its provider (blocks of ``ms_block``² equal pixels): it is read through
+    :func:`block_vrt`, so its true ratio is found; an MS that looks so without the option gets
+    a note.
+    """
+    ms_path, pan_path = Path(ms_path), Path(pan_path)
+    both = f"{ms_path} vs {pan_path}"
+    if ms_block < 1:
+        raise UsageError(f"--ms-block {ms_block}: must be at least 1")
+    open_raster(ms_path).close()  # a missing or unreadable file is named as such
+    with open_ms(ms_path, ms_block) as ms, open_raster(pan_path) as pan:
+        if pan.count != 1:
+            raise PansharpError(f"{pan_path}: pan has {pan.count} bands, expected 1")
+        if bidx is not None:
+            bad = [b for b in bidx if not 1 <= b <= ms.count]
+            if bad:
+                raise PansharpError(f"{ms_path}: band {bad[0]} requested, the MS has bands 1..{ms.count}")
+        n_bands = len(bidx) if bidx is not None else ms.count
+        if n_bands < 1:
+            raise PansharpError(f"{ms_path}: MS has no band")
+        notes: list[str] = []
+        geo_ms, geo_pan = is_georeferenced(ms), is_georeferenced(pan)
+        H, W = pan.height, pan.width
+        if geo_ms != geo_pan:
+            which = ms_path if geo_ms else pan_path
+            raise PansharpError(f"{both}: only {which.name} is georeferenced; cannot align the pair")
+        if geo_ms:
+            if ms.crs != pan.crs:
+                raise PansharpError(f"{both}: CRS differ ({ms.crs} vs {pan.crs})")
+            _check_axis_aligned(ms.transform, ms_path)
+            _check_axis_aligned(pan.transform, pan_path)
+            rx, ry = abs(ms.transform.a / pan.transform.a), abs(ms.transform.e / pan.transform.e)
+        else:
+            rx, ry = W / ms.width, H / ms.height
+        r = ratio if ratio is not None else round((rx + ry) / 2)
+        if r < 1 or abs(rx - r) / r > tolerance or abs(ry - r) / r > tolerance:
+            raise PansharpError(
+                f"{both}: resolution ratio {rx:.4f} x {ry:.4f} is not within {tolerance:.0%} of "
+                f"{'the integer ' + str(r) if ratio is None else 'the requested ratio ' + str(r)}")
+        h, w = math.ceil(H / r), math.ceil(W / r)
+        offset: tuple[int, int] | None
+        if geo_ms:
+            lr_t = lr_grid_transform(pan.transform, r)
+            ms_b, pan_b = ms.bounds, pan.bounds
+            ix = _overlap((ms_b.left, ms_b.right), (pan_b.left, pan_b.right))
+            iy = _overlap((ms_b.top, ms_b.bottom), (pan_b.top, pan_b.bottom))
+            if ix <= 0 or iy <= 0:
+                raise PansharpError(f"{both}: the extents do not overlap")
+            cover = _centre_coverage(lr_t, h, w, ms_b)
+            if cover < 0.999:
+                notes.append(f"the MS covers {cover:.0%} of the LR grid over the pan; the rest is nodata")
+            col, row = ~ms.transform @ (lr_t.c, lr_t.f)
+            same_scale = (math.isclose(ms.transform.a, lr_t.a, rel_tol=1e-6)
+                          and math.isclose(ms.transform.e, lr_t.e, rel_tol=1e-6))
+            on_grid = (abs(col - round(col)) < ALIGN_TOLERANCE and abs(row - round(row)) < ALIGN_TOLERANCE)
+            inside = (round(row) >= 0 and round(col) >= 0 and round(row) + h <= ms.height
+                      and round(col) + w <= ms.width)
+            offset = (round(row), round(col)) if same_scale and on_grid and inside else None
+            if offset is None:
+                notes.append("MS resampled onto the LR grid derived from the pan (GDAL cubic): "
+                             f"ratio {rx:.4f} x {ry:.4f}, offset ({row:+.3f}, {col:+.3f}) MS pixels")
+            crs, pan_t = pan.crs, pan.transform
+        else:
+            if (ms.height, ms.width) != (h, w):
+                raise PansharpError(f"{both}: MS is {ms.height}x{ms.width}, expected {h}x{w} for a "
+                                    f"{H}x{W} pan at ratio {r} (files without georeferencing must match exactly)")
+            lr_t, offset, crs, pan_t = None, (0, 0), None, None
+            notes.append("not georeferenced: assuming LR pixel i is centred on pan pixel ratio*i; "
+                         "outputs are not georeferenced")
+        if ms_block == 1 and (k := detect_block(ms, ms_path)):
+            notes.append(f"the MS looks nearest-upsampled by its provider (blocks of {k}x{k} equal pixels); "
+                         f"if so, its true ratio is {k} times {r}: declare it with --ms-block {k}")
+        ms_rad, pan_rad = pair_radiometry(ms, pan, ms_path, pan_path, scale)
+        inferred = "largest value" in ms_rad.rule
+        if inferred and (ms_rad.scale != 2**DN_MIN_BITS - 1 or ms.dtypes[0] != pan.dtypes[0]
+                         or np.issubdtype(np.dtype(ms.dtypes[0]), np.floating)):
+            notes.append(f"MS ({ms.dtypes[0]}) and pan ({pan.dtypes[0]}) read as DN at one scale, {ms_rad.scale:g} "
+                         f"({ms_rad.rule.split(': ', 1)[1]}); --scale chooses another")
+        desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
+        return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
+                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count, ms_block)
+
+
+class SceneReader:
+    """Windowed reads of an aligned pair, in [0, 1] units, with validity masks.
+
+    Use as a context manager. ``read_pan(win)`` takes a pan-grid window, ``read_ms(win)`` an
+    LR-grid window; both return ``(array (bands, h, w) float32, valid (h, w) bool)``.
+    """
+
+    def __init__(self, pair: ScenePair):
+        self.pair = pair
+        self._pan = open_raster(pair.pan_path)
+        self._ms = open_ms(pair)
+        self._vrt = None
+        if pair.ms_offset is None:
+            h, w = pair.lr_shape
+            self._vrt = WarpedVRT(self._ms, crs=pair.crs, transform=pair.lr_transform, width=w, height=h,
+                                  resampling=Resampling.cubic, dtype="float32",
+                                  src_nodata=self._ms.nodata, nodata=np.nan)
+
+    def __enter__(self) -> SceneReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for ds in (self._vrt, self._ms, self._pan):
+            if ds is not None:
+                ds.close()
+
+    @staticmethod
+    def _valid(a: np.ndarray, nodata: float | None) -> np.ndarray:
+        bad = (~np.isfinite(a)).any(0) if np.issubdtype(a.dtype, np.floating) else np.zeros(a.shape[1:], bool)
+        if nodata is not None and not (isinstance(nodata, float) and math.isnan(nodata)):
+            bad |= (a == nodata).any(0)
+        return ~bad
+
+    def read_pan(self, win: Window) -> tuple[np.ndarray, np.ndarray]:
+        a = read_window(self._pan, win, self.pair.pan_path)
+        valid = self._valid(a, self._pan.nodata)
+        return np.where(valid, self.pair.pan_radiometry.to_unit(a), 0).astype(np.float32), valid
+
+    def read_ms(self, win: Window) -> tuple[np.ndarray, np.ndarray]:
+        bands = list(self.pair.ms_bands) if self.pair.ms_bands else None
+        if self._vrt is not None:
+            a = read_window(self._vrt, win, self.pair.ms_path, bands)
+            valid = self._valid(a, None)
+        else:
+            r0, c0 = self.pair.ms_offset
+            a = read_window(self._ms, Window(win.col_off + c0, win.row_off + r0, win.width, win.height),
+                            self.pair.ms_path, bands)
+            valid = self._valid(a, self._ms.nodata)
+        out = self.pair.ms_radiometry.to_unit(a)
+        out[:, ~valid] = 0
+        return out, valid
+
+
+def check_ms_has_data(reader: SceneReader, pair: ScenePair) -> None:
+    """Refuse an MS without a single valid pixel over the pan extent (reads the LR grid only)."""
+    h, w = pair.lr_shape
+    for win in iter_blocks(h, w, 1024):
+        if reader.read_ms(win)[1].any():
+            return
+    raise PansharpError(f"{pair.ms_path}: no valid pixel over the pan extent (all nodata, NaN or infinite)")
+
+
+# ---------------------------------------------------------------- writing
+
+
+def scene_level(pair: ScenePair) -> float:
+    """Mean of the valid pan pixels of a scene, in [0, 1] units, streamed block by block."""
+    total, count = 0.0, 0
+    H, W = pair.pan_shape
+    with SceneReader(pair) as reader:
+        for win in iter_blocks(H, W, 1024):
+            pan, valid = reader.read_pan(win)
+            total += float(pan[0][valid].astype("float64").sum())
+            count += int(valid.sum())
+    if count == 0 or total <= 0:
+        raise PansharpError(f"{pair.pan_path}: no valid positive pan pixel to set the radiometric level")
+    return total / count

@@ -1,0 +1,44 @@
+"""Tests of pansharp_cli.io.writing."""
+
+
+import numpy as np
+import pytest
+import rasterio
+
+from pansharp_cli.io import writing
+from pansharp_cli.errors import PansharpError
+
+
+from conftest import PAN_T, UTM
+
+
+def test_writer_is_atomic_and_refuses_to_clobber(tmp_path):
+    out = tmp_path / "o.tif"
+    prof = writing.output_profile(8, 8, 1, "uint16", UTM, PAN_T, None, {"COMPRESS": "LZW"})
+    with pytest.raises(RuntimeError):
+        with writing.RasterWriter(out, prof) as w:
+            w.write(np.ones((1, 8, 8), np.uint16))
+            raise RuntimeError("killed half way")
+    assert not out.exists() and not list(tmp_path.iterdir())  # no partial file, no temp left
+    with writing.RasterWriter(out, prof, tags={"PANSHARP_X": "1"}, descriptions=("pan",)) as w:
+        w.write(np.ones((1, 8, 8), np.uint16))
+    with rasterio.open(out) as ds:
+        assert ds.compression.name == "lzw" and ds.crs == UTM and ds.transform == PAN_T
+        assert ds.tags()["PANSHARP_X"] == "1" and ds.descriptions == ("pan",)
+    with pytest.raises(PansharpError, match="already exists"):
+        writing.RasterWriter(out, prof).__enter__()
+
+
+def test_creation_options_are_parsed_strictly():
+    assert writing.parse_creation_options(["compress=zstd", "ZLEVEL=9"]) == {"COMPRESS": "zstd", "ZLEVEL": "9"}
+    with pytest.raises(PansharpError, match="NAME=VALUE"):
+        writing.parse_creation_options(["COMPRESS"])
+
+
+def test_outputs_get_the_usual_permissions(tmp_path):
+    import os
+    out = tmp_path / "p.tif"
+    writing.write_array(out, np.ones((1, 8, 8), np.uint8), UTM, PAN_T)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~mask
