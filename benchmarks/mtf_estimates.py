@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import rasterio
 
-from pansharp_cli.physics import mtf_estimate, operators as physics
+from pansharp_cli.physics import kernels, mtf_estimate
 from pansharp_cli.io.pairing import lr_grid_transform, pair_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,8 +56,8 @@ def cpu() -> str:
 
 def wv2_expected(ratio: int = 4) -> tuple[float, float]:
     """The WV2 preset's MS blur relative to its pan, Gaussian model: (sigma, gain) at ``ratio``."""
-    s_ms = physics.sigma_from_gain(0.35, ratio)
-    s_pan = physics.sigma_from_gain(0.11, 1)  # the pan's gain is at its own Nyquist frequency
+    s_ms = kernels.sigma_from_gain(0.35, ratio)
+    s_pan = kernels.sigma_from_gain(0.11, 1)  # the pan's gain is at its own Nyquist frequency
     s = math.sqrt(s_ms ** 2 - s_pan ** 2)
     return s, math.exp(-(math.pi * s) ** 2 / (2 * ratio ** 2))
 

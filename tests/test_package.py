@@ -10,10 +10,7 @@ PACKAGE = Path(pansharp_cli.__file__).resolve().parent  # the package imported, 
 LOW = ("io", "physics", "transforms", "tiling", "metrics")  # know nothing of learning, methods or jobs
 ABOVE_LOW = ("learn", "methods", "pipelines", "cli", "experiments")
 # Modules allowed past ~500 lines, each with its reason.
-LONG = {
-    "metrics.tiled": "every metric of score accumulated tile by tile (being merged with the whole-image "
-                     "functions, issue 19)",
-}
+LONG: dict[str, str] = {}
 
 
 def _name(path: Path) -> str:

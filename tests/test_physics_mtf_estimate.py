@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from pansharp_cli.physics import mtf_estimate, operators as physics
+from pansharp_cli.physics import kernels, mtf_estimate, operators as physics
 from pansharp_cli.experiments.synthetic import synthetic_hrms
 
 
@@ -17,8 +17,8 @@ def _simulated(bands: int, ratio: int, gain: float, size: int = 384, noise: floa
     if bands > 4:
         x = np.concatenate([x, x[::-1] * 0.8 + 0.05])[:bands]
     xt = torch.from_numpy(np.ascontiguousarray(x)).double()[None]
-    sigma = physics.sigma_from_gain(gain, ratio)
-    ms = physics.a_sr(xt, physics.gaussian_kernel((sigma,) * bands).double(), ratio, "reflect")[0]
+    sigma = kernels.sigma_from_gain(gain, ratio)
+    ms = physics.a_sr(xt, kernels.gaussian_kernel((sigma,) * bands).double(), ratio, "reflect")[0]
     w = torch.rand(bands, generator=torch.Generator().manual_seed(seed)).double() + 0.2
     pan = (xt[0] * (w / w.sum())[:, None, None]).sum(0, keepdim=True)
     g = torch.Generator().manual_seed(seed + 1)
@@ -40,7 +40,7 @@ def test_a_known_blur_is_recovered_within_ten_percent(bands, ratio, gain):
     est = mtf_estimate.estimate([_window(ms, pan)], ratio)
     assert est.fallback is None, est.fallback
     assert abs(est.sigma / sigma - 1) < 0.10, (est.sigma, sigma)
-    assert est.ms_gain == est.pan_gain and abs(physics.sigma_from_gain(est.ms_gain, ratio) / est.sigma - 1) < 1e-9
+    assert est.ms_gain == est.pan_gain and abs(kernels.sigma_from_gain(est.ms_gain, ratio) / est.sigma - 1) < 1e-9
 
 
 def test_invalid_pixels_and_several_windows_give_the_same_blur():

@@ -260,7 +260,16 @@ def degrade_at(fused: torch.Tensor, kernel: torch.Tensor, ratio: int, phases: li
     rows = extend_index(torch.arange(-p, ratio * hh + ratio + p), h, padding)
     cols = extend_index(torch.arange(-p, ratio * ww + ratio + p), w, padding)
     blurred = blur_valid(fused.double()[..., rows, :][..., cols], kernel.double())
-    return torch.stack([blurred[:, b, py::ratio, px::ratio][:, :hh, :ww] for b, (py, px) in enumerate(phases)], 1)
+    return decimate_at(blurred, ratio, phases, hh, ww)
+
+
+def decimate_at(blurred: torch.Tensor, ratio: int, phases: list[tuple[int, int]], n: int, m: int,
+                start: int = 0) -> torch.Tensor:
+    """Band ``b`` of ``blurred (B, C, A, A')`` at rows ``start + row_b + r·i`` (``i < n``) and
+    columns ``start + col_b + r·j`` (``j < m``): ``(B, C, n, m)``. The decimation of
+    :func:`degrade_at`, and of :mod:`metrics.tiled` on a tile read with its halo."""
+    return torch.stack([blurred[:, b, start + py:: ratio, start + px:: ratio][:, :n, :m]
+                        for b, (py, px) in enumerate(phases)], 1)
 
 
 def extend_index(idx: torch.Tensor, n: int, padding: str) -> torch.Tensor:
@@ -294,12 +303,22 @@ def reprojection_phases(ms: torch.Tensor, pan: torch.Tensor, kernel: torch.Tenso
     band b (Scarpa & Ciotola 2022). Ties go to the first phase in row-major order.
     Args: ``ms (1, C, h, w)``, ``pan (1, 1, H, W)``, ``kernel (C, k, k)``."""
     c = ms.shape[1]
-    scores = torch.full((c, ratio * ratio), -math.inf, dtype=torch.float64)
+    rho = torch.zeros(c, ratio, ratio, dtype=torch.float64)
+    cnt = torch.zeros(c, ratio, ratio, dtype=torch.float64)
     for py in range(ratio):
         for px in range(ratio):
             lr = degrade_at(pan.expand(-1, c, -1, -1), kernel, ratio, [(py, px)] * c, padding)
             rho_sum, _, count, _ = local_corr_sums(ms, lr[..., : ms.shape[2], : ms.shape[3]], window, mask_lr)
-            scores[:, py * ratio + px] = torch.where(count[0] > 0, rho_sum[0] / count[0].clamp_min(1),
-                                                       torch.full_like(rho_sum[0], -math.inf))
-    best = scores.argmax(-1)
-    return [(int(i) // ratio, int(i) % ratio) for i in best]
+            rho[:, py, px], cnt[:, py, px] = rho_sum[0], count[0]
+    return best_phases(rho.numpy(), cnt.numpy(), ratio)
+
+
+def best_phases(rho_sum, count, ratio: int) -> list[tuple[int, int]]:
+    """Per band, the phase of highest mean local correlation from ``rho_sum`` and ``count``
+    ``(C, r, r)`` (numpy, sums over windows at each phase): row-major first on ties, ``(0, 0)``
+    when no window was defined at any phase."""
+    import numpy as np
+
+    mean = np.where(count > 0, rho_sum / np.maximum(count, 1), -np.inf).reshape(rho_sum.shape[0], -1)
+    best = [int(np.argmax(m)) if np.isfinite(m).any() else 0 for m in mean]
+    return [(b // ratio, b % ratio) for b in best]

@@ -214,12 +214,38 @@ def _check_pair(x: torch.Tensor, ref: torch.Tensor) -> None:
     check_shape(ref, list(x.shape), "reference")
 
 
-def psnr(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """PSNR in dB, data range 1, MSE over all bands and valid pixels; ``inf`` when equal. ``(B,)``."""
+def error_sums(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The partial sums of PSNR and ERGAS over the valid pixels of one part of an image:
+    ``(B, 2C + 1)`` float64 ``[SSE_1 … SSE_C, Σref_1 … Σref_C, n]``; they add up over parts."""
     _check_pair(x, ref)
     m = _valid(mask, x).double()
-    err = ((x.double() - ref.double()) ** 2 * m).flatten(1).sum(-1) / (m.flatten(1).sum(-1) * x.shape[1])
-    return 10 * torch.log10(1.0 / err)
+    sse = (((x.double() - ref.double()) ** 2) * m).flatten(2).sum(-1)
+    return torch.cat([sse, (ref.double() * m).flatten(2).sum(-1), m.flatten(1).sum(-1, keepdim=True)], -1)
+
+
+def psnr_from_sums(s: torch.Tensor) -> torch.Tensor:
+    """PSNR in dB from :func:`error_sums` ``(B, 2C+1)``: data range 1, MSE over all bands and
+    valid pixels; ``inf`` when equal, NaN with no valid pixel. ``(B,)``."""
+    c = (s.shape[-1] - 1) // 2
+    n = s[..., -1]
+    mse = s[..., :c].sum(-1) / (n * c)
+    return torch.where(n > 0, torch.where(mse == 0, torch.full_like(mse, math.inf), -10 * torch.log10(mse)),
+                       torch.full_like(mse, math.nan))
+
+
+def ergas_from_sums(s: torch.Tensor, ratio: int) -> torch.Tensor:
+    """ERGAS from :func:`error_sums`: ``100·(1/r)·sqrt(mean_c (RMSE_c / μ_c)²)`` (h/l = 1/r;
+    μ_c = the reference mean); 0 when equal, NaN with no valid pixel. ``(B,)``."""
+    c = (s.shape[-1] - 1) // 2
+    n = s[..., -1:]
+    rmse, mu = torch.sqrt(s[..., :c] / n), s[..., c:2 * c] / n
+    out = 100.0 / ratio * torch.sqrt(((rmse / mu) ** 2).mean(-1))
+    return torch.where(n[..., 0] > 0, out, torch.full_like(out, math.nan))
+
+
+def psnr(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """PSNR in dB (see :func:`psnr_from_sums`) of a whole image. ``(B,)``."""
+    return psnr_from_sums(error_sums(x, ref, mask))
 
 
 def ssim(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -230,33 +256,39 @@ def ssim(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -
 
 
 def ergas(x: torch.Tensor, ref: torch.Tensor, ratio: int, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """ERGAS = ``100·(1/r)·sqrt(mean_c (RMSE_c / μ_c)²)`` (h/l = 1/r; μ_c = reference mean). ``(B,)``.
-
-    Lower is better; 0 when equal.
-    """
-    _check_pair(x, ref)
-    m = _valid(mask, x).double()
-    n = m.flatten(2).sum(-1)  # (B, 1)
-    rmse = torch.sqrt((((x.double() - ref.double()) ** 2) * m).flatten(2).sum(-1) / n)
-    mu = (ref.double() * m).flatten(2).sum(-1) / n
-    return 100.0 / ratio * torch.sqrt(((rmse / mu) ** 2).mean(-1))
+    """ERGAS (see :func:`ergas_from_sums`) of a whole image; lower is better. ``(B,)``."""
+    return ergas_from_sums(error_sums(x, ref, mask), ratio)
 
 
-def sam_rad(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean spectral angle in **radians**, ``(B,)``.
+def angle_sums(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The partial sums of SAM over one part of an image: ``(B, 3)`` float64 ``[Σ angle
+    (radians), pixels counted, valid pixels skipped for a zero spectrum]``; they add up over parts.
 
-    Convention: angle ``arccos(<x, ref> / (|x| |ref|))`` per pixel; pixels where either
-    spectrum has zero norm (or that are masked) are skipped; NaN if none remain.
+    Convention: angle ``arccos(<x, ref> / (|x| |ref|))`` per pixel, clipped to [0, π]; pixels
+    where either spectrum has zero norm (or that are masked) are skipped.
     """
     _check_pair(x, ref)
     a, b = x.double(), ref.double()
     dot = (a * b).sum(1)
     norms = a.norm(dim=1) * b.norm(dim=1)
-    ok = (norms > 0) & _valid(mask, x)[:, 0]
+    valid = _valid(mask, x)[:, 0]
+    ok = (norms > 0) & valid
     cos = torch.where(ok, dot / norms.clamp_min(1e-300), torch.ones_like(dot)).clamp(-1, 1)
     ang = torch.where(ok, torch.arccos(cos), torch.zeros_like(cos))
-    n = ok.flatten(1).sum(-1)
-    return torch.where(n > 0, ang.flatten(1).sum(-1) / n.clamp_min(1), torch.full_like(n, math.nan, dtype=torch.float64))
+    return torch.stack([ang.flatten(1).sum(-1), ok.flatten(1).sum(-1).double(),
+                        (valid & ~ok).flatten(1).sum(-1).double()], -1)
+
+
+def sam_rad_from_sums(s: torch.Tensor) -> torch.Tensor:
+    """Mean spectral angle in **radians** from :func:`angle_sums` ``(B, 3)``; NaN when no pixel
+    was counted. ``(B,)``."""
+    n = s[..., 1]
+    return torch.where(n > 0, s[..., 0] / n.clamp_min(1), torch.full_like(n, math.nan))
+
+
+def sam_rad(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean spectral angle in **radians** of a whole image (see :func:`angle_sums`). ``(B,)``."""
+    return sam_rad_from_sums(angle_sums(x, ref, mask))
 
 
 def sam(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -293,11 +325,9 @@ def _d_lambda(fused: torch.Tensor, ms: torch.Tensor, q_hr: QFn, q_lr: QFn, p: fl
     if c < 2:
         raise PansharpError("D_lambda needs at least two bands")
     mh, ml = _mask2(mask_hr), _mask2(mask_lr)
-    diffs = []
-    for i in range(c):
-        for j in range(i + 1, c):
-            diffs.append((q_hr(fused[:, i], fused[:, j], mh) - q_lr(ms[:, i], ms[:, j], ml)).abs() ** p)
-    return torch.stack(diffs, -1).mean(-1) ** (1.0 / p)
+    pairs = [(i, j) for i in range(c) for j in range(i + 1, c)]
+    return distortion(torch.stack([q_hr(fused[:, i], fused[:, j], mh) for i, j in pairs], -1),
+                      torch.stack([q_lr(ms[:, i], ms[:, j], ml) for i, j in pairs], -1), p)
 
 
 def _d_s(fused: torch.Tensor, ms: torch.Tensor, pan: torch.Tensor, pan_lr: torch.Tensor,
@@ -308,9 +338,14 @@ def _d_s(fused: torch.Tensor, ms: torch.Tensor, pan: torch.Tensor, pan_lr: torch
     check_shape(ms, [fused.shape[0], c, "h", "w"], "ms")
     check_shape(pan_lr, [fused.shape[0], 1, ms.shape[2], ms.shape[3]], "pan_lr")
     mh, ml = _mask2(mask_hr), _mask2(mask_lr)
-    diffs = [(q_hr(fused[:, i], pan[:, 0], mh) - q_lr(ms[:, i], pan_lr[:, 0], ml)).abs() ** q_exp
-             for i in range(c)]
-    return torch.stack(diffs, -1).mean(-1) ** (1.0 / q_exp)
+    return distortion(torch.stack([q_hr(fused[:, i], pan[:, 0], mh) for i in range(c)], -1),
+                      torch.stack([q_lr(ms[:, i], pan_lr[:, 0], ml) for i in range(c)], -1), q_exp)
+
+
+def distortion(q_hr: torch.Tensor, q_lr: torch.Tensor, p: float = 1.0) -> torch.Tensor:
+    """A QNR-family distortion from the similarities of the band pairs (D_λ) or of each band
+    with the pan (D_s) at both scales, ``(..., K)`` each: ``(mean_k |q_hr − q_lr|^p)^(1/p)``, ``(...)``."""
+    return ((q_hr - q_lr).abs() ** p).mean(-1) ** (1.0 / p)
 
 
 def _combine(d_l: torch.Tensor, d_s: torch.Tensor, alpha: float, beta: float) -> torch.Tensor:

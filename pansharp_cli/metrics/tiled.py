@@ -191,13 +191,6 @@ def _t(a: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(a))[None]
 
 
-def _poly(blurred: torch.Tensor, start: int, ratio: int, n: int, m: int, phases: list[tuple[int, int]]
-          ) -> torch.Tensor:
-    """Band b of ``blurred (1, C, A, B)`` at rows ``start + py_b + r·i`` (i < n), cols alike (j < m)."""
-    return torch.stack([blurred[0, b, start + py:: ratio, start + px:: ratio][:n, :m]
-                        for b, (py, px) in enumerate(phases)], 0)[None]
-
-
 class _TileData:
     """One tile's arrays, read once and shared by every metric."""
 
@@ -231,7 +224,7 @@ class _TileData:
         blurred = blur_valid(torch.cat([self.pan, _t((~self.pan_valid).astype(np.float64))[:, None]], 1),
                              cfg.pan_kernel.double())
         nh, nw = t.u1 - t.u0 + 2 * M, t.v1 - t.v0 + 2 * M
-        lr = _poly(blurred, P - r * M - kp, r, nh, nw, [(0, 0), (0, 0)])
+        lr = metrics_fr.decimate_at(blurred, r, [(0, 0), (0, 0)], nh, nw, P - r * M - kp)
         return lr[:, :1], self.ms_valid & valid_after_blur(lr[:, 1])
 
     @property
@@ -272,7 +265,7 @@ class _TileData:
         c = self.fused.shape[1]
         blurred = self._fused_blurred
         n, m = self.t.u1 - self.t.u0 + extra, self.t.v1 - self.t.v0 + extra
-        out = _poly(blurred, self.P - k, cfg.ratio, n, m, phases + phases)
+        out = metrics_fr.decimate_at(blurred, cfg.ratio, phases + phases, n, m, self.P - k)
         valid = valid_after_blur(out[:, c:]).all(1) & self.core_lr(self.ms_valid, extra)
         return out[:, :c], valid
 
@@ -292,7 +285,7 @@ def _phase_sums(d: _TileData, cfg: AssessConfig, sums: Sums) -> None:
     cnt = np.zeros((c, r, r))
     for py in range(r):
         for px in range(r):
-            lr = _poly(blurred, d.P - k, r, n, m, [(py, px)] * (2 * c))
+            lr = metrics_fr.decimate_at(blurred, r, [(py, px)] * (2 * c), n, m, d.P - k)
             mask = d.core_lr(d.ms_valid, w - 1) & valid_after_blur(lr[:, c:]).all(1)
             if min(ms.shape[-2:]) < w:
                 continue
@@ -305,31 +298,36 @@ def _phase_sums(d: _TileData, cfg: AssessConfig, sums: Sums) -> None:
 def choose_phases(sums: Sums, ratio: int) -> list[tuple[int, int]]:
     """Per band, the phase of highest mean local correlation (row-major first on ties; (0, 0)
     when no window was defined)."""
-    s, n = sums.get("phase.sum"), sums.get("phase.n")
-    mean = np.where(n > 0, s / np.maximum(n, 1), -np.inf).reshape(s.shape[0], -1)
-    best = [int(np.argmax(m)) if np.isfinite(m).any() else 0 for m in mean]
-    return [(b // ratio, b % ratio) for b in best]
+    return metrics_fr.best_phases(sums.get("phase.sum"), sums.get("phase.n"), ratio)
 
 
 def _blocks_fit(t: torch.Tensor, block: int) -> bool:
     return min(t.shape[-2:]) >= block
 
 
-def _angle_sums(x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """Spectral angle (radians) summed over valid pixels where neither spectrum is zero; the
-    count, and the count of valid pixels skipped for a zero spectrum. ``x, y (1, C, n, m)``."""
-    dot = (x * y).sum(1)
-    norms = x.norm(dim=1) * y.norm(dim=1)
-    ok = (norms > 0) & mask
-    cos = torch.where(ok, dot / norms.clamp_min(1e-300), torch.ones_like(dot)).clamp(-1, 1)
-    return (torch.where(ok, torch.arccos(cos), torch.zeros_like(cos)).sum(), ok.sum().double(),
-            (mask & ~ok).sum().double())
+def _add_angles(sums: Sums, name: str, x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor) -> None:
+    """SAM's partial sums (:func:`indices.angle_sums`) as ``name.sum``, ``.n`` and ``.zero``."""
+    s = metrics.angle_sums(x, ref, mask[:, None])[0]
+    for part, v in zip(("sum", "n", "zero"), s):
+        sums.add(f"{name}.{part}", v)
 
 
-def _band_errors(x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """Per band: squared error and reference sums over valid pixels, and their count."""
-    m = mask[:, None].double()
-    return ((x - ref) ** 2 * m).flatten(2).sum(-1)[0], (ref * m).flatten(2).sum(-1)[0], m.sum()
+def _add_errors(sums: Sums, name: str, x: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor) -> None:
+    """PSNR's and ERGAS's partial sums (:func:`indices.error_sums`) as ``name.sse``, ``.ref``, ``.n``."""
+    s, c = metrics.error_sums(x, ref, mask[:, None])[0], x.shape[1]
+    sums.add(f"{name}.sse", s[:c])
+    sums.add(f"{name}.ref", s[c:2 * c])
+    sums.add(f"{name}.n", s[-1])
+
+
+def _errors(sums: Sums, name: str) -> torch.Tensor:
+    """The ``(1, 2C+1)`` error sums ``name`` holds, for :func:`indices.psnr_from_sums` and ERGAS."""
+    return torch.from_numpy(np.concatenate([sums.get(f"{name}.sse"), sums.get(f"{name}.ref"),
+                                            np.atleast_1d(sums.get(f"{name}.n"))]))[None]
+
+
+def _angles(sums: Sums, name: str) -> torch.Tensor:
+    return torch.from_numpy(np.array([float(sums.get(f"{name}.{p}")) for p in ("sum", "n", "zero")]))[None]
 
 
 def _main_sums(d: _TileData, cfg: AssessConfig, phases: list[tuple[int, int]], sums: Sums) -> None:
@@ -368,10 +366,8 @@ def _main_sums(d: _TileData, cfg: AssessConfig, phases: list[tuple[int, int]], s
     rep, rval = d.degraded(cfg, phases)
     if _blocks_fit(ms, cfg.q2n_block):
         sums.add_blocks("r_q2n", q2n_blocks(ms, rep, cfg.q2n_block, rval)[0])
-    for name, v in zip(("r_sam.sum", "r_sam.n", "r_sam.zero"), _angle_sums(rep, ms, rval)):
-        sums.add(name, v)
-    for name, v in zip(("r_err.sse", "r_err.ref", "r_err.n"), _band_errors(rep, ms, rval)):
-        sums.add(name, v)
+    _add_angles(sums, "r_sam", rep, ms, rval)
+    _add_errors(sums, "r_err", rep, ms, rval)
     # D_S^R and D_rho
     sums.add("regression", metrics_fr.regression_sums(f, p, m)[0])
     _, dsum, count, const = metrics_fr.local_corr_sums(d.core(d.fused, r - 1), d.core(d.pan, r - 1), r,
@@ -388,10 +384,8 @@ def _main_sums(d: _TileData, cfg: AssessConfig, phases: list[tuple[int, int]], s
         return
     # reference metrics
     g = d.core(d.ref)
-    for name, v in zip(("err.sse", "err.ref", "err.n"), _band_errors(f, g, m)):
-        sums.add(name, v)
-    for name, v in zip(("sam.sum", "sam.n", "sam.zero"), _angle_sums(f, g, m)):
-        sums.add(name, v)
+    _add_errors(sums, "err", f, g, m)
+    _add_angles(sums, "sam", f, g, m)
     s, n = metrics.ssim_sums(d.core(torch.cat([d.fused, d.ref], 1), w), [(i, c + i) for i in range(c)],
                              d.core(d.hr_valid, w))
     sums.add("ssim_ref.sum", s[0])
@@ -469,32 +463,35 @@ def finalize(sums: Sums, bands: int, ratio: int, has_ref: bool) -> dict[str, flo
     def qmean(name: str) -> float:
         return sums.mean(name) if name + ".sum" in sums.values else math.nan
 
-    def one_minus_clamped(x: float) -> float:  # NaN stays NaN: a product of undefined factors is undefined
-        return x if math.isnan(x) else max(0.0, 1.0 - x)
+    def t(values) -> torch.Tensor:
+        return torch.tensor(values, dtype=torch.float64)
+
+    def qnr(d_l: float, d_s: float, beta: float = 1.0) -> float:  # NaN stays NaN: undefined factors
+        return float(metrics.qnr(t(d_l), t(d_s), 1.0, beta))
 
     # standard QNR
-    dl = float(np.mean([abs(qmean(f"q_hr.{i}.{j}") - qmean(f"q_lr.{i}.{j}")) for i, j in pairs])) if pairs else _nan()
-    ds = float(np.mean([abs(qmean(f"q_hr_pan.{i}") - qmean(f"q_lr_pan.{i}")) for i in range(c)]))
-    out.update(qnr=one_minus_clamped(dl) * one_minus_clamped(ds), d_lambda=dl, d_s=ds)
+    dl = float(metrics.distortion(t([qmean(f"q_hr.{i}.{j}") for i, j in pairs]),
+                                  t([qmean(f"q_lr.{i}.{j}") for i, j in pairs]))) if pairs else _nan()
+    ds = float(metrics.distortion(t([qmean(f"q_hr_pan.{i}") for i in range(c)]),
+                                  t([qmean(f"q_lr_pan.{i}") for i in range(c)])))
+    out.update(qnr=qnr(dl, ds), d_lambda=dl, d_s=ds)
     # paper QNR
     hs, hn = sums.get("ssim_hr.sum"), float(sums.get("ssim_hr.n"))
     ls, ln = sums.get("ssim_lr.sum"), float(sums.get("ssim_lr.n"))
-    hr = hs / hn if hn > 0 else np.full_like(hs, math.nan)
-    lr = ls / ln if ln > 0 else np.full_like(ls, math.nan)
+    hr = t(hs / hn if hn > 0 else np.full_like(hs, math.nan))
+    lr = t(ls / ln if ln > 0 else np.full_like(ls, math.nan))
     npairs = len(pairs)
-    dlp = float(np.abs(hr[:npairs] - lr[:npairs]).mean()) if npairs else _nan()
-    dsp = float(np.abs(hr[npairs:] - lr[npairs:]).mean())
-    out.update(qnr_paper=one_minus_clamped(dlp) * one_minus_clamped(dsp) ** 1.5, d_lambda_paper=dlp, d_s_paper=dsp)
+    dlp = float(metrics.distortion(hr[:npairs], lr[:npairs])) if npairs else _nan()
+    dsp = float(metrics.distortion(hr[npairs:], lr[npairs:]))
+    out.update(qnr_paper=qnr(dlp, dsp, 1.5), d_lambda_paper=dlp, d_s_paper=dsp)
     # Khan, HQNR, D_S^R, RQNR
     dk = 1 - qmean("khan")
     dsr = float(metrics_fr.d_s_r_from_sums(torch.from_numpy(sums.get("regression"))[None])[0])
-    out.update(hqnr=one_minus_clamped(dk) * one_minus_clamped(ds), d_lambda_k=dk,
-               rqnr=one_minus_clamped(dk) * one_minus_clamped(dsr), d_s_r=dsr)
+    out.update(hqnr=qnr(dk, ds), d_lambda_k=dk, rqnr=qnr(dk, dsr), d_s_r=dsr)
     # reprojection
     out["r_q2n"] = qmean("r_q2n")
-    n = float(sums.get("r_sam.n"))
-    out["r_sam"] = math.degrees(float(sums.get("r_sam.sum")) / n) if n > 0 else math.nan
-    out["r_ergas"] = _ergas(sums.get("r_err.sse"), sums.get("r_err.ref"), float(sums.get("r_err.n")), ratio)
+    out["r_sam"] = math.degrees(float(metrics.sam_rad_from_sums(_angles(sums, "r_sam"))[0]))
+    out["r_ergas"] = float(metrics.ergas_from_sums(_errors(sums, "r_err"), ratio)[0])
     n = float(sums.get("d_rho.n"))
     out["d_rho"] = float(sums.get("d_rho.sum")) / n if n > 0 else math.nan
     n = float(sums.get("d_rho_sc.n"))
@@ -503,24 +500,14 @@ def finalize(sums: Sums, bands: int, ratio: int, has_ref: bool) -> dict[str, flo
                                                        intercept=False)[0])
     if not has_ref:
         return out
-    sse, refsum, n = sums.get("err.sse"), sums.get("err.ref"), float(sums.get("err.n"))
-    mse = float(sse.sum()) / (n * c) if n > 0 else math.nan
-    out["psnr"] = (math.inf if mse == 0 else -10 * math.log10(mse)) if n > 0 else math.nan
+    errors = _errors(sums, "err")
+    out["psnr"] = float(metrics.psnr_from_sums(errors)[0])
     rs, rn = sums.get("ssim_ref.sum"), float(sums.get("ssim_ref.n"))
     out["ssim"] = float((rs / rn).mean()) if rn > 0 else math.nan
-    out["ergas"] = _ergas(sse, refsum, n, ratio)
-    n = float(sums.get("sam.n"))
-    out["sam_rad"] = float(sums.get("sam.sum")) / n if n > 0 else math.nan
+    out["ergas"] = float(metrics.ergas_from_sums(errors, ratio)[0])
+    out["sam_rad"] = float(metrics.sam_rad_from_sums(_angles(sums, "sam"))[0])
     out["sam"] = math.degrees(out["sam_rad"])
     out["q"] = float(np.mean([qmean(f"q_ref.{i}") for i in range(c)]))
     out["q2n"] = qmean("q2n")
     out["scc"] = float(metrics_fr.scc_from_sums(torch.from_numpy(sums.get("scc"))[None])[0])
     return out
-
-
-def _ergas(sse: np.ndarray, refsum: np.ndarray, n: float, ratio: int) -> float:
-    if n <= 0:
-        return math.nan
-    rmse, mu = np.sqrt(sse / n), refsum / n
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return float(100.0 / ratio * np.sqrt(np.mean((rmse / mu) ** 2)))
