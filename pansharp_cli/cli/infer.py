@@ -61,18 +61,19 @@ def infer(
     """Pansharpen scenes into GeoTIFFs on the pan grid (window by window, bounded memory)."""
     from ..pipelines.infer import InferRequest, run_infer
 
-    try:
-        req = InferRequest(
-            scene=scene, output=output, pan=pan, bidx=_bidx(bidx), ms_block=ms_block,
-            method=method.value if method else None, model=model, device=device.value, ratio=ratio, sigma=sigma,
-            sensor=sensor.value if sensor else None, padding=padding.value, srf=srf.value if srf else None,
-            srf_weights=_srf_weights(srf_weights), adapt=adapt, adapt_steps=adapt_steps, adapt_minutes=adapt_minutes,
-            adapt_save=adapt_save, adapt_tile=adapt_tile, adapt_balance=adapt_balance, adapt_shared=adapt_shared,
-            seed=seed, gain=gain, hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth, window=window,
-            batch_windows=batch_windows, creation_options=tuple(co) if co else None, nodata=nodata, scale=scale,
-            cog=cog, preview=preview, precision=precision.value, shard=shard, overwrite=overwrite)
-    except UsageError as e:
-        raise typer.BadParameter(str(e)) from None
+    with _errors():  # a contradiction between options: a usage error naming them
+        try:
+            req = InferRequest(
+                scene=scene, output=output, pan=pan, bidx=_bidx(bidx), ms_block=ms_block,
+                method=method.value if method else None, model=model, device=device.value, ratio=ratio, sigma=sigma,
+                sensor=sensor.value if sensor else None, padding=padding.value, srf=srf.value if srf else None,
+                srf_weights=_srf_weights(srf_weights), adapt=adapt, adapt_steps=adapt_steps, adapt_minutes=adapt_minutes,
+                adapt_save=adapt_save, adapt_tile=adapt_tile, adapt_balance=adapt_balance, adapt_shared=adapt_shared,
+                seed=seed, gain=gain, hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth, window=window,
+                batch_windows=batch_windows, creation_options=tuple(co) if co else None, nodata=nodata, scale=scale,
+                cog=cog, preview=preview, precision=precision.value, shard=shard, overwrite=overwrite)
+        except UsageError as e:
+            raise typer.BadParameter(str(e)) from None
     with _errors():
         result = run_infer(req, _Shown(quiet))
     if result.outcomes is not None:

@@ -78,11 +78,12 @@ def score(
         paths += [ln.strip() for ln in sys.stdin if ln.strip() and not ln.strip().startswith("#")] if p == "-" else [p]
     if not paths:
         raise typer.BadParameter("no fused files given")
-    try:
-        kwargs = score_options(sigma, sensor.value if sensor else None, padding.value if padding else None, ms=ms,
-                               pan=pan, ref=ref, tiles=tiles, scale=scale, ms_block=ms_block, bidx=_bidx(bidx))
-    except UsageError as e:
-        raise typer.BadParameter(str(e)) from None
+    with _errors():  # a contradiction between options: a usage error naming them
+        try:
+            kwargs = score_options(sigma, sensor.value if sensor else None, padding.value if padding else None, ms=ms,
+                                   pan=pan, ref=ref, tiles=tiles, scale=scale, ms_block=ms_block, bidx=_bidx(bidx))
+        except UsageError as e:
+            raise typer.BadParameter(str(e)) from None
     if plot is not None:
         with _errors():
             check_plot(plot, paths, kwargs, overwrite)

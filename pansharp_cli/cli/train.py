@@ -54,11 +54,12 @@ def train(
     if resume:  # only what was given again: compared with the run's own settings by the library
         values = {n: v for n, v in values.items()
                   if n in RUN_SETTINGS and ctx.get_parameter_source(n).name not in ("DEFAULT", "DEFAULT_MAP")}
-    try:
-        req = TrainRequest(tiles=tiles, out=out_dir, resume=resume, steps=steps, epochs=epochs, device=device.value,
-                           overwrite=overwrite, settings=values)
-    except UsageError as e:
-        raise typer.BadParameter(str(e)) from None
+    with _errors():  # a contradiction between options: a usage error naming them
+        try:
+            req = TrainRequest(tiles=tiles, out=out_dir, resume=resume, steps=steps, epochs=epochs, device=device.value,
+                               overwrite=overwrite, settings=values)
+        except UsageError as e:
+            raise typer.BadParameter(str(e)) from None
     world = req.world
     quiet = quiet or not world.main
     as_json = as_json and world.main

@@ -139,12 +139,10 @@ class Moments:
             self.s_ps4 += float((ps2 * ps2).sum())
         if ms_lr is not None:
             ml = valid_lr.reshape(-1)
-            xl = ms_lr.reshape(self.bands, -1)[:, ml].double()
-            xl = torch.cat([xl, torch.ones(1, xl.shape[1], dtype=torch.float64)])
-            yl = pan_lr.reshape(-1)[ml].double()
+            xtx, xty = spectral.srf_sums(ms_lr.reshape(self.bands, -1)[:, ml], pan_lr.reshape(-1)[ml])
             self.n_lr += float(ml.sum())
-            self.xtx += xl @ xl.T
-            self.xty += xl @ yl
+            self.xtx += xtx
+            self.xty += xty
 
     # derived statistics ---------------------------------------------------------------
     def _need(self) -> None:
