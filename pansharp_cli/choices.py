@@ -17,4 +17,4 @@ SENSOR_NAMES = ("QB", "IKONOS", "GE1", "WV2", "WV3", "Pleiades", "generic")  # s
 PREPARE_MODES = ("simulate", "full", "reduced")  # pipelines/prepare.py
 NOISE = ("auto", "none", "poisson")  # pipelines/train.py
 TRAIN_SRF = ("average", "fixed", "regress", "joint")  # pipelines/train.py
-PRECISIONS = ("fp32", "tf32", "bf16")  # learn/precision.py
+PRECISIONS = ("fp32", "tf32", "bf16", "auto")  # learn/precision.py

@@ -93,3 +93,39 @@ def test_infer_bf16_on_a_cpu_without_bf16_says_so(tmp_path, monkeypatch):
                                  "--precision", "bf16", "--device", "cpu"])
     assert r.exit_code == 0, r.stderr
     assert any(ln.startswith("note: --precision bf16") and "emulated" in ln for ln in r.stderr.splitlines())
+
+
+def test_precision_auto_is_bf16_only_where_the_hardware_does_bfloat16(tmp_path):
+    from pansharp_cli.learn import precision
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("flags : fpu sse avx2 fma\n")
+    chosen, why = precision.resolve("auto", "cpu", info)
+    assert chosen == "fp32" and why.startswith("--precision auto: fp32") and "emulated" in why
+    info.write_text("flags : fpu avx512f avx512_bf16 amx_tile amx_bf16\n")
+    chosen, why = precision.resolve("auto", "cpu", info)
+    assert chosen == "bf16" and "AMX-BF16 or AVX512-BF16" in why
+    assert precision.resolve("fp32", "cpu", info) == ("fp32", None)  # the others stand for themselves
+
+
+def test_infer_precision_auto_names_its_choice_and_records_it(tmp_path, monkeypatch):
+    import rasterio
+    from typer.testing import CliRunner
+
+    from pansharp_cli.learn import precision
+    from pansharp_cli.cli import app
+
+    from conftest import make_pair
+
+    monkeypatch.setattr(precision, "cpu_bf16_fast", lambda *a: False)
+    ms, pan = make_pair(tmp_path / "s")
+    out = tmp_path / "f.tif"
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--precision", "auto",
+                                 "--device", "cpu"])
+    assert r.exit_code == 0, r.stderr
+    assert any(ln.startswith("note: --precision auto: fp32") for ln in r.stderr.splitlines()), r.stderr
+    with rasterio.open(out) as ds:
+        assert ds.tags()["PANSHARP_PRECISION"] == "fp32"
+    bad = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "g.tif"),
+                                   "--precision", "auto", "--method", "gs"])
+    assert bad.exit_code == 2 and "runs a trained network" in bad.stderr

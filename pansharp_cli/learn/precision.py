@@ -45,6 +45,25 @@ def cpu_bf16_fast(cpuinfo: Path = CPUINFO) -> bool | None:
     return any(f in flags for f in FAST_BF16_FLAGS)
 
 
+def resolve(precision: str, device: torch.device | str, cpuinfo: Path = CPUINFO) -> tuple[str, str | None]:
+    """The arithmetic ``auto`` stands for on ``device``, and a note saying why (None for the
+    other choices, which stand for themselves): ``bf16`` where the hardware does bfloat16
+    (a CPU with AMX-BF16 or AVX512-BF16, a CUDA GPU that supports it), else ``fp32``."""
+    if precision != "auto":
+        return precision, None
+    device = torch.device(device)
+    if device.type == "cuda":
+        fast = torch.cuda.is_bf16_supported()
+        why = "this GPU supports bfloat16" if fast else "this GPU lacks bfloat16"
+    else:
+        fast = cpu_bf16_fast(cpuinfo) is True
+        cap = torch.backends.cpu.get_cpu_capability()
+        why = (f"this CPU ({cap}) has AMX-BF16 or AVX512-BF16" if fast else
+               f"this CPU ({cap}) has neither AMX-BF16 nor AVX512-BF16, where bf16 is emulated and slower")
+    chosen = "bf16" if fast else "fp32"
+    return chosen, f"--precision auto: {chosen} ({why})"
+
+
 def notes(precision: str, device: torch.device | str) -> list[str]:
     """What to say about ``precision`` on ``device`` before running: bf16 on a CPU without
     hardware bfloat16 is several times slower than fp32."""

@@ -199,9 +199,12 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
         from ...learn.precision import check as check_precision
         from ...learn.precision import notes as precision_notes
 
-        check_precision(req.precision, resolve_device(req.device))
-        rep.notes(precision_notes(req.precision, resolve_device(req.device)))
-        make_fuser, weights_file = model_fuser(req.model, settings, req.device, req.precision)
+        from ...learn.precision import resolve as resolve_precision
+
+        precision, chosen = resolve_precision(req.precision, resolve_device(req.device))
+        check_precision(precision, resolve_device(req.device))
+        rep.notes(([chosen] if chosen else []) + precision_notes(precision, resolve_device(req.device)))
+        make_fuser, weights_file = model_fuser(req.model, settings, req.device, precision)
         inputs = (weights_file,)
     else:
         make_fuser = classical_fuser(ClassicalOptions(method=req.method, srf=req.srf_mode, srf_weights=req.srf_weights,
