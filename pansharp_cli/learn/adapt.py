@@ -60,6 +60,7 @@ from ..errors import PansharpError, UsageError
 from .losses import BALANCE_WEIGHT, BandBalanceLoss, LossContext, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
+from .schedule import SCHEDULES, learning_rate
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
 from ..io.pairing import SceneReader, ScenePair, check_ms_has_data, scene_level
@@ -95,6 +96,7 @@ class AdaptOptions:
     init: str | None = None  # weights to start from; None: the shipped model that fits, else scratch; "scratch"
     detail: str = "mul"  # a model from scratch: multiplicative detail (default) or additive (PanNet)
     balance: float = DEFAULT_BALANCE  # weight of losses.BandBalanceLoss (0: the paper's GDD + EI only)
+    schedule: str = "constant"  # the learning rate over the steps (learn/schedule.py); no CLI option: a measured lever
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -108,6 +110,9 @@ class AdaptOptions:
 
         if self.tile < 16 or self.tiles < 1:
             raise UsageError(f"adaptation needs tiles of at least 16 pixels (got {self.tile}) and at least one tile")
+        if self.schedule not in SCHEDULES or (self.schedule != "constant" and self.minutes is not None):
+            raise UsageError(f"learning-rate schedule {self.schedule!r}: choose from {', '.join(SCHEDULES)} "
+                             "(a decaying one needs a number of steps, not minutes)")
         if self.srf not in SRF_CHOICES:
             raise UsageError(f"--srf {self.srf}: adaptation takes {', '.join(SRF_CHOICES)}")
         if self.srf == "fixed" and not self.srf_weights:
@@ -395,6 +400,9 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                     break
                 stop.check()
                 between_steps = False
+                if opts.schedule != "constant":
+                    for g in st.optim.param_groups:
+                        g["lr"] = learning_rate(opts.lr, opts.schedule, st.step, opts.steps)
                 _step(st, tiles, loss, phys, dev, opts.seed)
                 between_steps = True
                 if checkpoint is not None and st.step % CHECKPOINT_EVERY == 0:
