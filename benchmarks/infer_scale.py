@@ -1,13 +1,18 @@
 """Peak memory and throughput of `pansharp infer` on scenes of 1k², 4k² and 8k² pan pixels.
 
     .venv/bin/python benchmarks/infer_scale.py [--sizes 1024,4096,8192] [--methods model,hcs]
-        [--model PATH] [--window 1024] [--device cpu] [--out benchmarks/results]
+        [--model PATH] [--window 1024] [--device cpu] [--co NAME=VALUE ...] [--label TEXT]
+        [--out benchmarks/results]
 
 The scenes are made from the real pair ../shared/data/osman-urban (else a synthetic scene, and
 it says so) by mirror-tiling its pan and its MS (resampled onto the pan-derived LR grid, so the
 large scenes need no warping) to the requested size, written as tiled uint16 GeoTIFFs. Each
 `pansharp infer` runs in a fresh process; its peak resident memory (ru_maxrss of that process)
-and wall time are recorded. Results go to OUT/infer_scale.jsonl and OUT/infer_scale.md.
+and wall time are recorded, beside the network's own forward rate on 256² tiles in this process
+(the same threads; the ceiling that `infer` end to end is compared with, issue 20). `--co` passes
+GDAL creation options to every `infer` (e.g. `NUM_THREADS=2`, `ZLEVEL=1`: to measure what the
+DEFLATE writing costs). Results go to OUT/infer_scale.jsonl and OUT/infer_scale.md (OUT/NAME.*
+with `--label NAME`), with the CPU model and its ISA.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ from rasterio.windows import Window
 from pansharp_cli.io.pairing import lr_grid_transform, pair_scene, SceneReader
 
 from pansharp_cli.io.writing import output_profile
+
+from mtf_estimates import cpu  # benchmarks/ is this script's folder, first on sys.path
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "osman-urban"
@@ -83,6 +90,29 @@ def make_scene(folder: Path, size: int, base) -> tuple[Path, Path]:
     return paths
 
 
+def forward_rate(model: str | None, size: int = 256, repeats: int = 7) -> float:
+    """The network's forward in pan Mpx/s on ``size``² tiles (batch 1, fp32, median of
+    ``repeats`` after a warm-up), the default model unless ``model`` names one."""
+    import statistics
+
+    import torch
+
+    from pansharp_cli.learn.weights import default_model, load_model
+
+    net, _ = load_model(Path(model) if model else default_model())
+    net.eval()
+    ms = torch.rand(1, net.config.bands, size // net.config.ratio, size // net.config.ratio)
+    pan = torch.rand(1, 1, size, size)
+    times = []
+    with torch.no_grad():
+        for k in range(repeats + 1):
+            t = time.perf_counter()
+            net(ms, pan)
+            if k:
+                times.append(time.perf_counter() - t)
+    return size * size / 1e6 / statistics.median(times)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1024,4096,8192")
@@ -90,18 +120,24 @@ def main() -> None:
     ap.add_argument("--model", default=None)
     ap.add_argument("--window", type=int, default=1024)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--co", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--label", default="infer_scale")
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-bench"))
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args()
     base = source_arrays()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
+    fwd = forward_rate(args.model)
+    print(f"network forward, 256² tiles: {fwd:.2f} Mpx/s", flush=True)
     for size in map(int, args.sizes.split(",")):
         ms, pan = make_scene(args.work / f"scene{size}", size, base)
         for method in args.methods.split(","):
             out = args.work / f"fused{size}_{method}.tif"
             cmd = [PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--overwrite", "-q",
                    "--window", str(args.window), "--device", args.device]
+            for co in args.co:
+                cmd += ["--co", co]
             cmd += (["--model", args.model] if args.model else []) if method == "model" else ["--method", method]
             print("$ " + " ".join(cmd[1:]), flush=True)
             res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
@@ -110,20 +146,30 @@ def main() -> None:
                 sys.exit(f"infer failed: {res.stderr[-2000:]}")
             row = {"size": size, "method": method, "window": args.window, "device": args.device,
                    "peak_rss_mb": round(int(rss_kb) / 1024, 1), "seconds": round(float(secs), 1),
-                   "mpx_per_s": round(size * size / 1e6 / float(secs), 2)}
+                   "mpx_per_s": round(size * size / 1e6 / float(secs), 2), "co": args.co}
+            if method == "model":
+                row["of_forward"] = round(row["mpx_per_s"] / fwd, 3)
             print(row, flush=True)
             rows.append(row)
+    import torch
+
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
-            "source": base[4], "python": platform.python_version()}
-    with open(args.out / "infer_scale.jsonl", "w") as f:
+            "cpu": cpu(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+            "forward_256_mpx_per_s": round(fwd, 3), "source": base[4], "python": platform.python_version()}
+    with open(args.out / f"{args.label}.jsonl", "w") as f:
         for r in rows:
             f.write(json.dumps(r | meta) + "\n")
-    lines = [f"`pansharp infer` on {meta['source']} scenes, {meta['machine']}, {meta['date']}, "
-             f"window {args.window}, device {args.device}; peak RSS of the infer process.", "",
-             "| pan pixels | method | peak RSS (MB) | time (s) | throughput (Mpx/s) |", "|---|---|---|---|---|"]
-    lines += [f"| {r['size']}² | {r['method']} | {r['peak_rss_mb']} | {r['seconds']} | {r['mpx_per_s']} |" for r in rows]
+    co = f", creation options {' '.join(args.co)}" if args.co else ""
+    lines = [f"`pansharp infer` on {meta['source']} scenes, {meta['cpu']}, {meta['machine']}, torch "
+             f"{meta['torch']} ({meta['threads']} threads), {meta['date']}, window {args.window}, device "
+             f"{args.device}{co}; peak RSS of the infer process. The network's forward on 256² tiles in "
+             f"the benchmark's process: {fwd:.2f} Mpx/s; \"of forward\" is `infer` end to end against it.", "",
+             "| pan pixels | method | peak RSS (MB) | time (s) | throughput (Mpx/s) | of forward |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['size']}² | {r['method']} | {r['peak_rss_mb']} | {r['seconds']} | {r['mpx_per_s']} | "
+              f"{format(r['of_forward'], '.0%') if 'of_forward' in r else '—'} |" for r in rows]
     lines += ["", "Command: " + " ".join([Path(sys.executable).name, "benchmarks/infer_scale.py", *sys.argv[1:]])]
-    (args.out / "infer_scale.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{args.label}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -42,3 +42,20 @@ def test_outputs_get_the_usual_permissions(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert out.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_deflate_is_written_at_the_fast_level_unless_a_level_is_named(tmp_path):
+    # Level 1 by default (GDAL's is 6): lossless either way, the same pixels back; a named
+    # ZLEVEL wins, and another compression gets no DEFLATE level.
+    rng = np.random.default_rng(0)
+    arr = (rng.random((2, 512, 512)) * 300 + np.arange(512)[None, None, :] * 3).astype(np.uint16)
+    sizes = {}
+    for name, co in (("default", None), ("six", {"ZLEVEL": "6"})):
+        prof = writing.output_profile(512, 512, 2, "uint16", UTM, PAN_T, None, co)
+        assert prof["compress"] == "DEFLATE" and prof["zlevel"] == ("1" if co is None else "6")
+        writing.write_array(tmp_path / f"{name}.tif", arr, UTM, PAN_T, creation_options=co)
+        with rasterio.open(tmp_path / f"{name}.tif") as ds:
+            np.testing.assert_array_equal(ds.read(), arr)
+        sizes[name] = (tmp_path / f"{name}.tif").stat().st_size
+    assert sizes["default"] != sizes["six"]  # the level reached GDAL
+    assert "zlevel" not in writing.output_profile(512, 512, 1, "uint16", UTM, PAN_T, None, {"COMPRESS": "LZW"})

@@ -66,3 +66,34 @@ def test_multiplicative_detail_scales_each_band_and_stays_positive():
         torch.testing.assert_close(net(ms, pan), up)
     with pytest.raises(Exception, match="detail mode"):
         PanNetConfig(detail="sub")
+
+
+@pytest.mark.parametrize("detail", ["add", "mul"])
+@pytest.mark.parametrize("core", [(slice(12, 52), slice(8, 40)),  # inside, with room for the convs
+                                  (slice(0, 20), slice(44, 64)),  # at the input's own corner
+                                  (slice(3, 61), slice(0, 64))])  # a halo narrower than the convs'
+def test_core_equals_the_whole_output_cropped(detail, core):
+    # forward(..., core) runs the convolutions on the core plus their receptive field only:
+    # where that field leaves the input, zero padding is what the whole input had as well.
+    torch.manual_seed(1)
+    net = PanNet(PanNetConfig(bands=3, highpass=13, detail=detail)).eval()
+    for p in net.parameters():  # weights large enough that a wrong halo shows
+        p.data.normal_(0, 0.3)
+    ms, pan = torch.rand(2, 3, 16, 16), torch.rand(2, 1, 64, 64)
+    with torch.no_grad():
+        whole, part = net(ms, pan), net(ms, pan, core)
+    assert part.shape == (2, 3, core[0].stop - core[0].start, core[1].stop - core[1].start)
+    torch.testing.assert_close(part, whole[..., core[0], core[1]], rtol=1e-5, atol=1e-5)
+
+
+def test_a_core_without_the_convolutions_halo_would_differ():
+    # The check above can fail: the same core with the trunk cut at the core itself differs.
+    torch.manual_seed(1)
+    net = PanNet(PanNetConfig(bands=3, highpass=13)).eval()
+    for p in net.parameters():
+        p.data.normal_(0, 0.3)
+    ms, pan = torch.rand(1, 3, 16, 16), torch.rand(1, 1, 64, 64)
+    net.conv_halo = lambda: 0
+    with torch.no_grad():
+        whole, part = net(ms, pan), net(ms, pan, (slice(12, 52), slice(8, 40)))
+    assert (part - whole[..., 12:52, 8:40]).abs().max() > 1e-3

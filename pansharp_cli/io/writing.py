@@ -25,6 +25,10 @@ from .fsutil import atomic_file
 
 DEFAULT_CREATION_OPTIONS = {"TILED": "YES", "BLOCKXSIZE": "256", "BLOCKYSIZE": "256",
                             "COMPRESS": "DEFLATE", "BIGTIFF": "IF_SAFER"}
+# DEFLATE's level when the user names none: GDAL's default is 6. On a fused 4096² × 4 uint16
+# scene with the horizontal predictor, level 1 wrote 66 MB in 1.0 s and level 6 65 MB in 4.6 s
+# (one thread, 2026-12-20, AMD EPYC AVX2): a tenth of `infer`'s time on 2 cores for 1.5 % of bytes.
+DEFLATE_LEVEL = "1"
 
 
 def parse_creation_options(items: list[str] | None) -> dict[str, str]:
@@ -106,7 +110,8 @@ def check_creation_options(options: dict[str, str], driver: str = "GTiff", dtype
 
 def output_profile(width: int, height: int, count: int, dtype: str, crs, transform: Affine | None,
                    nodata: float | None, creation_options: dict[str, str] | None = None) -> dict:
-    """A fresh GTiff profile (no input block sizes carried over) plus defaults and ``--co``."""
+    """A fresh GTiff profile (no input block sizes carried over) plus defaults and ``--co``;
+    DEFLATE at level :data:`DEFLATE_LEVEL` unless ``--co ZLEVEL=…`` names one."""
     prof: dict = {"driver": "GTiff", "width": width, "height": height, "count": count, "dtype": dtype}
     if transform is not None:
         prof["transform"] = transform
@@ -119,6 +124,8 @@ def output_profile(width: int, height: int, count: int, dtype: str, crs, transfo
     if max(width, height) < 256:
         co.pop("TILED"), co.pop("BLOCKXSIZE"), co.pop("BLOCKYSIZE")
     co.update(creation_options or {})
+    if co.get("COMPRESS", "").upper() == "DEFLATE":
+        co.setdefault("ZLEVEL", DEFLATE_LEVEL)
     prof.update({k.lower(): v for k, v in co.items()})
     return prof
 

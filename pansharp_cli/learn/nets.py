@@ -105,14 +105,29 @@ class PanNet(nn.Module):
         self.blocks = nn.Sequential(*[_ResBlock(n, config.batch_norm) for _ in range(config.blocks)])
         self.tail = nn.Conv2d(n, c, 3, padding=1)
 
-    def forward(self, ms: torch.Tensor, pan: torch.Tensor) -> torch.Tensor:
+    def forward(self, ms: torch.Tensor, pan: torch.Tensor,
+                core: tuple[slice, slice] | None = None) -> torch.Tensor:
+        """``core``: (row, col) slices of the pan grid whose output is wanted (e.g. a window's
+        core inside its halo); the output is then ``(B, C, rows, cols)``. The high-pass boxes and
+        the interpolation see the whole input; the convolutions run on the core plus their own
+        receptive field only (``2 + 2·blocks`` pixels, clipped to the input, where zero padding
+        is what the whole input had too), so the core's values are the whole input's up to
+        float rounding."""
         cfg = self.config
         check_shape(ms, ["B", cfg.bands, "h", "w"], "ms")
         check_shape(pan, [ms.shape[0], 1, "H", "W"], "pan")
         size = tuple(pan.shape[-2:])
         up = upsample(ms, cfg.ratio, cfg.upsample, size=size)
         hp_ms = upsample(box_highpass(ms, cfg.highpass_lr), cfg.ratio, cfg.upsample, size=size)
-        g = self._trunk(torch.cat([box_highpass(pan, cfg.highpass), hp_ms], 1))
+        z = torch.cat([box_highpass(pan, cfg.highpass), hp_ms], 1)
+        if core is not None:
+            (y0, y1, _), (x0, x1, _) = (sl.indices(n) for sl, n in zip(core, size))
+            a, b = with_halo(y0, y1, self.conv_halo(), size[0])
+            c, d = with_halo(x0, x1, self.conv_halo(), size[1])
+            g = self._trunk(z[..., a:b, c:d])[..., y0 - a: y1 - a, x0 - c: x1 - c]
+            up = up[..., y0:y1, x0:x1]
+        else:
+            g = self._trunk(z)
         if cfg.detail == "mul":
             return up * torch.exp(g.clamp(-MAX_LOG_GAIN, MAX_LOG_GAIN))
         return up + g
@@ -133,7 +148,7 @@ class PanNet(nn.Module):
         h, w = z.shape[-2:]
         if (h <= TRUNK_TILE and w <= TRUNK_TILE) or (self.config.batch_norm and self.training):
             return self._convs(z)
-        halo = 2 + 2 * self.config.blocks
+        halo = self.conv_halo()
         rows = []
         for y0, y1 in spans(h, TRUNK_TILE):
             a, b = with_halo(y0, y1, halo, h)
@@ -148,11 +163,15 @@ class PanNet(nn.Module):
     def _convs(self, z: torch.Tensor) -> torch.Tensor:
         return self.tail(self.blocks(self.head(z)))
 
+    def conv_halo(self) -> int:
+        """The receptive field of the convolutions alone: one pixel per 3×3 convolution."""
+        return 2 + 2 * self.config.blocks
+
     def halo(self) -> int:
         """Pan pixels beyond which a pixel's output does not depend on the input (receptive
         field of the convolutions plus the high-pass boxes and the bicubic support)."""
         cfg = self.config
-        convs = 2 + 2 * cfg.blocks
+        convs = self.conv_halo()
         lr = (cfg.highpass_lr // 2 + 3) * cfg.ratio
         return convs + max(cfg.highpass // 2, lr) + cfg.ratio
 

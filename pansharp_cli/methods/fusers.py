@@ -123,8 +123,10 @@ class ClassicalFuser:
     def fit(self, m: Moments | None, bands: int) -> None:
         self.params = classical.fit(self.opts, m, bands)
 
-    def apply(self, t: WindowTensors) -> torch.Tensor:
-        return classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth)
+    def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
+        """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it."""
+        out = classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth)
+        return out if inner is None else out[..., inner[0], inner[1]]
 
     def tags(self) -> dict[str, str]:
         return {"METHOD": self.opts.method, "OPTIONS": json.dumps(dict(self.opts.__dict__)),
@@ -162,10 +164,12 @@ class ModelFuser:
     def fit(self, m: Moments | None, bands: int) -> None:
         return None
 
-    def apply(self, t: WindowTensors) -> torch.Tensor:
+    def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
+        """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it: the convolutions
+        then skip the rest of the halo (:meth:`nets.PanNet.forward`'s ``core``)."""
         g = self.gain
         with torch.no_grad(), arithmetic(self.precision, self.device):
-            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g).float().cpu()
+            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g, inner).float().cpu()
         return out if g == 1.0 else out / g
 
     def tags(self) -> dict[str, str]:

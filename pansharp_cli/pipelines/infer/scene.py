@@ -97,13 +97,16 @@ def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None, outpu
 
 
 def _batches(wins: list[SceneWindow], size: int) -> list[list[SceneWindow]]:
-    """Consecutive windows with the same read shape, at most ``size`` per group."""
+    """Consecutive windows with the same read shape and the same core inside it, at most
+    ``size`` per group."""
+    def key(sw: SceneWindow) -> tuple:
+        return (sw.read.height, sw.read.width, sw.read_lr.height, sw.read_lr.width,
+                *(sl.indices(n) for sl, n in zip(sw.inner, (sw.read.height, sw.read.width))))
+
     groups: list[list[SceneWindow]] = []
     for sw in wins:
-        shape = (sw.read.height, sw.read.width, sw.read_lr.height, sw.read_lr.width)
         last = groups[-1] if groups else None
-        if last and len(last) < size and (last[0].read.height, last[0].read.width,
-                                          last[0].read_lr.height, last[0].read_lr.width) == shape:
+        if last and len(last) < size and key(last[0]) == key(sw):
             last.append(sw)
         else:
             groups.append([sw])
@@ -200,12 +203,12 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
             for k, group in enumerate(groups):
                 ts = ahead.result()
                 ahead = io.submit(read_group, groups[k + 1]) if k + 1 < len(groups) else None
-                fused = fuser.apply(_stack(ts)).numpy()
+                fused = fuser.apply(_stack(ts), group[0].inner).numpy()  # the windows' cores
                 items = []
                 for i, (sw, t) in enumerate(zip(group, ts, strict=True)):
                     rs, cs = sw.inner
                     ok = t.valid[rs, cs].numpy()
-                    dn = ms_rad.to_dn(fused[i][:, rs, cs])
+                    dn = ms_rad.to_dn(fused[i])
                     if out_nodata is not None:
                         _keep_off_nodata(dn, ok, out_nodata)
                     if not ok.all():
