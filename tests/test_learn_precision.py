@@ -129,3 +129,57 @@ def test_infer_precision_auto_names_its_choice_and_records_it(tmp_path, monkeypa
     bad = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "g.tif"),
                                    "--precision", "auto", "--method", "gs"])
     assert bad.exit_code == 2 and "runs a trained network" in bad.stderr
+
+
+@pytest.fixture
+def fresh_layout(monkeypatch):
+    from pansharp_cli.learn import precision
+
+    precision.training_layout.cache_clear()
+    yield monkeypatch
+    precision.training_layout.cache_clear()
+
+
+@pytest.mark.parametrize("capability, layout", [("AVX2", "nchw"), ("DEFAULT", "nchw"),
+                                                ("AVX512", "channels_last")])
+def test_training_layout_follows_the_cpu_and_the_environment_overrides_it(fresh_layout, capability, layout):
+    from pansharp_cli.learn import precision
+
+    fresh_layout.delenv(precision.LAYOUT_ENV, raising=False)
+    fresh_layout.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+    assert precision.training_layout() == layout
+    precision.training_layout.cache_clear()
+    fresh_layout.setenv(precision.LAYOUT_ENV, "channels_last")
+    assert precision.training_layout() == "channels_last"
+    precision.training_layout.cache_clear()
+    fresh_layout.setenv(precision.LAYOUT_ENV, "nhwc")
+    with pytest.raises(UsageError, match="PANSHARP_TRAIN_LAYOUT='nhwc': choose from channels_last, nchw"):
+        precision.training_layout()
+
+
+def test_nchw_applies_only_to_learning_on_a_cpu(fresh_layout):
+    from pansharp_cli.learn import precision
+
+    fresh_layout.setenv(precision.LAYOUT_ENV, "nchw")
+    cpu = torch.device("cpu")
+    assert precision.memory_format(cpu) == torch.contiguous_format
+    with torch.no_grad():
+        assert precision.memory_format(cpu) == torch.channels_last
+    assert precision.memory_format(torch.device("cuda")) == torch.channels_last
+
+
+def test_both_layouts_learn_the_same_gradients(fresh_layout):
+    # The layout changes where the numbers sit in memory, not what is computed.
+    from pansharp_cli.learn import precision
+    from pansharp_cli.learn.nets import PanNet, PanNetConfig
+
+    grads = {}
+    for layout in precision.LAYOUTS:
+        precision.training_layout.cache_clear()
+        fresh_layout.setenv(precision.LAYOUT_ENV, layout)
+        torch.manual_seed(0)
+        net = PanNet(PanNetConfig(bands=3, highpass=13))
+        ms, pan = torch.rand(2, 3, 16, 16), torch.rand(2, 1, 64, 64)
+        net(ms, pan).square().mean().backward()
+        grads[layout] = torch.cat([p.grad.flatten() for p in net.parameters()])
+    torch.testing.assert_close(grads["nchw"], grads["channels_last"], rtol=1e-4, atol=1e-7)

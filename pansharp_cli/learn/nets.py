@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from ..errors import PansharpError, check_shape
 from ..physics.resample import upsample
 from ..tiling.windows import spans, with_halo
+from .precision import memory_format
 
 
 DETAIL_MODES = ("add", "mul")
@@ -139,12 +140,14 @@ class PanNet(nn.Module):
         sees on the whole image (zero padding only at the image's own border).
 
         Convention: the same values as one pass up to float rounding (≤ 1e-6 measured). Why:
-        on this CPU a 3×3 32→32 convolution runs ~300 GFLOP/s channels-last on tiles up to 384
+        on the AMX machine of 2026-12-15 a 3×3 32→32 convolution runs ~300 GFLOP/s channels-last on tiles up to 384
         px but ~105 GFLOP/s in NCHW at any size and ~190 channels-last at 512 px and above (its
         activations leave the cache), so the cost per pixel would grow with the image.
         Batch norm in training mode normalises over what it is given: then one pass.
+        With gradients on, on a CPU whose kernels stop at AVX2, the layout is NCHW instead
+        (:func:`precision.training_layout`: there the backward is faster in NCHW).
         """
-        z = z.contiguous(memory_format=torch.channels_last)
+        z = z.contiguous(memory_format=memory_format(z.device))
         h, w = z.shape[-2:]
         if (h <= TRUNK_TILE and w <= TRUNK_TILE) or (self.config.batch_norm and self.training):
             return self._convs(z)

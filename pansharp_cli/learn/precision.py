@@ -9,9 +9,14 @@
 
 The flags are torch's process-wide ``fp32_precision`` settings (torch ≥ 2.9; the older
 ``allow_tf32`` flags before), restored on exit.
+
+Also here, since it is the same kind of per-CPU choice: the memory layout of the network's
+convolutions while they learn (:func:`training_layout`).
 """
 from __future__ import annotations
 
+import functools
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,6 +27,8 @@ from ..choices import PRECISIONS
 from ..errors import UsageError
 
 CPUINFO = Path("/proc/cpuinfo")
+LAYOUTS = ("channels_last", "nchw")
+LAYOUT_ENV = "PANSHARP_TRAIN_LAYOUT"  # overrides training_layout(), for measuring
 FAST_BF16_FLAGS = ("amx_bf16", "avx512_bf16")  # the CPU flags that make bfloat16 arithmetic fast
 
 
@@ -110,3 +117,35 @@ def arithmetic(precision: str, device: torch.device | str) -> Iterator[None]:
     finally:
         for (o, a), v in zip(owners, saved):
             setattr(o, a, v)
+
+
+@functools.cache
+def training_layout() -> str:
+    """The memory layout of the convolutions on a CPU while gradients are on: ``"nchw"`` where
+    torch's CPU kernels top out at AVX2 (``torch.backends.cpu.get_cpu_capability()`` is
+    ``AVX2`` or ``DEFAULT``), else ``"channels_last"``; ``$PANSHARP_TRAIN_LAYOUT`` overrides it.
+
+    Why: on the 2-core AMD EPYC with AVX2 only (2026-12-20, torch 2.13; ``python
+    benchmarks/layouts.py``, ``benchmarks/results/layouts.md``) a 3×3 32→32 convolution's
+    forward is faster channels-last (155 against 133 GFLOP/s at 256², 161 against 56 at 128²),
+    but forward and backward together are slower (49 against 78 GFLOP/s at 256²): PanNet's
+    learning step took 847 ms in NCHW against 1,270 channels-last at 256², 223 against 283 at
+    128², and ``--adapt``'s 150 steps 31.4 s against 39.4 (osman-urban) and 27.9 against 39.0
+    (grip-wv2-8band), with ERGAS and SAM equal to 3 digits. On the AMX machine of 2026-12-15
+    channels-last training ran 1.36× deepinv's NCHW step. Inference stays channels-last everywhere. Decided from the CPU,
+    not by a timing probe, so the same seed gives the same weights on the same machine.
+    """
+    chosen = os.environ.get(LAYOUT_ENV, "").strip().lower()
+    if chosen:
+        if chosen not in LAYOUTS:
+            raise UsageError(f"${LAYOUT_ENV}={chosen!r}: choose from {', '.join(LAYOUTS)}")
+        return chosen
+    return "nchw" if torch.backends.cpu.get_cpu_capability() in ("AVX2", "DEFAULT") else "channels_last"
+
+
+def memory_format(device: torch.device) -> torch.memory_format:
+    """The layout for the network's convolutions now: :func:`training_layout` on a CPU with
+    gradients on, channels-last otherwise."""
+    if device.type == "cpu" and torch.is_grad_enabled() and training_layout() == "nchw":
+        return torch.contiguous_format
+    return torch.channels_last
