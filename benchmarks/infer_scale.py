@@ -11,7 +11,10 @@ large scenes need no warping) to the requested size, written as tiled uint16 Geo
 and wall time are recorded, beside the network's own forward rate on 256² tiles in this process
 (the same threads; the ceiling that `infer` end to end is compared with, issue 20). `--co` passes
 GDAL creation options to every `infer` (e.g. `NUM_THREADS=2`, `ZLEVEL=1`: to measure what the
-DEFLATE writing costs). Results go to OUT/infer_scale.jsonl and OUT/infer_scale.md (OUT/NAME.*
+DEFLATE writing costs). The classical methods are compared with the bytes any method must move
+(the MS and pan samples read, the fused samples written, uncompressed): that count over the
+method's time, against two ceilings measured on the same bytes, a numpy copy in memory and the
+files' own read plus a write of the output's size through the OS (`dd`-like). Results go to OUT/infer_scale.jsonl and OUT/infer_scale.md (OUT/NAME.*
 with `--label NAME`), with the CPU model and its ISA.
 """
 
@@ -90,11 +93,10 @@ def make_scene(folder: Path, size: int, base) -> tuple[Path, Path]:
     return paths
 
 
-def forward_rate(model: str | None, size: int = 256, repeats: int = 7) -> float:
-    """The network's forward in pan Mpx/s on ``size``² tiles (batch 1, fp32, median of
-    ``repeats`` after a warm-up), the default model unless ``model`` names one."""
-    import statistics
-
+def forward_rate(model: str | None, size: int = 256, repeats: int = 15) -> float:
+    """The network's forward in pan Mpx/s on ``size``² tiles (batch 1, fp32, the best of
+    ``repeats`` after a warm-up: a ceiling, and this machine's timings vary by up to 1.7× from
+    one minute to the next), the default model unless ``model`` names one."""
     import torch
 
     from pansharp_cli.learn.weights import default_model, load_model
@@ -110,7 +112,31 @@ def forward_rate(model: str | None, size: int = 256, repeats: int = 7) -> float:
             net(ms, pan)
             if k:
                 times.append(time.perf_counter() - t)
-    return size * size / 1e6 / statistics.median(times)
+    return size * size / 1e6 / min(times)
+
+
+def io_ceiling(ms: Path, pan: Path, work: Path, repeats: int = 3) -> dict:
+    """What moving a scene's bytes costs on this machine: ``bytes`` (MS + pan samples read and
+    the fused samples written, uncompressed, 2 bytes each), ``memcpy_gb_s`` (a numpy copy of
+    that many bytes) and ``file_gb_s`` (the two files read whole, then that many bytes written
+    to a file and flushed to the OS, no fsync), best of ``repeats``."""
+    with rasterio.open(ms) as a, rasterio.open(pan) as b:
+        n = 2 * (a.count * a.width * a.height + b.width * b.height + a.count * b.width * b.height)
+    src = np.ones(n // 8, np.float64)
+    dst = np.empty_like(src)
+    mem, fil = [], []
+    sink = work / "io-ceiling.bin"
+    for _ in range(repeats):
+        t = time.perf_counter()
+        np.copyto(dst, src)
+        mem.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        read = sum(len(Path(f).read_bytes()) for f in (ms, pan))
+        with open(sink, "wb") as f:
+            f.write(memoryview(dst).cast("B")[: max(0, n - read)])
+        fil.append(time.perf_counter() - t)
+    sink.unlink()
+    return {"bytes": n, "memcpy_gb_s": round(n / min(mem) / 1e9, 2), "file_gb_s": round(n / min(fil) / 1e9, 2)}
 
 
 def main() -> None:
@@ -128,10 +154,10 @@ def main() -> None:
     base = source_arrays()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
-    fwd = forward_rate(args.model)
-    print(f"network forward, 256² tiles: {fwd:.2f} Mpx/s", flush=True)
     for size in map(int, args.sizes.split(",")):
         ms, pan = make_scene(args.work / f"scene{size}", size, base)
+        ceiling = io_ceiling(ms, pan, args.work)
+        print(f"{size}²: {ceiling}", flush=True)
         for method in args.methods.split(","):
             out = args.work / f"fused{size}_{method}.tif"
             cmd = [PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--overwrite", "-q",
@@ -140,6 +166,9 @@ def main() -> None:
                 cmd += ["--co", co]
             cmd += (["--model", args.model] if args.model else []) if method == "model" else ["--method", method]
             print("$ " + " ".join(cmd[1:]), flush=True)
+            if method == "model":  # measured beside each run, since the machine's speed drifts
+                fwd = forward_rate(args.model)
+                print(f"network forward, 256² tiles: {fwd:.2f} Mpx/s", flush=True)
             res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
             rss_kb, secs, rc = res.stdout.split()[-3:]
             if int(rc) != 0:
@@ -148,26 +177,38 @@ def main() -> None:
                    "peak_rss_mb": round(int(rss_kb) / 1024, 1), "seconds": round(float(secs), 1),
                    "mpx_per_s": round(size * size / 1e6 / float(secs), 2), "co": args.co}
             if method == "model":
-                row["of_forward"] = round(row["mpx_per_s"] / fwd, 3)
+                row |= {"forward_256_mpx_per_s": round(fwd, 3), "of_forward": round(row["mpx_per_s"] / fwd, 3)}
+            else:
+                gbs = ceiling["bytes"] / float(secs) / 1e9
+                row |= {"bytes": ceiling["bytes"], "gb_s": round(gbs, 4), "of_memcpy": round(gbs / ceiling["memcpy_gb_s"], 4),
+                        "of_file_io": round(gbs / ceiling["file_gb_s"], 4),
+                        "ceiling": {k: ceiling[k] for k in ("memcpy_gb_s", "file_gb_s")}}
             print(row, flush=True)
             rows.append(row)
     import torch
 
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
             "cpu": cpu(), "threads": torch.get_num_threads(), "torch": torch.__version__,
-            "forward_256_mpx_per_s": round(fwd, 3), "source": base[4], "python": platform.python_version()}
+            "source": base[4], "python": platform.python_version()}
     with open(args.out / f"{args.label}.jsonl", "w") as f:
         for r in rows:
             f.write(json.dumps(r | meta) + "\n")
     co = f", creation options {' '.join(args.co)}" if args.co else ""
     lines = [f"`pansharp infer` on {meta['source']} scenes, {meta['cpu']}, {meta['machine']}, torch "
              f"{meta['torch']} ({meta['threads']} threads), {meta['date']}, window {args.window}, device "
-             f"{args.device}{co}; peak RSS of the infer process. The network's forward on 256² tiles in "
-             f"the benchmark's process: {fwd:.2f} Mpx/s; \"of forward\" is `infer` end to end against it.", "",
-             "| pan pixels | method | peak RSS (MB) | time (s) | throughput (Mpx/s) | of forward |",
-             "|---|---|---|---|---|---|"]
+             f"{args.device}{co}; peak RSS of the infer process. \"of forward\": `infer` end to end against "
+             "the network's own forward on 256² tiles (best of 15, in the benchmark's process just before that run).", "",
+             "| pan pixels | method | peak RSS (MB) | time (s) | throughput (Mpx/s) | forward (Mpx/s) | of forward | "
+             "bytes moved, GB/s | of memcpy | of file I/O |", "|---|---|---|---|---|---|---|---|---|---|"]
+    pct = (lambda r, k: format(r[k], ".1%") if k in r else "—")  # noqa: E731
     lines += [f"| {r['size']}² | {r['method']} | {r['peak_rss_mb']} | {r['seconds']} | {r['mpx_per_s']} | "
-              f"{format(r['of_forward'], '.0%') if 'of_forward' in r else '—'} |" for r in rows]
+              f"{r.get('forward_256_mpx_per_s', '—')} | {pct(r, 'of_forward')} | {r.get('gb_s', '—')} | {pct(r, 'of_memcpy')} | {pct(r, 'of_file_io')} |"
+              for r in rows]
+    ceil = [r for r in rows if "ceiling" in r]
+    if ceil:
+        lines += ["", "Ceilings on the same bytes (MS and pan read, the output written, uncompressed): " + "; ".join(
+            f"{r['size']}² {r['bytes'] / 1e6:.0f} MB, memcpy {r['ceiling']['memcpy_gb_s']} GB/s, file read + "
+            f"write {r['ceiling']['file_gb_s']} GB/s" for r in ceil if r["method"] == ceil[0]["method"])]
     lines += ["", "Command: " + " ".join([Path(sys.executable).name, "benchmarks/infer_scale.py", *sys.argv[1:]])]
     (args.out / f"{args.label}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -225,7 +225,10 @@ def main() -> None:
         secs = statistics.median(_end_to_end([pansharp, "score", str(small), "--format", "json"]) for _ in range(3))
         rows.append({"measure": "score, every metric", "size": 1024, "deepinv": None, "pansharp": secs,
                      "unit": "s", "ratio": None})
-    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from mtf_estimates import cpu
+
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs", "cpu": cpu(),
             "threads": args.threads, "torch": torch.__version__, "deepinv": _version("deepinv") if have else None,
             "conv_gflops_256": round(ceiling[256], 1), "conv_gflops_1024": round(ceiling[1024], 1),
             "pannet_kflop_per_px": round(flop / 1e3, 1)}
@@ -253,7 +256,7 @@ def _fmt(v, unit: str) -> str:
 
 def _table(rows: list[dict], meta: dict, args) -> str:
     lines = [BEGIN, "",
-             f"Measured {meta['date']} on {meta['machine']}, {meta['threads']} threads, torch {meta['torch']}, "
+             f"Measured {meta['date']} on {meta.get('cpu', 'an unnamed CPU')}, {meta['machine']}, {meta['threads']} threads, torch {meta['torch']}, "
              f"deepinv {meta['deepinv'] or 'not installed'}; medians. A 3×3 32→32 convolution (channels-last) ran "
              f"at {meta['conv_gflops_256']} GFLOP/s at 256² and {meta['conv_gflops_1024']} at 1024²; PanNet costs "
              f"{meta['pannet_kflop_per_px']} kFLOP per pan pixel.", "",

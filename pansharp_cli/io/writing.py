@@ -26,8 +26,8 @@ from .fsutil import atomic_file
 DEFAULT_CREATION_OPTIONS = {"TILED": "YES", "BLOCKXSIZE": "256", "BLOCKYSIZE": "256",
                             "COMPRESS": "DEFLATE", "BIGTIFF": "IF_SAFER"}
 # DEFLATE's level when the user names none: GDAL's default is 6. On a fused 4096² × 4 uint16
-# scene with the horizontal predictor, level 1 wrote 66 MB in 1.0 s and level 6 65 MB in 4.6 s
-# (one thread, 2026-12-20, AMD EPYC AVX2): a tenth of `infer`'s time on 2 cores for 1.5 % of bytes.
+# scene with the horizontal predictor, level 1 wrote 66.5 MB in 1.0 s and level 6 64.9 MB in 4.6 s
+# (one thread, 2026-12-20, AMD EPYC AVX2): a tenth of `infer`'s time on 2 cores for 2.4 % more bytes.
 DEFLATE_LEVEL = "1"
 
 
