@@ -140,9 +140,10 @@ class PanNet(nn.Module):
         sees on the whole image (zero padding only at the image's own border).
 
         Convention: the same values as one pass up to float rounding (≤ 1e-6 measured). Why:
-        on the AMX machine of 2026-12-15 a 3×3 32→32 convolution runs ~300 GFLOP/s channels-last on tiles up to 384
-        px but ~105 GFLOP/s in NCHW at any size and ~190 channels-last at 512 px and above (its
-        activations leave the cache), so the cost per pixel would grow with the image.
+        on the AMX machine of 2026-12-15 a 3×3 32→32 convolution runs ~300 GFLOP/s channels-last
+        on tiles up to 384 px but ~105 GFLOP/s in NCHW at any size and ~190 channels-last at 512
+        px and above (its activations leave the cache), so the cost per pixel would grow with the
+        image.
         Batch norm in training mode normalises over what it is given: then one pass.
         With gradients on, on a CPU whose kernels stop at AVX2, the layout is NCHW instead
         (:func:`precision.training_layout`: there the backward is faster in NCHW).
