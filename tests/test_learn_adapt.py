@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 import rasterio
+import torch
 from typer.testing import CliRunner
 
 from pansharp_cli.learn import adapt
@@ -170,6 +171,33 @@ def test_the_band_balance_prior_is_off_by_default_and_adds_its_term_when_asked(t
     _, on, rep_on = adapt.adapt([pair], MTFSettings(), opts, "cpu")
     assert on["adapt"]["options"]["balance"] == 0.5 and on["adapt"]["key"] != off["adapt"]["key"]
     assert rep_on.first_loss > rep_off.first_loss  # the same start and tile, plus the prior's term
+
+
+def test_bf16_learning_is_an_option_of_its_own_that_learns_close_to_fp32(tmp_path):
+    # The network alone in bfloat16 (learn.precision.learning_network): the same start, tile and
+    # loss to bf16 rounding, a separate adaptation (its key), the weights kept in float32.
+    pair = pair_scene(*_scene(tmp_path / "s", bands=3, ratio=2, size=64))
+    runs = {p: adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, tiles=2, precision=p), "cpu")
+            for p in ("fp32", "bf16")}
+    (_, info32, rep32), (net16, info16, rep16) = runs["fp32"], runs["bf16"]
+    assert info16["adapt"]["options"]["precision"] == "bf16" and info16["adapt"]["key"] != info32["adapt"]["key"]
+    assert all(p.dtype == torch.float32 for p in net16.parameters())
+    assert rep16.first_loss == pytest.approx(rep32.first_loss, rel=0.05) and rep16.first_loss != rep32.first_loss
+
+
+def test_infer_adapt_learns_and_fuses_in_bf16_when_asked(tmp_path, monkeypatch):
+    from pansharp_cli.learn import precision
+
+    monkeypatch.setattr(precision, "cpu_bf16_fast", lambda *a: False)
+    ms, pan = _scene(tmp_path / "s", bands=3, ratio=2, size=64)
+    out = tmp_path / "f.tif"
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--adapt", "--adapt-steps", "1",
+                            "--adapt-tile", "32", "--device", "cpu", "--precision", "bf16"])
+    assert r.exit_code == 0, r.stderr
+    assert "learning 20 to 120x slower" in r.stderr  # said on a CPU without hardware bfloat16
+    _, tags, _, _ = _read(out)
+    assert tags["PANSHARP_PRECISION"] == "bf16"
+    assert json.loads(tags["PANSHARP_MODEL"])["adapt"]["options"]["precision"] == "bf16"
 
 
 def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):

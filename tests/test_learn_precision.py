@@ -183,3 +183,41 @@ def test_both_layouts_learn_the_same_gradients(fresh_layout):
         net(ms, pan).square().mean().backward()
         grads[layout] = torch.cat([p.grad.flatten() for p in net.parameters()])
     torch.testing.assert_close(grads["nchw"], grads["channels_last"], rtol=1e-4, atol=1e-7)
+
+
+def test_bf16_learning_runs_the_network_alone_in_bf16():
+    # The network's convolutions in bfloat16, its output and everything after it in float32,
+    # and the gradients close to fp32's (bf16 keeps 8 bits of mantissa: a few per cent).
+    from pansharp_cli.learn.nets import PanNet, PanNetConfig
+    from pansharp_cli.learn.precision import learning_network
+
+    torch.manual_seed(0)
+    net = PanNet(PanNetConfig(bands=3, highpass=13))
+    ms, pan = torch.rand(2, 3, 16, 16), torch.rand(2, 1, 64, 64)
+    assert learning_network(net, "fp32", "cpu") is net
+    seen = []
+    hook = net.head[0].register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    grads = {}
+    for precision in ("fp32", "bf16"):
+        net.zero_grad()
+        out = learning_network(net, precision, "cpu")(ms, pan)
+        assert out.dtype == torch.float32
+        loss = (out - ms.mean()).square().mean()
+        assert loss.dtype == torch.float32
+        loss.backward()
+        grads[precision] = torch.cat([p.grad.flatten() for p in net.parameters()])
+        assert all(p.grad.dtype == torch.float32 for p in net.parameters())
+    hook.remove()
+    assert seen == [torch.float32, torch.bfloat16]
+    rel = (grads["bf16"] - grads["fp32"]).norm() / grads["fp32"].norm()
+    assert 0 < rel < 0.05
+
+
+def test_an_unknown_learning_precision_is_refused_by_name():
+    from pansharp_cli.learn.adapt import AdaptOptions
+    from pansharp_cli.learn.precision import learning_network
+
+    with pytest.raises(UsageError, match="learning precision 'tf32'"):
+        learning_network(torch.nn.Identity(), "tf32", "cpu")
+    with pytest.raises(UsageError, match="learning precision 'fp16'"):
+        AdaptOptions(precision="fp16")

@@ -309,6 +309,7 @@ BAD_REQUESTS = [
     (dict(adapt_steps=5, gain=0.1), [], "--adapt-steps, --gain: only with --adapt"),
     (dict(adapt=True, adapt_steps=5, adapt_minutes=1.0), [], "give --adapt-steps or --adapt-minutes, not both"),
     (dict(method="gs", precision="bf16"), [], "--precision bf16 runs a trained network"),
+    (dict(adapt=True, precision="tf32"), [], "--precision tf32 is for fusing with a trained model"),
     (dict(method="brovey", srf_weights=(1.0, 1.0)), [], "--srf-weights is used by --srf fixed only (got --srf average)"),
     (dict(method="brovey", srf="fixed", srf_weights=(1.0, -1.0)), [], "weights must not be negative"),
     (dict(method="gs", sigma=2.0, sensor="WV2"), [], "give --sigma or --sensor, not both"),

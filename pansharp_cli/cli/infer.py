@@ -52,7 +52,7 @@ def infer(
     scale: Scale = None,
     cog: Annotated[bool, typer.Option("--cog", help="Write a Cloud-Optimized GeoTIFF with overviews.")] = False,
     preview: Annotated[Path | None, typer.Option("--preview", help="Quicklook PNG: interpolated MS | fused | pan (a folder for many scenes).")] = None,
-    precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32 (IEEE on every device), tf32 (GPUs: TensorFloat-32 convolutions), or bf16 autocast: it pays only on GPUs and on CPUs with AMX or AVX512-BF16 (about 2.6x faster there; about 6.5x slower on an AVX2-only CPU, where infer says so); auto: bf16 where the hardware does bfloat16 (CPUs with AMX-BF16 or AVX512-BF16, GPUs that support it), else fp32, said in a note; their effect on quality: benchmarks/README.md.")] = Precision.fp32,
+    precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32 (IEEE on every device), tf32 (GPUs: TensorFloat-32 convolutions), or bf16 autocast (with --adapt the network learns in bfloat16 too, its losses in float32): it pays only on GPUs and on CPUs with AMX or AVX512-BF16 (about 2.6x faster there; about 6.5x slower on an AVX2-only CPU, learning far more, where infer says so); auto: bf16 where the hardware does bfloat16 (CPUs with AMX-BF16 or AVX512-BF16, GPUs that support it), else fp32, said in a note; their effect on quality: benchmarks/README.md.")] = Precision.fp32,
     shard: Annotated[str | None, typer.Option("--shard", metavar="K/N", help="Many scenes: fuse only shard K of N (K from 1 to N; each scene's shard depends on its name alone), to split a delivery over jobs.")] = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,

@@ -60,6 +60,7 @@ from ..errors import PansharpError, UsageError
 from .losses import BALANCE_WEIGHT, BandBalanceLoss, LossContext, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
+from .precision import LEARN_PRECISIONS, learning_network
 from .schedule import SCHEDULES, learning_rate
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
@@ -97,6 +98,7 @@ class AdaptOptions:
     detail: str = "mul"  # a model from scratch: multiplicative detail (default) or additive (PanNet)
     balance: float = DEFAULT_BALANCE  # weight of losses.BandBalanceLoss (0: the paper's GDD + EI only)
     schedule: str = "constant"  # the learning rate over the steps (learn/schedule.py); no CLI option: a measured lever
+    precision: str = "fp32"  # the network's arithmetic while it learns (precision.learning_network); no CLI option
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -113,6 +115,8 @@ class AdaptOptions:
         if self.schedule not in SCHEDULES or (self.schedule != "constant" and self.minutes is not None):
             raise UsageError(f"learning-rate schedule {self.schedule!r}: choose from {', '.join(SCHEDULES)} "
                              "(a decaying one needs a number of steps, not minutes)")
+        if self.precision not in LEARN_PRECISIONS:
+            raise UsageError(f"learning precision {self.precision!r}: choose from {', '.join(LEARN_PRECISIONS)}")
         if self.srf not in SRF_CHOICES:
             raise UsageError(f"--srf {self.srf}: adaptation takes {', '.join(SRF_CHOICES)}")
         if self.srf == "fixed" and not self.srf_weights:
@@ -388,6 +392,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
         st.seconds = before + time.perf_counter() - start
         return st
 
+    learner = learning_network(st.net, opts.precision, dev)
     budget = 60 * opts.minutes if opts.minutes is not None else math.inf
     total = opts.steps if opts.minutes is None else 10**9
     stopped = "minutes" if st.step < total and st.seconds >= budget else "steps"
@@ -403,7 +408,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                 if opts.schedule != "constant":
                     for g in st.optim.param_groups:
                         g["lr"] = learning_rate(opts.lr, opts.schedule, st.step, opts.steps)
-                _step(st, tiles, loss, phys, dev, opts.seed)
+                _step(st, learner, tiles, loss, phys, dev, opts.seed)
                 between_steps = True
                 if checkpoint is not None and st.step % CHECKPOINT_EVERY == 0:
                     _save_state(checkpoint, key, now(), done=False)
@@ -441,14 +446,16 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     return net, info, report
 
 
-def _step(st: _State, tiles: list[dict], loss, phys: list[TrainPhysics], dev: torch.device, seed: int) -> None:
-    """One optimiser step on the tile the seeded order gives step ``st.step``, under the physics
-    of the tile's scene (``phys[tile["scene"]]``)."""
+def _step(st: _State, net: Callable[..., torch.Tensor], tiles: list[dict], loss, phys: list[TrainPhysics],
+          dev: torch.device, seed: int) -> None:
+    """One optimiser step of ``st.net`` (called as ``net``: :func:`precision.learning_network`)
+    on the tile the seeded order gives step ``st.step``, under the physics of the tile's scene
+    (``phys[tile["scene"]]``)."""
     epoch, within = divmod(st.step, len(tiles))
     order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
     t = tiles[int(order[within])]
     masks = {k: t[k][None].to(dev) for k in ("ms_valid", "pan_valid") if k in t}
-    ctx = LossContext(st.net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys[t["scene"]], st.gen, st.dev_gen,
+    ctx = LossContext(net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys[t["scene"]], st.gen, st.dev_gen,
                       **masks)
     value = sum(loss(ctx).values())
     if not torch.isfinite(value):

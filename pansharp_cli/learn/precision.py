@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -71,14 +71,15 @@ def resolve(precision: str, device: torch.device | str, cpuinfo: Path = CPUINFO)
     return chosen, f"--precision auto: {chosen} ({why})"
 
 
-def notes(precision: str, device: torch.device | str) -> list[str]:
+def notes(precision: str, device: torch.device | str, learning: bool = False) -> list[str]:
     """What to say about ``precision`` on ``device`` before running: bf16 on a CPU without
-    hardware bfloat16 is several times slower than fp32."""
+    hardware bfloat16 is several times slower than fp32 (``learning``: far more so)."""
     if precision != "bf16" or torch.device(device).type != "cpu" or cpu_bf16_fast() is not False:
         return []
+    slower = ("fusing about 6.5x and learning 20 to 120x slower than fp32 on an AMD EPYC with AVX2 (measured)"
+              if learning else "about 6.5x slower than fp32 on an AMD EPYC with AVX2 (measured)")
     return [f"--precision bf16 on this CPU ({torch.backends.cpu.get_cpu_capability()}, no AMX-BF16 or "
-            "AVX512-BF16) is emulated: about 6.5x slower than fp32 on an AMD EPYC with AVX2 (measured); "
-            "bf16 pays only on CPUs with AMX or AVX512-BF16 and on GPUs"]
+            f"AVX512-BF16) is emulated: {slower}; bf16 pays only on CPUs with AMX or AVX512-BF16 and on GPUs"]
 
 
 
@@ -146,7 +147,36 @@ def training_layout() -> str:
 
 def memory_format(device: torch.device) -> torch.memory_format:
     """The layout for the network's convolutions now: :func:`training_layout` on a CPU with
-    gradients on, channels-last otherwise."""
-    if device.type == "cpu" and torch.is_grad_enabled() and training_layout() == "nchw":
+    gradients on in float32, channels-last otherwise (bf16 learning on the AVX2 machine:
+    2.8 s a step channels-last, 17.6 s in NCHW, 2026-12-20)."""
+    if (device.type == "cpu" and torch.is_grad_enabled() and not torch.is_autocast_enabled("cpu")
+            and training_layout() == "nchw"):
         return torch.contiguous_format
     return torch.channels_last
+
+
+LEARN_PRECISIONS = ("fp32", "bf16")  # the arithmetic of the network while it learns
+
+
+def learning_network(net: Callable[..., torch.Tensor], precision: str,
+                     device: torch.device | str) -> Callable[..., torch.Tensor]:
+    """The network as the losses call it while learning: ``net`` itself for ``fp32``; for
+    ``bf16`` the network alone under bfloat16 autocast, its output cast back to float32, so the
+    physics (blur, decimation, warps), the losses and the weights' gradients and Adam stay in
+    float32 (the weights are float32; autocast casts them per convolution).
+
+    Why the network alone: a trial of 2026-12-14 that ran the whole loss under autocast lost
+    0.9 dB (``benchmarks/README.md``). Its effect on ``--adapt``: ``benchmarks/bf16_learning.py``.
+    """
+    if precision not in LEARN_PRECISIONS:
+        raise UsageError(f"learning precision {precision!r}: choose from {', '.join(LEARN_PRECISIONS)}")
+    if precision == "fp32":
+        return net
+    kind = torch.device(device).type
+
+    def bf16_net(*args: torch.Tensor, **kw) -> torch.Tensor:
+        with torch.autocast(kind, dtype=torch.bfloat16):
+            out = net(*args, **kw)
+        return out.float()
+
+    return bf16_net

@@ -258,7 +258,7 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
 def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None, overwrite: bool = False,
                 progress: Callable[[int, int, float], None] | None = None, resumable: bool = True) -> MakeFuser:
     """A factory of fusers that first learn on each pair (:func:`adapt.adapt`), then fuse it
-    with what they learnt; ``save`` also writes the adapted weights (``--adapt-save``). With
+    with what they learnt, both in ``opts.precision``; ``save`` also writes the adapted weights (``--adapt-save``). With
     ``resumable``, the training checkpoints beside the output (:func:`adapt.checkpoint_path`),
     so that the identical command continues a stopped run; the checkpoint goes once the output
     is written."""
@@ -271,8 +271,8 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
         ckpt = adapt_mod.checkpoint_path(output) if resumable and output is not None else None
         net, info, report = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
         level = report.levels[0]
-        return (ModelFuser(net, info, dev, report.input_level / level, level, adapted=info["adapt"]["report"],
-                           checkpoint=ckpt), mtf_for_pair(mtf, pair))
+        return (ModelFuser(net, info, dev, report.input_level / level, level, precision=opts.precision,
+                           adapted=info["adapt"]["report"], checkpoint=ckpt), mtf_for_pair(mtf, pair))
     return make
 
 
@@ -309,5 +309,6 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level, adapted=info["adapt"]["report"]), mtf_for_pair(mtf, pair)
+        return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=info["adapt"]["report"]),
+                mtf_for_pair(mtf, pair))
     return make

@@ -113,9 +113,12 @@ class InferRequest:
             raise UsageError(f"{', '.join(adapting_only)}: only with --adapt")
         if self.adapt_steps is not None and self.adapt_minutes is not None:
             raise UsageError("give --adapt-steps or --adapt-minutes, not both")
-        if self.precision != "fp32" and (self.adapt or not self.use_model):
-            raise UsageError(f"--precision {self.precision} runs a trained network: it applies to --model or "
-                             "the default model (not to a classical --method, nor to --adapt)")
+        if self.precision != "fp32" and not self.use_model:
+            raise UsageError(f"--precision {self.precision} runs a trained network: it applies to --model, "
+                             "the default model or --adapt (not to a classical --method)")
+        if self.precision == "tf32" and self.adapt:
+            raise UsageError("--precision tf32 is for fusing with a trained model; --adapt learns in fp32 or bf16 "
+                             "(the network alone in bfloat16, the losses in float32)")
         if self.srf_weights is not None:
             from ...physics.spectral import check_srf_weights
 
@@ -178,6 +181,16 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
     inputs: tuple[Path, ...] = ()
     progress_to: dict = {}
     opts = None
+    precision = req.precision
+    if req.use_model:
+        from ...learn.device import resolve_device
+        from ...learn.precision import check as check_precision
+        from ...learn.precision import notes as precision_notes
+        from ...learn.precision import resolve as resolve_precision
+
+        precision, chosen = resolve_precision(req.precision, resolve_device(req.device))
+        check_precision(precision, resolve_device(req.device))
+        rep.notes(([chosen] if chosen else []) + precision_notes(precision, resolve_device(req.device), req.adapt))
     if req.adapt:
         from ...learn.adapt import DEFAULT_BALANCE, DEFAULT_STEPS, DEFAULT_TILE, AdaptOptions, starting_weights
         from ...methods.fusers import adapt_fuser
@@ -186,7 +199,7 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
                             srf=req.srf_mode, srf_weights=req.srf_weights, gain=req.gain,
                             init=str(req.model) if req.model is not None else None,
                             balance=DEFAULT_BALANCE if req.adapt_balance is None else req.adapt_balance,
-                            tile=req.adapt_tile or DEFAULT_TILE)
+                            tile=req.adapt_tile or DEFAULT_TILE, precision=precision)
 
         def adapt_progress(step: int, total: int, loss: float) -> None:
             if progress_to.get("cb"):
@@ -195,15 +208,6 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
         make_fuser = adapt_fuser(settings, opts, req.device, req.adapt_save, req.overwrite, adapt_progress)
         inputs = tuple(starting_weights(opts))  # never an output, whatever --overwrite says
     elif req.use_model:
-        from ...learn.device import resolve_device
-        from ...learn.precision import check as check_precision
-        from ...learn.precision import notes as precision_notes
-
-        from ...learn.precision import resolve as resolve_precision
-
-        precision, chosen = resolve_precision(req.precision, resolve_device(req.device))
-        check_precision(precision, resolve_device(req.device))
-        rep.notes(([chosen] if chosen else []) + precision_notes(precision, resolve_device(req.device)))
         make_fuser, weights_file = model_fuser(req.model, settings, req.device, precision)
         inputs = (weights_file,)
     else:
