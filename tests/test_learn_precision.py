@@ -221,3 +221,18 @@ def test_an_unknown_learning_precision_is_refused_by_name():
         learning_network(torch.nn.Identity(), "tf32", "cpu")
     with pytest.raises(UsageError, match="learning precision 'fp16'"):
         AdaptOptions(precision="fp16")
+
+
+def test_bf16_learning_is_channels_last_unless_the_environment_says(fresh_layout):
+    from pansharp_cli.learn import precision
+
+    cpu = torch.device("cpu")
+    fresh_layout.setenv(precision.LAYOUT_ENV, "nchw")
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert precision.memory_format(cpu) == torch.contiguous_format  # told: obeyed
+    fresh_layout.delenv(precision.LAYOUT_ENV)
+    fresh_layout.setattr(precision.torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
+    precision.training_layout.cache_clear()
+    assert precision.memory_format(cpu) == torch.contiguous_format  # fp32 learning on AVX2: NCHW
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert precision.memory_format(cpu) == torch.channels_last

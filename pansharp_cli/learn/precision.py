@@ -147,12 +147,14 @@ def training_layout() -> str:
 
 def memory_format(device: torch.device) -> torch.memory_format:
     """The layout for the network's convolutions now: :func:`training_layout` on a CPU with
-    gradients on in float32, channels-last otherwise (bf16 learning on the AVX2 machine:
-    2.8 s a step channels-last, 17.6 s in NCHW, 2026-12-20)."""
-    if (device.type == "cpu" and torch.is_grad_enabled() and not torch.is_autocast_enabled("cpu")
-            and training_layout() == "nchw"):
-        return torch.contiguous_format
-    return torch.channels_last
+    gradients on in float32, channels-last otherwise: also for bf16 learning, unless
+    ``$PANSHARP_TRAIN_LAYOUT`` says otherwise (on the AVX2 machine bf16 steps took 2.8 s
+    channels-last and 17.6 s in NCHW: ``benchmarks/bf16_steps.py``)."""
+    if device.type != "cpu" or not torch.is_grad_enabled():
+        return torch.channels_last
+    if torch.is_autocast_enabled("cpu") and not os.environ.get(LAYOUT_ENV, "").strip():
+        return torch.channels_last
+    return torch.contiguous_format if training_layout() == "nchw" else torch.channels_last
 
 
 LEARN_PRECISIONS = ("fp32", "bf16")  # the arithmetic of the network while it learns
@@ -166,7 +168,8 @@ def learning_network(net: Callable[..., torch.Tensor], precision: str,
     float32 (the weights are float32; autocast casts them per convolution).
 
     Why the network alone: a trial of 2026-12-14 that ran the whole loss under autocast lost
-    0.9 dB (``benchmarks/README.md``). Its effect on ``--adapt``: ``benchmarks/bf16_learning.py``.
+    0.9 dB (``benchmarks/README.md``). Its effect on ``--adapt``: ``benchmarks/results/bf16_learning.md``
+    (quality) and ``bf16_steps.md`` (speed), made by ``benchmarks/bf16_steps.py``'s commands.
     """
     if precision not in LEARN_PRECISIONS:
         raise UsageError(f"learning precision {precision!r}: choose from {', '.join(LEARN_PRECISIONS)}")
