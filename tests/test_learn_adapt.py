@@ -48,8 +48,10 @@ def _read(path):
         return ds.read(), ds.tags(), ds.count, ds.dtypes[0]
 
 
-@pytest.mark.parametrize("bands,ratio", [(8, 2), (3, 2), (1, 4), (16, 3)])
-def test_any_band_count_and_ratio_is_learnt_and_fused(tmp_path, bands, ratio):
+@pytest.mark.parametrize("bands,ratio,start", [(8, 2, "scratch"), (3, 2, "base-landsat89-3band-x2"), (1, 4, "scratch"),
+                                               (16, 3, "scratch")])
+def test_any_band_count_and_ratio_is_learnt_and_fused(tmp_path, bands, ratio, start):
+    # From scratch, or from the shipped base model of the scene's band count and ratio.
     ms, pan = _scene(tmp_path / "s", bands=bands, ratio=ratio, size=24 * ratio)
     out = tmp_path / "f.tif"
     r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), *FAST, "--json"])
@@ -57,11 +59,20 @@ def test_any_band_count_and_ratio_is_learnt_and_fused(tmp_path, bands, ratio):
     a, tags, count, dtype = _read(out)
     assert count == bands and dtype == "uint16" and a.shape[1:] == (24 * ratio, 24 * ratio)
     rep = json.loads(r.stdout)["adapted"]
-    assert rep["steps"] == 6 and rep["init"].startswith("scratch") and rep["seed"] == 0
+    assert rep["steps"] == 6 and rep["init"].startswith(start) and rep["seed"] == 0
     assert len(rep["curve"]) == 6 and rep["curve_every"] == 1  # the loss curve, one point a step here
     model = json.loads(tags["PANSHARP_MODEL"])
     assert model["adapt"]["report"]["steps"] == 6 and model["physics"]["srf_mode"] == "regress"
     assert "adapted on the scene: 6 steps" in r.stderr
+
+
+def test_each_kind_with_a_shipped_model_starts_from_it():
+    # The base models of benchmarks/base_start.py (models/base-*.md), the default model for 4 x 4.
+    expected = {(4, 4): "spacenet4-osman-sensor-gdd-pan-tilt", (8, 4): "base-wv2-8band-x4",
+                (4, 2): "base-landsat8-4band-x2", (3, 2): "base-landsat89-3band-x2", (8, 2): None, (1, 4): None}
+    for (bands, ratio), name in expected.items():
+        found = adapt.shipped_init(bands, ratio)
+        assert (found.stem if found else None) == name
 
 
 def test_four_bands_at_ratio_four_start_from_the_shipped_model(tmp_path):

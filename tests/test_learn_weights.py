@@ -21,12 +21,18 @@ SHIPPED = sorted(MODELS_DIR.glob("*.safetensors"))
 
 def test_models_are_shipped_with_a_card_each():
     assert SHIPPED and (MODELS_DIR / f"{DEFAULT_MODEL_NAME}.safetensors") in SHIPPED
+    kinds = set()
     for w in SHIPPED:
         model, info = load_model(w)
-        assert (model.config.bands, model.config.ratio) == (4, 4) and info["kind"] == "weights"
+        cfg = model.config
+        assert info["kind"] == "weights" and (cfg.bands, cfg.ratio) in {(4, 4), (8, 4), (4, 2), (3, 2)}
         card = w.with_suffix(".md").read_text()
-        assert w.name in card and "blue, green, red, NIR" in card and "## Reproduce" in card
-        assert f"\"highpass\": {model.config.highpass}" in card or f"'highpass': {model.config.highpass}" in card
+        assert w.name in card and "Bands, in this order:" in card and "## Reproduce" in card
+        assert cfg.bands != 4 or cfg.ratio != 4 or "blue, green, red, NIR" in card
+        assert f"\"highpass\": {cfg.highpass}" in card or f"'highpass': {cfg.highpass}" in card
+        if w.stem.startswith("base-"):  # a base model of --adapt: one of its kind, and it says what it buys
+            assert (cfg.bands, cfg.ratio) not in kinds and "## What it buys" in card and "## Limits" in card
+            kinds.add((cfg.bands, cfg.ratio))
 
 
 def test_default_model_resolves(monkeypatch):
