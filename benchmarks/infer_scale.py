@@ -1,7 +1,7 @@
 """Peak memory and throughput of `pansharp infer` on scenes of 1k², 4k² and 8k² pan pixels.
 
     .venv/bin/python benchmarks/infer_scale.py [--sizes 1024,4096,8192] [--methods model,hcs]
-        [--model PATH] [--window 1024] [--device cpu] [--co NAME=VALUE ...] [--label TEXT]
+        [--model PATH] [--window 1024] [--repeats 1] [--device cpu] [--co NAME=VALUE ...] [--label TEXT]
         [--out benchmarks/results]
 
 The scenes are made from the real pair ../shared/data/osman-urban (else a synthetic scene, and
@@ -11,7 +11,11 @@ large scenes need no warping) to the requested size, written as tiled uint16 Geo
 and wall time are recorded, beside the network's own forward rate on 256² tiles in this process
 (the same threads; the ceiling that `infer` end to end is compared with, issue 20). `--co` passes
 GDAL creation options to every `infer` (e.g. `NUM_THREADS=2`, `ZLEVEL=1`: to measure what the
-DEFLATE writing costs). The classical methods are compared with the bytes any method must move
+DEFLATE writing costs). The forward is measured just before and just after each run of a
+network (this machine's speed drifts by up to 1.7× between minutes) and the run is compared with
+their mean. Method `adapt` runs the default `infer --adapt` and reports its two parts, the
+learning (a fixed number of tiles: the same at every size) and the fusing (linear in the pixels),
+from the command's `--json` report; its "of forward" is the fusing's. The classical methods are compared with the bytes any method must move
 (the MS and pan samples read, the fused samples written, uncompressed): that count over the
 method's time, against two ceilings measured on the same bytes, a numpy copy in memory and the
 files' own read plus a write of the output's size through the OS (`dd`-like). Results go to OUT/infer_scale.jsonl and OUT/infer_scale.md (OUT/NAME.*
@@ -145,6 +149,7 @@ def main() -> None:
     ap.add_argument("--methods", default="model,hcs")
     ap.add_argument("--model", default=None)
     ap.add_argument("--window", type=int, default=1024)
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each infer; the median is kept")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--co", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--label", default="infer_scale")
@@ -164,22 +169,46 @@ def main() -> None:
                    "--window", str(args.window), "--device", args.device]
             for co in args.co:
                 cmd += ["--co", co]
-            cmd += (["--model", args.model] if args.model else []) if method == "model" else ["--method", method]
-            print("$ " + " ".join(cmd[1:]), flush=True)
-            if method == "model":  # measured beside each run, since the machine's speed drifts
-                fwd = forward_rate(args.model)
-                print(f"network forward, 256² tiles: {fwd:.2f} Mpx/s", flush=True)
-            res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
-            rss_kb, secs, rc = res.stdout.split()[-3:]
-            if int(rc) != 0:
-                sys.exit(f"infer failed: {res.stderr[-2000:]}")
-            row = {"size": size, "method": method, "window": args.window, "device": args.device,
-                   "peak_rss_mb": round(int(rss_kb) / 1024, 1), "seconds": round(float(secs), 1),
-                   "mpx_per_s": round(size * size / 1e6 / float(secs), 2), "co": args.co}
             if method == "model":
-                row |= {"forward_256_mpx_per_s": round(fwd, 3), "of_forward": round(row["mpx_per_s"] / fwd, 3)}
+                cmd += ["--model", args.model] if args.model else []
+            elif method == "adapt":
+                cmd += ["--adapt", "--json"] + (["--model", args.model] if args.model else [])
             else:
-                gbs = ceiling["bytes"] / float(secs) / 1e9
+                cmd += ["--method", method]
+            print("$ " + " ".join(cmd[1:]), flush=True)
+            runs = []
+            for _ in range(args.repeats):
+                net = method in ("model", "adapt")
+                fwd = forward_rate(args.model) if net else None  # beside each run: the machine's speed drifts
+                res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
+                body, _, last = res.stdout.rstrip("\n").rpartition("\n")
+                rss_kb, secs, rc = last.split()
+                if int(rc) != 0:
+                    sys.exit(f"infer failed: {res.stderr[-2000:]}")
+                after = forward_rate(args.model) if net else None
+                runs.append({"rss_kb": int(rss_kb), "secs": float(secs), "fwd": (fwd, after),
+                             "report": json.loads(body) if method == "adapt" else None})
+                print(f"  {float(secs):.1f} s" + (f"; network forward, 256² tiles: {fwd:.2f} Mpx/s before, "
+                                                  f"{after:.2f} after" if net else ""), flush=True)
+            run = sorted(runs, key=lambda r: r["secs"])[len(runs) // 2]  # the median run
+            secs = run["secs"]
+            row = {"size": size, "method": method, "window": args.window, "device": args.device,
+                   "peak_rss_mb": round(run["rss_kb"] / 1024, 1), "seconds": round(secs, 1),
+                   "mpx_per_s": round(size * size / 1e6 / secs, 2), "co": args.co, "repeats": args.repeats,
+                   "all_seconds": [round(r["secs"], 1) for r in runs]}
+            if method in ("model", "adapt"):
+                fwd = sum(run["fwd"]) / 2
+                rate = row["mpx_per_s"]
+                if method == "adapt":
+                    rep = run["report"]
+                    fuse = rep["seconds"]
+                    rate = round(size * size / 1e6 / fuse, 2)
+                    row |= {"learn_seconds": round(rep["adapted"]["seconds"], 1), "fuse_seconds": round(fuse, 1),
+                            "steps": rep["adapted"]["steps"], "fuse_mpx_per_s": rate}
+                row |= {"forward_256_mpx_per_s": round(fwd, 3), "forward_before_after": [round(f, 3) for f in run["fwd"]],
+                        "of_forward": round(rate / fwd, 3)}
+            else:
+                gbs = ceiling["bytes"] / secs / 1e9
                 row |= {"bytes": ceiling["bytes"], "gb_s": round(gbs, 4), "of_memcpy": round(gbs / ceiling["memcpy_gb_s"], 4),
                         "of_file_io": round(gbs / ceiling["file_gb_s"], 4),
                         "ceiling": {k: ceiling[k] for k in ("memcpy_gb_s", "file_gb_s")}}
@@ -197,11 +226,15 @@ def main() -> None:
     lines = [f"`pansharp infer` on {meta['source']} scenes, {meta['cpu']}, {meta['machine']}, torch "
              f"{meta['torch']} ({meta['threads']} threads), {meta['date']}, window {args.window}, device "
              f"{args.device}{co}; peak RSS of the infer process. \"of forward\": `infer` end to end against "
-             "the network's own forward on 256² tiles (best of 15, in the benchmark's process just before that run).", "",
-             "| pan pixels | method | peak RSS (MB) | time (s) | throughput (Mpx/s) | forward (Mpx/s) | of forward | "
-             "bytes moved, GB/s | of memcpy | of file I/O |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "the network's own forward on 256² tiles (best of 15, in the benchmark's process, just before and just "
+             "after that run: their mean); for `adapt` its fusing alone. `adapt` = the default `infer --adapt`: "
+             "learning + fusing seconds from its report.", "",
+             "| pan pixels | method | peak RSS (MB) | time (s) | learning + fusing (s) | throughput (Mpx/s) | "
+             "forward (Mpx/s) | of forward | bytes moved, GB/s | of memcpy | of file I/O |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     pct = (lambda r, k: format(r[k], ".1%") if k in r else "—")  # noqa: E731
-    lines += [f"| {r['size']}² | {r['method']} | {r['peak_rss_mb']} | {r['seconds']} | {r['mpx_per_s']} | "
+    parts = (lambda r: f"{r['learn_seconds']} + {r['fuse_seconds']}" if "learn_seconds" in r else "—")  # noqa: E731
+    lines += [f"| {r['size']}² | {r['method']} | {r['peak_rss_mb']} | {r['seconds']} | {parts(r)} | {r['mpx_per_s']} | "
               f"{r.get('forward_256_mpx_per_s', '—')} | {pct(r, 'of_forward')} | {r.get('gb_s', '—')} | {pct(r, 'of_memcpy')} | {pct(r, 'of_file_io')} |"
               for r in rows]
     ceil = [r for r in rows if "ceiling" in r]
