@@ -105,15 +105,34 @@ def test_the_learned_path_is_invariant_to_the_radiometric_scale(tmp_path, dtype,
     # (input_level / scene level). Measured: float32 exactly for powers of two and to 3e-7
     # relative otherwise; uint16 11-bit data scaled to 6 bits (a = 1/32) to 1.25 DN at most,
     # the rounding of the scaled inputs. Bounds: 1e-5 relative (float), 2 DN (uint16).
+    # From scratch (the 4-band x2 base model's sharper detail amplifies the inputs' rounding on
+    # integer data; its float path is checked in the test below).
     top = 1.0 if dtype == "float32" else 2047.0
     ms1, pan1 = _scene(tmp_path / "one", bands=4, ratio=2, size=64, dtype=dtype, scale=top)
     msa, pana = _scene(tmp_path / "a", bands=4, ratio=2, size=64, dtype=dtype, scale=top * a)
     for ms, pan, name in ((ms1, pan1, "f1"), (msa, pana, "fa")):
-        r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / f"{name}.tif"), *FAST, "-q"])
+        r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / f"{name}.tif"), *FAST, "-q",
+                                "--model", "scratch"])
         assert r.exit_code == 0, r.stderr
     f1, fa = (_read(tmp_path / f"{n}.tif")[0].astype(np.float64) for n in ("f1", "fa"))
     err = np.abs(fa - a * f1).max()
     assert err <= (1e-5 * np.abs(a * f1).max() if dtype == "float32" else 2.0), err
+
+
+@pytest.mark.parametrize("a", [1 / 32, 0.3])
+def test_a_base_model_start_is_invariant_to_the_radiometric_scale_too(tmp_path, a):
+    # The same from the shipped 4-band x2 base model, on float scenes peaking at 0.5: fused values
+    # above a float file's 1.0 are clipped (a few pixels overshoot from this start), which no
+    # scale-free rule could undo, so the scene keeps headroom.
+    ms1, pan1 = _scene(tmp_path / "one", bands=4, ratio=2, size=64, dtype="float32", scale=0.5)
+    msa, pana = _scene(tmp_path / "a", bands=4, ratio=2, size=64, dtype="float32", scale=0.5 * a)
+    for ms, pan, name in ((ms1, pan1, "f1"), (msa, pana, "fa")):
+        r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / f"{name}.tif"), *FAST,
+                                "--json"])
+        assert r.exit_code == 0, r.stderr
+        assert json.loads(r.stdout)["adapted"]["init"].startswith("base-landsat8-4band-x2")
+    f1, fa = (_read(tmp_path / f"{n}.tif")[0].astype(np.float64) for n in ("f1", "fa"))
+    assert np.abs(fa - a * f1).max() <= 1e-5 * np.abs(a * f1).max()
 
 
 def test_a_scene_no_shipped_model_fits_is_refused_naming_both_ways_out(tmp_path):
@@ -205,7 +224,7 @@ def test_infer_adapt_learns_and_fuses_in_bf16_when_asked(tmp_path, monkeypatch):
     r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--adapt", "--adapt-steps", "1",
                             "--adapt-tile", "32", "--device", "cpu", "--precision", "bf16"])
     assert r.exit_code == 0, r.stderr
-    assert "learning 20 to 120x slower" in r.stderr  # said on a CPU without hardware bfloat16
+    assert "learning about 18x slower" in r.stderr  # said on a CPU without hardware bfloat16
     _, tags, _, _ = _read(out)
     assert tags["PANSHARP_PRECISION"] == "bf16"
     assert json.loads(tags["PANSHARP_MODEL"])["adapt"]["options"]["precision"] == "bf16"

@@ -76,7 +76,7 @@ def notes(precision: str, device: torch.device | str, learning: bool = False) ->
     hardware bfloat16 is several times slower than fp32 (``learning``: far more so)."""
     if precision != "bf16" or torch.device(device).type != "cpu" or cpu_bf16_fast() is not False:
         return []
-    slower = ("fusing about 6.5x and learning 20 to 120x slower than fp32 on an AMD EPYC with AVX2 (measured)"
+    slower = ("fusing about 6.5x and learning about 18x slower than fp32 on an AMD EPYC with AVX2 (measured)"
               if learning else "about 6.5x slower than fp32 on an AMD EPYC with AVX2 (measured)")
     return [f"--precision bf16 on this CPU ({torch.backends.cpu.get_cpu_capability()}, no AMX-BF16 or "
             f"AVX512-BF16) is emulated: {slower}; bf16 pays only on CPUs with AMX or AVX512-BF16 and on GPUs"]
@@ -148,8 +148,8 @@ def training_layout() -> str:
 def memory_format(device: torch.device) -> torch.memory_format:
     """The layout for the network's convolutions now: :func:`training_layout` on a CPU with
     gradients on in float32, channels-last otherwise: also for bf16 learning, unless
-    ``$PANSHARP_TRAIN_LAYOUT`` says otherwise (on the AVX2 machine bf16 steps took 2.8 s
-    channels-last and 17.6 s in NCHW: ``benchmarks/bf16_steps.py``)."""
+    ``$PANSHARP_TRAIN_LAYOUT`` says otherwise (on the AVX2 machine bf16 steps took 3.0 s
+    channels-last and 17.8 s in NCHW: ``benchmarks/results/bf16_steps.md``)."""
     if device.type != "cpu" or not torch.is_grad_enabled():
         return torch.channels_last
     if torch.is_autocast_enabled("cpu") and not os.environ.get(LAYOUT_ENV, "").strip():
