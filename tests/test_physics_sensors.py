@@ -42,3 +42,17 @@ def test_a_geotiff_naming_its_satellite_is_recognised_by_its_tags(tmp_path):
         ds.update_tags(SATELLITEID="GE01")
     found = sensors.recognise(ms, pan)
     assert (found.sensor, found.path, found.tag) == ("GE1", pan, "SATELLITEID")
+
+
+def test_a_file_without_georeferencing_is_read_for_its_tags_without_a_python_warning(tmp_path):
+    # The tool says "not georeferenced" in its own note; rasterio's NotGeoreferencedWarning
+    # (two lines of Python on stderr) used to leak from here on every such pair.
+    import warnings
+
+    from conftest import write_tif
+
+    ms = write_tif(tmp_path / "ms.tif", np.ones((4, 8, 8), np.uint16), crs=None)
+    pan = write_tif(tmp_path / "pan.tif", np.ones((1, 32, 32), np.uint16), crs=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert sensors.recognise(ms, pan) is None

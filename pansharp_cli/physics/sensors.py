@@ -110,10 +110,10 @@ def recognise_tags(domains: dict[str, dict[str, str]], path: Path) -> Recognised
 
 def recognise(*paths: Path) -> Recognised | None:
     """The platform the first of ``paths`` (MS, then pan) names in its metadata, or None."""
-    import rasterio
+    from ..io.rasters import open_raster  # opened as every read opens them (no warning for a file without CRS)
 
     for path in paths:
-        with rasterio.open(path) as ds:
+        with open_raster(Path(path)) as ds:
             domains = {"": ds.tags(), "IMAGERY": ds.tags(ns="IMAGERY"), "IMD": ds.tags(ns="IMD")}
         found = recognise_tags(domains, Path(path))
         if found is not None:
