@@ -12,6 +12,7 @@ import rasterio
 import torch
 from typer.testing import CliRunner
 
+from pansharp_cli.errors import UsageError
 from pansharp_cli.learn import adapt
 from pansharp_cli.cli import app
 from pansharp_cli.physics.kernels import MTFSettings
@@ -409,3 +410,15 @@ def test_an_adapted_model_loaded_with_model_does_not_claim_to_adapt(tmp_path):
     assert r.exit_code == 0 and "adapted on the scene" in r.stderr, r.stderr
     r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "b.tif"), "--model", str(save)])
     assert r.exit_code == 0 and "adapted on the scene" not in r.stderr, r.stderr
+
+
+def test_several_tiles_per_step_learn_together_and_one_tile_is_the_default(tmp_path):
+    # batch > 1: each step's tiles go through the loss together; a separate adaptation (its key)
+    # whose first loss is the mean over the step's tiles.
+    pair = pair_scene(*_scene(tmp_path / "s", bands=3, ratio=2, size=64))
+    _, one, rep1 = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, tiles=4), "cpu")
+    _, four, rep4 = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, tiles=4, batch=4), "cpu")
+    assert one["adapt"]["options"]["batch"] == 1 and four["adapt"]["options"]["batch"] == 4
+    assert four["adapt"]["key"] != one["adapt"]["key"] and rep4.steps == 2 and rep4.first_loss != rep1.first_loss
+    with pytest.raises(UsageError, match="tiles per step 0"):
+        adapt.AdaptOptions(batch=0)

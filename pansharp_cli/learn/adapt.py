@@ -99,6 +99,7 @@ class AdaptOptions:
     balance: float = DEFAULT_BALANCE  # weight of losses.BandBalanceLoss (0: the paper's GDD + EI only)
     schedule: str = "constant"  # the learning rate over the steps (learn/schedule.py); no CLI option: a measured lever
     precision: str = "fp32"  # the network's arithmetic while it learns (precision.learning_network); no CLI option
+    batch: int = 1  # tiles per step (one EI transform for all of them); no CLI option: a measured lever
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -110,6 +111,8 @@ class AdaptOptions:
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise UsageError(f"learning rate {self.lr:g}: must be a finite number above 0")
 
+        if self.batch < 1:
+            raise UsageError(f"tiles per step {self.batch}: must be at least 1")
         if self.tile < 16 or self.tiles < 1:
             raise UsageError(f"adaptation needs tiles of at least 16 pixels (got {self.tile}) and at least one tile")
         if self.schedule not in SCHEDULES or (self.schedule != "constant" and self.minutes is not None):
@@ -408,7 +411,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                 if opts.schedule != "constant":
                     for g in st.optim.param_groups:
                         g["lr"] = learning_rate(opts.lr, opts.schedule, st.step, opts.steps)
-                _step(st, learner, tiles, loss, phys, dev, opts.seed)
+                _step(st, learner, tiles, loss, phys, dev, opts.seed, opts.batch)
                 between_steps = True
                 if checkpoint is not None and st.step % CHECKPOINT_EVERY == 0:
                     _save_state(checkpoint, key, now(), done=False)
@@ -447,17 +450,27 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
 
 
 def _step(st: _State, net: Callable[..., torch.Tensor], tiles: list[dict], loss, phys: list[TrainPhysics],
-          dev: torch.device, seed: int) -> None:
+          dev: torch.device, seed: int, batch: int = 1) -> None:
     """One optimiser step of ``st.net`` (called as ``net``: :func:`precision.learning_network`)
-    on the tile the seeded order gives step ``st.step``, under the physics of the tile's scene
-    (``phys[tile["scene"]]``)."""
-    epoch, within = divmod(st.step, len(tiles))
-    order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
-    t = tiles[int(order[within])]
-    masks = {k: t[k][None].to(dev) for k in ("ms_valid", "pan_valid") if k in t}
-    ctx = LossContext(net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys[t["scene"]], st.gen, st.dev_gen,
-                      **masks)
-    value = sum(loss(ctx).values())
+    on the ``batch`` tiles the seeded order gives step ``st.step`` (tile ``st.step·batch + k`` of
+    an endless sequence of seeded permutations), each under the physics of its scene
+    (``phys[tile["scene"]]``): the tiles of one scene go through the loss together (one EI
+    transform for them all), and the loss is the mean over the step's tiles."""
+    picked = []
+    for k in range(batch):
+        epoch, within = divmod(st.step * batch + k, len(tiles))
+        order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
+        picked.append(tiles[int(order[within])])
+    value = 0.0
+    for scene in sorted({t["scene"] for t in picked}):
+        group = [t for t in picked if t["scene"] == scene]
+        masks = {}
+        for key, image in (("ms_valid", "ms"), ("pan_valid", "pan")):
+            if any(key in t for t in group):
+                masks[key] = torch.stack([t[key] if key in t else torch.ones_like(t[image][:1]) for t in group]).to(dev)
+        ctx = LossContext(net, torch.stack([t["ms"] for t in group]).to(dev),
+                          torch.stack([t["pan"] for t in group]).to(dev), phys[scene], st.gen, st.dev_gen, **masks)
+        value = value + sum(loss(ctx).values()) * (len(group) / batch)
     if not torch.isfinite(value):
         raise PansharpError(f"adaptation diverged at step {st.step + 1} (loss {float(value)}); lower the learning "
                             "rate or check the scene")
