@@ -258,10 +258,10 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
 def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None, overwrite: bool = False,
                 progress: Callable[[int, int, float], None] | None = None, resumable: bool = True) -> MakeFuser:
     """A factory of fusers that first learn on each pair (:func:`adapt.adapt`), then fuse it
-    with what they learnt, both in ``opts.precision``; ``save`` also writes the adapted weights (``--adapt-save``). With
-    ``resumable``, the training checkpoints beside the output (:func:`adapt.checkpoint_path`),
-    so that the identical command continues a stopped run; the checkpoint goes once the output
-    is written."""
+    with what they learnt, both in ``opts.precision``; ``save`` also writes the adapted weights
+    (``--adapt-save``). With ``resumable``, the training checkpoints beside the output
+    (:func:`adapt.checkpoint_path`), so that the identical command continues a stopped run; the
+    checkpoint goes once the output is written."""
     from ..learn import adapt as adapt_mod
     from ..learn.device import resolve_device
 

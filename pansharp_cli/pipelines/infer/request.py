@@ -188,9 +188,10 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
         from ...learn.precision import notes as precision_notes
         from ...learn.precision import resolve as resolve_precision
 
-        precision, chosen = resolve_precision(req.precision, resolve_device(req.device))
-        check_precision(precision, resolve_device(req.device))
-        rep.notes(([chosen] if chosen else []) + precision_notes(precision, resolve_device(req.device), req.adapt))
+        dev = resolve_device(req.device)
+        precision, chosen = resolve_precision(req.precision, dev)
+        check_precision(precision, dev)
+        rep.notes(([chosen] if chosen else []) + precision_notes(precision, dev, req.adapt))
     if req.adapt:
         from ...learn.adapt import DEFAULT_BALANCE, DEFAULT_STEPS, DEFAULT_TILE, AdaptOptions, starting_weights
         from ...methods.fusers import adapt_fuser
