@@ -5,15 +5,21 @@
         [--work /tmp/pansharp-base] [--out benchmarks/results]
 
 Issue 20's lever "fewer steps from a better start" (base models per band count and ratio),
-judged where it can be: ../shared/data holds one scene of each kind besides 4 bands ×4, so each
-scene is cut in two halves along its rows (its columns where half the rows would leave the test
-half's reduced pan under one 128-px tile), on the MS grid so both halves stay aligned. The base
+judged where it can be: ../shared/data holds one real pair of each kind (4 bands ×4: osman-urban;
+8 bands ×4; 4 and 3 bands ×2), so each scene is cut in two halves along its rows (its columns where
+half the rows would leave the test half's reduced pan under one 128-px tile), on the MS grid so
+both halves stay aligned. osman-urban's halves are too small either way (200² MS): its test half's
+reduced pan is 200×100, so every adaptation on it, the 1,000-step reference included, learns on
+100-px tiles (``--adapt`` clamps its tile to the scene). ``--ship`` ships the three base models of
+:data:`BASE_NAMES`; for 4 bands ×4 the default model stays the start (it is the better one there). The base
 model learns on the *top* (left) half at full resolution (`learn.adapt.adapt`, from scratch, the
 default settings); the *bottom* (right) half is the test area, at reduced resolution under the protocol
 of benchmarks/physics_eval.py (degraded with its sensor's MTF by `pansharp prepare --mode
 reduced`; `--adapt` learns under its own estimate). On the test area it runs the default
 1,000-step adaptation from scratch (the reference quality), then each of `--steps` from scratch
-and from the base model, and scores ERGAS and SAM against the reference. The two halves are
+and from the base model (and from the shipped default model where it has the scene's band count and
+ratio: what ``--adapt`` starts from for 4 bands ×4), and scores ERGAS and SAM against
+the reference. The two halves are
 different ground of the same delivery (same sensor, date and light): the easiest case a base
 model meets, so a base model that does not help here will not help on another delivery.
 
@@ -111,6 +117,8 @@ def reduced(folder: Path, name: str) -> Path:
     return red
 
 
+# Shipped by --ship. Not osman-urban (4 bands ×4): from the default model --adapt learns better
+# there than from a base learnt on its other half (results/base_start.md), so it stays the start.
 BASE_NAMES = {"grip-wv2-8band": "base-wv2-8band-x4", "landsat8-reflectance": "base-landsat8-4band-x2",
               "landsat89-dn": "base-landsat89-3band-x2"}
 BAND_ORDER = {"grip-wv2-8band": "**coastal, blue, green, yellow, red, red edge, NIR1, NIR2** (WorldView-2's order, "
@@ -190,9 +198,20 @@ learns under its own estimate, never told the degradation), ERGAS and SAM agains
     return dest
 
 
+def default_start(base_file: Path) -> Path | None:
+    """The shipped default model when it has the band count and ratio of ``base_file``'s model."""
+    from pansharp_cli.learn.weights import default_model, load_model
+
+    ref, _ = load_model(base_file)
+    path = default_model()
+    net, _ = load_model(path)
+    same = (net.config.bands, net.config.ratio) == (ref.config.bands, ref.config.ratio)
+    return path if same else None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenes", default="grip-wv2-8band,landsat8-reflectance,landsat89-dn")
+    ap.add_argument("--scenes", default="osman-urban,grip-wv2-8band,landsat8-reflectance,landsat89-dn")
     ap.add_argument("--base-steps", type=int, default=1000)
     ap.add_argument("--steps", default="150,300")
     ap.add_argument("--base-options", nargs="*", default=[], metavar="JSON",
@@ -214,9 +233,12 @@ def main() -> None:
         configs = [("scratch", {"steps": 1000})] + [
             (start, {"steps": int(n)}) for n in args.steps.split(",") for start in ("scratch", "base")
             if (start, int(n)) != ("scratch", 1000)] + [("base", json.loads(x)) for x in args.base_options]
+        default = default_start(base_file)
+        if default is not None:
+            configs += [("default", {"steps": int(n)}) for n in args.steps.split(",")]
         ref = None
         for start, extra in configs:
-            fields = extra | {"init": "scratch" if start == "scratch" else str(base_file)}
+            fields = extra | {"init": {"scratch": "scratch", "default": str(default)}.get(start, str(base_file))}
             steps = fields["steps"]
             tag = "_".join(f"{k}{v}" for k, v in extra.items() if k != "steps")
             out = args.work / name / f"{start}_{steps}{'_' + tag if tag else ''}.tif"
@@ -237,7 +259,8 @@ def main() -> None:
              "Made by `" + shlex.join(["python", "benchmarks/base_start.py", *sys.argv[1:]]) + "` (its docstring: the "
              "protocol). Base: learnt on the top (left) half at full resolution; test: the other half at reduced "
              "resolution, degradation blur ≠ learning blur. vs 1,000: relative to 1,000 steps from scratch on the "
-             "test half.", "",
+             "test half. default: from the shipped default model (where it has the scene's band count and ratio: "
+             "4 bands ×4). osman-urban's test half learns on 100-px tiles (its reduced pan is 200×100).", "",
              "| scene | start | steps | learning s | ERGAS | SAM° | ERGAS vs 1,000 | SAM vs 1,000 |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -248,7 +271,7 @@ def main() -> None:
     (args.out / "base_start.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     if args.ship is not None:
-        for name in args.scenes.split(","):
+        for name in (n for n in args.scenes.split(",") if n in BASE_NAMES):
             ship(name, args.work / name / "base.safetensors", rows, args.ship,
                  shlex.join(["python", "benchmarks/base_start.py", *sys.argv[1:]]))
 
