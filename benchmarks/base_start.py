@@ -8,9 +8,10 @@ Issue 20's lever "fewer steps from a better start" (base models per band count a
 judged where it can be: ../shared/data holds one real pair of each kind (4 bands ×4: osman-urban;
 8 bands ×4; 4 and 3 bands ×2), so each scene is cut in two halves along its rows (its columns where
 half the rows would leave the test half's reduced pan under one 128-px tile), on the MS grid so
-both halves stay aligned. osman-urban's halves are too small either way (200² MS): its test half's
-reduced pan is 200×100, so every adaptation on it, the 1,000-step reference included, learns on
-100-px tiles (``--adapt`` clamps its tile to the scene). ``--ship`` ships the three base models of
+both halves stay aligned. osman-urban is cut at MS row 128 instead (:data:`CUTS`): the default
+model learnt on the rows above, so the rows below are ground none of the starts has seen; its
+test area's reduced pan is 72×200, so every adaptation on it, the 1,000-step reference included,
+learns on 72-px tiles (``--adapt`` clamps its tile to the scene). ``--ship`` ships the three base models of
 :data:`BASE_NAMES`; for 4 bands ×4 the default model stays the start (it is the better one there). The base
 model learns on the *top* (left) half at full resolution (`learn.adapt.adapt`, from scratch, the
 default settings); the *bottom* (right) half is the test area, at reduced resolution under the protocol
@@ -47,13 +48,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 MIN_SIDE = 128  # the test half's reduced pan must hold one tile of --adapt's default size
+# Scenes cut elsewhere than in halves: (along "rows" or "cols", the first MS row or column of the
+# test area). The default model learnt on osman-urban's pan rows 0-511 (MS rows 0-127, its card):
+# its test area is the rows it never saw, so the default model's start is judged on unseen ground.
+CUTS = {"osman-urban": ("rows", 128)}
 
 
 def halves(name: str, work: Path) -> dict[str, Path]:
     """The scene's two halves as GeoTIFFs with the source's profile, tags and band descriptions,
     made once: ``top``/``bottom`` along the MS rows, or ``left``/``right`` along its columns when
-    half the rows would leave the test half's reduced pan under :data:`MIN_SIDE` pixels; the
-    first is the base's area, the second the test area."""
+    half the rows would leave the test half's reduced pan under :data:`MIN_SIDE` pixels, or where
+    :data:`CUTS` says; the first is the base's area, the second the test area."""
     import rasterio
     from rasterio.windows import Window
 
@@ -61,10 +66,12 @@ def halves(name: str, work: Path) -> dict[str, Path]:
     out = {}
     with rasterio.open(src / "ms.tif") as ms, rasterio.open(src / "pan.tif") as pan:
         ratio = round(pan.height / ms.height)
-        by_rows = ms.height // 2 >= MIN_SIDE
+        along, cut = CUTS.get(name, ("rows" if ms.height // 2 >= MIN_SIDE else "cols", None))
+        by_rows = along == "rows"
         n = ms.height if by_rows else ms.width
+        cut = n // 2 if cut is None else cut
         names = ("top", "bottom") if by_rows else ("left", "right")
-        for part, (r0, r1) in zip(names, ((0, n // 2), (n // 2, n))):
+        for part, (r0, r1) in zip(names, ((0, cut), (cut, n))):
             folder = work / name / part
             out["base" if part == names[0] else "test"] = folder
             if (folder / "pan.tif").is_file():
@@ -260,7 +267,8 @@ def main() -> None:
              "protocol). Base: learnt on the top (left) half at full resolution; test: the other half at reduced "
              "resolution, degradation blur ≠ learning blur. vs 1,000: relative to 1,000 steps from scratch on the "
              "test half. default: from the shipped default model (where it has the scene's band count and ratio: "
-             "4 bands ×4). osman-urban's test half learns on 100-px tiles (its reduced pan is 200×100).", "",
+             "4 bands ×4). osman-urban is cut at MS row 128, below the rows the default model learnt on; its test "
+             "area learns on 72-px tiles (its reduced pan is 72×200).", "",
              "| scene | start | steps | learning s | ERGAS | SAM° | ERGAS vs 1,000 | SAM vs 1,000 |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
