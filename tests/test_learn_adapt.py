@@ -422,3 +422,45 @@ def test_several_tiles_per_step_learn_together_and_one_tile_is_the_default(tmp_p
     assert four["adapt"]["key"] != one["adapt"]["key"] and rep4.steps == 2 and rep4.first_loss != rep1.first_loss
     with pytest.raises(UsageError, match="tiles per step 0"):
         adapt.AdaptOptions(batch=0)
+
+
+def test_held_out_tiles_share_no_pixel_with_the_learning_ones():
+    side = 32
+    grid = [{"pan": torch.zeros(1, side, side), "origin": (y, x)} for y in range(0, 128, 16) for x in range(0, 128, 16)]
+    learn, out = adapt.split_holdout(grid, 10, 2)
+    assert out == grid[-2:] and len(learn) == 10
+    for t in learn:
+        assert all(abs(t["origin"][0] - h["origin"][0]) >= side or abs(t["origin"][1] - h["origin"][1]) >= side
+                   for h in out)
+    assert adapt.split_holdout(grid, 5, 0) == (grid[:5], [])
+    assert adapt.split_holdout(grid[:2], 5, 2)[1] == []  # nothing left to learn from: none held out
+
+
+def test_a_plateau_is_patience_losses_none_one_percent_under_the_best():
+    assert not adapt.plateaued([1.0, 0.9, 0.8], 2)
+    assert not adapt.plateaued([1.0, 0.9, 0.895], 2)
+    assert adapt.plateaued([1.0, 0.9, 0.895, 0.95], 2)
+    assert adapt.plateaued([1.0, 0.995], 1) and not adapt.plateaued([], 1)
+
+
+def test_held_out_tiles_stop_the_learning_on_a_plateau_and_resume_with_it(tmp_path, monkeypatch):
+    from pansharp_cli.errors import PansharpError
+
+    monkeypatch.setattr(adapt, "HOLDOUT_EVERY", 2)
+    pair = pair_scene(*_scene(tmp_path / "s", bands=3, ratio=2, size=128))
+    opts = adapt.AdaptOptions(steps=300, tile=32, tiles=4, holdout=2, patience=1, init="scratch")
+    ck = tmp_path / "ck.safetensors"
+    _, info, rep = adapt.adapt([pair], MTFSettings(), opts, "cpu", checkpoint=ck)
+    assert rep.stopped_by == "holdout" and rep.steps < 300 and rep.steps % 2 == 0 and rep.held_tiles == 2
+    assert len(rep.held) == rep.steps // 2 + 1 and rep.held[0] > min(rep.held)
+    assert adapt.plateaued(rep.held, 1) and not adapt.plateaued(rep.held[:-1], 1)
+    assert info["adapt"]["report"]["stopped_by"] == "holdout"
+    _, _, again = adapt.adapt([pair], MTFSettings(), opts, "cpu", checkpoint=ck)  # the finished checkpoint
+    assert (again.steps, again.held) == (rep.steps, rep.held)
+    _, off, rep0 = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, tiles=4), "cpu")
+    assert rep0.held == [] and rep0.held_tiles == 0 and rep0.stopped_by == "steps"
+    small = pair_scene(*_scene(tmp_path / "t", bands=3, ratio=2, size=32))
+    with pytest.raises(PansharpError, match="too small to hold 2 tiles"):
+        adapt.adapt([small], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, holdout=2), "cpu")
+    with pytest.raises(UsageError, match="not minutes"):
+        adapt.AdaptOptions(holdout=2, minutes=1.0)

@@ -25,6 +25,11 @@ The method needs no ground truth, so it can learn on the very scene a user wants
    the detail only through the synthetic pan, so bands with a small SRF weight drift at full
    resolution (colour halos on Landsat-8/9 and WorldView); the prior keeps each band's detail
    close to one relative modulation.
+5. **Held-out tiles** (``holdout`` > 0, a library option): that many more windows, sharing no
+   pixel with the learning ones (:func:`split_holdout`), are kept out of the learning; their loss
+   (:func:`held_loss`) is taken at step 0 and every :data:`HOLDOUT_EVERY` steps, and the learning
+   stops before ``steps`` when ``patience`` of them in a row are not :data:`HOLDOUT_GAIN` under the
+   best (:func:`plateaued`; ``stopped_by`` "holdout").
 
 The result is an ordinary model: :func:`save` writes it as safetensors + JSON, ``--model``
 reads it back for the other scenes of a delivery.
@@ -76,6 +81,8 @@ DEFAULT_BALANCE = BALANCE_WEIGHT  # weight of the band-balance prior: one consta
 SRF_CHOICES = ("regress", "average", "fixed")
 CHECKPOINT_EVERY = 50  # steps between the checkpoints of a resumable adaptation
 SEED_MAX = 2**63 - 1  # torch's generators take seeds in [0, 2**63)
+HOLDOUT_EVERY = CHECKPOINT_EVERY  # steps between two losses of the held-out tiles (a checkpoint holds them all)
+HOLDOUT_GAIN = 0.01  # a held-out loss counts as better when it is at least 1 % under the best so far
 Progress = Callable[[int, int, float], None]  # (step, total, loss)
 
 
@@ -100,6 +107,8 @@ class AdaptOptions:
     schedule: str = "constant"  # the learning rate over the steps (learn/schedule.py); no CLI option: a measured lever
     precision: str = "fp32"  # the network's arithmetic while it learns (precision.learning_network); no CLI option
     batch: int = 1  # tiles per step (one EI transform for all of them); no CLI option: a measured lever
+    holdout: int = 0  # tiles kept out of learning to stop on a plateau of their loss (0: stop by steps); no CLI option
+    patience: int = 2  # held-out losses in a row without a better one (HOLDOUT_GAIN) that stop the learning
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -113,6 +122,11 @@ class AdaptOptions:
 
         if self.batch < 1:
             raise UsageError(f"tiles per step {self.batch}: must be at least 1")
+        if self.holdout < 0 or self.patience < 1:
+            raise UsageError(f"held-out tiles {self.holdout} and patience {self.patience}: need holdout >= 0 and "
+                             "patience >= 1")
+        if self.holdout and self.minutes is not None:
+            raise UsageError("held-out tiles stop the learning on a plateau: give a number of steps, not minutes")
         if self.tile < 16 or self.tiles < 1:
             raise UsageError(f"adaptation needs tiles of at least 16 pixels (got {self.tile}) and at least one tile")
         if self.schedule not in SCHEDULES or (self.schedule != "constant" and self.minutes is not None):
@@ -147,9 +161,11 @@ class AdaptReport:
     levels: list[float]
     input_level: float
     srf: list[float]
-    stopped_by: str  # "steps" or "minutes"
+    stopped_by: str  # "steps", "minutes" or "holdout" (a plateau of the held-out tiles' loss)
     curve: list[float] = field(default_factory=list)  # mean loss over each block of curve_every steps
     curve_every: int = 1
+    held: list[float] = field(default_factory=list)  # loss of the held-out tiles every HOLDOUT_EVERY steps
+    held_tiles: int = 0
 
     def describe(self) -> dict:
         out = {k: (round(v, 6) if isinstance(v, float) else v) for k, v in asdict(self).items()}
@@ -179,7 +195,7 @@ def sample_tiles(pair: ScenePair, gain: float, side: int, count: int, seed: int)
     :data:`MAX_INVALID` of their MS or pan pixels invalid (nodata, NaN, outside the MS).
 
     Returns dicts of ``ms`` ``(C, side/r, side/r)`` and ``pan`` ``(1, side, side)`` float32
-    tensors multiplied by ``gain``; a window with invalid pixels also has ``ms_valid`` and
+    tensors multiplied by ``gain``, and ``origin`` ``(row, col)`` in pan pixels; a window with invalid pixels also has ``ms_valid`` and
     ``pan_valid`` ``(1, h, w)`` float masks, and its invalid pixels hold the window's valid mean
     (fillers: the losses ignore them, :class:`losses.LossContext`). Windows without invalid
     pixels come first. Candidates: the grid of stride ``side`` and the same grid shifted by half
@@ -197,12 +213,58 @@ def sample_tiles(pair: ScenePair, gain: float, side: int, count: int, seed: int)
             pan, pv = reader.read_pan(Window(x, y, side, side))
             ms, mv = reader.read_ms(Window(x // r, y // r, side // r, side // r))
             if pv.all() and mv.all():
-                clean.append({"ms": torch.from_numpy(ms) * gain, "pan": torch.from_numpy(pan) * gain})
+                clean.append({"ms": torch.from_numpy(ms) * gain, "pan": torch.from_numpy(pan) * gain, "origin": (y, x)})
                 if len(clean) == count:
                     break
             elif 1 - pv.mean() <= MAX_INVALID and 1 - mv.mean() <= MAX_INVALID:
-                holed.append(_filled(ms, mv, pan, pv, gain))
+                holed.append(_filled(ms, mv, pan, pv, gain) | {"origin": (y, x)})
     return (clean + holed)[:count]
+
+
+def split_holdout(tiles: list[dict], count: int, held: int) -> tuple[list[dict], list[dict]]:
+    """``(learning, held_out)``: the last ``held`` of ``tiles`` (from :func:`sample_tiles`) are
+    held out, and up to ``count`` of the others, in their order, learn; a window that overlaps a
+    held-out one by any pixel is used by neither, so the held-out loss judges ground the network
+    never learnt from."""
+    if held <= 0:
+        return tiles[:count], []
+    out = tiles[-held:] if len(tiles) > held else []
+
+    def overlaps(a: dict, b: dict) -> bool:
+        side = a["pan"].shape[-1]
+        return abs(a["origin"][0] - b["origin"][0]) < side and abs(a["origin"][1] - b["origin"][1]) < side
+
+    learn = [t for t in tiles[: len(tiles) - len(out)] if not any(overlaps(t, h) for h in out)]
+    return learn[:count], out
+
+
+def plateaued(held: list[float], patience: int, gain: float = HOLDOUT_GAIN) -> bool:
+    """True when the last ``patience`` of the held-out losses ``held`` (in order) were none of
+    them at least ``gain`` (relative) under the best loss before them."""
+    best, since = math.inf, 0
+    for v in held:
+        if v < best * (1 - gain):
+            best, since = v, 0
+        else:
+            since += 1
+    return since >= patience
+
+
+def held_loss(net: Callable[..., torch.Tensor], held: list[dict], loss, phys: list[TrainPhysics],
+              dev: torch.device, seed: int) -> float:
+    """The mean loss of the ``held`` tiles, without gradients, under EI transforms and noise drawn
+    afresh from ``seed`` at every call (the same draws each time, so two calls differ only by the
+    network)."""
+    gen = torch.Generator().manual_seed(seed + 3)
+    dev_gen = torch.Generator(device=dev).manual_seed(seed + 4)
+    total = 0.0
+    with torch.no_grad():
+        for t in held:
+            masks = {k: t[k][None].to(dev) for k in ("ms_valid", "pan_valid") if k in t}
+            ctx = LossContext(net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys[t["scene"]], gen, dev_gen,
+                              **masks)
+            total += float(sum(loss(ctx).values()))
+    return total / len(held)
 
 
 def _filled(ms: np.ndarray, mv: np.ndarray, pan: np.ndarray, pv: np.ndarray, gain: float) -> dict:
@@ -302,6 +364,7 @@ class _State:
     step: int = 0
     losses: list[float] = field(default_factory=list)
     seconds: float = 0.0  # training time before this process (for --adapt-minutes)
+    held: list[float] = field(default_factory=list)  # the held-out tiles' loss at steps 0, HOLDOUT_EVERY, ...
 
 
 def _save_state(path: Path, key: str, st: _State, done: bool) -> None:
@@ -310,7 +373,8 @@ def _save_state(path: Path, key: str, st: _State, done: bool) -> None:
     tensors = checkpoint.prefixed("model", st.net.state_dict())
     t_opt, m_opt = checkpoint.optimizer_tensors(st.optim, "optim")
     tensors |= t_opt | {"rng.gen": st.gen.get_state(), "rng.dev_gen": st.dev_gen.get_state().cpu(),
-                        "losses": torch.tensor(st.losses, dtype=torch.float64)}
+                        "losses": torch.tensor(st.losses, dtype=torch.float64),
+                        "held": torch.tensor(st.held, dtype=torch.float64)}
     checkpoint.save(path, tensors, {"kind": "adapt-checkpoint", "key": key, "step": st.step, "done": done,
                                     "seconds": st.seconds, "optim": m_opt, "model": st.net.config.to_dict()})
 
@@ -329,6 +393,7 @@ def _load_state(path: Path, key: str, st: _State) -> bool:
     st.dev_gen.set_state(tensors["rng.dev_gen"])
     st.step, st.seconds = int(meta["step"]), float(meta.get("seconds", 0.0))
     st.losses = [float(v) for v in tensors["losses"]]
+    st.held = [float(v) for v in tensors["held"]] if "held" in tensors else []
     return True
 
 
@@ -362,10 +427,16 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     net, init, input_level, init_file = _initial_model(opts, bands, ratio, side)
     levels = [scene_level(p) for p in pairs]
     per_scene = max(1, math.ceil(opts.tiles / len(pairs)))
-    tiles = []
+    per_held = math.ceil(opts.holdout / len(pairs))
+    tiles, held = [], []
     for k, (p, level) in enumerate(zip(pairs, levels, strict=True)):
-        tiles += [t | {"scene": k} for t in sample_tiles(p, input_level / level, side, per_scene, opts.seed + k)]
-    tiles = tiles[: opts.tiles]
+        drawn = sample_tiles(p, input_level / level, side, per_scene + 4 * per_held, opts.seed + k)
+        mine, out = split_holdout([t | {"scene": k} for t in drawn], per_scene, per_held)
+        if per_held and (len(out) < per_held or not mine):
+            raise PansharpError(f"{p.pan_path}: too small to hold {per_held} tiles of {side}×{side} out of the learning "
+                                f"and still learn ({len(drawn)} windows): stop by steps instead")
+        tiles, held = tiles + mine, held + out
+    tiles, held = tiles[: opts.tiles], held[: opts.holdout]
     if not tiles:
         raise PansharpError(f"{first.pan_path}: no {side}×{side} window with at most {MAX_INVALID:.0%} nodata to learn "
                             "from (a smaller --adapt-tile finds room between the holes)")
@@ -399,12 +470,21 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     budget = 60 * opts.minutes if opts.minutes is not None else math.inf
     total = opts.steps if opts.minutes is None else 10**9
     stopped = "minutes" if st.step < total and st.seconds >= budget else "steps"
+
+    def judge() -> None:  # the held-out loss, every HOLDOUT_EVERY steps (once: a resumed run has it)
+        if held and st.step % HOLDOUT_EVERY == 0 and len(st.held) <= st.step // HOLDOUT_EVERY:
+            st.held.append(held_loss(learner, held, loss, phys, dev, opts.seed))
+
     between_steps = True
     try:
         with signals.deferred() as stop:
+            judge()
             while st.step < total:
                 if now().seconds >= budget:
                     stopped = "minutes"
+                    break
+                if held and plateaued(st.held, opts.patience):
+                    stopped = "holdout"
                     break
                 stop.check()
                 between_steps = False
@@ -412,6 +492,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                     for g in st.optim.param_groups:
                         g["lr"] = learning_rate(opts.lr, opts.schedule, st.step, opts.steps)
                 _step(st, learner, tiles, loss, phys, dev, opts.seed, opts.batch)
+                judge()
                 between_steps = True
                 if checkpoint is not None and st.step % CHECKPOINT_EVERY == 0:
                     _save_state(checkpoint, key, now(), done=False)
@@ -436,7 +517,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     k = max(1, min(50, step // 10))  # one tile's loss is noisy: report means over the first and last k steps
     report = AdaptReport(step, st.seconds, sum(losses[:k]) / k, sum(losses[-k:]) / k, opts.seed, init,
                          len(tiles), side, levels, input_level, [float(v) for v in srf], stopped,
-                         *loss_curve(losses))
+                         *loss_curve(losses), [float(f"{v:.6g}") for v in st.held], len(held))
     info = {"id": "adapted", "input_level": input_level,
             "physics": {"ratio": ratio, "mtf": m.describe(bands), "gain": opts.gain, "noisy": gain > 0,
                         "srf_mode": opts.srf, "srf": report.srf,
