@@ -464,3 +464,24 @@ def test_held_out_tiles_stop_the_learning_on_a_plateau_and_resume_with_it(tmp_pa
         adapt.adapt([small], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, holdout=2), "cpu")
     with pytest.raises(UsageError, match="not minutes"):
         adapt.AdaptOptions(holdout=2, minutes=1.0)
+
+
+def test_a_crop_keeps_the_ms_under_its_pan_and_smaller_tiles_early_learn():
+    pan = torch.arange(64.0 * 64).reshape(1, 64, 64)
+    ms = torch.nn.functional.avg_pool2d(pan[None], 4)[0].repeat(3, 1, 1)  # each MS pixel: the mean of its 4×4 pan pixels
+    tile = {"pan": pan, "ms": ms, "pan_valid": torch.ones(1, 64, 64), "origin": (0, 0)}
+    for seed in range(5):
+        c = adapt.crop_tile(tile, 32, 4, seed)
+        assert c["pan"].shape == (1, 32, 32) and c["ms"].shape == (3, 8, 8) and c["pan_valid"].shape == (1, 32, 32)
+        assert torch.allclose(torch.nn.functional.avg_pool2d(c["pan"][None], 4)[0], c["ms"][:1])
+    assert adapt.crop_tile(tile, 64, 4, 0) is tile
+
+
+def test_smaller_tiles_early_are_an_adaptation_of_their_own(tmp_path):
+    pair = pair_scene(*_scene(tmp_path / "s", bands=3, ratio=2, size=64))
+    _, whole, rep = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=64, tiles=2), "cpu")
+    opts = adapt.AdaptOptions(steps=2, tile=64, tiles=2, early_tile=32, early_steps=1)
+    _, early, rep_e = adapt.adapt([pair], MTFSettings(), opts, "cpu")
+    assert early["adapt"]["key"] != whole["adapt"]["key"] and rep_e.steps == 2 and rep_e.first_loss != rep.first_loss
+    with pytest.raises(UsageError, match="smaller tiles early"):
+        adapt.AdaptOptions(early_tile=128, early_steps=10)

@@ -31,6 +31,10 @@ The method needs no ground truth, so it can learn on the very scene a user wants
    stops before ``steps`` when ``patience`` of them in a row are not :data:`HOLDOUT_GAIN` under the
    best (:func:`plateaued`; ``stopped_by`` "holdout").
 
+6. **Smaller tiles early** (``early_tile`` and ``early_steps``, a library option): the first
+   ``early_steps`` steps learn on crops of ``early_tile`` pan pixels of their tiles
+   (:func:`crop_tile`), cheaper steps while the network is far from the scene.
+
 The result is an ordinary model: :func:`save` writes it as safetensors + JSON, ``--model``
 reads it back for the other scenes of a delivery.
 
@@ -109,6 +113,8 @@ class AdaptOptions:
     batch: int = 1  # tiles per step (one EI transform for all of them); no CLI option: a measured lever
     holdout: int = 0  # tiles kept out of learning to stop on a plateau of their loss (0: stop by steps); no CLI option
     patience: int = 2  # held-out losses in a row without a better one (HOLDOUT_GAIN) that stop the learning
+    early_tile: int = 0  # pan pixels of the crops the first early_steps steps learn on (0: whole tiles); no CLI option
+    early_steps: int = 0
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -125,6 +131,9 @@ class AdaptOptions:
         if self.holdout < 0 or self.patience < 1:
             raise UsageError(f"held-out tiles {self.holdout} and patience {self.patience}: need holdout >= 0 and "
                              "patience >= 1")
+        if self.early_steps < 0 or (self.early_steps and not 16 <= self.early_tile < self.tile):
+            raise UsageError(f"smaller tiles early ({self.early_tile} px for {self.early_steps} steps): need at least "
+                             f"16 px and fewer than the tile's {self.tile}")
         if self.holdout and self.minutes is not None:
             raise UsageError("held-out tiles stop the learning on a plateau: give a number of steps, not minutes")
         if self.tile < 16 or self.tiles < 1:
@@ -419,8 +428,9 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     mtfs = [mtf_for_pair(mtf, p) for p in pairs]  # each scene's own physics (a delivery may mix sensors)
     m = mtfs[0]
     side = min(_tile_side(p, opts.tile) for p in pairs)
+    crop = min(side, opts.early_tile - opts.early_tile % ratio) if opts.early_steps else side
     for p, mk in zip(pairs, mtfs, strict=True):
-        mk.check_fits((side, side), bands, p.pan_path)
+        mk.check_fits((crop, crop), bands, p.pan_path)
     for p in pairs:  # the file at fault is named: an MS without data, before the pan's level
         with SceneReader(p) as reader:
             check_ms_has_data(reader, p)
@@ -491,7 +501,8 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                 if opts.schedule != "constant":
                     for g in st.optim.param_groups:
                         g["lr"] = learning_rate(opts.lr, opts.schedule, st.step, opts.steps)
-                _step(st, learner, tiles, loss, phys, dev, opts.seed, opts.batch)
+                _step(st, learner, tiles, loss, phys, dev, opts.seed, opts.batch,
+                      crop if st.step < opts.early_steps else side)
                 judge()
                 between_steps = True
                 if checkpoint is not None and st.step % CHECKPOINT_EVERY == 0:
@@ -530,18 +541,39 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     return net, info, report
 
 
+def crop_tile(tile: dict, side: int, ratio: int, seed: int) -> dict:
+    """``tile`` (from :func:`sample_tiles`) cut to ``side`` pan pixels at an offset drawn from
+    ``seed``, aligned to ``ratio`` so that its MS stays the LR-MS under its pan; the whole tile
+    when ``side`` is its own."""
+    full = tile["pan"].shape[-1]
+    if side >= full:
+        return tile
+    g = torch.Generator().manual_seed(seed)
+    oy, ox = (int(v) * ratio for v in torch.randint(0, (full - side) // ratio + 1, (2,), generator=g))
+    out = dict(tile)
+    for key, scale in (("pan", 1), ("pan_valid", 1), ("ms", ratio), ("ms_valid", ratio)):
+        if key in tile:
+            out[key] = tile[key][..., oy // scale:(oy + side) // scale, ox // scale:(ox + side) // scale]
+    return out
+
+
 def _step(st: _State, net: Callable[..., torch.Tensor], tiles: list[dict], loss, phys: list[TrainPhysics],
-          dev: torch.device, seed: int, batch: int = 1) -> None:
+          dev: torch.device, seed: int, batch: int = 1, side: int | None = None) -> None:
     """One optimiser step of ``st.net`` (called as ``net``: :func:`precision.learning_network`)
     on the ``batch`` tiles the seeded order gives step ``st.step`` (tile ``st.step·batch + k`` of
     an endless sequence of seeded permutations), each under the physics of its scene
     (``phys[tile["scene"]]``): the tiles of one scene go through the loss together (one EI
-    transform for them all), and the loss is the mean over the step's tiles."""
+    transform for them all), and the loss is the mean over the step's tiles. With ``side``
+    under the tiles' own, each learns on a crop of that many pan pixels (:func:`crop_tile`, drawn
+    from the seed and the step)."""
     picked = []
     for k in range(batch):
         epoch, within = divmod(st.step * batch + k, len(tiles))
         order = torch.randperm(len(tiles), generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
         picked.append(tiles[int(order[within])])
+    if side is not None:
+        ratio = phys[0].ratio
+        picked = [crop_tile(t, side, ratio, (seed * 7_919 + st.step * batch + k) % 2**63) for k, t in enumerate(picked)]
     value = 0.0
     for scene in sorted({t["scene"] for t in picked}):
         group = [t for t in picked if t["scene"] == scene]
