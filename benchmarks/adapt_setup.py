@@ -37,7 +37,7 @@ import torch
 out = {"import torch": time.perf_counter() - t}
 t = time.perf_counter()
 from pansharp_cli.io.pairing import pair_scene, scene_level
-from pansharp_cli.learn import adapt
+from pansharp_cli.learn import adapt, tiles as tiles_mod
 from pansharp_cli.physics import spectral
 from pansharp_cli.physics.kernels import MTFSettings
 from pansharp_cli.physics.mtf_estimate import mtf_for_pair
@@ -52,10 +52,10 @@ def timed(name, fn):
 pair = timed("pairing", lambda: pair_scene(sys.argv[1] + "/ms.tif", sys.argv[1] + "/pan.tif"))
 opts = adapt.AdaptOptions(steps=1)
 mtf = timed("MTF estimate", lambda: mtf_for_pair(MTFSettings(estimate=True), pair))
-side = adapt._tile_side(pair, opts.tile)
+side = tiles_mod.tile_side(pair, opts.tile)
 net, _, input_level, _ = timed("network's start", lambda: adapt._initial_model(opts, pair.bands, pair.ratio, side))
 level = timed("scene level", lambda: scene_level(pair))
-tiles = timed("tiles", lambda: adapt.sample_tiles(pair, input_level / level, side, opts.tiles, opts.seed))
+tiles = timed("tiles", lambda: tiles_mod.sample_tiles(pair, input_level / level, side, opts.tiles, opts.seed))
 timed("SRF", lambda: spectral.srf_for_tiles(opts.srf, pair.bands, tiles, mtf, None))
 timed("first Adam (imports torch._dynamo)", lambda: torch.optim.Adam(net.parameters(), lr=1e-3))
 print(json.dumps(out))

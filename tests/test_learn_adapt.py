@@ -13,7 +13,7 @@ import torch
 from typer.testing import CliRunner
 
 from pansharp_cli.errors import UsageError
-from pansharp_cli.learn import adapt
+from pansharp_cli.learn import adapt, stopping, tiles
 from pansharp_cli.cli import app
 from pansharp_cli.physics.kernels import MTFSettings
 from pansharp_cli.io.pairing import lr_grid_transform, pair_scene
@@ -239,10 +239,10 @@ def test_tiles_skip_nodata_and_memory_is_bounded_by_the_tile_count(tmp_path):
         a[:, :64, :] = 0  # the top half of the pan is nodata
         ds.write(a)
     pair = pair_scene(ms, pan)
-    tiles = adapt.sample_tiles(pair, 1.0, 32, 100, seed=0)
-    assert tiles and len(tiles) <= 12  # only windows of the valid bottom half (and its offset grid)
-    assert all(t["pan"].shape == (1, 32, 32) and t["ms"].shape == (4, 16, 16) and (t["pan"] > 0).all() for t in tiles)
-    assert len(adapt.sample_tiles(pair, 1.0, 32, 3, seed=0)) == 3
+    drawn = tiles.sample_tiles(pair, 1.0, 32, 100, seed=0)
+    assert drawn and len(drawn) <= 12  # only windows of the valid bottom half (and its offset grid)
+    assert all(t["pan"].shape == (1, 32, 32) and t["ms"].shape == (4, 16, 16) and (t["pan"] > 0).all() for t in drawn)
+    assert len(tiles.sample_tiles(pair, 1.0, 32, 3, seed=0)) == 3
     net, info, rep = adapt.adapt([pair], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, tiles=4), "cpu")
     assert rep.tiles == 4 and info["input_level"] == adapt.DEFAULT_LEVEL
 
@@ -256,9 +256,9 @@ def test_scattered_nodata_is_masked_not_refused(tmp_path):
         a = ds.read()
         a[0, 37::128, 91::128] = 0  # 16 of 262,144 pixels
         ds.write(a)
-    tiles = adapt.sample_tiles(pair_scene(ms, pan), 1.0, 128, 8, seed=0)
-    assert len(tiles) == 8 and all("pan_valid" in t for t in tiles)
-    holes = [t for t in tiles if (t["pan_valid"] == 0).any()]
+    drawn = tiles.sample_tiles(pair_scene(ms, pan), 1.0, 128, 8, seed=0)
+    assert len(drawn) == 8 and all("pan_valid" in t for t in drawn)
+    holes = [t for t in drawn if (t["pan_valid"] == 0).any()]
     assert holes and all((t["pan"][t["pan_valid"] == 0] > 0).all() for t in holes)  # filled
     net, info, rep = adapt.adapt([pair_scene(ms, pan)], MTFSettings(), adapt.AdaptOptions(steps=2), "cpu")
     assert rep.steps == 2
@@ -424,25 +424,6 @@ def test_several_tiles_per_step_learn_together_and_one_tile_is_the_default(tmp_p
         adapt.AdaptOptions(batch=0)
 
 
-def test_held_out_tiles_share_no_pixel_with_the_learning_ones():
-    side = 32
-    grid = [{"pan": torch.zeros(1, side, side), "origin": (y, x)} for y in range(0, 128, 16) for x in range(0, 128, 16)]
-    learn, out = adapt.split_holdout(grid, 10, 2)
-    assert out == grid[-2:] and len(learn) == 10
-    for t in learn:
-        assert all(abs(t["origin"][0] - h["origin"][0]) >= side or abs(t["origin"][1] - h["origin"][1]) >= side
-                   for h in out)
-    assert adapt.split_holdout(grid, 5, 0) == (grid[:5], [])
-    assert adapt.split_holdout(grid[:2], 5, 2)[1] == []  # nothing left to learn from: none held out
-
-
-def test_a_plateau_is_patience_losses_none_one_percent_under_the_best():
-    assert not adapt.plateaued([1.0, 0.9, 0.8], 2)
-    assert not adapt.plateaued([1.0, 0.9, 0.895], 2)
-    assert adapt.plateaued([1.0, 0.9, 0.895, 0.95], 2)
-    assert adapt.plateaued([1.0, 0.995], 1) and not adapt.plateaued([], 1)
-
-
 def test_held_out_tiles_stop_the_learning_on_a_plateau_and_resume_with_it(tmp_path, monkeypatch):
     from pansharp_cli.errors import PansharpError
 
@@ -453,7 +434,7 @@ def test_held_out_tiles_stop_the_learning_on_a_plateau_and_resume_with_it(tmp_pa
     _, info, rep = adapt.adapt([pair], MTFSettings(), opts, "cpu", checkpoint=ck)
     assert rep.stopped_by == "holdout" and rep.steps < 300 and rep.steps % 2 == 0 and rep.held_tiles == 2
     assert len(rep.held) == rep.steps // 2 + 1 and rep.held[0] > min(rep.held)
-    assert adapt.plateaued(rep.held, 1) and not adapt.plateaued(rep.held[:-1], 1)
+    assert stopping.plateaued(rep.held, 1) and not stopping.plateaued(rep.held[:-1], 1)
     assert info["adapt"]["report"]["stopped_by"] == "holdout"
     _, _, again = adapt.adapt([pair], MTFSettings(), opts, "cpu", checkpoint=ck)  # the finished checkpoint
     assert (again.steps, again.held) == (rep.steps, rep.held)
@@ -464,17 +445,6 @@ def test_held_out_tiles_stop_the_learning_on_a_plateau_and_resume_with_it(tmp_pa
         adapt.adapt([small], MTFSettings(), adapt.AdaptOptions(steps=2, tile=32, holdout=2), "cpu")
     with pytest.raises(UsageError, match="not minutes"):
         adapt.AdaptOptions(holdout=2, minutes=1.0)
-
-
-def test_a_crop_keeps_the_ms_under_its_pan_and_smaller_tiles_early_learn():
-    pan = torch.arange(64.0 * 64).reshape(1, 64, 64)
-    ms = torch.nn.functional.avg_pool2d(pan[None], 4)[0].repeat(3, 1, 1)  # each MS pixel: the mean of its 4×4 pan pixels
-    tile = {"pan": pan, "ms": ms, "pan_valid": torch.ones(1, 64, 64), "origin": (0, 0)}
-    for seed in range(5):
-        c = adapt.crop_tile(tile, 32, 4, seed)
-        assert c["pan"].shape == (1, 32, 32) and c["ms"].shape == (3, 8, 8) and c["pan_valid"].shape == (1, 32, 32)
-        assert torch.allclose(torch.nn.functional.avg_pool2d(c["pan"][None], 4)[0], c["ms"][:1])
-    assert adapt.crop_tile(tile, 64, 4, 0) is tile
 
 
 def test_smaller_tiles_early_are_an_adaptation_of_their_own(tmp_path):

@@ -26,14 +26,14 @@ The method needs no ground truth, so it can learn on the very scene a user wants
    resolution (colour halos on Landsat-8/9 and WorldView); the prior keeps each band's detail
    close to one relative modulation.
 5. **Held-out tiles** (``holdout`` > 0, a library option): that many more windows, sharing no
-   pixel with the learning ones (:func:`split_holdout`), are kept out of the learning; their loss
-   (:func:`held_loss`) is taken at step 0 and every :data:`HOLDOUT_EVERY` steps, and the learning
-   stops before ``steps`` when ``patience`` of them in a row are not :data:`HOLDOUT_GAIN` under the
-   best (:func:`plateaued`; ``stopped_by`` "holdout").
+   pixel with the learning ones (``tiles.split_holdout``), are kept out of the learning; their loss
+   (``stopping.held_loss``) is taken at step 0 and every :data:`HOLDOUT_EVERY` steps, and the learning
+   stops before ``steps`` when ``patience`` of them in a row are not ``stopping.HOLDOUT_GAIN`` under the
+   best (``stopping.plateaued``; ``stopped_by`` "holdout").
 
 6. **Smaller tiles early** (``early_tile`` and ``early_steps``, a library option): the first
    ``early_steps`` steps learn on crops of ``early_tile`` pan pixels of their tiles
-   (:func:`crop_tile`), cheaper steps while the network is far from the scene.
+   (``tiles.crop_tile``), cheaper steps while the network is far from the scene.
 
 The result is an ordinary model: :func:`save` writes it as safetensors + JSON, ``--model``
 reads it back for the other scenes of a delivery.
@@ -53,15 +53,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import random
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
-from rasterio.windows import Window
 
 from .. import __version__, signals
 from ..physics import spectral
@@ -74,11 +71,11 @@ from .schedule import SCHEDULES, learning_rate
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
 from ..io.pairing import SceneReader, ScenePair, check_ms_has_data, scene_level
-from ..tiling.windows import whole_tiles
+from .stopping import held_loss, plateaued
+from .tiles import MAX_INVALID, crop_tile, sample_tiles, split_holdout, tile_side
 
 DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
-MAX_INVALID = 0.05  # share of a tile's MS or pan pixels that may be nodata (masked in the losses)
 DEFAULT_TILES = 48
 DEFAULT_LEVEL = 0.25  # the input level of a model trained from scratch
 DEFAULT_BALANCE = BALANCE_WEIGHT  # weight of the band-balance prior: one constant, in learn/losses.py
@@ -86,7 +83,6 @@ SRF_CHOICES = ("regress", "average", "fixed")
 CHECKPOINT_EVERY = 50  # steps between the checkpoints of a resumable adaptation
 SEED_MAX = 2**63 - 1  # torch's generators take seeds in [0, 2**63)
 HOLDOUT_EVERY = CHECKPOINT_EVERY  # steps between two losses of the held-out tiles (a checkpoint holds them all)
-HOLDOUT_GAIN = 0.01  # a held-out loss counts as better when it is at least 1 % under the best so far
 Progress = Callable[[int, int, float], None]  # (step, total, loss)
 
 
@@ -187,102 +183,6 @@ def loss_curve(losses: list[float], points: int = 100) -> tuple[list[float], int
     that at most ``points`` values describe a run of any length (the last block may be shorter)."""
     every = max(1, math.ceil(len(losses) / points))
     return [sum(b) / len(b) for b in (losses[i:i + every] for i in range(0, len(losses), every))], every
-
-
-def _tile_side(pair: ScenePair, tile: int) -> int:
-    r = pair.ratio
-    side = min(tile, *pair.pan_shape)
-    side -= side % r
-    if side < 4 * r:
-        raise PansharpError(f"{pair.pan_path}: the scene ({pair.pan_shape[0]}×{pair.pan_shape[1]}) is too small to "
-                            f"learn from (tiles of at least {4 * r} pan pixels)")
-    return side
-
-
-def sample_tiles(pair: ScenePair, gain: float, side: int, count: int, seed: int) -> list[dict]:
-    """Up to ``count`` windows of ``side`` pan pixels, drawn from ``seed``, with at most
-    :data:`MAX_INVALID` of their MS or pan pixels invalid (nodata, NaN, outside the MS).
-
-    Returns dicts of ``ms`` ``(C, side/r, side/r)`` and ``pan`` ``(1, side, side)`` float32
-    tensors multiplied by ``gain``, and ``origin`` ``(row, col)`` in pan pixels; a window with invalid pixels also has ``ms_valid`` and
-    ``pan_valid`` ``(1, h, w)`` float masks, and its invalid pixels hold the window's valid mean
-    (fillers: the losses ignore them, :class:`losses.LossContext`). Windows without invalid
-    pixels come first. Candidates: the grid of stride ``side`` and the same grid shifted by half
-    a tile (both aligned to the ratio).
-    """
-    r = pair.ratio
-    H, W = pair.pan_shape
-    half = (side // 2) - (side // 2) % r
-    origins = {o for off in (0, half) for o in whole_tiles(H, W, side, off)}
-    order = sorted(origins)
-    random.Random(seed).shuffle(order)
-    clean, holed = [], []
-    with SceneReader(pair) as reader:
-        for y, x in order:
-            pan, pv = reader.read_pan(Window(x, y, side, side))
-            ms, mv = reader.read_ms(Window(x // r, y // r, side // r, side // r))
-            if pv.all() and mv.all():
-                clean.append({"ms": torch.from_numpy(ms) * gain, "pan": torch.from_numpy(pan) * gain, "origin": (y, x)})
-                if len(clean) == count:
-                    break
-            elif 1 - pv.mean() <= MAX_INVALID and 1 - mv.mean() <= MAX_INVALID:
-                holed.append(_filled(ms, mv, pan, pv, gain) | {"origin": (y, x)})
-    return (clean + holed)[:count]
-
-
-def split_holdout(tiles: list[dict], count: int, held: int) -> tuple[list[dict], list[dict]]:
-    """``(learning, held_out)``: the last ``held`` of ``tiles`` (from :func:`sample_tiles`) are
-    held out, and up to ``count`` of the others, in their order, learn; a window that overlaps a
-    held-out one by any pixel is used by neither, so the held-out loss judges ground the network
-    never learnt from."""
-    if held <= 0:
-        return tiles[:count], []
-    out = tiles[-held:] if len(tiles) > held else []
-
-    def overlaps(a: dict, b: dict) -> bool:
-        side = a["pan"].shape[-1]
-        return abs(a["origin"][0] - b["origin"][0]) < side and abs(a["origin"][1] - b["origin"][1]) < side
-
-    learn = [t for t in tiles[: len(tiles) - len(out)] if not any(overlaps(t, h) for h in out)]
-    return learn[:count], out
-
-
-def plateaued(held: list[float], patience: int, gain: float = HOLDOUT_GAIN) -> bool:
-    """True when the last ``patience`` of the held-out losses ``held`` (in order) were none of
-    them at least ``gain`` (relative) under the best loss before them."""
-    best, since = math.inf, 0
-    for v in held:
-        if v < best * (1 - gain):
-            best, since = v, 0
-        else:
-            since += 1
-    return since >= patience
-
-
-def held_loss(net: Callable[..., torch.Tensor], held: list[dict], loss, phys: list[TrainPhysics],
-              dev: torch.device, seed: int) -> float:
-    """The mean loss of the ``held`` tiles, without gradients, under EI transforms and noise drawn
-    afresh from ``seed`` at every call (the same draws each time, so two calls differ only by the
-    network)."""
-    gen = torch.Generator().manual_seed(seed + 3)
-    dev_gen = torch.Generator(device=dev).manual_seed(seed + 4)
-    total = 0.0
-    with torch.no_grad():
-        for t in held:
-            masks = {k: t[k][None].to(dev) for k in ("ms_valid", "pan_valid") if k in t}
-            ctx = LossContext(net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys[t["scene"]], gen, dev_gen,
-                              **masks)
-            total += float(sum(loss(ctx).values()))
-    return total / len(held)
-
-
-def _filled(ms: np.ndarray, mv: np.ndarray, pan: np.ndarray, pv: np.ndarray, gain: float) -> dict:
-    """A window with holes: invalid pixels set to the window's valid mean, with the masks."""
-    ms = np.where(mv, ms, (ms * mv).sum((1, 2), keepdims=True) / max(int(mv.sum()), 1))
-    pan = np.where(pv, pan, float((pan[0] * pv).sum()) / max(int(pv.sum()), 1))
-    return {"ms": torch.from_numpy(ms.astype(np.float32)) * gain, "pan": torch.from_numpy(pan.astype(np.float32)) * gain,
-            "ms_valid": torch.from_numpy(mv.astype(np.float32))[None],
-            "pan_valid": torch.from_numpy(pv.astype(np.float32))[None]}
 
 
 def shipped_init(bands: int, ratio: int) -> Path | None:
@@ -427,7 +327,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     dev = resolve_device(device)
     mtfs = [mtf_for_pair(mtf, p) for p in pairs]  # each scene's own physics (a delivery may mix sensors)
     m = mtfs[0]
-    side = min(_tile_side(p, opts.tile) for p in pairs)
+    side = min(tile_side(p, opts.tile) for p in pairs)
     crop = min(side, opts.early_tile - opts.early_tile % ratio) if opts.early_steps else side
     for p, mk in zip(pairs, mtfs, strict=True):
         mk.check_fits((crop, crop), bands, p.pan_path)
@@ -539,22 +439,6 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                       "scenes": [str(p.ms_path) for p in pairs], "resumed_from": resumed_from, "key": key,
                       "init_file": str(init_file) if init_file is not None else None}}
     return net, info, report
-
-
-def crop_tile(tile: dict, side: int, ratio: int, seed: int) -> dict:
-    """``tile`` (from :func:`sample_tiles`) cut to ``side`` pan pixels at an offset drawn from
-    ``seed``, aligned to ``ratio`` so that its MS stays the LR-MS under its pan; the whole tile
-    when ``side`` is its own."""
-    full = tile["pan"].shape[-1]
-    if side >= full:
-        return tile
-    g = torch.Generator().manual_seed(seed)
-    oy, ox = (int(v) * ratio for v in torch.randint(0, (full - side) // ratio + 1, (2,), generator=g))
-    out = dict(tile)
-    for key, scale in (("pan", 1), ("pan_valid", 1), ("ms", ratio), ("ms_valid", ratio)):
-        if key in tile:
-            out[key] = tile[key][..., oy // scale:(oy + side) // scale, ox // scale:(ox + side) // scale]
-    return out
 
 
 def _step(st: _State, net: Callable[..., torch.Tensor], tiles: list[dict], loss, phys: list[TrainPhysics],
