@@ -34,23 +34,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from adapt_quality import run  # noqa: E402  (prints and runs one pansharp command)
 from adapt_speed import adapt_library  # noqa: E402
 from mtf_estimates import cpu  # noqa: E402
-from physics_eval import DEGRADE, SHARED, scores  # noqa: E402
+from physics_eval import SHARED, scores, spacenet_tiles  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def tiles(work: Path) -> tuple[Path, list[str]]:
-    """The SpaceNet-4 tiles simulated whole (900 px) with WV2's MTF, made once, and their test keys."""
-    src = SHARED / "spacenet4-subset"
-    out = work / "tiles"
-    work.mkdir(parents=True, exist_ok=True)
-    if not (out / "manifest.json").is_file():
-        run(["prepare", str(src), str(out), "--split", str(src / "split.json"), "--size", "0",
-             "--sensor", DEGRADE["spacenet4"], "-q"])
-    return out, json.loads((out / "manifest.json").read_text())["split"]["test"]
 
 
 def main() -> None:
@@ -66,7 +54,8 @@ def main() -> None:
 
     if not SHARED.is_dir():
         sys.exit(f"{SHARED} not found: the benchmark runs on the shared data")
-    folder, keys = tiles(args.work)
+    folder = args.work / "tiles"
+    keys = spacenet_tiles(folder, 0)  # whole tiles
     rule = {"holdout": args.holdout, "patience": args.patience}
     configs = [("1000 steps", {"steps": 1000}), ("150 steps", {"steps": 150}),
                (f"held-out rule ({args.holdout} tiles, patience {args.patience}), at most 1000", {"steps": 1000, **rule})]

@@ -185,15 +185,21 @@ def real_scene(name: str, work: Path, args) -> list[dict]:
     return evaluate(name, red, list(manifest["tiles"]), bands, manifest["parameters"]["ratio"], sensor, d, args)
 
 
-def spacenet(work: Path, args) -> list[dict]:
+def spacenet_tiles(tiles: Path, size: int) -> list[str]:
+    """The SpaceNet-4 tiles of the paper's split simulated with WV2's MTF at ``size`` pan pixels
+    (0: whole, 900) into ``tiles``, made once; their test keys."""
     src = SHARED / "spacenet4-subset"
+    tiles.parent.mkdir(parents=True, exist_ok=True)
+    if not (tiles / "manifest.json").is_file():
+        run(["prepare", str(src), str(tiles), "--split", str(src / "split.json"), "--size", str(size),
+             "--sensor", DEGRADE["spacenet4"], "-q"])
+    return json.loads((tiles / "manifest.json").read_text())["split"]["test"]
+
+
+def spacenet(work: Path, args) -> list[dict]:
     d = work / "spacenet4"
     tiles = d / "tiles"
-    d.mkdir(parents=True, exist_ok=True)
-    if not (tiles / "manifest.json").is_file():
-        run(["prepare", str(src), str(tiles), "--split", str(src / "split.json"), "--size", "256",
-             "--sensor", DEGRADE["spacenet4"], "-q"])
-    test = json.loads((tiles / "manifest.json").read_text())["split"]["test"]
+    test = spacenet_tiles(tiles, 256)
     return evaluate(f"spacenet4 ({len(test)} test tiles, 256 px)", tiles, test, 4, 4, DEGRADE["spacenet4"], d, args,
                     extra=args.spacenet_extra, shared=True)
 
