@@ -2,13 +2,14 @@
 
 import json
 
+import numpy as np
 import rasterio
 from typer.testing import CliRunner
 
 from pansharp_cli import __version__
 from pansharp_cli.cli import app
 
-from conftest import make_pair
+from conftest import make_pair, write_tif
 
 runner = CliRunner()
 
@@ -139,8 +140,59 @@ def test_many_scenes_skip_finished_and_survive_failures(tmp_path):
     listing.write_text("scenes/s0\nscenes/s1/ms.tif\n")
     r = run("infer", listing, "-o", outdir, "--method", "gs", "--json")
     assert r.exit_code == 0 and "0 fused, 2 skipped" in r.stderr
-    assert [json.loads(x)["status"] for x in r.stdout.splitlines()] == ["skipped (exists)"] * 2
+    rows = [json.loads(x) for x in r.stdout.splitlines()]
+    assert [x["status"] for x in rows] == ["skipped"] * 2 and all(x["seconds"] >= 0 for x in rows)
+    assert rows[0]["reason"] == "written with the same settings from the same inputs"
     assert (outdir / "s0.tif").stat().st_mtime_ns == before
+
+
+def test_a_rerun_after_a_change_of_settings_redoes_what_they_made_and_keeps_the_rest(tmp_path):
+    for k in range(3):
+        make_pair(tmp_path / "scenes" / f"s{k}", seed=k)
+    outdir = tmp_path / "out"
+    assert run("infer", tmp_path / "scenes", "-o", outdir, "--method", "gs", "-q").exit_code == 0
+    (tmp_path / "one.txt").write_text("scenes/s1\n")
+    assert run("infer", tmp_path / "one.txt", "-o", outdir, "--method", "hcs", "-q").exit_code == 0  # s1: made by hcs
+    kept = (outdir / "s1.tif").stat().st_mtime_ns
+    r = run("infer", tmp_path / "scenes", "-o", outdir, "--method", "hcs", "--json")
+    rows = {x["scene"]: x for x in map(json.loads, r.stdout.splitlines())}
+    assert r.exit_code == 0 and "2 fused, 1 skipped, 0 failed" in r.stderr
+    assert rows["s1"]["status"] == "skipped" and (outdir / "s1.tif").stat().st_mtime_ns == kept
+    for k in ("s0", "s2"):  # made by gs: fused again, saying why
+        assert rows[k]["status"] == "ok" and 'method "gs" → "hcs"' in rows[k]["reason"]
+        with rasterio.open(outdir / f"{k}.tif") as ds:
+            assert ds.tags()["PANSHARP_METHOD"] == "hcs"
+    # an input that changed since: its output is fused again; a file infer did not write: refused
+    with rasterio.open(tmp_path / "scenes" / "s0" / "ms.tif", "r+") as ds:
+        ds.write(ds.read() // 2)
+    (outdir / "s2.tif").unlink()
+    write_tif(outdir / "s2.tif", np.zeros((1, 8, 8), np.uint8))
+    r = run("infer", tmp_path / "scenes", "-o", outdir, "--method", "hcs", "--json")
+    rows = {x["scene"]: x for x in map(json.loads, r.stdout.splitlines())}
+    assert r.exit_code == 1 and rows["s0"]["reason"] == "fused again: its inputs changed since (their fingerprints differ)"
+    assert rows["s1"]["status"] == "skipped" and rows["s2"]["status"] == "failed"
+    assert "is not a pansharp output" in rows["s2"]["reason"]
+
+
+def test_shard_auto_covers_a_folder_once_under_slurm_and_kubernetes_arrays(tmp_path):
+    for k in range(6):
+        make_pair(tmp_path / "scenes" / f"s{k}", size=32, seed=k)
+    arrays = {"slurm": [{"SLURM_ARRAY_TASK_ID": str(i), "SLURM_ARRAY_TASK_MIN": "2", "SLURM_ARRAY_TASK_MAX": "8",
+                         "SLURM_ARRAY_TASK_STEP": "3", "SLURM_ARRAY_TASK_COUNT": "3"} for i in (2, 5, 8)],
+              "k8s": [{"JOB_COMPLETION_INDEX": str(i), "PANSHARP_SHARD_COUNT": "3"} for i in range(3)]}
+    for name, tasks in arrays.items():
+        outdir, seen = tmp_path / name, []
+        for env in tasks:
+            r = runner.invoke(app, ["infer", str(tmp_path / "scenes"), "-o", str(outdir), "--method", "interp",
+                                    "--shard", "auto", "--json"], env=env)
+            assert r.exit_code == 0, r.stderr
+            assert "(--shard auto: from the job array's variables)" in r.stderr
+            seen += [json.loads(x)["scene"] for x in r.stdout.splitlines()]
+        assert sorted(seen) == [f"s{k}" for k in range(6)]  # every scene once
+        assert sorted(p.stem for p in outdir.iterdir()) == sorted(seen)
+    r = runner.invoke(app, ["infer", str(tmp_path / "scenes"), "-o", str(tmp_path / "x"), "--shard", "auto"],
+                      env={"JOB_COMPLETION_INDEX": "0"})
+    assert r.exit_code != 0 and "PANSHARP_SHARD_COUNT" in r.stderr
 
 
 def test_cog_and_preview(pair, tmp_path):

@@ -369,3 +369,25 @@ def test_run_infer_fuses_a_scene_and_says_what_it_did_through_its_reporter(tmp_p
     assert any("window" in n for n in said)  # 32 is narrower than twice GS's halo: widened, with a note
     with pytest.raises(PansharpError, match="exists"):  # no --overwrite: the output stays
         run_infer(InferRequest(scene=files["ms"], output=out, pan=files["pan"], method="gs"))
+
+
+def test_shard_auto_reads_the_job_arrays_variables_and_refuses_what_it_cannot_number():
+    from pansharp_cli.errors import UsageError
+    from pansharp_cli.pipelines.infer import parse_shard, shard_from_env
+
+    slurm = {"SLURM_ARRAY_TASK_MIN": "0", "SLURM_ARRAY_TASK_MAX": "9", "SLURM_ARRAY_TASK_COUNT": "10"}
+    assert shard_from_env(slurm | {"SLURM_ARRAY_TASK_ID": "0"}) == (1, 10)
+    assert shard_from_env(slurm | {"SLURM_ARRAY_TASK_ID": "9", "SLURM_ARRAY_TASK_STEP": "1"}) == (10, 10)
+    assert shard_from_env({"SLURM_ARRAY_TASK_ID": "7", "SLURM_ARRAY_TASK_MIN": "1", "SLURM_ARRAY_TASK_MAX": "7",
+                           "SLURM_ARRAY_TASK_STEP": "2", "SLURM_ARRAY_TASK_COUNT": "4"}) == (4, 4)  # --array=1-7:2
+    assert shard_from_env({"AWS_BATCH_JOB_ARRAY_INDEX": "4", "PANSHARP_SHARD_COUNT": "5"}) == (5, 5)
+    assert parse_shard("auto", {"JOB_COMPLETION_INDEX": "0", "PANSHARP_SHARD_COUNT": "2"}) == (1, 2)
+    bad = [({}, "no job array found"),
+           ({"SLURM_ARRAY_TASK_ID": "4", "SLURM_ARRAY_TASK_MIN": "1", "SLURM_ARRAY_TASK_MAX": "9",
+             "SLURM_ARRAY_TASK_COUNT": "3"}, "give --shard K/N for an unevenly"),
+           ({"SLURM_ARRAY_TASK_ID": "4"}, "SLURM_ARRAY_TASK_MIN"),
+           ({"JOB_COMPLETION_INDEX": "3", "PANSHARP_SHARD_COUNT": "3"}, "K must be from 1 to N"),
+           ({"JOB_COMPLETION_INDEX": "x", "PANSHARP_SHARD_COUNT": "3"}, "is not a whole number")]
+    for env, needle in bad:
+        with pytest.raises(UsageError, match=needle):
+            shard_from_env(env)

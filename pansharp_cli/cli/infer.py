@@ -53,7 +53,7 @@ def infer(
     cog: Annotated[bool, typer.Option("--cog", help="Write a Cloud-Optimized GeoTIFF with overviews.")] = False,
     preview: Annotated[Path | None, typer.Option("--preview", help="Quicklook PNG: interpolated MS | fused | pan (a folder for many scenes).")] = None,
     precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32 (IEEE on every device), tf32 (GPUs: TensorFloat-32 convolutions), or bf16 autocast (with --adapt the network learns in bfloat16 too, its losses in float32): it pays only on GPUs and on CPUs with AMX or AVX512-BF16 (about 2.6x faster there; about 6.5x slower on an AVX2-only CPU, learning far more, where infer says so); auto: bf16 where the hardware does bfloat16 (CPUs with AMX-BF16 or AVX512-BF16, GPUs that support it), else fp32, said in a note; their effect on quality: benchmarks/README.md.")] = Precision.fp32,
-    shard: Annotated[str | None, typer.Option("--shard", metavar="K/N", help="Many scenes: fuse only shard K of N (K from 1 to N; each scene's shard depends on its name alone), to split a delivery over jobs.")] = None,
+    shard: Annotated[str | None, typer.Option("--shard", metavar="K/N|auto", help="Many scenes: fuse only shard K of N (K from 1 to N; each scene's shard depends on its name alone), to split a delivery over jobs. auto: K and N from the job array (Slurm's SLURM_ARRAY_TASK_*, or JOB_COMPLETION_INDEX / AWS_BATCH_JOB_ARRAY_INDEX with PANSHARP_SHARD_COUNT).")] = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     as_json: JsonOpt = False,
@@ -131,19 +131,22 @@ def _show_many(req, result, quiet: bool, as_json: bool) -> None:
         return  # this shard has no scene (said by the run)
     if not quiet:
         table = Table(title=f"infer → {escape(str(req.output))}", title_justify="left")
-        for col in ("scene", "status", "output"):
+        for col in ("scene", "status", "output", "s"):
             table.add_column(col)
         for o in outcomes:
-            status = "[green]ok[/]" if o.status == "ok" else escape(o.status) if o.status.startswith("skipped") \
-                else f"[red]{escape(o.status)}[/]"
-            table.add_row(escape(o.key), status, escape(o.output.name) if o.output else "-")
+            status = {"ok": "[green]ok[/]", "skipped": "skipped"}.get(o.status, f"[red]{escape(o.status)}[/]")
+            if o.status != "failed" and o.reason:
+                status += f" ({escape(o.reason)})"
+            table.add_row(escape(o.key), status, escape(o.output.name) if o.output else "-", f"{o.seconds:.1f}")
         err.print(table)
         done = sum(o.status == "ok" for o in outcomes)
         err.print(f"{done} fused, {len(outcomes) - done - len(failed)} skipped, {len(failed)} failed")
     for o in failed:
-        err.print(f"[bold red]error:[/] {escape(o.key)}: {escape(' '.join(o.status.split()))}")
+        err.print(f"[bold red]error:[/] {escape(o.key)}: {escape(' '.join((o.reason or '').split()))}")
     if as_json:
         for o in outcomes:
             sys.stdout.write(json.dumps({"scene": o.key, "status": o.status,
                                          "output": str(o.output) if o.output else None,
+                                         "seconds": round(o.seconds, 3),
+                                         **({"reason": o.reason} if o.reason else {}),
                                          **({"report": _report_json(o.report)} if o.report else {})}) + "\n")

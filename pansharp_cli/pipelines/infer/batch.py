@@ -1,10 +1,9 @@
-"""Batches of ``infer``: the scenes of a folder or list, shards of them, and fusing them all
+"""Batches of ``infer``: the scenes of a folder or list, and fusing them all
 into one output folder (finished outputs skipped, a failing scene reported, not fatal)."""
 
 from __future__ import annotations
 
 import os
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,37 +77,6 @@ def list_scenes(src: Path) -> list[ListedScene]:
     return listed
 
 
-SHARD_MAX = 10_000_000  # more shards than any scheduler's array (Slurm's MaxArraySize is at most 4,000,001)
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"K/N"`` → ``(K, N)``, ``1 ≤ K ≤ N``; raises :class:`UsageError` naming ``--shard``."""
-    try:
-        k, n = (int(v) for v in text.split("/"))
-    except ValueError:
-        raise UsageError(f"--shard {text!r}: expected K/N, two whole numbers (shard K of N, K from 1 to N)") from None
-    if not 1 <= n <= SHARD_MAX:
-        raise UsageError(f"--shard {text}: N must be from 1 to {SHARD_MAX:,} (no job array has more tasks; "
-                         f"got {n:,})")
-    if not 1 <= k <= n:
-        raise UsageError(f"--shard {text}: K must be from 1 to N (got shard {k} of {n})")
-    return k, n
-
-
-def shard_of(key: str, n: int) -> int:
-    """The shard (1 … ``n``) a scene belongs to: CRC-32 of its key modulo ``n``, plus 1.
-
-    It depends on the key alone, so a scene stays in its shard however the folder or list
-    around it changes (shards started at different times never overlap or leave a gap).
-    """
-    return zlib.crc32(key.encode("utf-8")) % n + 1
-
-
-def select_shard(listed: list[ListedScene], k: int, n: int) -> list[ListedScene]:
-    """The scenes of shard ``k`` of ``n`` (:func:`shard_of`), in their listed order."""
-    return [x for x in listed if shard_of(x.key, n) == k]
-
-
 def scene_inputs(listed: list[ListedScene]) -> tuple[Path, ...]:
     """Every input file of a batch (none may be overwritten by any output)."""
     return tuple(p for x in listed if x.files for p in (x.files.ms, x.files.pan, x.files.ref) if p is not None)
@@ -118,8 +86,58 @@ def scene_inputs(listed: list[ListedScene]) -> tuple[Path, ...]:
 class SceneOutcome:
     key: str
     output: Path | None  # None when nothing was written (a failed scene)
-    status: str  # "ok", "skipped (exists)" or the error message
+    status: str  # "ok", "skipped" or "failed"
+    reason: str | None = None  # the error of a failed scene, why one was skipped or redone
     report: FuseReport | None = None
+    seconds: float = 0.0
+
+
+RUN_KEY_TAG = TAG_PREFIX + "RUN_KEY"  # the run_key an output was written under
+SETTINGS_TAG = TAG_PREFIX + "SETTINGS"  # the settings behind it, as JSON (to say what changed)
+
+
+def run_key(settings: dict, files: SceneFiles) -> str:
+    """SHA-256 of a batch's ``settings`` (JSON-able: every option that shapes an output) and the
+    :func:`fsutil.fingerprint` of the scene's MS, pan and reference: a finished output is kept
+    by a rerun only when its ``PANSHARP_RUN_KEY`` tag equals this."""
+    import hashlib
+    import json
+
+    from ...io.fsutil import fingerprint
+
+    doc = {"settings": settings, **{role: fingerprint(p) if p is not None else None
+                                    for role, p in (("ms", files.ms), ("pan", files.pan), ("ref", files.ref))}}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def existing_output(path: Path, key: str, settings: dict) -> tuple[str, str]:
+    """What a batch finds at an output path that exists: ``("same", why)`` (written under
+    ``key``: keep it), ``("stale", why)`` (written by infer under other settings or from inputs
+    that changed since: redo it) or ``("foreign", why)`` (not infer's output: refuse)."""
+    import json
+
+    from ...io.rasters import open_raster
+
+    try:
+        with open_raster(path) as ds:
+            tags = ds.tags()
+    except PansharpError:
+        tags = {}
+    if TAG_PREFIX + "METHOD" not in tags:
+        return "foreign", (f"{path}: exists and is not a pansharp output (no PANSHARP tags); --overwrite replaces "
+                           "only what infer wrote: move it away")
+    if tags.get(RUN_KEY_TAG) == key:
+        return "same", "written with the same settings from the same inputs"
+    try:
+        before = json.loads(tags.get(SETTINGS_TAG, "null"))
+    except ValueError:
+        before = None
+    if not isinstance(before, dict):
+        return "stale", "it records no settings (an older pansharp wrote it)"
+    changed = [f"{k} {json.dumps(before.get(k))} → {json.dumps(settings.get(k))}"
+               for k in sorted(set(before) | set(settings)) if before.get(k) != settings.get(k)]
+    return "stale", ("it was made with " + ", ".join(changed) if changed
+                     else "its inputs changed since (their fingerprints differ)")
 
 
 def _prepare_dir(path: Path, what: str) -> list[Path]:
@@ -167,18 +185,27 @@ def is_pansharp_output(path: Path) -> bool:
 
 def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *, preview_dir: Path | None = None,
               overwrite: bool = False, on_scene: Callable[[SceneOutcome, int, int], None] | None = None,
-              source: Path | None = None, inputs: tuple[Path, ...] = (), **kwargs) -> list[SceneOutcome]:
-    """Fuse every scene into ``outdir/<key>.tif``; finished outputs are skipped (unless
-    ``overwrite``), and a failing scene (including one listed with a problem) is reported
-    without stopping the others.
+              source: Path | None = None, inputs: tuple[Path, ...] = (), settings: dict | None = None,
+              **kwargs) -> list[SceneOutcome]:
+    """Fuse every scene into ``outdir/<key>.tif``, each tagged with its :func:`run_key` of
+    ``settings``; a failing scene (including one listed with a problem) is reported without
+    stopping the others.
+
+    An output that exists is, without ``overwrite`` (:func:`existing_output`): kept when it was
+    written under the same run key (same settings, same inputs), fused again when infer wrote it
+    under others (the outcome says what changed), and refused when infer did not write it.
 
     ``outdir`` and ``preview_dir`` may not be or lie inside ``source`` (the folder or list the
     scenes came from) or a listed tile folder; no output file may be the list, a scene's file or
     one of ``inputs`` (a model's weights). The folders are created and checked for writing once,
     before any scene runs.
     """
+    import json
+    import time
+
     from ...io.fsutil import check_not_an_input
 
+    settings = settings or {}
     outdir = Path(outdir)
     inputs = scene_inputs(listed) + tuple(inputs) + ((source,) if source is not None and source.is_file() else ())
     roots = ((source,) if source is not None else ()) + tuple(x.folder for x in listed if x.folder is not None)
@@ -198,23 +225,30 @@ def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *,
     try:
         for k, x in enumerate(listed, 1):
             out = outdir / f"{x.key}.tif"
+            t0 = time.perf_counter()
             if x.problem is not None:
-                o = SceneOutcome(x.key, None, x.problem)
-            elif out.exists() and not overwrite:
-                o = SceneOutcome(x.key, out, "skipped (exists)")
+                o = SceneOutcome(x.key, None, "failed", x.problem)
             else:
                 try:
-                    if out.exists() and not is_pansharp_output(out):
-                        check_not_an_input(out, (*scene_inputs([x]), *inputs), option="-o")  # the first refusal
-                        raise UsageError(f"{out}: exists and is not a pansharp output (no PANSHARP tags); "
-                                         "--overwrite replaces only what infer wrote: move it away")
-                    png = Path(preview_dir) / f"{x.key}.png" if preview_dir is not None else None
-                    o = SceneOutcome(x.key, out, "ok", fuse_files(x.files, out, make_fuser, overwrite=overwrite,
-                                                                   preview=png, inputs=inputs, **kwargs))
+                    check_not_an_input(out, (*scene_inputs([x]), *inputs), option="-o")
+                    key = run_key(settings, x.files)
+                    state, why = existing_output(out, key, settings) if out.exists() else ("new", None)
+                    if state == "foreign":
+                        raise UsageError(why)
+                    if state == "same" and not overwrite:
+                        o = SceneOutcome(x.key, out, "skipped", why)
+                    else:
+                        png = Path(preview_dir) / f"{x.key}.png" if preview_dir is not None else None
+                        tags = {RUN_KEY_TAG: key, SETTINGS_TAG: json.dumps(settings, sort_keys=True, default=str)}
+                        report = fuse_files(x.files, out, make_fuser, overwrite=overwrite or state == "stale",
+                                            preview=png, inputs=inputs, tags=tags, **kwargs)
+                        o = SceneOutcome(x.key, out, "ok", f"fused again: {why}" if state == "stale" else None,
+                                         report)
                 except PansharpError as e:
-                    o = SceneOutcome(x.key, None, str(e))
+                    o = SceneOutcome(x.key, None, "failed", str(e))
                 except RasterioError as e:  # named here, so that the batch goes on to its summary
-                    o = SceneOutcome(x.key, None, f"{x.files.ms}: raster error ({' '.join(str(e).split())})")
+                    o = SceneOutcome(x.key, None, "failed", f"{x.files.ms}: raster error ({' '.join(str(e).split())})")
+            o.seconds = time.perf_counter() - t0
             outcomes.append(o)
             if on_scene:
                 on_scene(o, k, len(listed))

@@ -18,7 +18,8 @@ from pathlib import Path
 from ...choices import HCS_MODES, METHODS, PRECISIONS, SRF_MODES
 from ...errors import PansharpError, UsageError
 from ...physics.kernels import MTFSettings
-from .batch import SceneOutcome, fuse_many, list_scenes, parse_shard, select_shard
+from .batch import SceneOutcome, fuse_many, list_scenes
+from .shards import parse_shard, select_shard
 from .scene import FuseReport, fuse_files
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
@@ -221,7 +222,8 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
     kwargs = dict(ratio=req.ratio, scale=req.scale, bidx=req.bidx, ms_block=req.ms_block, window=req.window,
                   creation_options=creation, nodata=req.nodata, cog=req.cog, batch=batch_windows, inputs=inputs)
     if req.many:
-        return _run_many(req, rep, make_fuser, opts, kwargs)
+        return _run_many(req, rep, make_fuser, opts, kwargs | {"settings": batch_settings(req, precision, opts,
+                                                                                          inputs, creation)})
     from ...io.layouts import resolve_scene
 
     files = resolve_scene(req.scene, req.pan)
@@ -240,6 +242,29 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
     return InferResult(report=report)
 
 
+def batch_settings(req: InferRequest, precision: str, opts, weights: tuple[Path, ...],
+                   creation: dict[str, str]) -> dict:
+    """Every setting of ``req`` that shapes a batch's outputs, as JSON-able values (recorded in
+    each output, part of its :func:`batch.run_key`): the method, the weights' SHA-256, the
+    adaptation's options, the physics, bands, radiometry, file format, precision and pansharp's
+    version. Not how the work is done (device, window, batch of windows), nor where it goes."""
+    from dataclasses import asdict
+
+    from ... import __version__
+    from ...io.fsutil import sha256
+
+    nodata = req.nodata
+    return {"method": req.method if req.method not in (None, "model") else ("adapt" if req.adapt else "model"),
+            "weights": [sha256(p) for p in weights], "adapt": asdict(opts) if opts is not None else None,
+            "adapt_shared": req.adapt_shared, "sigma": req.sigma, "sensor": req.sensor, "padding": req.padding,
+            "srf": req.srf_mode, "srf_weights": list(req.srf_weights) if req.srf_weights else None,
+            "hcs": [req.hcs_mode, req.hcs_smooth] if req.method == "hcs" else None,
+            "bidx": list(req.bidx) if req.bidx else None, "ms_block": req.ms_block, "ratio": req.ratio,
+            "scale": req.scale, "nodata": "nan" if nodata is not None and nodata != nodata else nodata,
+            "cog": req.cog, "creation_options": dict(sorted(creation.items())), "precision": precision,
+            "version": __version__}
+
+
 def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) -> InferResult:
     shared_ckpt = None
     if req.adapt and req.adapt_shared:
@@ -253,13 +278,14 @@ def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) 
     if req.shard_kn is not None:
         k, n = req.shard_kn
         total, listed = len(listed), select_shard(listed, k, n)
-        rep.info(f"shard {k}/{n}: {len(listed)} of {total} scenes")
+        how = " (--shard auto: from the job array's variables)" if str(req.shard).strip().lower() == "auto" else ""
+        rep.info(f"shard {k}/{n}{how}: {len(listed)} of {total} scenes")
         if not listed:
             return InferResult(outcomes=[])
     with rep.progress("scenes") as cb:
         outcomes = fuse_many(listed, req.output, make_fuser, preview_dir=req.preview, overwrite=req.overwrite,
                              source=req.scene, on_scene=(lambda o, k, n: cb(o.key, k, n)) if cb else None, **kwargs)
-    failed = [o for o in outcomes if o.status not in ("ok", "skipped (exists)")]
+    failed = [o for o in outcomes if o.status == "failed"]
     if shared_ckpt is not None and not failed:
         shared_ckpt.unlink(missing_ok=True)  # every scene is fused: the shared learning is done
     return InferResult(outcomes=outcomes, failed=failed)

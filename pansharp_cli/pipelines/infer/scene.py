@@ -141,8 +141,10 @@ def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:
 def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, mtf: MTF, *,
                window: int = DEFAULT_WINDOW, overwrite: bool = False,
                creation_options: dict[str, str] | None = None, nodata: float | None = None,
-               ref: Path | None = None, progress: Progress | None = None, batch: int = 1) -> FuseReport:
-    """Fuse an aligned pair into a GeoTIFF on the pan grid, window by window.
+               ref: Path | None = None, progress: Progress | None = None, batch: int = 1,
+               tags: dict[str, str] | None = None) -> FuseReport:
+    """Fuse an aligned pair into a GeoTIFF on the pan grid, window by window (with ``tags``
+    beside :func:`output_tags`).
 
     The output takes the pan's CRS, transform and size, the MS band count, dtype, scale,
     descriptions and nodata (``nodata`` overrides; else the MS's, else the pan's). Invalid
@@ -185,7 +187,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         prof = output_profile(W, H, pair.bands, ms_rad.dtype, pair.crs, pair.pan_transform,
                               out_nodata, creation_options)
         invalid = 0
-        tags = output_tags(pair, fuser, mtf, ref, output)
+        tags = output_tags(pair, fuser, mtf, ref, output) | (tags or {})
         with RasterWriter(output, prof, overwrite, tags, pair.descriptions) as w, ThreadPoolExecutor(1) as io:
             # One I/O thread reads the next group and writes the last one while this one is
             # fused (GDAL releases the GIL); it alone touches the datasets, in order.
@@ -242,8 +244,10 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
                window: int = DEFAULT_WINDOW,
                overwrite: bool = False, creation_options: dict[str, str] | None = None,
                nodata: float | None = None, cog: bool = False, preview: Path | None = None,
-               progress: Progress | None = None, batch: int = 1, inputs: tuple[Path, ...] = ()) -> FuseReport:
-    """Pair one scene's files, fuse it, and optionally write it as a COG and a quicklook PNG.
+               progress: Progress | None = None, batch: int = 1, inputs: tuple[Path, ...] = (),
+               tags: dict[str, str] | None = None) -> FuseReport:
+    """Pair one scene's files, fuse it, and optionally write it as a COG and a quicklook PNG
+    (``tags``: more tags for the output, e.g. a batch's :func:`batch.run_key`).
 
     ``make_fuser(pair)`` chooses the method for the pair (and checks it fits, e.g. band count).
     With ``cog`` the creation options go to GDAL's COG driver; the tiled GeoTIFF written first
@@ -284,7 +288,7 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         tmp = temp_path_for(output)
         try:
             report = fuse_scene(pair, tmp, fuser, mtf, window=window, overwrite=True, nodata=nodata,
-                                ref=files.ref, progress=progress, batch=batch)
+                                ref=files.ref, progress=progress, batch=batch, tags=tags)
             to_cog(tmp, output, overwrite, creation_options)
         finally:
             tmp.unlink(missing_ok=True)
@@ -292,7 +296,7 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     else:
         report = fuse_scene(pair, output, fuser, mtf, window=window, overwrite=overwrite,
                             creation_options=creation_options, nodata=nodata, ref=files.ref, progress=progress,
-                            batch=batch)
+                            batch=batch, tags=tags)
     report.notes[:0] = notes
     if preview is not None:
         write_preview(pair, output, Path(preview), overwrite)
