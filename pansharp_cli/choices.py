@@ -18,3 +18,4 @@ PREPARE_MODES = ("simulate", "full", "reduced")  # pipelines/prepare.py
 NOISE = ("auto", "none", "poisson")  # pipelines/train.py
 TRAIN_SRF = ("average", "fixed", "regress", "joint")  # pipelines/train.py
 PRECISIONS = ("fp32", "tf32", "bf16", "auto")  # learn/precision.py
+ALIGN_MODES = ("geo", "pixels")  # io/pairing.py: by the geotransforms, or by the pixel grids alone

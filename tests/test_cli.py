@@ -343,3 +343,24 @@ def test_progress_lines_in_a_log_are_bounded_in_rate(monkeypatch):
         now[0] += 1.0
         slow("steps", step, 1000, "loss 0.1")
     assert 30 <= len(printed) <= 45 and "loss 0.1" in printed[0]
+
+
+def test_align_pixels_fuses_prepares_and_scores_a_pair_whose_geotransforms_contradict(tmp_path):
+    from rasterio.transform import Affine
+
+    rng = np.random.default_rng(1)
+    ms = rng.uniform(100, 900, (4, 16, 16)).astype("uint16")
+    msp = write_tif(tmp_path / "ms.tif", ms, "EPSG:4326", Affine(2.4, 0, 10, 0, -2.4, 50))  # 2.4-"degree" pixels
+    pan = write_tif(tmp_path / "pan.tif", np.kron(ms.mean(0), np.ones((4, 4)))[None].astype("uint16"), None)
+    r = run("infer", msp, "--pan", pan, "-o", tmp_path / "no.tif", "--method", "gs")
+    _one_line_error(r, "only ms.tif is georeferenced")
+    r = run("infer", msp, "--pan", pan, "-o", tmp_path / "f.tif", "--method", "gs", "--align", "pixels")
+    assert r.exit_code == 0 and "--align pixels: MS pixel i taken to cover pan pixels 4·i … 4·i+3" in r.stderr
+    with rasterio.open(tmp_path / "f.tif") as ds:
+        assert ds.shape == (64, 64) and ds.crs is None and ds.tags()["PANSHARP_ALIGN"] == "pixels"
+    r = run("score", tmp_path / "f.tif", "--format", "json")  # the tag says how the pair was aligned
+    assert r.exit_code == 0 and "qnr" in json.loads(r.stdout.splitlines()[0]), r.stderr
+    r = run("prepare", msp, tmp_path / "red", "--mode", "reduced", "--pan", pan, "--align", "pixels",
+            "--test-fraction", "0", "-q")
+    assert r.exit_code == 0, r.stderr
+    assert json.loads((tmp_path / "red" / "manifest.json").read_text())["parameters"]["align"] == "pixels"

@@ -8,7 +8,7 @@ from rasterio.transform import Affine
 from rasterio.windows import Window
 
 from pansharp_cli.io import pairing
-from pansharp_cli.errors import PansharpError
+from pansharp_cli.errors import PansharpError, UsageError
 from pansharp_cli.io.pairing import SceneReader, pair_scene
 
 from pansharp_cli.io.pairing import lr_grid_transform
@@ -172,3 +172,52 @@ def test_a_nearest_upsampled_ms_is_noted_and_read_at_its_true_ratio_with_ms_bloc
         got, valid = r.read_ms(Window(0, 0, 16, 16))
     assert valid.all()
     np.testing.assert_allclose(got * p.ms_radiometry.scale, true_ms, atol=1e-3)
+
+
+def _contradicting_pair(folder, pan_georef=False):
+    """A chip as public datasets ship them: the MS on EPSG:4326 with 2.4-"degree" pixels, the pan
+    with no georeferencing (or with UTM's, ``pan_georef``): the geotransforms contradict each other."""
+    rng = np.random.default_rng(0)
+    ms = rng.uniform(100, 900, (4, 16, 16)).astype("uint16")
+    pan = np.kron(ms.mean(0), np.ones((4, 4)))[None].astype("uint16")
+    folder.mkdir(parents=True, exist_ok=True)
+    msp = write_tif(folder / "ms.tif", ms, "EPSG:4326", Affine(2.4, 0, 10, 0, -2.4, 50))
+    pp = write_tif(folder / "pan.tif", pan, UTM if pan_georef else None, PAN_T if pan_georef else None)
+    return msp, pp
+
+
+def test_align_pixels_pairs_contradicting_geotransforms_by_their_grids(tmp_path):
+    ms, pan = _contradicting_pair(tmp_path / "a")
+    with pytest.raises(PansharpError, match="only ms.tif is georeferenced"):
+        pair_scene(ms, pan)
+    pair = pair_scene(ms, pan, align="pixels")
+    assert (pair.ratio, pair.ms_offset, pair.georeferenced, pair.crs, pair.align) == (4, (0, 0), False, None, "pixels")
+    assert any("MS pixel i taken to cover pan pixels 4·i … 4·i+3 (ratio 4 from the sizes)" in n
+               and "EPSG:4326, 2.4 × 2.4 pixels) ignored" in n and "not georeferenced" in n for n in pair.notes)
+    ms2, pan2 = _contradicting_pair(tmp_path / "b", pan_georef=True)
+    with pytest.raises(PansharpError, match="CRS differ"):
+        pair_scene(ms2, pan2)
+    kept = pair_scene(ms2, pan2, align="pixels", ratio=4)
+    assert kept.georeferenced and kept.crs == UTM and kept.pan_transform == PAN_T and kept.ms_offset == (0, 0)
+    assert any("from --ratio" in n and "the output takes the pan's georeferencing" in n for n in kept.notes)
+    with pytest.raises(PansharpError, match="not within 2% of the requested ratio 2"):
+        pair_scene(ms2, pan2, align="pixels", ratio=2)
+    odd = write_tif(tmp_path / "odd.tif", np.zeros((1, 65, 64), "uint16"), None)  # 65 rows: 17 MS rows at ratio 4
+    with pytest.raises(PansharpError, match="needs grids that match exactly"):
+        pair_scene(ms, odd, align="pixels")
+    with pytest.raises(UsageError, match="--align 'nearest'"):
+        pair_scene(ms, pan, align="nearest")
+
+
+def test_the_same_geotransform_on_both_files_is_refused_and_align_pixels_fuses_it(tmp_path):
+    rng = np.random.default_rng(2)
+    ms = rng.uniform(100, 900, (4, 16, 16)).astype("uint16")
+    msp = write_tif(tmp_path / "ms.tif", ms, UTM, PAN_T)  # the pan's transform on the MS
+    pan = write_tif(tmp_path / "pan.tif", np.kron(ms.mean(0), np.ones((4, 4)))[None].astype("uint16"), UTM, PAN_T)
+    with pytest.raises(PansharpError, match="ratio 1.*4.00x the MS's pixels per side.*--align pixels"):
+        pair_scene(msp, pan)
+    pair = pair_scene(msp, pan, align="pixels")
+    assert pair.ratio == 4 and pair.pan_transform == PAN_T and pair.ms_offset == (0, 0)
+    with SceneReader(pair) as rd:
+        a, valid = rd.read_ms(Window(0, 0, 16, 16))
+    assert valid.all() and np.allclose(a * pair.ms_radiometry.scale, ms)

@@ -24,7 +24,7 @@ from typer import _click  # the Click Typer vendors (its exception types)
 from typer.core import TyperCommand, TyperGroup
 
 from .. import __version__, signals
-from ..choices import (GROUPS, HCS_MODES, LOSSES, METHODS, NOISE, PADDINGS, PRECISIONS,
+from ..choices import (ALIGN_MODES, GROUPS, HCS_MODES, LOSSES, METHODS, NOISE, PADDINGS, PRECISIONS,
                        PREPARE_MODES, SENSOR_NAMES, SRF_MODES, TRAIN_SRF)
 from ..errors import PansharpError, UsageError
 
@@ -172,6 +172,8 @@ PaddingOpt = Annotated[Padding, typer.Option("--padding", help="Border handling 
 Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,
                                              help="Value that maps to 1.0, > 0 (default: from bit depth).")]
 Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
+Align = _choices("Align", ALIGN_MODES)
+AlignOpt = Annotated[Align, typer.Option("--align", help="How the MS sits on the pan: geo (by the geotransforms) or pixels (by the pixel grids alone: MS pixel i covers pan pixels r*i ... r*i+r-1, the ratio from the sizes or --ratio; the MS's georeferencing is ignored, the pan's kept; for chips whose geotransforms are missing or contradict each other).")]
 MsBlock = Annotated[int, typer.Option("--ms-block", min=1, help="The MS was nearest-upsampled by its provider into KxK blocks of equal pixels: read it at its true resolution.")]
 DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]

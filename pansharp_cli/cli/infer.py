@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..errors import UsageError
-from .common import (Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsBlock,
+from .common import (Align, AlignOpt, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsBlock,
                      Overwrite, Padding, PaddingOpt, PanOpt, Precision, Quiet, Ratio, SEED_MAX,
                      Scale, SensorOpt, Sigma, Srf, SrfWeights, _bidx, _errors, _finite,
                      _positive, _progress, _srf_weights, _warn, command, err, out)
@@ -25,6 +25,7 @@ def infer(
     pan: PanOpt = None,
     bidx: Bidx = None,
     ms_block: MsBlock = 1,
+    align: AlignOpt = Align.geo,
     method: Annotated[Method | None, typer.Option("--method", help="Fusion method (default: the shipped model; model: a trained network).")] = None,
     model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file (default: the shipped one).")] = None,
     device: DeviceOpt = Device.auto,
@@ -64,7 +65,7 @@ def infer(
     with _errors():  # a contradiction between options: a usage error naming them
         try:
             req = InferRequest(
-                scene=scene, output=output, pan=pan, bidx=_bidx(bidx), ms_block=ms_block,
+                scene=scene, output=output, pan=pan, bidx=_bidx(bidx), ms_block=ms_block, align=align.value,
                 method=method.value if method else None, model=model, device=device.value, ratio=ratio, sigma=sigma,
                 sensor=sensor.value if sensor else None, padding=padding.value, srf=srf.value if srf else None,
                 srf_weights=_srf_weights(srf_weights), adapt=adapt, adapt_steps=adapt_steps, adapt_minutes=adapt_minutes,

@@ -71,7 +71,7 @@ def write_preview(pair: ScenePair, fused: Path, png: Path, overwrite: bool, max_
     with open_raster(pair.ms_path) as m:
         src_idx = [bands[b] if bands else b + 1 for b in rgb]
         window = None
-        if pair.georeferenced:  # the MS window under the pan, read straight to preview size
+        if pair.georeferenced and pair.align == "geo":  # the MS window under the pan, read straight to preview size
             window = from_bounds(*array_bounds(H, W, pair.pan_transform), transform=m.transform)
         ms = m.read(src_idx, window=window, out_shape=(3, *shape), resampling=Resampling.bilinear,
                     boundless=window is not None, masked=True).astype(np.float64).filled(np.nan)

@@ -28,6 +28,7 @@ from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
 from .rasters import DN_MIN_BITS, Radiometry, first_line, is_georeferenced, open_raster, pair_radiometry, read_window
+from ..choices import ALIGN_MODES
 from ..errors import PansharpError, UsageError
 from ..tiling.windows import iter_blocks
 
@@ -58,6 +59,7 @@ class ScenePair:
     ms_bands: tuple[int, ...] | None = None  # 1-based MS bands used; None: all
     source_bands: int | None = None  # band count of the MS file
     ms_block: int = 1  # > 1: the MS is read in blocks of ms_block² pixels (--ms-block)
+    align: str = "geo"  # "pixels": aligned by the pixel grids alone, the MS's georeferencing ignored (--align)
 
     def describe(self) -> dict:
         """Plain-JSON summary for metadata and manifests."""
@@ -66,7 +68,7 @@ class ScenePair:
                 "bands": self.bands, "georeferenced": self.georeferenced,
                 "crs": self.crs.to_string() if self.crs else None,
                 "ms_bands": list(self.ms_bands) if self.ms_bands else None,
-                "ms_resampled": self.ms_offset is None, "ms_block": self.ms_block,
+                "ms_resampled": self.ms_offset is None, "ms_block": self.ms_block, "align": self.align,
                 "ms_scale": self.ms_radiometry.scale, "pan_scale": self.pan_radiometry.scale,
                 "notes": list(self.notes)}
 
@@ -162,7 +164,7 @@ def _centre_coverage(lr_t: Affine, h: int, w: int, bounds) -> float:
 
 def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: float | None = None,
                tolerance: float = RATIO_TOLERANCE, bidx: tuple[int, ...] | None = None,
-               ms_block: int = 1) -> ScenePair:
+               ms_block: int = 1, align: str = "geo") -> ScenePair:
     """Check an MS/pan pair and work out how the MS maps onto the LR grid.
 
     Refuses (one-line :class:`PansharpError` naming both files) a pan with more than one band,
@@ -171,12 +173,16 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
     file is georeferenced. ``bidx`` selects MS bands (1-based). ``ms_block`` > 1 declares an MS
     nearest-upsampled by its provider (blocks of ``ms_block``² equal pixels): it is read through
     :func:`block_vrt`, so its true ratio is found; an MS that looks so without the option gets
-    a note.
+    a note. ``align="pixels"`` (``--align pixels``, GDAL's ``-spat_adjust none``) ignores the
+    geotransforms: MS pixel i covers pan pixels r·i … r·i+r−1 (the ratio from the sizes or
+    ``ratio``), the pan's georeferencing is kept when it has one, and a note says so.
     """
     ms_path, pan_path = Path(ms_path), Path(pan_path)
     both = f"{ms_path} vs {pan_path}"
     if ms_block < 1:
         raise UsageError(f"--ms-block {ms_block}: must be at least 1")
+    if align not in ALIGN_MODES:
+        raise UsageError(f"--align {align!r}: choose from {', '.join(ALIGN_MODES)}")
     open_raster(ms_path).close()  # a missing or unreadable file is named as such
     with open_ms(ms_path, ms_block) as ms, open_raster(pan_path) as pan:
         if pan.count != 1:
@@ -191,25 +197,50 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
         notes: list[str] = []
         geo_ms, geo_pan = is_georeferenced(ms), is_georeferenced(pan)
         H, W = pan.height, pan.width
+        ignored = None
+        if align == "pixels":  # the pixel grids alone: the MS's georeferencing is not looked at
+            ignored = (f"{ms.crs or 'no CRS'}, {ms.res[0]:g} × {ms.res[1]:g} pixels" if geo_ms else None)
+            geo_ms = geo_pan
         if geo_ms != geo_pan:
             which = ms_path if geo_ms else pan_path
-            raise PansharpError(f"{both}: only {which.name} is georeferenced; cannot align the pair")
-        if geo_ms:
+            raise PansharpError(f"{both}: only {which.name} is georeferenced; cannot align the pair "
+                                "(--align pixels aligns by the pixel grids alone)")
+        if align == "pixels":
+            rx, ry = W / ms.width, H / ms.height
+        elif geo_ms:
             if ms.crs != pan.crs:
-                raise PansharpError(f"{both}: CRS differ ({ms.crs} vs {pan.crs})")
+                raise PansharpError(f"{both}: CRS differ ({ms.crs} vs {pan.crs}); --align pixels aligns by the "
+                                    "pixel grids alone if the georeferencing is wrong")
             _check_axis_aligned(ms.transform, ms_path)
             _check_axis_aligned(pan.transform, pan_path)
             rx, ry = abs(ms.transform.a / pan.transform.a), abs(ms.transform.e / pan.transform.e)
         else:
             rx, ry = W / ms.width, H / ms.height
         r = ratio if ratio is not None else round((rx + ry) / 2)
+        by_size = (W / ms.width + H / ms.height) / 2
+        if align == "geo" and geo_ms and ratio is None and r == 1 and by_size >= 1.5:
+            raise PansharpError(f"{both}: the geotransforms give pixels of one size (ratio 1) but the pan has "
+                                f"{by_size:.2f}x the MS's pixels per side: the georeferencing contradicts the sizes "
+                                "(the same transform on both?); --align pixels aligns by the pixel grids alone")
         if r < 1 or abs(rx - r) / r > tolerance or abs(ry - r) / r > tolerance:
             raise PansharpError(
                 f"{both}: resolution ratio {rx:.4f} x {ry:.4f} is not within {tolerance:.0%} of "
                 f"{'the integer ' + str(r) if ratio is None else 'the requested ratio ' + str(r)}")
         h, w = math.ceil(H / r), math.ceil(W / r)
         offset: tuple[int, int] | None
-        if geo_ms:
+        if align == "pixels":
+            if (ms.height, ms.width) != (h, w):
+                raise PansharpError(f"{both}: MS is {ms.height}x{ms.width}, expected {h}x{w} for a {H}x{W} pan at "
+                                    f"ratio {r} (--align pixels needs grids that match exactly)")
+            offset = (0, 0)
+            crs, pan_t = (pan.crs, pan.transform) if geo_pan else (None, None)
+            lr_t = lr_grid_transform(pan_t, r) if geo_pan else None
+            notes.append(f"--align pixels: MS pixel i taken to cover pan pixels {r}·i … {r}·i+{r - 1} (ratio {r} "
+                         f"from {'--ratio' if ratio is not None else 'the sizes'})"
+                         + (f"; the MS's georeferencing ({ignored}) ignored" if ignored else "")
+                         + ("; the output takes the pan's georeferencing" if geo_pan else
+                            "; outputs are not georeferenced"))
+        elif geo_ms:
             lr_t = lr_grid_transform(pan.transform, r)
             ms_b, pan_b = ms.bounds, pan.bounds
             ix = _overlap((ms_b.left, ms_b.right), (pan_b.left, pan_b.right))
@@ -248,7 +279,8 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
                          f"({ms_rad.rule.split(': ', 1)[1]}); --scale chooses another")
         desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
         return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
-                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count, ms_block)
+                         offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count, ms_block,
+                         align)
 
 
 class SceneReader:

@@ -258,6 +258,7 @@ def adaptation_key(pairs: list[ScenePair], opts: AdaptOptions, mtf: dict, init: 
            "init": sha256(init) if init is not None else None,
            "scenes": [{"ms": fingerprint(p.ms_path), "pan": fingerprint(p.pan_path), "ratio": p.ratio,
                        "bands": list(p.ms_bands) if p.ms_bands else None, "ms_block": p.ms_block,
+                       **({"align": p.align} if p.align != "geo" else {}),
                        "scales": [p.ms_radiometry.scale, p.pan_radiometry.scale]} for p in pairs]}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 

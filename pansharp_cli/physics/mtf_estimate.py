@@ -293,7 +293,7 @@ def estimate_pair(pair) -> MTFEstimate:
     from ..io.fsutil import fingerprint
 
     key = (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
-           fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.ms_radiometry.scale,
+           fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.align, pair.ms_radiometry.scale,
            pair.pan_radiometry.scale)
     if key not in _CACHE:
         _CACHE[key] = estimate(sample_windows(pair), pair.ratio)

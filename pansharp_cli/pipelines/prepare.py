@@ -67,6 +67,7 @@ class PrepareOptions:
     scale: float | None = None
     infer_ratio: bool = False  # full/reduced: the ratio of each pair from its geotransforms (mtf.ratio unused)
     ms_block: int = 1  # full/reduced: the MS was nearest-upsampled into blocks of ms_block² pixels
+    align: str = "geo"  # full/reduced: "pixels" aligns by the pixel grids alone (io.pairing.pair_scene)
     estimate_mtf: bool = False  # full/reduced: the MTF estimated from the pair (--sigma auto), not mtf's kernels
     sensor_mtf: bool = False  # full/reduced, no MTF chosen: each pair's sensor MTF (mtf_estimate.sensor_mtf)
 
@@ -276,7 +277,7 @@ def _common_mtf(scenes: list[SceneFiles], opts: PrepareOptions, warnings: list[s
     for scene in scenes:
         try:
             pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
-                              ms_block=opts.ms_block)
+                              ms_block=opts.ms_block, align=opts.align)
             m = _pair_mtf(opts, pair, None)
         except PansharpError:
             return None
@@ -300,7 +301,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode)."""
     reduced = opts.mode == "reduced"
     pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
-                      ms_block=opts.ms_block)
+                      ms_block=opts.ms_block, align=opts.align)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
     warnings += [f"{scene.key}: {n}" for n in check_bands(pair)]
     r = pair.ratio
@@ -454,7 +455,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                            "ratio": mtf.ratio, "mtf": mtf_record, "gain": opts.gain, "seed": opts.seed,
                            "test_fraction": opts.test_fraction,
                            "split_file": str(Path(opts.split_file).resolve()) if opts.split_file else None,
-                           "scale": opts.scale, "ms_block": opts.ms_block, "dtype": "float32", "units": "[0, 1] = source value / source scale",
+                           "scale": opts.scale, "ms_block": opts.ms_block, "align": opts.align, "dtype": "float32", "units": "[0, 1] = source value / source scale",
                            "resize": "antialiased bicubic, align_corners=False" if opts.mode == "simulate" else None,
                            "tile_size_grid": {"simulate": None, "full": "pan pixels",
                                               "reduced": "MS pixels (the reduced pan grid)"}[opts.mode],

@@ -15,7 +15,7 @@ from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ...choices import HCS_MODES, METHODS, PRECISIONS, SRF_MODES
+from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, SRF_MODES
 from ...errors import PansharpError, UsageError
 from ...physics.kernels import MTFSettings
 from .batch import SceneOutcome, fuse_many, list_scenes
@@ -55,6 +55,7 @@ class InferRequest:
     pan: Path | None = None
     bidx: tuple[int, ...] | None = None
     ms_block: int = 1
+    align: str = "geo"
     method: str | None = None
     model: Path | None = None
     device: str = "auto"
@@ -99,6 +100,7 @@ class InferRequest:
         if self.method is not None and self.method not in METHODS + ("model",):
             raise UsageError(f"--method {self.method!r}: choose from {', '.join(METHODS + ('model',))}")
         for name, value, allowed in (("--srf", self.srf, SRF_MODES), ("--hcs-mode", self.hcs_mode, HCS_MODES),
+                                     ("--align", self.align, ALIGN_MODES),
                                      ("--precision", self.precision, PRECISIONS)):
             if value is not None and value not in allowed:
                 raise UsageError(f"{name} {value!r}: choose from {', '.join(allowed)}")
@@ -219,7 +221,8 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
     if batch_windows is None:
         from ...learn.device import resolve_device
         batch_windows = 4 if req.use_model and resolve_device(req.device).type == "cuda" else 1
-    kwargs = dict(ratio=req.ratio, scale=req.scale, bidx=req.bidx, ms_block=req.ms_block, window=req.window,
+    kwargs = dict(ratio=req.ratio, scale=req.scale, bidx=req.bidx, ms_block=req.ms_block, align=req.align,
+                  window=req.window,
                   creation_options=creation, nodata=req.nodata, cog=req.cog, batch=batch_windows, inputs=inputs)
     if req.many:
         return _run_many(req, rep, make_fuser, opts, kwargs | {"settings": batch_settings(req, precision, opts,
@@ -259,7 +262,8 @@ def batch_settings(req: InferRequest, precision: str, opts, weights: tuple[Path,
             "adapt_shared": req.adapt_shared, "sigma": req.sigma, "sensor": req.sensor, "padding": req.padding,
             "srf": req.srf_mode, "srf_weights": list(req.srf_weights) if req.srf_weights else None,
             "hcs": [req.hcs_mode, req.hcs_smooth] if req.method == "hcs" else None,
-            "bidx": list(req.bidx) if req.bidx else None, "ms_block": req.ms_block, "ratio": req.ratio,
+            "bidx": list(req.bidx) if req.bidx else None, "ms_block": req.ms_block, "align": req.align,
+            "ratio": req.ratio,
             "scale": req.scale, "nodata": "nan" if nodata is not None and nodata != nodata else nodata,
             "cog": req.cog, "creation_options": dict(sorted(creation.items())), "precision": precision,
             "version": __version__}
@@ -302,7 +306,7 @@ def _shared_adapter(req: InferRequest, rep: Reporter, opts, checkpoint: Path | N
             continue
         try:
             pairs.append(pair_scene(x.files.ms, x.files.pan, req.ratio, req.scale, bidx=req.bidx,
-                                    ms_block=req.ms_block))
+                                    ms_block=req.ms_block, align=req.align))
         except PansharpError as e:
             skipped.append(f"{x.key}: not learnt from ({e})")
     if not pairs:

@@ -91,6 +91,8 @@ def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None, outpu
         tags["BIDX"] = ",".join(str(b) for b in pair.ms_bands)
     if pair.ms_block > 1:
         tags["MS_BLOCK"] = str(pair.ms_block)
+    if pair.align != "geo":
+        tags["ALIGN"] = pair.align
     if ref is not None:
         tags |= input_tags("REF", ref, output)
     return {TAG_PREFIX + k: v for k, v in tags.items()}
@@ -241,7 +243,7 @@ WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window 
 
 def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio: int | None = None,
                scale: float | None = None, bidx: tuple[int, ...] | None = None, ms_block: int = 1,
-               window: int = DEFAULT_WINDOW,
+               align: str = "geo", window: int = DEFAULT_WINDOW,
                overwrite: bool = False, creation_options: dict[str, str] | None = None,
                nodata: float | None = None, cog: bool = False, preview: Path | None = None,
                progress: Progress | None = None, batch: int = 1, inputs: tuple[Path, ...] = (),
@@ -270,7 +272,7 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         check_output_file(Path(preview), overwrite)
     if cog:
         check_creation_options(creation_options or {}, "COG")
-    pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block)
+    pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align)
     band_notes = check_bands(pair)  # a constant band is refused before any learning or writing
     fuser, mtf = make_fuser(pair, output)
     notes = ([f"MTF {mtf.origin}"] if mtf.origin else []) + band_notes
