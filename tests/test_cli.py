@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 import rasterio
 from typer.testing import CliRunner
 
@@ -206,6 +207,22 @@ def test_cog_and_preview(pair, tmp_path):
     img = imread(png)
     assert img.shape == (64, 64 * 3 + 8, 3) and img.std() > 0
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+@pytest.mark.parametrize("co", [[], ["--co", "COMPRESS=ZSTD", "--co", "PREDICTOR=YES"],
+                                ["--co", "COMPRESS=LERC_ZSTD", "--co", "MAX_Z_ERROR=0"]], ids=["deflate", "zstd", "lerc"])
+def test_a_cog_passes_rio_cogeos_validation_with_overviews_under_one_block(tmp_path, co):
+    from rio_cogeo.cogeo import cog_validate
+
+    ms, pan = make_pair(tmp_path / "s", size=1200, seed=3)
+    out = tmp_path / "cog.tif"
+    r = run("infer", ms, "--pan", pan, "-o", out, "--method", "hcs", "--cog", *co, "-q")
+    assert r.exit_code == 0, r.stderr
+    valid, errors, _ = cog_validate(str(out))
+    assert valid and not errors, errors
+    with rasterio.open(out) as ds:
+        assert ds.overviews(1) == [2, 4] and min(ds.height, ds.width) // 4 < 512  # down to under one 512-px block
+        assert ds.profile["compress"] == (co[1].split("=")[1].lower() if co else "deflate")
 
 
 def test_infer_with_a_model_checks_bands_and_usage(pair, tmp_path):
