@@ -381,3 +381,23 @@ def test_align_pixels_fuses_prepares_and_scores_a_pair_whose_geotransforms_contr
             "--test-fraction", "0", "-q")
     assert r.exit_code == 0, r.stderr
     assert json.loads((tmp_path / "red" / "manifest.json").read_text())["parameters"]["align"] == "pixels"
+
+
+def test_a_cog_with_nodata_carries_an_internal_mask_that_agrees_with_it(tmp_path):
+    from rio_cogeo.cogeo import cog_validate
+
+    ms, pan = make_pair(tmp_path / "s", size=128, seed=4)
+    with rasterio.open(pan, "r+") as ds:
+        ds.nodata = 0
+        a = ds.read()
+        a[:, :, :40] = 0  # the pan's left third is nodata
+        ds.write(a)
+    out = tmp_path / "cog.tif"
+    r = run("infer", ms, "--pan", pan, "-o", out, "--method", "hcs", "--cog", "-q")
+    assert r.exit_code == 0, r.stderr
+    assert cog_validate(str(out))[0]
+    with rasterio.open(out) as ds:
+        assert ds.nodata is not None and ds.mask_flag_enums[0] == [rasterio.enums.MaskFlags.per_dataset]
+        empty = (ds.read() == ds.nodata).all(0)
+        assert empty[:, :40].all() and not empty[:, 48:].any()
+        assert ((ds.read_masks(1) == 0) == empty).all()

@@ -1,7 +1,8 @@
 """Finishing touches on fused outputs: Cloud-Optimized GeoTIFFs and quicklook PNGs.
 
 * :func:`to_cog` rewrites a finished GeoTIFF as a COG (internal overviews, tiled), keeping its
-  georeferencing, nodata, band descriptions and tags, atomically.
+  georeferencing, nodata, band descriptions and tags, atomically; a file with nodata gets an
+  internal mask from it (0 where every band is nodata or NaN), for clients that read masks.
 * :func:`write_preview` draws interpolated MS | fused | pan side by side at most ``max_size``
   pixels wide per panel. Natural colours from the bands named red/green/blue (else bands 3, 2, 1
   of a blue, green, red, NIR product); one 2–98 % stretch per band computed on the interpolated
@@ -28,9 +29,28 @@ from .rasters import open_raster, radiometry
 COG_DEFAULTS = {"COMPRESS": "DEFLATE", "BLOCKSIZE": "512", "OVERVIEWS": "AUTO", "RESAMPLING": "AVERAGE"}
 
 
+def mask_from_nodata(path: Path) -> bool:
+    """Give ``path`` (a GeoTIFF this run owns, opened for update) an internal per-dataset mask:
+    255 where any band holds a value, 0 where every band is its nodata (or NaN). Returns whether
+    it had a nodata value to make one from. Reads the file once, block by block."""
+    with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True), rasterio.open(path, "r+") as ds:
+        nodata = ds.nodata
+        if nodata is None:
+            return False
+        for _, win in ds.block_windows(1):
+            a = ds.read(window=win)
+            empty = np.isnan(a) if np.isnan(nodata) else (a == nodata)
+            if np.issubdtype(a.dtype, np.floating) and not np.isnan(nodata):
+                empty |= np.isnan(a)
+            ds.write_mask(np.where(empty.all(0), 0, 255).astype(np.uint8), window=win)
+    return True
+
+
 def to_cog(src: Path, dst: Path, overwrite: bool, creation_options: dict[str, str] | None = None) -> None:
-    """Copy ``src`` (a finished GeoTIFF) to ``dst`` as a COG with overviews."""
+    """Copy ``src`` (a finished GeoTIFF of this run, given a mask by :func:`mask_from_nodata`) to
+    ``dst`` as a COG with overviews."""
     co = dict(COG_DEFAULTS) | (creation_options or {})
+    mask_from_nodata(Path(src))
     with atomic_file(Path(dst), overwrite) as tmp:
         try:
             rasterio.shutil.copy(str(src), str(tmp), driver="COG", **co)
