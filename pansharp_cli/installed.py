@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"  # in a source checkout
+DEFAULT_MODEL_NAME = "spacenet4-osman-sensor-gdd-pan-tilt"  # models/*.md: its card (examples/make_sensor_model.py)
 
 
 def model_dirs() -> list[Path]:

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import PansharpError
-from ..installed import MODELS_DIR, model_dirs  # noqa: F401  (MODELS_DIR: re-exported)
+from ..installed import DEFAULT_MODEL_NAME, MODELS_DIR, model_dirs  # noqa: F401  (MODELS_DIR, DEFAULT_MODEL_NAME: re-exported)
 
 if TYPE_CHECKING:
     from .nets import PanNet
@@ -64,7 +64,6 @@ def load_model(path: Path) -> tuple[PanNet, dict]:
     return model, {k: v for k, v in meta.items() if k != "optim"} | info
 
 
-DEFAULT_MODEL_NAME = "spacenet4-osman-sensor-gdd-pan-tilt"  # models/*.md: its card (examples/make_sensor_model.py)
 def default_model() -> Path:
     """The shipped default model (the first of :func:`model_dirs` holding it), or
     ``$PANSHARP_DEFAULT_MODEL``."""
