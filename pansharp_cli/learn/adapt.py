@@ -63,7 +63,7 @@ import torch
 from .. import __version__, signals
 from ..physics import spectral
 from ..errors import PansharpError, UsageError
-from .losses import BALANCE_WEIGHT, BandBalanceLoss, LossContext, TrainPhysics
+from .losses import BALANCE_WEIGHT, BandBalanceLoss, TrainPhysics
 from .nets import PanNet, PanNetConfig, highpass_size
 from .objectives import build_loss
 from .precision import LEARN_PRECISIONS, learning_network
@@ -72,7 +72,7 @@ from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
 from ..io.pairing import SceneReader, ScenePair, check_ms_has_data, scene_level
 from .stopping import held_loss, plateaued
-from .tiles import MAX_INVALID, crop_tile, sample_tiles, split_holdout, tile_side
+from .tiles import MAX_INVALID, crop_tile, sample_tiles, split_holdout, tile_side, tiles_context
 
 DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
@@ -462,12 +462,7 @@ def _step(st: _State, net: Callable[..., torch.Tensor], tiles: list[dict], loss,
     value = 0.0
     for scene in sorted({t["scene"] for t in picked}):
         group = [t for t in picked if t["scene"] == scene]
-        masks = {}
-        for key, image in (("ms_valid", "ms"), ("pan_valid", "pan")):
-            if any(key in t for t in group):
-                masks[key] = torch.stack([t[key] if key in t else torch.ones_like(t[image][:1]) for t in group]).to(dev)
-        ctx = LossContext(net, torch.stack([t["ms"] for t in group]).to(dev),
-                          torch.stack([t["pan"] for t in group]).to(dev), phys[scene], st.gen, st.dev_gen, **masks)
+        ctx = tiles_context(net, group, phys[scene], st.gen, st.dev_gen, dev)
         value = value + sum(loss(ctx).values()) * (len(group) / batch)
     if not torch.isfinite(value):
         raise PansharpError(f"adaptation diverged at step {st.step + 1} (loss {float(value)}); lower the learning "

@@ -7,7 +7,8 @@ from collections.abc import Callable
 
 import torch
 
-from .losses import LossContext, TrainPhysics
+from .losses import TrainPhysics
+from .tiles import tiles_context
 
 HOLDOUT_GAIN = 0.01  # a held-out loss counts as better when it is at least 1 % under the best so far
 
@@ -34,8 +35,5 @@ def held_loss(net: Callable[..., torch.Tensor], held: list[dict], loss, phys: li
     total = 0.0
     with torch.no_grad():
         for t in held:
-            masks = {k: t[k][None].to(dev) for k in ("ms_valid", "pan_valid") if k in t}
-            ctx = LossContext(net, t["ms"][None].to(dev), t["pan"][None].to(dev), phys[t["scene"]], gen, dev_gen,
-                              **masks)
-            total += float(sum(loss(ctx).values()))
+            total += float(sum(loss(tiles_context(net, [t], phys[t["scene"]], gen, dev_gen, dev)).values()))
     return total / len(held)

@@ -1,5 +1,6 @@
 """The windows an adaptation learns on: drawn from the scene, filled where it has nodata, some
-held out of the learning, cropped for cheaper steps (``learn.adapt`` uses them)."""
+held out of the learning, cropped for cheaper steps, stacked into a loss's inputs
+(``learn.adapt`` and ``learn.stopping`` use them)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from rasterio.windows import Window
 from ..errors import PansharpError
 from ..io.pairing import SceneReader, ScenePair
 from ..tiling.windows import whole_tiles
+from .losses import LossContext, TrainPhysics
 
 MAX_INVALID = 0.05  # share of a tile's MS or pan pixels that may be nodata (masked in the losses)
 
@@ -99,3 +101,16 @@ def crop_tile(tile: dict, side: int, ratio: int, seed: int) -> dict:
         if key in tile:
             out[key] = tile[key][..., oy // scale:(oy + side) // scale, ox // scale:(ox + side) // scale]
     return out
+
+
+def tiles_context(net, group: list[dict], phys: TrainPhysics, gen: torch.Generator, dev_gen: torch.Generator,
+                  dev: torch.device) -> LossContext:
+    """The :class:`losses.LossContext` of ``group`` (tiles of one scene and one size) as one batch
+    on ``dev``: ``ms`` ``(B, C, h, w)``, ``pan`` ``(B, 1, H, W)``, and the validity masks when any
+    tile has one (all ones for the tiles without)."""
+    masks = {}
+    for key, image in (("ms_valid", "ms"), ("pan_valid", "pan")):
+        if any(key in t for t in group):
+            masks[key] = torch.stack([t[key] if key in t else torch.ones_like(t[image][:1]) for t in group]).to(dev)
+    return LossContext(net, torch.stack([t["ms"] for t in group]).to(dev), torch.stack([t["pan"] for t in group]).to(dev),
+                       phys, gen, dev_gen, **masks)
