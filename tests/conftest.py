@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+import http.server
+import re
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -77,3 +81,78 @@ def synthetic_root(tmp_path) -> Path:
     write_synthetic_scene(root, size=64, seed=1, key="tileA")
     write_synthetic_scene(root, size=64, seed=2, key="tileB")
     return root
+
+
+STAC_SCHEMAS = Path(__file__).resolve().parent / "stac_schemas"
+
+
+@pytest.fixture
+def validate_stac():
+    """A function that validates a STAC Item (its JSON dict) with pystac, offline: the STAC
+    1.1.0 core and GeoJSON schemas ship with pystac-core, those of the eo, raster and projection
+    extensions with pystac-ext-*; the processing extension's is vendored in ``tests/stac_schemas``
+    (see its README). A schema from anywhere else is an error, never a download."""
+    import json
+
+    import pystac.validation as pv
+    from pystac.validation.stac_validator import GetSchemaError, JsonSchemaSTACValidator
+
+    class Offline(JsonSchemaSTACValidator):
+        def _get_schema(self, schema_uri: str) -> dict:
+            uri = schema_uri.rstrip("#")
+            if uri not in self.schema_cache:
+                raise GetSchemaError(uri, RuntimeError("not available offline"))
+            return self.schema_cache[uri]
+
+    v = Offline()
+    for f in STAC_SCHEMAS.glob("*.json"):
+        schema = json.loads(f.read_text())
+        v.schema_cache[schema["$id"].rstrip("#")] = schema
+    before = pv.RegisteredValidator.get_validator()
+    pv.set_validator(v)
+    try:
+        yield lambda item: pv.validate_dict(item)
+    finally:
+        pv.set_validator(before)
+
+
+class _RangeServer(http.server.SimpleHTTPRequestHandler):
+    """Files of one folder with HTTP range requests (which GDAL's /vsicurl/ needs); nothing else."""
+
+    def log_message(self, *args):
+        pass
+
+    def do_GET(self):
+        f = Path(self.directory) / self.path.lstrip("/")
+        if not f.is_file():
+            self.send_error(404)
+            return
+        data = f.read_bytes()
+        m = re.match(r"bytes=(\d+)-(\d*)", self.headers.get("Range", ""))
+        if m:
+            a = int(m[1])
+            b = min(int(m[2]) if m[2] else len(data) - 1, len(data) - 1)
+            self.send_response(206)
+            self.send_header("Content-Range", f"bytes {a}-{b}/{len(data)}")
+            body = data[a:b + 1]
+        else:
+            self.send_response(200)
+            body = data
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Accept-Ranges", "bytes")
+        self.end_headers()
+        self.wfile.write(body)
+
+
+@pytest.fixture
+def http_folder(tmp_path):
+    """``(folder, base URL)``: a local HTTP server over ``tmp_path/www`` for the test's length."""
+    www = tmp_path / "www"
+    www.mkdir()
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_RangeServer, directory=str(www)))
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        yield www, f"http://127.0.0.1:{srv.server_address[1]}"
+    finally:
+        srv.shutdown()
+        srv.server_close()

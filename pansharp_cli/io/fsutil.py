@@ -349,8 +349,13 @@ def fingerprint(path: Path) -> str:
     Convention (``fp1``): SHA-256 of the size in bytes (decimal), the first and the last MiB,
     and 16 pieces of 64 KiB at offsets ``k·size/17`` (k = 1 … 16). A file changed anywhere in
     its header (where a GeoTIFF keeps its tags, geotransform and tile offsets) or in most of its
-    blocks, or resized, gets another fingerprint; reading it costs at most 3 MiB.
+    blocks, or resized, gets another fingerprint; reading it costs at most 3 MiB. A GDAL virtual
+    path (``/vsicurl?url=...``, ``/vsis3/...``) gets :func:`remote.remote_fingerprint` instead.
     """
+    from .remote import is_remote, remote_fingerprint
+
+    if is_remote(path):
+        return remote_fingerprint(path)
     size = os.stat(path).st_size
     h = hashlib.sha256(str(size).encode())
     with open(path, "rb") as f:

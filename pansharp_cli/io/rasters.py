@@ -49,7 +49,11 @@ def bounded_gdal_cache() -> rasterio.Env:
 
 def open_raster(path: Path | str) -> rasterio.io.DatasetReader:
     """Open a raster for reading, turning every failure into a one-line :class:`PansharpError`."""
+    from .remote import is_remote, open_remote
+
     path = Path(path)
+    if is_remote(path):  # GDAL's virtual file systems: only GDAL can tell whether it is there
+        return open_remote(path)
     if not path.exists():
         raise PansharpError(f"{path}: no such file")
     if path.is_dir():

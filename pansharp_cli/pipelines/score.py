@@ -81,13 +81,14 @@ def tagged_input(tags: dict[str, str], role: str, fused: Path) -> Path:
     they are). A file that is there but differs is refused, naming it: scoring against it would
     give numbers about another image."""
     from ..io.fsutil import fingerprint
+    from ..io.remote import is_remote
 
     option = {"MS": "--ms", "PAN": "--pan", "REF": "--ref"}[role]
     recorded = Path(tags[TAG_PREFIX + role])
     rel = tags.get(TAG_PREFIX + role + "_REL")
     want = tags.get(TAG_PREFIX + role + "_FINGERPRINT")
     candidates = [recorded] + ([Path(fused).parent / rel] if rel else [])
-    present = [c for c in candidates if c.is_file()]
+    present = [c for c in candidates if is_remote(c) or c.is_file()]  # a remote file: GDAL will say
     for c in present:
         if want is None or fingerprint(c) == want:
             return c
