@@ -179,6 +179,8 @@ DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network r
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]
 SrfWeights = Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")]
 PanOpt = Annotated[Path | None, typer.Option("--pan", help="The pan GeoTIFF (default: found by SpaceNet conventions).")]
+MsAsset = Annotated[str | None, typer.Option("--ms-asset", metavar="KEY", help="SCENE is a STAC Item: the asset that is the MS (default: found by its bands and roles).", rich_help_panel="STAC")]
+PanAsset = Annotated[str | None, typer.Option("--pan-asset", metavar="KEY", help="SCENE is a STAC Item: the asset that is the pan (default: its one band whose common_name is pan).", rich_help_panel="STAC")]
 
 
 def _version(value: bool) -> None:

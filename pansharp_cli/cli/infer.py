@@ -12,15 +12,15 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..errors import UsageError
-from .common import (Align, AlignOpt, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsBlock,
-                     Overwrite, Padding, PaddingOpt, PanOpt, Precision, Quiet, Ratio, SEED_MAX,
+from .common import (Align, AlignOpt, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
+                     Overwrite, Padding, PaddingOpt, PanAsset, PanOpt, Precision, Quiet, Ratio, SEED_MAX,
                      Scale, SensorOpt, Sigma, Srf, SrfWeights, _bidx, _errors, _finite,
                      _positive, _progress, _srf_weights, _warn, command, err, out)
 
 
 @command
 def infer(
-    scene: Annotated[Path, typer.Argument(metavar="SCENE", help="MS GeoTIFF or tile folder; or a folder of scenes / a .txt list of them (then -o is a folder).")],
+    scene: Annotated[Path, typer.Argument(metavar="SCENE", help="MS GeoTIFF, tile folder or STAC Item (.json, its pan and MS assets); or a folder of scenes / a .txt list of them (then -o is a folder).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output GeoTIFF (a folder for many scenes).", show_default=False)],
     pan: PanOpt = None,
     bidx: Bidx = None,
@@ -55,6 +55,9 @@ def infer(
     preview: Annotated[Path | None, typer.Option("--preview", help="Quicklook PNG: interpolated MS | fused | pan (a folder for many scenes).")] = None,
     precision: Annotated[Precision, typer.Option("--precision", help="The network's arithmetic: fp32 (IEEE on every device), tf32 (GPUs: TensorFloat-32 convolutions), or bf16 autocast (with --adapt the network learns in bfloat16 too, its losses in float32): it pays only on GPUs and on CPUs with AMX or AVX512-BF16 (about 2.6x faster there; about 6.5x slower on an AVX2-only CPU, learning far more, where infer says so); auto: bf16 where the hardware does bfloat16 (CPUs with AMX-BF16 or AVX512-BF16, GPUs that support it), else fp32, said in a note; their effect on quality: benchmarks/README.md.")] = Precision.fp32,
     shard: Annotated[str | None, typer.Option("--shard", metavar="K/N|auto", help="Many scenes: fuse only shard K of N (K from 1 to N; each scene's shard depends on its name alone), to split a delivery over jobs. auto: K and N from the job array (Slurm's SLURM_ARRAY_TASK_*, or JOB_COMPLETION_INDEX / AWS_BATCH_JOB_ARRAY_INDEX with PANSHARP_SHARD_COUNT).")] = None,
+    stac: Annotated[bool, typer.Option("--stac", help="Also write a STAC Item beside each output (OUT.json: proj, eo, raster and processing extensions, lineage, derived_from links).", rich_help_panel="STAC")] = False,
+    ms_asset: MsAsset = None,
+    pan_asset: PanAsset = None,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     as_json: JsonOpt = False,
@@ -72,7 +75,8 @@ def infer(
                 adapt_save=adapt_save, adapt_tile=adapt_tile, adapt_balance=adapt_balance, adapt_shared=adapt_shared,
                 seed=seed, gain=gain, hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth, window=window,
                 batch_windows=batch_windows, creation_options=tuple(co) if co else None, nodata=nodata, scale=scale,
-                cog=cog, preview=preview, precision=precision.value, shard=shard, overwrite=overwrite)
+                cog=cog, preview=preview, precision=precision.value, shard=shard, stac=stac, ms_asset=ms_asset,
+                pan_asset=pan_asset, overwrite=overwrite)
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None
     with _errors():
@@ -89,7 +93,8 @@ def infer(
             err.print(_adapted_line(report.adapted) + (f"; weights {escape(str(adapt_save))}" if adapt_save else ""))
         err.print(f"wrote {escape(str(output))}: {c}x{h}x{w} {report.dtype}{' COG' if cog else ''}, "
                   f"method {report.method}, {report.windows} window(s), {report.seconds:.1f} s"
-                  + (f"; preview {escape(str(preview))}" if preview else ""))
+                  + (f"; preview {escape(str(preview))}" if preview else "")
+                  + (f"; STAC Item {escape(str(report.item))}" if report.item else ""))
     if as_json:
         out.print_json(json.dumps(_report_json(report)))
 
@@ -122,6 +127,7 @@ def _report_json(report) -> dict:
             "dtype": report.dtype, "windows": report.windows, "invalid_pixels": report.invalid_pixels,
             "nodata": "nan" if report.nodata is not None and report.nodata != report.nodata else report.nodata,
             "seconds": round(report.seconds, 3), "notes": report.notes,
+            **({"item": str(report.item)} if report.item else {}),
             **({"adapted": report.adapted} if report.adapted else {})}
 
 

@@ -10,7 +10,8 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import (Align, AlignOpt, Bidx, JsonOpt, MsBlock, PanOpt, Ratio, Scale, _bidx, _errors, command,
+from .common import (Align, AlignOpt, Bidx, JsonOpt, MsAsset, MsBlock, PanAsset, PanOpt, Ratio, Scale, _bidx, _errors,
+                     command,
                      out)
 
 
@@ -20,8 +21,10 @@ def _num(v, fmt: str = ".3g") -> str:
 
 @command
 def info(
-    scene: Annotated[Path, typer.Argument(metavar="SCENE", help="MS GeoTIFF or tile folder (its pan from --pan, else by the SpaceNet conventions).")],
+    scene: Annotated[Path, typer.Argument(metavar="SCENE", help="MS GeoTIFF, tile folder (its pan from --pan, else by the SpaceNet conventions) or STAC Item (.json).")],
     pan: PanOpt = None,
+    ms_asset: MsAsset = None,
+    pan_asset: PanAsset = None,
     bidx: Bidx = None,
     ms_block: MsBlock = 1,
     align: AlignOpt = Align.geo,
@@ -34,7 +37,7 @@ def info(
     from ..pipelines.info import scene_info
 
     with _errors():
-        rep = scene_info(scene, pan, ratio, scale, _bidx(bidx), ms_block, align.value)
+        rep = scene_info(scene, pan, ratio, scale, _bidx(bidx), ms_block, align.value, ms_asset, pan_asset)
     if as_json:
         out.print_json(json.dumps(rep))
         return

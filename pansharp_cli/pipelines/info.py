@@ -115,12 +115,22 @@ def applicable(pair: ScenePair, models: list[dict]) -> dict:
 
 
 def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, scale: float | None = None,
-               bidx: tuple[int, ...] | None = None, ms_block: int = 1, align: str = "geo") -> dict:
-    """Everything ``pansharp info`` reports on a scene (module docstring), as plain JSON."""
+               bidx: tuple[int, ...] | None = None, ms_block: int = 1, align: str = "geo",
+               ms_asset: str | None = None, pan_asset: str | None = None) -> dict:
+    """Everything ``pansharp info`` reports on a scene (module docstring), as plain JSON; a STAC
+    Item's pan and MS are its assets (:mod:`io.stac_in`, ``ms_asset``/``pan_asset``)."""
     from rasterio.warp import transform_bounds
     from rasterio.transform import array_bounds
 
-    files = resolve_scene(Path(scene), pan)
+    from ..errors import UsageError
+    from ..io.stac_in import is_stac_item, read_stac_scene
+
+    if is_stac_item(Path(scene)):
+        files = read_stac_scene(Path(scene), pan, ms_asset, pan_asset).files
+    elif ms_asset is not None or pan_asset is not None:
+        raise UsageError("--ms-asset/--pan-asset: only when SCENE is a STAC Item (.json)")
+    else:
+        files = resolve_scene(Path(scene), pan)
     pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align)
     pan_win, lr_win = _window(pair)
     with SceneReader(pair) as reader:

@@ -23,6 +23,7 @@ class ListedScene:
     files: SceneFiles | None
     problem: str | None = None
     folder: Path | None = None  # the tile folder, when a list names one
+    stac: object | None = None  # the io.stac_in.StacScene, when a list names a STAC Item
 
 
 def _missing_role(s: SceneFiles, src: Path) -> str | None:
@@ -33,16 +34,29 @@ def _missing_role(s: SceneFiles, src: Path) -> str | None:
     return None
 
 
+def _item_if_missing(out: Path, png: Path | None, kwargs: dict, stac_source=None) -> str:
+    """``--stac`` and a finished output without its Item (a run stopped between the two): write it."""
+    from ...io.stac_out import item_path_for
+    from .scene import write_stac_item
+
+    if not kwargs.get("stac") or item_path_for(out).exists():
+        return ""
+    write_stac_item(out, overwrite=False, preview=png if png is not None and png.is_file() else None,
+                    cog=bool(kwargs.get("cog")), stac_source=stac_source)
+    return "; its STAC Item written"
+
+
 def list_scenes(src: Path) -> list[ListedScene]:
     """The scenes of a folder (any SpaceNet layout, or a ``prepare`` output) or of a text file
-    listing one MS file or tile folder per line (``#`` starts a comment). Keys must be unique
-    (they name the outputs).
+    listing one MS file, tile folder or STAC Item (``.json``, :mod:`io.stac_in`) per line (``#``
+    starts a comment). Keys must be unique (they name the outputs).
 
     A scene that cannot be fused (an MS without its pan, a pan without its MS, a listed path that
     does not exist) is kept, with its ``problem``, so that the batch reports it as failed.
     Raises :class:`PansharpError` only when nothing at all is found.
     """
     from ...io.layouts import find_scenes, resolve_scene
+    from ...io.stac_in import is_stac_item, read_stac_scene
 
     src = Path(src)
     listed: list[ListedScene] = []
@@ -57,6 +71,10 @@ def list_scenes(src: Path) -> list[ListedScene]:
             key = p.name if p.is_dir() else (p.absolute().parent.name if p.stem.lower() in ("ms", "lrms", "mul")
                                               else p.stem)
             try:
+                if is_stac_item(p):  # its assets (io.stac_in); named by the file, as other listed files
+                    st = read_stac_scene(p)
+                    listed.append(ListedScene(key, SceneFiles(key, st.files.pan, st.files.ms), stac=st))
+                    continue
                 s = resolve_scene(p, None)
                 listed.append(ListedScene(key, SceneFiles(key, s.pan, s.ms, s.ref), folder=p if p.is_dir() else None))
             except PansharpError as e:
@@ -79,7 +97,8 @@ def list_scenes(src: Path) -> list[ListedScene]:
 
 def scene_inputs(listed: list[ListedScene]) -> tuple[Path, ...]:
     """Every input file of a batch (none may be overwritten by any output)."""
-    return tuple(p for x in listed if x.files for p in (x.files.ms, x.files.pan, x.files.ref) if p is not None)
+    return tuple(p for x in listed if x.files for p in (x.files.ms, x.files.pan, x.files.ref,
+                                                           x.stac.item_path if x.stac else None) if p is not None)
 
 
 @dataclass
@@ -235,13 +254,13 @@ def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *,
                     state, why = existing_output(out, key, settings) if out.exists() else ("new", None)
                     if state == "foreign":
                         raise UsageError(why)
+                    png = Path(preview_dir) / f"{x.key}.png" if preview_dir is not None else None
                     if state == "same" and not overwrite:
-                        o = SceneOutcome(x.key, out, "skipped", why)
+                        o = SceneOutcome(x.key, out, "skipped", why + _item_if_missing(out, png, kwargs, x.stac))
                     else:
-                        png = Path(preview_dir) / f"{x.key}.png" if preview_dir is not None else None
                         tags = {RUN_KEY_TAG: key, SETTINGS_TAG: json.dumps(settings, sort_keys=True, default=str)}
                         report = fuse_files(x.files, out, make_fuser, overwrite=overwrite or state == "stale",
-                                            preview=png, inputs=inputs, tags=tags, **kwargs)
+                                            preview=png, inputs=inputs, tags=tags, stac_source=x.stac, **kwargs)
                         o = SceneOutcome(x.key, out, "ok", f"fused again: {why}" if state == "stale" else None,
                                          report)
                 except PansharpError as e:

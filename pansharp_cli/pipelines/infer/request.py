@@ -44,7 +44,9 @@ class InferRequest:
     """Everything ``pansharp infer`` takes, in the library's own types (see ``pansharp infer
     --help`` for each option). ``method`` None is the shipped model; ``srf`` None is ``regress``
     with ``adapt``, else ``average``; ``sigma`` is a number (pan pixels) or ``"auto"``;
-    ``shard`` is ``"K/N"`` or ``(K, N)``; ``creation_options`` are GDAL's ``KEY=VALUE``.
+    ``shard`` is ``"K/N"`` or ``(K, N)``; ``creation_options`` are GDAL's ``KEY=VALUE``;
+    ``scene`` may be a STAC Item (``.json``: :mod:`io.stac_in`, ``ms_asset``/``pan_asset`` choose
+    its assets), and ``stac`` writes an Item beside each output (:mod:`io.stac_out`).
 
     Raises :class:`UsageError` on a contradiction between options, before any raster is read
     (it looks only at whether ``scene`` is a folder or a list of scenes).
@@ -85,6 +87,9 @@ class InferRequest:
     preview: Path | None = None
     precision: str = "fp32"
     shard: str | tuple[int, int] | None = None
+    stac: bool = False
+    ms_asset: str | None = None
+    pan_asset: str | None = None
     overwrite: bool = False
     mtf: MTFSettings = field(init=False)
     shard_kn: tuple[int, int] | None = field(init=False)
@@ -147,6 +152,11 @@ class InferRequest:
             raise UsageError("--shard splits many scenes (a folder or a list); this is one scene")
         if self.adapt_shared and not many:
             raise UsageError("--adapt-shared is for many scenes (a folder or a list)")
+        asset_options = [n for n, v in (("--ms-asset", self.ms_asset), ("--pan-asset", self.pan_asset)) if v is not None]
+        if asset_options and not (s.suffix.lower() == ".json" and not many):
+            raise UsageError(f"{', '.join(asset_options)}: only when SCENE is a STAC Item (.json)")
+        if self.pan is not None and self.pan_asset is not None:
+            raise UsageError("give --pan or --pan-asset, not both")
 
     @property
     def use_model(self) -> bool:
@@ -223,15 +233,25 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
         batch_windows = 4 if req.use_model and resolve_device(req.device).type == "cuda" else 1
     kwargs = dict(ratio=req.ratio, scale=req.scale, bidx=req.bidx, ms_block=req.ms_block, align=req.align,
                   window=req.window,
-                  creation_options=creation, nodata=req.nodata, cog=req.cog, batch=batch_windows, inputs=inputs)
+                  creation_options=creation, nodata=req.nodata, cog=req.cog, batch=batch_windows, inputs=inputs,
+                  stac=req.stac)
     if req.many:
         return _run_many(req, rep, make_fuser, opts, kwargs | {"settings": batch_settings(req, precision, opts,
                                                                                           inputs, creation)})
     from ...io.layouts import resolve_scene
+    from ...io.stac_in import is_stac_item, read_stac_scene
 
-    files = resolve_scene(req.scene, req.pan)
-    found = [] if req.pan is not None else [
-        f"using the pan {files.pan} (found by the SpaceNet conventions; --pan chooses another)"]
+    stac_source = None
+    if is_stac_item(req.scene):
+        stac_source = read_stac_scene(req.scene, req.pan, req.ms_asset, req.pan_asset)
+        files = stac_source.files
+        found = [f"{req.scene}: the MS is its asset {stac_source.ms_asset!r}"
+                 + (f", the pan its asset {stac_source.pan_asset!r}" if stac_source.pan_asset else "")
+                 + " (--ms-asset/--pan-asset choose others)"]
+    else:
+        files = resolve_scene(req.scene, req.pan)
+        found = [] if req.pan is not None else [
+            f"using the pan {files.pan} (found by the SpaceNet conventions; --pan chooses another)"]
     rep.notes(found)
     if req.adapt_save is not None:  # before any training: refused at once (the final check knows the run)
         from ...learn.adapt import check_save
@@ -239,7 +259,7 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
     with rep.progress("model" if req.use_model else req.method) as cb:
         progress_to["cb"] = cb
         report = fuse_files(files, req.output, make_fuser, overwrite=req.overwrite, preview=req.preview, progress=cb,
-                            **kwargs)
+                            stac_source=stac_source, **kwargs)
     rep.notes(report.notes)
     report.notes[:0] = found
     return InferResult(report=report)

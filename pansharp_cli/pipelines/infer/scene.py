@@ -51,6 +51,7 @@ class FuseReport:
     seconds: float
     notes: list[str] = field(default_factory=list)
     adapted: dict | None = None  # what an adaptation did (steps, time, losses, seed, init)
+    item: Path | None = None  # the STAC Item written beside the output (--stac)
 
 
 def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
@@ -64,7 +65,10 @@ def input_tags(role: str, path: Path, output: Path) -> dict[str, str]:
     delivery moved as a whole still scores) and ``ROLE_FINGERPRINT`` (:func:`fsutil.fingerprint`,
     so that ``score`` can tell when the file is no longer the one fused)."""
     from ...io.fsutil import fingerprint
+    from ...io.remote import is_remote
 
+    if is_remote(path):  # read through GDAL: no relative path to keep
+        return {role: str(path), f"{role}_FINGERPRINT": fingerprint(path)}
     path = Path(path).resolve()
     tags = {role: str(path), f"{role}_FINGERPRINT": fingerprint(path)}
     try:
@@ -247,14 +251,16 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
                overwrite: bool = False, creation_options: dict[str, str] | None = None,
                nodata: float | None = None, cog: bool = False, preview: Path | None = None,
                progress: Progress | None = None, batch: int = 1, inputs: tuple[Path, ...] = (),
-               tags: dict[str, str] | None = None) -> FuseReport:
-    """Pair one scene's files, fuse it, and optionally write it as a COG and a quicklook PNG
-    (``tags``: more tags for the output, e.g. a batch's :func:`batch.run_key`).
+               tags: dict[str, str] | None = None, stac: bool = False, stac_source=None) -> FuseReport:
+    """Pair one scene's files, fuse it, and optionally write it as a COG, a quicklook PNG and a
+    STAC Item (``tags``: more tags for the output, e.g. a batch's :func:`batch.run_key`).
 
     ``make_fuser(pair)`` chooses the method for the pair (and checks it fits, e.g. band count).
     With ``cog`` the creation options go to GDAL's COG driver; the tiled GeoTIFF written first
     is a temporary file. Neither ``output`` nor ``preview`` may be one of the scene's files or
-    of ``inputs`` (the model's weights, the other scenes of a batch). A ``window`` narrower than
+    of ``inputs`` (the model's weights, the other scenes of a batch). With ``stac`` the Item
+    (:func:`io.stac_out.write_item`, at ``OUT.json``) is written last; ``stac_source`` is the
+    :class:`io.stac_in.StacScene` the files came from, when they did. A ``window`` narrower than
     ``WINDOW_HALO_FACTOR`` halos of the method is raised to that, with a note: below it, the
     halo read around every window would cost more than the window itself.
     """
@@ -262,10 +268,15 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     from ...io.outputs import to_cog, write_preview
 
     output = Path(output)
-    sources = (files.ms, files.pan, files.ref, *inputs)
+    sources = (files.ms, files.pan, files.ref, *inputs, *((stac_source.item_path,) if stac_source else ()))
     check_not_an_input(output, sources, option="-o")
     check_suffix(output, (".tif", ".tiff"), "-o", "a GeoTIFF" + (" (COG)" if cog else ""))
     check_output_file(output, overwrite)
+    if stac:
+        from ...io.stac_out import item_path_for
+
+        check_not_an_input(item_path_for(output), sources, option="--stac")
+        check_output_file(item_path_for(output), overwrite)
     if preview is not None:
         check_not_an_input(Path(preview), (*sources, output), option="--preview")
         check_suffix(Path(preview), (".png",), "--preview", "a PNG quicklook")
@@ -302,6 +313,23 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     report.notes[:0] = notes
     if preview is not None:
         write_preview(pair, output, Path(preview), overwrite)
+    if stac:
+        report.item, item_notes = write_stac_item(output, overwrite=overwrite, preview=preview, cog=cog,
+                                                  stac_source=stac_source)
+        report.notes += item_notes
     if isinstance(fuser, ModelFuser) and fuser.checkpoint is not None:
         fuser.checkpoint.unlink(missing_ok=True)  # the adaptation is done: its output is written
     return report
+
+
+def write_stac_item(output: Path, *, overwrite: bool, preview: Path | None, cog: bool,
+                    stac_source=None) -> tuple[Path, list[str]]:
+    """The STAC Item of a written output (:func:`io.stac_out.write_item`), derived from the
+    input Item ``stac_source`` (a :class:`io.stac_in.StacScene`) when there is one."""
+    from ...io.stac_out import write_item
+
+    src = {}
+    if stac_source is not None:
+        src = {"source_item": stac_source.item_path, "source": stac_source.item, "source_bands": stac_source.ms_bands,
+               "extra_inputs": (stac_source.files.pan,) if stac_source.pan_asset is None else ()}
+    return write_item(output, overwrite=overwrite, preview=preview, cog=cog, **src)
