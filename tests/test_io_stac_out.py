@@ -121,7 +121,7 @@ def test_an_item_whose_assets_are_on_a_web_server_fuses_through_gdal(tmp_path, h
                                            "ms": {"href": f"{url}/ms.tif", "type": "image/tiff; application=geotiff",
                                                   "eo:bands": [{"name": c} for c in ("blue", "green", "red", "nir")]}}}))
     out = tmp_path / "r.tif"
-    r = run("infer", item, "-o", out, "--method", "hcs", "--stac", "--preview", tmp_path / "r.png", "-q")
+    r = run("infer", item, "-o", out, "--method", "hcs", "--stac", "--cog", "--preview", tmp_path / "r.png", "-q")
     assert r.exit_code == 0, r.stderr
     with rasterio.open(out) as ds, rasterio.open(www / "pan.tif") as p:
         tags = ds.tags()
@@ -130,6 +130,7 @@ def test_an_item_whose_assets_are_on_a_web_server_fuses_through_gdal(tmp_path, h
     it = json.loads((tmp_path / "r.json").read_text())
     validate_stac(it)
     assert [b.get("common_name") for b in it["assets"]["data"]["eo:bands"]] == ["blue", "green", "red", "nir"]
+    assert it["assets"]["data"]["type"] == "image/tiff; application=geotiff; profile=cloud-optimized"
     assert it["properties"]["datetime"] == "2024-01-01T00:00:00Z"
 
 

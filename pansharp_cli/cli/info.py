@@ -11,8 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from .common import (Align, AlignOpt, Bidx, JsonOpt, MsAsset, MsBlock, PanAsset, PanOpt, Ratio, Scale, _bidx, _errors,
-                     command,
-                     out)
+                     command, out)
 
 
 def _num(v, fmt: str = ".3g") -> str:

@@ -7,12 +7,16 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ...errors import PansharpError, UsageError
 from ...io.layouts import SceneFiles
 from ...io.rasters import TAG_PREFIX
 from ...methods.fusers import MakeFuser
 from .scene import FuseReport, fuse_files
+
+if TYPE_CHECKING:
+    from ...io.stac_in import StacScene
 
 
 @dataclass(frozen=True)
@@ -23,7 +27,7 @@ class ListedScene:
     files: SceneFiles | None
     problem: str | None = None
     folder: Path | None = None  # the tile folder, when a list names one
-    stac: object | None = None  # the io.stac_in.StacScene, when a list names a STAC Item
+    stac: StacScene | None = None  # when a list names a STAC Item
 
 
 def _missing_role(s: SceneFiles, src: Path) -> str | None:
@@ -34,7 +38,7 @@ def _missing_role(s: SceneFiles, src: Path) -> str | None:
     return None
 
 
-def _item_if_missing(out: Path, png: Path | None, kwargs: dict, stac_source=None) -> str:
+def _item_if_missing(out: Path, png: Path | None, kwargs: dict, stac_source: StacScene | None = None) -> str:
     """``--stac`` and a finished output without its Item (a run stopped between the two): write it."""
     from ...io.stac_out import item_path_for
     from .scene import write_stac_item
