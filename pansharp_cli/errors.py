@@ -29,6 +29,11 @@ class UsageError(PansharpError):
     """
 
 
+def first_line(e: Exception) -> str:
+    """The first line of an exception's message (GDAL's can run to many), else its type's name."""
+    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+
+
 class ShapeError(PansharpError, ValueError):
     """A tensor whose shape does not match what a function expects.
 

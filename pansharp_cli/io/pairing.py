@@ -27,9 +27,9 @@ from rasterio.transform import Affine
 from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
-from .rasters import DN_MIN_BITS, Radiometry, first_line, is_georeferenced, open_raster, pair_radiometry, read_window
+from .rasters import DN_MIN_BITS, Radiometry, is_georeferenced, open_raster, pair_radiometry, read_window
 from ..choices import ALIGN_MODES
-from ..errors import PansharpError, UsageError
+from ..errors import PansharpError, UsageError, first_line
 from ..tiling.windows import iter_blocks
 
 

@@ -30,7 +30,7 @@ from rasterio.errors import NotGeoreferencedWarning, RasterioError, RasterioIOEr
 from rasterio.transform import Affine
 from rasterio.windows import Window
 
-from ..errors import PansharpError, UsageError
+from ..errors import PansharpError, UsageError, first_line
 
 
 TAG_PREFIX = "PANSHARP_"
@@ -64,10 +64,6 @@ def open_raster(path: Path | str) -> rasterio.io.DatasetReader:
             return rasterio.open(path)
     except RasterioIOError as e:
         raise PansharpError(f"{path}: not a readable raster ({first_line(e)})") from None
-
-
-def first_line(e: Exception) -> str:
-    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
 
 
 def read_window(ds, window: Window | None = None, path: Path | None = None,

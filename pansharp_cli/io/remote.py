@@ -20,7 +20,7 @@ import os
 from pathlib import Path
 from urllib.parse import quote, unquote, urlparse
 
-from ..errors import PansharpError
+from ..errors import PansharpError, first_line
 
 REMOTE_FINGERPRINT_VERSION = "gdal1"
 _CLOUD = {"s3": "/vsis3/", "gs": "/vsigs/", "az": "/vsiaz/", "azure": "/vsiaz/"}
@@ -71,11 +71,7 @@ def open_remote(path: Path | str):
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
             return rasterio.open(str(path))
     except RasterioIOError as e:
-        raise PansharpError(f"{path}: not a readable raster ({_first_line(e)})") from None
-
-
-def _first_line(e: Exception) -> str:
-    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise PansharpError(f"{path}: not a readable raster ({first_line(e)})") from None
 
 
 def remote_fingerprint(path: Path | str) -> str:
@@ -97,6 +93,6 @@ def remote_fingerprint(path: Path | str) -> str:
             try:
                 block = ds.read(1, window=Window(c, r, min(bw, ds.width), min(bh, ds.height)))
             except (RasterioError, RasterioIOError) as e:
-                raise PansharpError(f"{path}: read failed ({_first_line(e)})") from None
+                raise PansharpError(f"{path}: read failed ({first_line(e)})") from None
             h.update(block.tobytes())
     return f"{REMOTE_FINGERPRINT_VERSION}:{h.hexdigest()[:32]}"

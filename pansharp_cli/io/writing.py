@@ -18,8 +18,7 @@ from rasterio.errors import NotGeoreferencedWarning, RasterioError, RasterioIOEr
 from rasterio.transform import Affine
 from rasterio.windows import Window
 
-from .rasters import first_line
-from ..errors import PansharpError, UsageError
+from ..errors import PansharpError, UsageError, first_line
 from .fsutil import atomic_file
 
 
