@@ -175,3 +175,17 @@ def test_a_list_of_stac_items_fuses_each_and_links_each_output_item_to_its_input
         (link,) = [x for x in it["links"] if x["rel"] == "derived_from"]
         assert _href(tmp_path / "out" / "x.json", link["href"]) == (tmp_path / f"scene{k}.json").resolve()
         assert it["properties"]["datetime"] == f"2024-01-0{k}T00:00:00Z"
+
+
+def test_a_pan_given_beside_an_item_is_linked_beside_it(tmp_path, validate_stac):
+    ms, pan = make_pair(tmp_path / "s")
+    item = tmp_path / "ms-only.json"
+    item.write_text(json.dumps({"type": "Feature", "stac_version": "1.1.0", "id": "m", "geometry": None,
+                                "properties": {"datetime": "2024-01-01T00:00:00Z"}, "links": [],
+                                "assets": {"ms": {"href": "s/ms.tif", "eo:bands": [{}, {}, {}, {}]}}}))
+    r = run("infer", item, "--pan", pan, "-o", tmp_path / "o.tif", "--method", "hcs", "--stac", "-q")
+    assert r.exit_code == 0, r.stderr
+    it = json.loads((tmp_path / "o.json").read_text())
+    validate_stac(it)
+    links = {(x["title"], _href(tmp_path / "o.json", x["href"])) for x in it["links"] if x["rel"] == "derived_from"}
+    assert links == {("input STAC Item", item.resolve()), ("input pan", pan.resolve())}

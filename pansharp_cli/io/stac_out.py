@@ -30,11 +30,15 @@ import datetime as dt
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .. import __version__
 from ..errors import PansharpError
 from .rasters import TAG_PREFIX, open_raster
 from .remote import is_remote
+
+if TYPE_CHECKING:
+    from .stac_in import StacScene
 
 EO_COMMON_NAMES = ("coastal", "blue", "green", "red", "yellow", "pan", "rededge", "nir", "nir08", "nir09",
                    "cirrus", "swir16", "swir22", "lwir", "lwir11", "lwir12")  # eo v1.1.0's enum
@@ -174,13 +178,9 @@ def _raster_bands(ds) -> list:
 
 
 def build_item(output: Path, item_path: Path, *, preview: Path | None = None, cog: bool = False,
-               source_item: Path | None = None, source: dict | None = None,
-               source_bands: tuple[dict, ...] = (), extra_inputs: tuple[Path, ...] = ()):
-    """The ``pystac.Item`` of a written output (see the module's conventions) and its notes.
-
-    ``source_item``/``source``: the input Item's path and JSON when the scene was one;
-    ``source_bands`` its MS asset's bands; ``extra_inputs`` inputs beside it (a ``--pan`` file).
-    """
+               source: StacScene | None = None):
+    """The ``pystac.Item`` of a written output (see the module's conventions) and its notes;
+    ``source`` the input Item the scene's files came from, when they did."""
     import pystac
     from pystac.extensions.eo import EOExtension
     from pystac.extensions.processing import ProcessingExtension
@@ -196,12 +196,13 @@ def build_item(output: Path, item_path: Path, *, preview: Path | None = None, co
         fp = valid_footprint(ds)
         settings = settings_from_tags(tags)
         bidx = [int(b) for b in settings["bidx"].split(",")] if settings.get("bidx") else None
-        eo_bands = _band_names(ds, source_bands, bidx)
+        eo_bands = _band_names(ds, source.ms_bands if source is not None else (), bidx)
         raster_bands = _raster_bands(ds)
         crs, transform, shape = ds.crs, ds.transform, (ds.height, ds.width)
     ms_path, pan_path = tags.get(TAG_PREFIX + "MS"), tags.get(TAG_PREFIX + "PAN")
-    when, note = _acquired(source, ms_path)
-    props = {k: v for k, v in ((source or {}).get("properties") or {}).items() if k in COPIED_PROPERTIES}
+    source_json = source.item if source is not None else None
+    when, note = _acquired(source_json, ms_path)
+    props = {k: v for k, v in ((source_json or {}).get("properties") or {}).items() if k in COPIED_PROPERTIES}
     if crs is not None and crs.is_projected and (crs.linear_units or "").lower() in ("metre", "meter", "m"):
         props["gsd"] = round(abs(transform.a), 4)
     start, end = when.get("start_datetime"), when.get("end_datetime")
@@ -236,9 +237,10 @@ def build_item(output: Path, item_path: Path, *, preview: Path | None = None, co
     proc.datetime = dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
     item.properties["pansharp:settings"] = settings
     inputs: list[tuple[str | Path, str, str]] = []
-    if source_item is not None:
-        inputs.append((source_item, pystac.MediaType.GEOJSON, "input STAC Item"))
-        inputs += [(p, GEOTIFF, "input pan") for p in extra_inputs]
+    if source is not None:
+        inputs.append((source.item_path, pystac.MediaType.GEOJSON, "input STAC Item"))
+        if source.pan_asset is None:  # the pan was a file given beside the Item (--pan)
+            inputs.append((source.files.pan, GEOTIFF, "input pan"))
     else:
         inputs += [(p, GEOTIFF, f"input {role}") for p, role in ((ms_path, "MS"), (pan_path, "pan")) if p]
     for target, media, title in inputs:

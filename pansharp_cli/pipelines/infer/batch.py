@@ -40,13 +40,12 @@ def _missing_role(s: SceneFiles, src: Path) -> str | None:
 
 def _item_if_missing(out: Path, png: Path | None, kwargs: dict, stac_source: StacScene | None = None) -> str:
     """``--stac`` and a finished output without its Item (a run stopped between the two): write it."""
-    from ...io.stac_out import item_path_for
-    from .scene import write_stac_item
+    from ...io.stac_out import item_path_for, write_item
 
     if not kwargs.get("stac") or item_path_for(out).exists():
         return ""
-    write_stac_item(out, overwrite=False, preview=png if png is not None and png.is_file() else None,
-                    cog=bool(kwargs.get("cog")), stac_source=stac_source)
+    write_item(out, overwrite=False, preview=png if png is not None and png.is_file() else None,
+               cog=bool(kwargs.get("cog")), source=stac_source)
     return "; its STAC Item written"
 
 

@@ -314,22 +314,10 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     if preview is not None:
         write_preview(pair, output, Path(preview), overwrite)
     if stac:
-        report.item, item_notes = write_stac_item(output, overwrite=overwrite, preview=preview, cog=cog,
-                                                  stac_source=stac_source)
+        from ...io.stac_out import write_item
+
+        report.item, item_notes = write_item(output, overwrite=overwrite, preview=preview, cog=cog, source=stac_source)
         report.notes += item_notes
     if isinstance(fuser, ModelFuser) and fuser.checkpoint is not None:
         fuser.checkpoint.unlink(missing_ok=True)  # the adaptation is done: its output is written
     return report
-
-
-def write_stac_item(output: Path, *, overwrite: bool, preview: Path | None, cog: bool,
-                    stac_source=None) -> tuple[Path, list[str]]:
-    """The STAC Item of a written output (:func:`io.stac_out.write_item`), derived from the
-    input Item ``stac_source`` (a :class:`io.stac_in.StacScene`) when there is one."""
-    from ...io.stac_out import write_item
-
-    src = {}
-    if stac_source is not None:
-        src = {"source_item": stac_source.item_path, "source": stac_source.item, "source_bands": stac_source.ms_bands,
-               "extra_inputs": (stac_source.files.pan,) if stac_source.pan_asset is None else ()}
-    return write_item(output, overwrite=overwrite, preview=preview, cog=cog, **src)
