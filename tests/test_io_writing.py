@@ -31,7 +31,7 @@ def test_writer_is_atomic_and_refuses_to_clobber(tmp_path):
 
 def test_creation_options_are_parsed_strictly():
     assert writing.parse_creation_options(["compress=zstd", "ZLEVEL=9"]) == {"COMPRESS": "zstd", "ZLEVEL": "9"}
-    with pytest.raises(PansharpError, match="NAME=VALUE"):
+    with pytest.raises(PansharpError, match=r"--co COMPRESS: a creation option is NAME=VALUE"):
         writing.parse_creation_options(["COMPRESS"])
 
 
@@ -59,3 +59,16 @@ def test_deflate_is_written_at_the_fast_level_unless_a_level_is_named(tmp_path):
         sizes[name] = (tmp_path / f"{name}.tif").stat().st_size
     assert sizes["default"] != sizes["six"]  # the level reached GDAL
     assert "zlevel" not in writing.output_profile(512, 512, 1, "uint16", UTM, PAN_T, None, {"COMPRESS": "LZW"})
+
+
+def test_four_byte_bands_are_written_as_bands_not_rgba(tmp_path):
+    """GDAL writes 3 or 4 Byte bands as RGB(A) by default, its 4th band an alpha mask that
+    readers apply to the other three (NIR would hide the image): outputs are MINISBLACK."""
+    out = tmp_path / "o.tif"
+    writing.write_array(out, np.full((4, 8, 8), 7, np.uint8), UTM, PAN_T)
+    with rasterio.open(out) as ds:
+        assert "alpha" not in [c.name for c in ds.colorinterp] and ds.dataset_mask().all()
+    writing.write_array(tmp_path / "rgb.tif", np.full((4, 8, 8), 7, np.uint8), UTM, PAN_T,
+                        creation_options={"PHOTOMETRIC": "RGB", "ALPHA": "YES"})  # --co still chooses
+    with rasterio.open(tmp_path / "rgb.tif") as ds:
+        assert ds.colorinterp[3].name == "alpha"

@@ -180,10 +180,29 @@ def check_suffix(path: Path, allowed: tuple[str, ...], option: str, what: str) -
                          + " or ".join(f"*{a}" for a in allowed))
 
 
+def check_name_length(path: Path, suffix: str = ".tmp") -> None:
+    """Refuse an output name that the file system cannot hold, or whose hidden temporary
+    (``.<name>~<host>~<pid>~<random><suffix>…``, see the module docstring) it cannot."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        limit = os.pathconf(parent if parent.is_dir() else ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    longest = len((_temp_prefix(path) + "x" * 8 + suffix + path.suffix).encode())
+    if len(path.name.encode()) > limit or longest > limit:
+        shown = str(path) if len(str(path)) <= 72 else f"{str(path)[:48]}…{str(path)[-16:]}"
+        raise UsageError(f"{shown}: the file name is too long ({len(path.name.encode())} bytes; this file "
+                         f"system takes {limit}, and pansharp writes through a temporary name "
+                         f"{longest - len(path.name.encode())} bytes longer): choose a shorter name")
+
+
 def check_output_file(path: Path, overwrite: bool) -> None:
     """Refuse an existing output (unless ``overwrite``), a folder that cannot take it, a path
-    that is not a regular file (whatever ``overwrite`` says) and pansharp's own models folder."""
+    that is not a regular file (whatever ``overwrite`` says), a name too long for the file
+    system, and pansharp's own models folder."""
     path = Path(path)
+    check_name_length(path)
     check_regular(path)
     check_not_protected(path)
     if path.is_dir():
@@ -208,6 +227,7 @@ def check_output_dir(path: Path, overwrite: bool, make_parents: bool = False, ma
     no empty folders behind); the nearest existing ancestor must then be writable.
     """
     path = Path(path)
+    check_name_length(path, ".partial")
     check_not_protected(path, folder=True)
     if path.exists() and not path.is_dir():
         raise PansharpError(f"{path}: exists and is not a folder")
@@ -278,9 +298,10 @@ def write_failed(path: Path, e: BaseException) -> PansharpError:
 
 
 @contextlib.contextmanager
-def atomic_file(path: Path, overwrite: bool = False) -> Iterator[Path]:
+def atomic_file(path: Path, overwrite: bool = False, shown_as: Path | None = None) -> Iterator[Path]:
     """Yield a temporary path; on success rename it to ``path``, on failure delete it. An
-    I/O error (a full disk…) becomes one :class:`PansharpError` naming ``path`` and its cause."""
+    I/O error (a full disk…) becomes one :class:`PansharpError` naming ``path`` (or
+    ``shown_as``, when ``path`` is itself a temporary of that output) and its cause."""
     check_output_file(path, overwrite)
     tmp = temp_path_for(path)
     try:
@@ -290,8 +311,17 @@ def atomic_file(path: Path, overwrite: bool = False) -> Iterator[Path]:
     except BaseException as e:
         tmp.unlink(missing_ok=True)
         if _io_failure(e):
-            raise write_failed(path, e) from None
+            raise write_failed(shown_as or path, e) from None
         raise
+
+
+def commit_file(tmp: Path, path: Path) -> None:
+    """Rename a finished temporary of :func:`temp_path_for` to ``path`` (atomic, usual permissions)."""
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except OSError as e:
+        raise write_failed(path, e) from None
 
 
 def write_json(path: Path, obj: object, overwrite: bool = True) -> None:
@@ -316,7 +346,12 @@ def staged_dir(path: Path, overwrite: bool, marker: str | None = None, what: str
     except OSError as e:
         raise PansharpError(f"{path.parent}: folder is not writable ({e.strerror})") from None
     try:
-        yield stage
+        try:
+            yield stage
+        except PansharpError as e:  # name the folder being made, not its hidden staging copy
+            if str(stage) in str(e):
+                raise type(e)(public_message(str(e), stage, path)) from None
+            raise
         os.chmod(stage, 0o777 & ~_umask())
         if path.exists():
             old = stage.with_name(stage.name[: -len(".partial")] + ".old")
@@ -328,6 +363,12 @@ def staged_dir(path: Path, overwrite: bool, marker: str | None = None, what: str
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
+
+
+def public_message(message: str, stage: Path, path: Path) -> str:
+    """``message`` with the staging folder ``stage`` of :func:`staged_dir` spelled as the folder
+    ``path`` it becomes: a user never sees (or looks for) the hidden temporary."""
+    return message.replace(str(stage), str(path))
 
 
 def sha256(path: Path, chunk: int = 1 << 20) -> str:

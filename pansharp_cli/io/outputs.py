@@ -21,9 +21,10 @@ from rasterio.errors import RasterioError
 from rasterio.transform import array_bounds
 from rasterio.windows import from_bounds
 
-from ..errors import PansharpError
+from ..errors import PansharpError, first_line
 from .fsutil import atomic_file
-from .pairing import ScenePair
+from .ownership import mark_png, software
+from .pairing import ScenePair, open_ms
 from .rasters import open_raster, radiometry
 
 COG_DEFAULTS = {"COMPRESS": "DEFLATE", "BLOCKSIZE": "512", "OVERVIEWS": "AUTO", "RESAMPLING": "AVERAGE"}
@@ -46,16 +47,20 @@ def mask_from_nodata(path: Path) -> bool:
     return True
 
 
-def to_cog(src: Path, dst: Path, overwrite: bool, creation_options: dict[str, str] | None = None) -> None:
+def to_cog(src: Path, dst: Path, overwrite: bool, creation_options: dict[str, str] | None = None,
+           shown_as: Path | None = None) -> None:
     """Copy ``src`` (a finished GeoTIFF of this run, given a mask by :func:`mask_from_nodata`) to
-    ``dst`` as a COG with overviews."""
+    ``dst`` as a COG with overviews (``shown_as``: the name errors give ``dst``)."""
     co = dict(COG_DEFAULTS) | (creation_options or {})
     mask_from_nodata(Path(src))
-    with atomic_file(Path(dst), overwrite) as tmp:
+    name = shown_as or dst
+    with atomic_file(Path(dst), overwrite, shown_as=name) as tmp:
         try:
             rasterio.shutil.copy(str(src), str(tmp), driver="COG", **co)
         except RasterioError as e:
-            raise PansharpError(f"{dst}: cannot write a COG ({e})") from None
+            if "No space left" in str(e):
+                raise OSError(28, "No space left on device") from None  # reported by atomic_file
+            raise PansharpError(f"{name}: cannot write a COG ({first_line(e)})") from None
 
 
 def _rgb_bands(descriptions: tuple, count: int) -> list[int]:
@@ -79,7 +84,7 @@ def _stretch(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 def write_preview(pair: ScenePair, fused: Path, png: Path, overwrite: bool, max_size: int = 1024) -> Path:
     """Write the quicklook of a fused scene (see the module docstring)."""
-    from skimage.io import imsave
+    from imageio.v3 import imwrite
 
     H, W = pair.pan_shape
     k = min(1.0, max_size / max(H, W))
@@ -88,7 +93,7 @@ def write_preview(pair: ScenePair, fused: Path, png: Path, overwrite: bool, max_
     with open_raster(fused) as f:
         rgb = _rgb_bands(pair.descriptions, f.count)
         fus = _read_small(f, shape, Resampling.average, [b + 1 for b in rgb]) / radiometry(f, fused).scale
-    with open_raster(pair.ms_path) as m:
+    with open_ms(pair) as m:  # its bands as the pair reads them (a NIR band tagged alpha is no mask)
         src_idx = [bands[b] if bands else b + 1 for b in rgb]
         window = None
         if pair.georeferenced and pair.align == "geo":  # the MS window under the pan, read straight to preview size
@@ -104,6 +109,7 @@ def write_preview(pair: ScenePair, fused: Path, png: Path, overwrite: bool, max_
     gap = np.ones((3, shape[0], 4))
     img = np.concatenate([panels[0], gap, panels[1], gap, panels[2]], 2).transpose(1, 2, 0)
     png = Path(png)
-    with atomic_file(png, overwrite) as tmp:
-        imsave(tmp, (img * 255).round().astype(np.uint8), check_contrast=False)  # tmp ends in .png
+    data = mark_png(imwrite("<bytes>", (img * 255).round().astype(np.uint8), extension=".png"), software())
+    with atomic_file(png, overwrite) as tmp:  # encoded in memory: a full disk fails in one plain write
+        tmp.write_bytes(data)
     return png

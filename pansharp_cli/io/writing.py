@@ -35,7 +35,7 @@ def parse_creation_options(items: list[str] | None) -> dict[str, str]:
     out: dict[str, str] = {}
     for item in items or []:
         if "=" not in item or not item.split("=", 1)[0].strip():
-            raise PansharpError(f"creation option {item!r} is not NAME=VALUE")
+            raise UsageError(f"--co {item}: a creation option is NAME=VALUE (e.g. --co COMPRESS=ZSTD)")
         k, v = item.split("=", 1)
         out[k.strip().upper()] = v.strip()
     return out
@@ -110,7 +110,8 @@ def check_creation_options(options: dict[str, str], driver: str = "GTiff", dtype
 def output_profile(width: int, height: int, count: int, dtype: str, crs, transform: Affine | None,
                    nodata: float | None, creation_options: dict[str, str] | None = None) -> dict:
     """A fresh GTiff profile (no input block sizes carried over) plus defaults and ``--co``;
-    DEFLATE at level :data:`DEFLATE_LEVEL` unless ``--co ZLEVEL=…`` names one."""
+    DEFLATE at level :data:`DEFLATE_LEVEL` unless ``--co ZLEVEL=…`` names one; several bands are
+    ``PHOTOMETRIC=MINISBLACK`` (bands, not colours: GDAL would tag 4 Byte bands RGBA)."""
     prof: dict = {"driver": "GTiff", "width": width, "height": height, "count": count, "dtype": dtype}
     if transform is not None:
         prof["transform"] = transform
@@ -122,6 +123,8 @@ def output_profile(width: int, height: int, count: int, dtype: str, crs, transfo
     co["PREDICTOR"] = "3" if np.issubdtype(np.dtype(dtype), np.floating) else "2"
     if max(width, height) < 256:
         co.pop("TILED"), co.pop("BLOCKXSIZE"), co.pop("BLOCKYSIZE")
+    if count > 1:  # bands, not colours: GDAL's default for 3 or 4 Byte bands is RGB(A), band 4 an alpha mask
+        co["PHOTOMETRIC"] = "MINISBLACK"
     co.update(creation_options or {})
     if co.get("COMPRESS", "").upper() == "DEFLATE":
         co.setdefault("ZLEVEL", DEFLATE_LEVEL)
@@ -136,14 +139,16 @@ class RasterWriter:
     """
 
     def __init__(self, path: Path, profile: dict, overwrite: bool = False,
-                 tags: dict[str, str] | None = None, descriptions: tuple[str | None, ...] | None = None):
+                 tags: dict[str, str] | None = None, descriptions: tuple[str | None, ...] | None = None,
+                 shown_as: Path | None = None):
         self.path, self.profile, self.overwrite = Path(path), profile, overwrite
+        self.shown_as = Path(shown_as) if shown_as is not None else self.path  # the name errors give
         self.tags, self.descriptions = tags or {}, descriptions
         self._ctx = None
         self._ds = None
 
     def __enter__(self) -> RasterWriter:
-        self._ctx = atomic_file(self.path, self.overwrite)
+        self._ctx = atomic_file(self.path, self.overwrite, shown_as=self.shown_as)
         tmp = self._ctx.__enter__()
         try:
             with warnings.catch_warnings():
@@ -151,7 +156,7 @@ class RasterWriter:
                 self._ds = rasterio.open(tmp, "w", **self.profile)
         except (RasterioError, RasterioIOError) as e:
             self._ctx.__exit__(type(e), e, None)
-            raise PansharpError(f"{self.path}: cannot create ({first_line(e)})") from None
+            raise PansharpError(f"{self.shown_as}: cannot create ({first_line(e)})") from None
         if self.tags:
             self._ds.update_tags(**{k: str(v) for k, v in self.tags.items()})
         for i, d in enumerate(self.descriptions or (), start=1):

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
 from ..errors import PansharpError
 from ..io.fsutil import atomic_file
+from ..io.ownership import software
 
 # The panels drawn, in order, with their label and whether higher is better.
 PANELS = (("hqnr", "HQNR", True), ("d_lambda_k", "D_λ(K)", False), ("d_s", "D_s", False),
@@ -70,7 +72,11 @@ def plot_scores(records: list[dict], png: Path, overwrite: bool = False) -> Path
         ax.axis("off")
     fig.suptitle("pansharp score: green is the best file per metric", fontsize=10)
     fig.tight_layout()
+    buf = io.BytesIO()  # encoded in memory: a full disk then fails in one plain write
+    try:
+        fig.savefig(buf, format="png", dpi=110, metadata={"Software": software()})
+    finally:
+        plt.close(fig)
     with atomic_file(png, overwrite) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
+        tmp.write_bytes(buf.getvalue())
     return png

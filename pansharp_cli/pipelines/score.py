@@ -332,10 +332,12 @@ def score_options(sigma: float | str | None = None, sensor: str | None = None, p
 def check_plot(plot: Path, paths: list[str], kwargs: dict, overwrite: bool) -> None:
     """Refuse a ``--plot`` path before any scoring: one of the inputs, not a PNG, or existing."""
     from ..io.fsutil import check_not_an_input, check_output_file, check_suffix
+    from ..io.ownership import check_replaceable
 
     check_not_an_input(plot, [*map(Path, paths), *input_files(paths, kwargs)], option="--plot")
     check_suffix(plot, (".png",), "--plot", "a PNG chart")
     check_output_file(plot, overwrite)
+    check_replaceable(plot, overwrite, "png", "--plot")
 
 
 def plot_scores(records: list[dict], plot: Path, overwrite: bool) -> None:

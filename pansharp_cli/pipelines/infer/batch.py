@@ -195,14 +195,10 @@ def _remove_if_empty(created: list[Path]) -> None:
 
 
 def is_pansharp_output(path: Path) -> bool:
-    """Whether ``path`` is a GeoTIFF ``infer`` wrote (it carries the ``PANSHARP_METHOD`` tag)."""
-    from ...io.rasters import open_raster
+    """Whether ``path`` is a GeoTIFF ``infer`` wrote (:func:`io.ownership.is_pansharp_geotiff`)."""
+    from ...io.ownership import is_pansharp_geotiff
 
-    try:
-        with open_raster(path) as ds:
-            return TAG_PREFIX + "METHOD" in ds.tags()
-    except PansharpError:
-        return False
+    return is_pansharp_geotiff(path)
 
 
 def fuse_many(listed: list[ListedScene], outdir: Path, make_fuser: MakeFuser, *, preview_dir: Path | None = None,

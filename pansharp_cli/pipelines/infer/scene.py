@@ -23,7 +23,7 @@ import torch
 
 from ... import __version__
 from ...methods.classical import ClassicalOptions, Moments
-from ...errors import PansharpError
+from ...errors import PansharpError, UsageError
 from ...physics.bandcheck import check_bands
 from ...physics.kernels import MTF
 from ...io.layouts import SceneFiles
@@ -144,13 +144,35 @@ def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:
         dn[hit] = up if np.isfinite(up) else np.nextafter(nd, dn.dtype.type(-np.inf))
 
 
+def output_nodata(nodata: float | None, ms_rad, pan_rad, pan_path: Path) -> tuple[float | None, str | None]:
+    """The output's nodata: ``--nodata``, else the MS's, else the pan's when the output's dtype
+    (the MS's) can hold it (a uint8 MS beside a uint16 pan whose nodata is 65535: it cannot);
+    with a note when the pan's is left out."""
+    import math
+
+    if nodata is not None:
+        return nodata, None
+    if ms_rad.nodata is not None:
+        return ms_rad.nodata, None
+    value = pan_rad.nodata
+    if value is None:
+        return None, None
+    kind = np.dtype(ms_rad.dtype)
+    if np.issubdtype(kind, np.integer):
+        info = np.iinfo(kind)
+        if not (math.isfinite(value) and value == int(value) and info.min <= value <= info.max):
+            return None, (f"the pan's nodata {value:g} ({pan_path.name}) does not fit the {ms_rad.dtype} output "
+                          "(the MS's type), so the output has none; --nodata sets one")
+    return value, None
+
+
 def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, mtf: MTF, *,
                window: int = DEFAULT_WINDOW, overwrite: bool = False,
                creation_options: dict[str, str] | None = None, nodata: float | None = None,
                ref: Path | None = None, progress: Progress | None = None, batch: int = 1,
-               tags: dict[str, str] | None = None) -> FuseReport:
+               tags: dict[str, str] | None = None, shown_as: Path | None = None) -> FuseReport:
     """Fuse an aligned pair into a GeoTIFF on the pan grid, window by window (with ``tags``
-    beside :func:`output_tags`).
+    beside :func:`output_tags`; ``shown_as``: the name errors give ``output``, a temporary).
 
     The output takes the pan's CRS, transform and size, the MS band count, dtype, scale,
     descriptions and nodata (``nodata`` overrides; else the MS's, else the pan's). Invalid
@@ -170,8 +192,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     start = time.perf_counter()
     wins = list(iter_scene_windows(pair.pan_shape, pair.ratio, window, fuser.halo(pair.ratio)))
     total = count_windows(pair.pan_shape, pair.ratio, window)
-    out_nodata = nodata if nodata is not None else (ms_rad.nodata if ms_rad.nodata is not None
-                                                    else pair.pan_radiometry.nodata)
+    out_nodata, nodata_note = output_nodata(nodata, ms_rad, pair.pan_radiometry, pair.pan_path)
     if out_nodata is None and np.issubdtype(np.dtype(ms_rad.dtype), np.floating):
         out_nodata = float("nan")  # a float output marks pixels without valid input as NaN, tagged nodata
     with bounded_gdal_cache(), SceneReader(pair) as reader:
@@ -194,7 +215,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                               out_nodata, creation_options)
         invalid = 0
         tags = output_tags(pair, fuser, mtf, ref, output) | (tags or {})
-        with RasterWriter(output, prof, overwrite, tags, pair.descriptions) as w, ThreadPoolExecutor(1) as io:
+        with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, ThreadPoolExecutor(1) as io:
             # One I/O thread reads the next group and writes the last one while this one is
             # fused (GDAL releases the GIL); it alone touches the datasets, in order.
             def read_group(group):
@@ -233,13 +254,17 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                 writing.result()
             if invalid == H * W:
                 raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
-    notes = list(pair.notes)
+    notes = list(pair.notes) + ([nodata_note] if nodata_note and invalid else [])
     if invalid and out_nodata is None:
         notes.append(f"{invalid} pixels have no valid input and were written as 0 (no nodata value; "
                      "pass --nodata to mark them)")
     adapted = fuser.adapted if isinstance(fuser, ModelFuser) else None
     return FuseReport(Path(output), fuser.name, (pair.bands, H, W), ms_rad.dtype, total, invalid,
                       out_nodata, time.perf_counter() - start, notes, adapted)
+
+
+def _same_path(a: Path, b: Path) -> bool:
+    return os.path.realpath(a) == os.path.realpath(b)
 
 
 WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window then reads ≤ 4× its area)
@@ -264,23 +289,30 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     ``WINDOW_HALO_FACTOR`` halos of the method is raised to that, with a note: below it, the
     halo read around every window would cost more than the window itself.
     """
-    from ...io.fsutil import check_not_an_input, check_output_file, check_suffix, temp_path_for
+    from ...io.fsutil import check_not_an_input, check_output_file, check_suffix, commit_file, temp_path_for
     from ...io.outputs import to_cog, write_preview
+    from ...io.ownership import check_replaceable
 
     output = Path(output)
     sources = (files.ms, files.pan, files.ref, *inputs, *((stac_source.item_path,) if stac_source else ()))
     check_not_an_input(output, sources, option="-o")
     check_suffix(output, (".tif", ".tiff"), "-o", "a GeoTIFF" + (" (COG)" if cog else ""))
     check_output_file(output, overwrite)
+    check_replaceable(output, overwrite, "geotiff", "-o")
     if stac:
         from ...io.stac_out import item_path_for
 
         check_not_an_input(item_path_for(output), sources, option="--stac")
         check_output_file(item_path_for(output), overwrite)
+        check_replaceable(item_path_for(output), overwrite, "item", "--stac")
     if preview is not None:
-        check_not_an_input(Path(preview), (*sources, output), option="--preview")
+        if _same_path(Path(preview), output):
+            raise UsageError(f"--preview {preview}: is the output (-o {output}); the quicklook is a PNG of its own: "
+                             "name it *.png")
+        check_not_an_input(Path(preview), sources, option="--preview")
         check_suffix(Path(preview), (".png",), "--preview", "a PNG quicklook")
         check_output_file(Path(preview), overwrite)
+        check_replaceable(Path(preview), overwrite, "png", "--preview")
     if cog:
         check_creation_options(creation_options or {}, "COG")
     pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align)
@@ -297,22 +329,24 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         notes.append(f"--window {window} is narrower than twice the {fuser.halo(pair.ratio)}-pixel halo that "
                      f"{fuser.name} reads around each window; using --window {least}")
         window = least
-    if cog:
-        tmp = temp_path_for(output)
-        try:
-            report = fuse_scene(pair, tmp, fuser, mtf, window=window, overwrite=True, nodata=nodata,
-                                ref=files.ref, progress=progress, batch=batch, tags=tags)
-            to_cog(tmp, output, overwrite, creation_options)
-        finally:
+    # The output is made in temporaries beside it and renamed into place only once the preview
+    # too is written: a failure anywhere (a full disk under the PNG) leaves nothing at -o.
+    staged = [temp_path_for(output)]
+    try:
+        report = fuse_scene(pair, staged[0], fuser, mtf, window=window, overwrite=True,
+                            creation_options=None if cog else creation_options, nodata=nodata, ref=files.ref,
+                            progress=progress, batch=batch, tags=tags, shown_as=output)
+        if cog:
+            staged.append(temp_path_for(output))
+            to_cog(staged[0], staged[1], True, creation_options, shown_as=output)
+        if preview is not None:
+            write_preview(pair, staged[-1], Path(preview), overwrite)
+        commit_file(staged[-1], output)
+    finally:
+        for tmp in staged:
             tmp.unlink(missing_ok=True)
-        report.output = output
-    else:
-        report = fuse_scene(pair, output, fuser, mtf, window=window, overwrite=overwrite,
-                            creation_options=creation_options, nodata=nodata, ref=files.ref, progress=progress,
-                            batch=batch, tags=tags)
+    report.output = output
     report.notes[:0] = notes
-    if preview is not None:
-        write_preview(pair, output, Path(preview), overwrite)
     if stac:
         from ...io.stac_out import write_item
 
