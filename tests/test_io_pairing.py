@@ -221,3 +221,39 @@ def test_the_same_geotransform_on_both_files_is_refused_and_align_pixels_fuses_i
     with SceneReader(pair) as rd:
         a, valid = rd.read_ms(Window(0, 0, 16, 16))
     assert valid.all() and np.allclose(a * pair.ms_radiometry.scale, ms)
+
+
+def test_a_band_tagged_alpha_is_read_as_a_band(tmp_path):
+    """A 4-band uint8 MS as GDAL writes it by default (band 4 tagged alpha) and off the LR grid
+    (so resampled): read as four bands, like its twin tagged MINISBLACK, not masked by band 4."""
+    rng = np.random.default_rng(0)
+    ms = rng.integers(20, 230, (4, 16, 16)).astype(np.uint8)
+    pan = np.kron(ms.mean(0), np.ones((4, 4))).astype(np.uint8)[None]
+    t = lr_grid_transform(PAN_T, 4) @ Affine.translation(0.3, 0.2)
+    reads = []
+    for name, extra in (("rgba", {}), ("grey", {"photometric": "MINISBLACK"})):
+        (tmp_path / name).mkdir()
+        msp = write_tif(tmp_path / name / "ms.tif", ms, transform=t, **extra)
+        pp = write_tif(tmp_path / name / "pan.tif", pan, transform=PAN_T)
+        with rasterio.open(msp) as ds:
+            assert (ds.colorinterp[3].name == "alpha") == (name == "rgba")
+        p = pair_scene(msp, pp)
+        assert p.ms_offset is None  # resampled: the WarpedVRT path, where GDAL applied the alpha
+        with SceneReader(p) as reader:
+            reads.append(reader.read_ms(Window(0, 0, 16, 16)))
+    (a, va), (b, vb) = reads
+    assert va.mean() > 0.9 and np.array_equal(va, vb) and np.array_equal(a, b)
+
+
+def test_files_without_georeferencing_pair_by_the_partial_pixel_rule(tmp_path):
+    """A pan whose sides are not multiples of the ratio (101 x 103) beside a ceil(pan / 4) MS
+    (26 x 26): the ratio the shapes give, not a refusal by the 2 % size-ratio test; a pan
+    coarser than the MS is called so."""
+    write_tif(tmp_path / "ms.tif", np.ones((4, 26, 26), np.uint16), crs=None)
+    write_tif(tmp_path / "pan.tif", np.ones((1, 101, 103), np.uint16), crs=None)
+    p = pair_scene(tmp_path / "ms.tif", tmp_path / "pan.tif")
+    assert p.ratio == 4 and p.lr_shape == (26, 26)
+    assert pairing._ratio_by_shape((101, 103), (26, 26)) == 4 and pairing._ratio_by_shape((100, 100), (33, 33)) is None
+    write_tif(tmp_path / "p1.tif", np.ones((1, 13, 13), np.uint16), crs=None)
+    with pytest.raises(PansharpError, match="coarser, not finer"):
+        pair_scene(tmp_path / "ms.tif", tmp_path / "p1.tif")

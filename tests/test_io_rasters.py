@@ -78,3 +78,60 @@ def test_gdal_cache_is_bounded_while_fusing_unless_the_user_set_it(monkeypatch):
     # A user's GDAL_CACHEMAX (read by GDAL when the process starts) is not overridden.
     monkeypatch.setenv("GDAL_CACHEMAX", "64")
     assert "GDAL_CACHEMAX" not in rasters.bounded_gdal_cache().options
+
+
+def test_nbits_in_the_default_domain_is_honoured_and_a_wrong_one_refused(tmp_path):
+    """Converters put NBITS in the default metadata domain (grip-wv2-8band does); GDAL in
+    IMAGE_STRUCTURE. Both state the bit depth; a depth the dtype cannot hold is refused, and a
+    float file's NBITS (a storage precision) sets no scale."""
+    p = write_tif(tmp_path / "d.tif", np.full((1, 4, 4), 9, np.uint16))
+    with rasterio.open(p, "r+") as ds:
+        ds.update_tags(NBITS="12")
+    with rasterio.open(p) as ds:
+        rad = rasters.radiometry(ds, p)
+    assert rad.scale == 4095 and rad.rule == "NBITS=12"
+    with rasterio.open(p, "r+") as ds:
+        ds.update_tags(NBITS="17")
+    with rasterio.open(p) as ds, pytest.raises(PansharpError, match=r"d.tif: NBITS='17' is not a bit depth"):
+        rasters.radiometry(ds, p)
+    f = write_tif(tmp_path / "f.tif", np.full((1, 4, 4), 0.5, np.float32))
+    with rasterio.open(f, "r+") as ds:
+        ds.update_tags(NBITS="16")
+    with rasterio.open(f) as ds:
+        assert rasters.radiometry(ds, f).scale == 1.0
+
+
+def test_negative_values_are_noted_and_a_mostly_negative_file_refused(tmp_path):
+    """value / scale reads negatives as 0: a few (noise in reflectance) are counted for a note, a
+    file mostly below 0 (an offset encoding, an undeclared fill) is refused."""
+    a = np.full((1, 10, 10), 0.4, np.float32)
+    a[0, 0, :3] = -0.01
+    p = write_tif(tmp_path / "few.tif", a)
+    with rasterio.open(p) as ds:
+        rad = rasters.radiometry(ds, p)
+    assert rad.negative == pytest.approx(0.03) and rad.lowest == pytest.approx(-0.01)
+    p = write_tif(tmp_path / "most.tif", np.full((1, 4, 4), -5, np.int8))
+    with rasterio.open(p) as ds, pytest.raises(PansharpError, match="most.tif: 100% of its valid values are negative"):
+        rasters.radiometry(ds, p)
+    with rasterio.open(write_tif(tmp_path / "u.tif", np.full((1, 4, 4), 9, np.uint16))) as ds:
+        assert rasters.radiometry(ds, Path("u.tif")).negative == 0
+
+
+def test_a_scale_float32_cannot_hold_or_far_from_the_values_is_refused(tmp_path):
+    from pansharp_cli.errors import UsageError
+
+    p = write_tif(tmp_path / "s.tif", np.full((1, 4, 4), 1800, np.uint16))
+    with rasterio.open(p) as ds:
+        with pytest.raises(UsageError, match=r"--scale 1e-300: outside what float32 holds"):
+            rasters.radiometry(ds, p, scale=1e-300)
+        with pytest.raises(UsageError, match=r"--scale 0.01: maps the largest value .* \(1800\) to 1.8e\+05"):
+            rasters.radiometry(ds, p, scale=0.01)
+        with pytest.raises(UsageError, match=r"--scale 1e\+08"):
+            rasters.radiometry(ds, p, scale=1e8)
+        assert rasters.radiometry(ds, p, scale=4095).scale == 4095
+
+
+def test_complex_rasters_are_refused_before_any_value_is_read(tmp_path):
+    p = write_tif(tmp_path / "c.tif", np.ones((1, 4, 4), np.complex64))
+    with rasterio.open(p) as ds, pytest.raises(PansharpError, match="c.tif: unsupported data type complex64"):
+        rasters.check_dtype(ds, p)

@@ -27,7 +27,8 @@ from rasterio.transform import Affine
 from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
-from .rasters import DN_MIN_BITS, Radiometry, is_georeferenced, open_raster, pair_radiometry, read_window
+from .rasters import (DN_MIN_BITS, Radiometry, check_dtype, is_georeferenced, open_raster, pair_radiometry,
+                      read_window)
 from ..choices import ALIGN_MODES
 from ..errors import PansharpError, UsageError, first_line
 from ..tiling.windows import iter_blocks
@@ -73,27 +74,36 @@ class ScenePair:
                 "notes": list(self.notes)}
 
 
+VRT_TYPES = {"uint8": "Byte", "int8": "Int8", "uint16": "UInt16", "int16": "Int16", "uint32": "UInt32",
+             "int32": "Int32", "uint64": "UInt64", "int64": "Int64", "float32": "Float32", "float64": "Float64"}
+
+
 def block_vrt(path: Path, block: int) -> str:
     """A GDAL VRT (XML text, which GDAL opens as a dataset) of ``path`` with every ``block`` ×
     ``block`` group of pixels averaged into one: the true grid of an MS that its provider
     nearest-upsampled (``--ms-block``). The geotransform is scaled accordingly; a partial last
-    row or column of blocks is dropped."""
+    row or column of blocks is dropped. Every band is declared grey (``block`` 1: the file as it
+    is, its bands' colour roles dropped), so that GDAL takes none as an alpha mask."""
     from xml.sax.saxutils import escape as xml_escape
+
+    from .remote import is_remote
 
     with open_raster(path) as ds:
         w, h = ds.width // block, ds.height // block
         if w < 1 or h < 1:
             raise PansharpError(f"{path}: {ds.height}x{ds.width} pixels hold no {block}x{block} block (--ms-block)")
         t = ds.transform @ Affine.scale(block)
-        types = {"uint8": "Byte", "uint16": "UInt16", "int16": "Int16", "uint32": "UInt32", "int32": "Int32",
-                 "float32": "Float32", "float64": "Float64"}
-        src = xml_escape(str(Path(path).resolve()))
+        types = VRT_TYPES
+        if ds.dtypes[0] not in types:
+            raise PansharpError(f"{path}: unsupported data type {ds.dtypes[0]}")
+        src = xml_escape(str(path) if is_remote(path) else str(Path(path).resolve()))
         crs = f"<SRS>{xml_escape(ds.crs.to_wkt())}</SRS>" if ds.crs else ""
         bands = []
         for i in range(1, ds.count + 1):
             nd = f"<NoDataValue>{ds.nodata!r}</NoDataValue>" if ds.nodata is not None else ""
             desc = f' description="{xml_escape(ds.descriptions[i - 1])}"' if ds.descriptions[i - 1] else ""
             bands.append(f'<VRTRasterBand dataType="{types[ds.dtypes[i - 1]]}" band="{i}"{desc}>{nd}'
+                         '<ColorInterp>Gray</ColorInterp>'
                          f'<ComplexSource resampling="average"><SourceFilename relativeToVRT="0">{src}</SourceFilename>'
                          f'<SourceBand>{i}</SourceBand><SrcRect xOff="0" yOff="0" xSize="{w * block}" ySize="{h * block}"/>'
                          f'<DstRect xOff="0" yOff="0" xSize="{w}" ySize="{h}"/>{nd and f"<NODATA>{ds.nodata!r}</NODATA>"}'
@@ -103,16 +113,30 @@ def block_vrt(path: Path, block: int) -> str:
                 + "".join(bands) + "</VRTDataset>")
 
 
+def has_alpha(ds) -> bool:
+    """Whether GDAL takes a band of ``ds`` as an alpha mask: the colour role it gives the 4th
+    band of every 4-band Byte GeoTIFF it writes by default (PHOTOMETRIC=RGB, ExtraSamples), or
+    of a 2-band grey one; in an MS delivery that band is NIR, not a mask."""
+    from rasterio.enums import ColorInterp
+
+    return ColorInterp.alpha in ds.colorinterp
+
+
 def open_ms(pair_or_path, block: int = 1):
-    """Open an MS as the pair reads it: the file, or its :func:`block_vrt` when ``block`` > 1."""
+    """Open an MS as the pair reads it: the file, or its :func:`block_vrt` when ``block`` > 1
+    or when a band is tagged alpha (:func:`has_alpha`: read as a band, never as a mask)."""
     path = getattr(pair_or_path, "ms_path", pair_or_path)
     block = getattr(pair_or_path, "ms_block", block)
     if block == 1:
-        return open_raster(path)
+        ds = open_raster(path)
+        if not has_alpha(ds):
+            return ds
+        ds.close()
     try:
         return rasterio.open(block_vrt(path, block))
     except RasterioIOError as e:
-        raise PansharpError(f"{path}: cannot read it in {block}x{block} blocks ({first_line(e)})") from None
+        how = f"in {block}x{block} blocks" if block > 1 else "with its alpha band read as a band"
+        raise PansharpError(f"{path}: cannot read it {how} ({first_line(e)})") from None
 
 
 def detect_block(ds, path: Path) -> int | None:
@@ -136,6 +160,21 @@ def detect_block(ds, path: Path) -> int | None:
                 if np.all(b == b[:, :1, :, :1]):
                     return k
     return None
+
+
+def _ratio_by_shape(pan: tuple[int, int], ms: tuple[int, int]) -> int | None:
+    """The integer ratio ``r`` whose LR grid of a ``pan``-sized image is ``ms`` pixels: ``ceil(H / r)
+    × ceil(W / r)`` (an image whose side is not a multiple of ``r`` keeps its partial last LR
+    pixel); None when no ``r`` gives that shape. Several ``r`` may: the one nearest the mean
+    size ratio is taken."""
+    (H, W), (h, w) = pan, ms
+    if min(h, w) < 1:
+        return None
+    fits = [r for r in range(1, max(H, W) + 1) if math.ceil(H / r) == h and math.ceil(W / r) == w]
+    if not fits:
+        return None
+    mean = (H / h + W / w) / 2
+    return min(fits, key=lambda r: abs(r - mean))
 
 
 def lr_grid_transform(pan_transform: Affine, ratio: int) -> Affine:
@@ -187,6 +226,8 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
     with open_ms(ms_path, ms_block) as ms, open_raster(pan_path) as pan:
         if pan.count != 1:
             raise PansharpError(f"{pan_path}: pan has {pan.count} bands, expected 1")
+        check_dtype(ms, ms_path)
+        check_dtype(pan, pan_path)
         if bidx is not None:
             bad = [b for b in bidx if not 1 <= b <= ms.count]
             if bad:
@@ -217,6 +258,12 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
         else:
             rx, ry = W / ms.width, H / ms.height
         r = ratio if ratio is not None else round((rx + ry) / 2)
+        by_grid = align == "pixels" or not geo_ms
+        if by_grid and ratio is None and (k := _ratio_by_shape((H, W), (ms.height, ms.width))):
+            r, rx, ry = k, float(k), float(k)  # ceil(pan / r) MS pixels a side: the grids' own rule
+        if (rx + ry) / 2 < 0.75:
+            raise PansharpError(f"{both}: the pan's pixels are {1 / rx:.3g} x {1 / ry:.3g} times the MS's, coarser, "
+                                "not finer: are the two files swapped? (SCENE is the MS, --pan the pan)")
         by_size = (W / ms.width + H / ms.height) / 2
         if align == "geo" and geo_ms and ratio is None and r == 1 and by_size >= 1.5:
             raise PansharpError(f"{both}: the geotransforms give pixels of one size (ratio 1) but the pan has "
@@ -277,6 +324,10 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
                          or np.issubdtype(np.dtype(ms.dtypes[0]), np.floating)):
             notes.append(f"MS ({ms.dtypes[0]}) and pan ({pan.dtypes[0]}) read as DN at one scale, {ms_rad.scale:g} "
                          f"({ms_rad.rule.split(': ', 1)[1]}); --scale chooses another")
+        for path, rad in ((ms_path, ms_rad), (pan_path, pan_rad)):
+            if rad.negative:
+                notes.append(f"{path.name}: {rad.negative:.1%} of its valid values are negative (down to "
+                             f"{rad.lowest:g}); they are read as 0")
         desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
         return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
                          offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count, ms_block,
@@ -337,6 +388,36 @@ class SceneReader:
         out = self.pair.ms_radiometry.to_unit(a)
         out[:, ~valid] = 0
         return out, valid
+
+
+SAMPLE_SIDE, SAMPLE_COUNT = 512, 16  # the sample of a scene that checks and estimates read: windows, pan pixels
+
+
+def sample_windows(pair: ScenePair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> list[tuple]:
+    """A sample of the scene: the whole scene when it is no larger than ``count`` windows of
+    ``side`` pan pixels, else ``count`` windows of ``side`` (aligned to the ratio) on an even
+    grid over it; each ``(ms (C, h, w), ms_valid (h, w), pan (1, r·h, r·w), pan_valid)``, numpy,
+    read with :class:`SceneReader` ([0, 1] units). What the MTF estimate and the band checks read."""
+    r = pair.ratio
+    h, w = pair.lr_shape
+    if (r * h) * (r * w) <= count * side * side:
+        boxes = [(0, 0, w, h)]  # (x, y, width, height) in LR pixels
+    else:
+        n = max(1, side // r)
+        per_axis = max(1, int(math.sqrt(count)))
+
+        def starts(size: int) -> list[int]:
+            last = max(0, size - n)
+            return sorted({round(last * i / (per_axis - 1)) for i in range(per_axis)}) if per_axis > 1 else [0]
+
+        boxes = [(x, y, min(n, w), min(n, h)) for y in starts(h) for x in starts(w)]
+    out = []
+    with SceneReader(pair) as reader:
+        for x, y, bw, bh in boxes:
+            ms, mv = reader.read_ms(Window(x, y, bw, bh))
+            pan, pv = reader.read_pan(Window(x * r, y * r, bw * r, bh * r))
+            out.append((ms, mv, pan, pv))
+    return out
 
 
 def check_ms_has_data(reader: SceneReader, pair: ScenePair) -> None:

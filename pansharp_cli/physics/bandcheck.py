@@ -4,7 +4,7 @@ An alpha or mask channel (255 everywhere) in a delivery passes every check of th
 a fusion then treats it as a colour: the pan's detail is injected into it, the metrics average
 it in. A band whose values fall where the pan's rise (a wrong band order, an index product)
 gets detail of the wrong sign. Both are found on a sample of the scene: the windows that the
-MTF estimate reads (:func:`mtf_estimate.sample_windows`, at most 16 of 512² pan pixels), with
+MTF estimate reads (:func:`io.pairing.sample_windows`, at most 16 of 512² pan pixels), with
 the pan averaged over each MS pixel's r×r footprint.
 
 Conventions: a band is constant when its valid sampled values span less than ``CONSTANT`` in
@@ -15,8 +15,6 @@ with the averaged pan, over valid pixels, is below ``NEGATIVE``.
 from __future__ import annotations
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from ..errors import PansharpError
 
@@ -26,23 +24,24 @@ NEGATIVE = -0.2  # Pearson correlation with the pan at the MS scale
 
 def band_stats(windows, ratio: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per band: (min, max, correlation with the r×r-averaged pan) over valid pixels of
-    ``windows`` (each ``(ms (C, h, w), ms_valid (h, w), pan (1, H, W), pan_valid (H, W))``
-    tensors, ``H ≈ r·h``). Returns three ``(C,)`` float64 arrays; the correlation is NaN where
-    a band or the pan has no spread."""
+    ``windows`` (each ``(ms (C, h, w), ms_valid (h, w), pan (1, H, W), pan_valid (H, W))``,
+    numpy arrays or CPU tensors, ``H ≈ r·h``). Returns three ``(C,)`` float64 arrays; the
+    correlation is NaN where a band or the pan has no spread. No torch: ``pansharp info`` runs it."""
     xs, ys = [], []
     for ms, mv, pan, pv in windows:
+        ms, mv, pan, pv = (np.asarray(a) for a in (ms, mv, pan, pv))
         # LR pixels whose whole r×r footprint lies in the pan window (a last partial one does not)
         h, w = min(ms.shape[-2], pan.shape[-2] // ratio), min(ms.shape[-1], pan.shape[-1] // ratio)
-        p = pan[..., : h * ratio, : w * ratio].double()
-        ok = pv[: h * ratio, : w * ratio].double()
-        pan_lr = F.avg_pool2d(p[None] * ok[None, None], ratio)[0, 0]
-        frac = F.avg_pool2d(ok[None, None], ratio)[0, 0]
+        p = pan[0, : h * ratio, : w * ratio].astype(np.float64)
+        ok = pv[: h * ratio, : w * ratio].astype(np.float64)
+        pan_lr = (p * ok).reshape(h, ratio, w, ratio).mean((1, 3))
+        frac = ok.reshape(h, ratio, w, ratio).mean((1, 3))
         keep = mv[:h, :w] & (frac > 0.999)
-        xs.append(ms[:, :h, :w][:, keep].double())
-        ys.append((pan_lr / frac.clamp_min(1e-12))[keep])
+        xs.append(ms[:, :h, :w][:, keep].astype(np.float64))
+        ys.append((pan_lr / np.maximum(frac, 1e-12))[keep])
     if not xs:
         raise PansharpError("no window to check the bands on")
-    x, y = torch.cat(xs, 1).numpy(), torch.cat(ys).numpy()
+    x, y = np.concatenate(xs, 1), np.concatenate(ys)
     if x.shape[1] < 2:
         c = x.shape[0]
         return np.full(c, np.nan), np.full(c, np.nan), np.full(c, np.nan)
@@ -56,8 +55,8 @@ def band_stats(windows, ratio: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def check_bands(pair, windows=None) -> list[str]:
     """Refuse a pair with a constant MS band, naming the ``-b`` that selects the others; return
     a note for each band against the pan. ``pair`` is a :class:`pairing.ScenePair`; ``windows``
-    default to :func:`mtf_estimate.sample_windows` of it."""
-    from .mtf_estimate import sample_windows
+    default to :func:`io.pairing.sample_windows` of it."""
+    from ..io.pairing import sample_windows
 
     windows = sample_windows(pair) if windows is None else windows
     lo, hi, corr = band_stats(windows, pair.ratio)

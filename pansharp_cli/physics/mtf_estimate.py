@@ -37,10 +37,11 @@ import torch
 import torch.nn.functional as F
 
 from . import kernels
+from ..io.pairing import SAMPLE_COUNT, SAMPLE_SIDE
 
 GAIN_RANGE = (0.95, 0.002)  # the searched relative Nyquist gains (σ from 0.10·r to 1.12·r)
 COARSE, FINE = 20, 9  # grid points: the whole range, then between the neighbours of the best
-WINDOW, MAX_WINDOWS = 512, 16  # pan pixels; windows read
+WINDOW, MAX_WINDOWS = SAMPLE_SIDE, SAMPLE_COUNT  # pan pixels; windows read
 MIN_SAMPLES = 256  # valid LR pixels needed
 GENERIC_MS_GAIN, GENERIC_PAN_GAIN = 0.3, 0.15  # the toolboxes' defaults for an unknown sensor
 
@@ -210,33 +211,10 @@ def estimate(windows, ratio: int) -> MTFEstimate:
 
 
 def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
-    """The windows :func:`estimate` takes, read with :class:`pairing.SceneReader`: the whole
-    scene when it is no larger than ``count`` windows of ``side`` pan pixels, else ``count``
-    windows of ``side`` (aligned to the ratio) on an even grid over it."""
-    from rasterio.windows import Window
+    """The windows :func:`estimate` takes (:func:`io.pairing.sample_windows`), as tensors."""
+    from ..io.pairing import sample_windows as read_samples
 
-    from ..io.pairing import SceneReader
-
-    r = pair.ratio
-    h, w = pair.lr_shape
-    if (r * h) * (r * w) <= count * side * side:
-        boxes = [(0, 0, w, h)]  # (x, y, width, height) in LR pixels
-    else:
-        n = max(1, side // r)
-        per_axis = max(1, int(math.sqrt(count)))
-
-        def starts(size: int) -> list[int]:
-            last = max(0, size - n)
-            return sorted({round(last * i / (per_axis - 1)) for i in range(per_axis)}) if per_axis > 1 else [0]
-
-        boxes = [(x, y, min(n, w), min(n, h)) for y in starts(h) for x in starts(w)]
-    out = []
-    with SceneReader(pair) as reader:
-        for x, y, bw, bh in boxes:
-            ms, mv = reader.read_ms(Window(x, y, bw, bh))
-            pan, pv = reader.read_pan(Window(x * r, y * r, bw * r, bh * r))
-            out.append((torch.from_numpy(ms), torch.from_numpy(mv), torch.from_numpy(pan), torch.from_numpy(pv)))
-    return out
+    return [tuple(torch.from_numpy(a) for a in w) for w in read_samples(pair, side, count)]
 
 
 def mtf_for_pair(settings: kernels.MTFSettings, pair) -> kernels.MTF:
