@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import stat
@@ -44,7 +45,7 @@ from pansharp_cli.experiments.synthetic import write_synthetic_scene
 from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 from pansharp_cli.pipelines.train import TrainConfig, train
 
-from conftest import PAN_T, make_pair, write_tif
+from conftest import PAN_T, UTM, make_pair, write_tif
 
 runner = CliRunner()
 PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
@@ -299,7 +300,7 @@ CASES = [
          2, ("--preview", "pan.tif")),
     Case("infer-preview-is-the-output", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs,
                                                    "--preview", w.out / "f.tif"],
-         2, ("--preview", "f.tif")),
+         2, ("--preview", "f.tif", "is the output")),
     Case("infer-o-is-the-model", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.inp / "m.safetensors",
                                             "--model", w.inp / "m.safetensors", "--overwrite"],
          2, ("m.safetensors", "is the input"),
@@ -599,6 +600,212 @@ CASES = [
 ]
 
 
+# ---------------------------------------------------------------- issue 31: round three
+
+
+def _prepared_with_my_notes(w: World) -> None:
+    """A prepare folder into which the user put a note and an analysis of their own."""
+    prepare(w.spacenet, w.out / "tiles", PrepareOptions(size=32))
+    (w.out / "tiles" / "notes.txt").write_text("what I saw")
+    (w.out / "tiles" / "my_analysis").mkdir()
+    (w.out / "tiles" / "my_analysis" / "a.csv").write_text("tile,score\n")
+
+
+def _precious(w: World, name: str) -> None:
+    (w.out / name).write_text("precious\n")
+
+
+def _users_png(w: World, name: str) -> None:
+    """A PNG the user made (any PNG that pansharp did not write)."""
+    from imageio.v3 import imwrite
+
+    imwrite(w.out / name, np.zeros((4, 4, 3), np.uint8))
+
+
+def _pair_of(w: World, name: str, ms: np.ndarray, pan: np.ndarray, ms_t=None, pan_nodata=None, crs=True,
+             **ms_extra) -> None:
+    d = w.inp / name
+    d.mkdir()
+    write_tif(d / "pan.tif", pan, crs=UTM if crs else None, transform=PAN_T if crs else None, nodata=pan_nodata)
+    write_tif(d / "ms.tif", ms, crs=UTM if crs else None,
+              transform=(ms_t or lr_grid_transform(PAN_T, 4)) if crs else None, **ms_extra)
+
+
+def _smooth(bands: int, h: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.1, 0.9, (bands, h, h))
+
+
+def _rgba_off_grid(w: World) -> None:
+    """A 4-band uint8 MS as GDAL writes it by default (band 4 tagged alpha), 0.3 LR pixels off
+    the LR grid (so it is resampled), beside a uint8 pan."""
+    ms = (_smooth(4, 16) * 255).astype(np.uint8)
+    pan = (np.kron(ms[:3].mean(0), np.ones((4, 4)))).astype(np.uint8)[None]
+    _pair_of(w, "rgba", ms, pan, ms_t=lr_grid_transform(PAN_T, 4) @ Affine.translation(0.3, 0.2))
+    with rasterio.open(w.inp / "rgba" / "ms.tif") as ds:
+        assert ds.colorinterp[3].name == "alpha"  # what makes the case: GDAL's default for 4 Byte bands
+
+
+def _uint8_ms_uint16_pan_nodata(w: World) -> None:
+    ms = (_smooth(4, 16) * 255).astype(np.uint8)
+    pan = (np.kron(ms.mean(0), np.ones((4, 4))) * 8).astype(np.uint16)[None]
+    pan[0, :4, :4] = 65535
+    _pair_of(w, "mixed", ms, pan, pan_nodata=65535)
+
+
+def _int8_mostly_negative(w: World) -> None:
+    rng = np.random.default_rng(1)
+    ms = rng.integers(-128, 10, (4, 16, 16)).astype(np.int8)
+    pan = np.kron(ms.mean(0), np.ones((4, 4))).astype(np.int8)[None]
+    _pair_of(w, "int8", ms, pan)
+
+
+def _complex_ms(w: World) -> None:
+    ms = (_smooth(4, 16) * 1000).astype(np.complex64)
+    pan = np.kron(ms.real.mean(0), np.ones((4, 4))).astype(np.uint16)[None]
+    _pair_of(w, "complex", ms, pan)
+
+
+def _odd_sizes_without_georeferencing(w: World) -> None:
+    """A 101×103 pan and a 26×26 MS: ceil(pan / 4) MS pixels a side, no georeferencing."""
+    rng = np.random.default_rng(2)
+    _pair_of(w, "odd", rng.uniform(200, 1800, (4, 26, 26)).astype(np.uint16),
+             rng.uniform(200, 1800, (1, 101, 103)).astype(np.uint16), crs=False)
+
+
+def _coarse_pan(w: World) -> None:
+    d = w.inp / "coarse"
+    d.mkdir()
+    write_tif(d / "pan.tif", np.full((1, 16, 16), 500, np.uint16), transform=Affine(2, 0, 500000, 0, -2, 4000000))
+    write_tif(d / "ms.tif", (_smooth(4, 64) * 1000).astype(np.uint16), transform=PAN_T)
+
+
+def _loose_scene(w: World) -> None:
+    shutil.copy(w.ms, w.spacenet / "loose.tif")
+
+
+def _bad_photometric(w: World) -> None:
+    """A 4-sample RGB TIFF without its ExtraSamples tag, which libtiff warns about on every open
+    (written with tifffile, then the tag renamed to a private one)."""
+    import struct
+
+    tifffile = pytest.importorskip("tifffile")
+    d = w.inp / "photometric"
+    d.mkdir()
+    ms = (_smooth(4, 16) * 255).astype(np.uint8)
+    tifffile.imwrite(d / "ms.tif", np.moveaxis(ms, 0, -1), photometric="rgb")
+    data = bytearray((d / "ms.tif").read_bytes())
+    k = data.find(struct.pack("<HH", 338, 3))  # ExtraSamples, SHORT
+    data[k:k + 2] = struct.pack("<H", 65000)
+    (d / "ms.tif").write_bytes(bytes(data))
+    write_tif(d / "pan.tif", np.kron(ms[:3].mean(0), np.ones((4, 4))).astype(np.uint8)[None], crs=None)
+
+
+R3 = [
+    # data lost
+    Case("prepare-overwrite-refuses-a-folder-holding-the-users-files",
+         lambda w: ["prepare", w.spacenet, w.out / "tiles", "--size", 32, "--overwrite"],
+         2, ("OUT", "tiles", "did not write", "my_analysis", "notes.txt"), setup=_prepared_with_my_notes),
+    Case("infer-overwrite-refuses-a-file-infer-did-not-write",
+         lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "out.tif", *hcs, "--overwrite"],
+         2, ("-o", "out.tif", "not a file infer wrote"), setup=lambda w: _precious(w, "out.tif")),
+    Case("infer-overwrite-replaces-its-own-output",
+         lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--overwrite", "-q"],
+         0, (), setup=_fused, outputs=lambda w: [w.out / "f.tif"]),
+    Case("infer-preview-overwrite-refuses-the-users-png",
+         lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--preview", w.out / "mine.png",
+                    "--overwrite"],
+         2, ("--preview", "mine.png", "not a file pansharp wrote"), setup=lambda w: _users_png(w, "mine.png")),
+    Case("infer-preview-overwrite-replaces-its-own-preview",
+         lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "g.tif", *hcs, "--preview", w.out / "p.png",
+                    "--overwrite", "-q"],
+         0, (), setup=lambda w: runner.invoke(app, [str(a) for a in (*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif",
+                                                                     *hcs, "--preview", w.out / "p.png", "-q")]),
+         outputs=lambda w: [w.out / "g.tif", w.out / "p.png"]),
+    Case("score-plot-overwrite-refuses-the-users-png",
+         lambda w: ["score", w.out / "f.tif", "--plot", w.out / "mine.png", "--overwrite"],
+         2, ("--plot", "mine.png", "not a file pansharp wrote"), setup=lambda w: (_fused(w), _users_png(w, "mine.png"))),
+    Case("infer-stac-overwrite-refuses-the-users-json",
+         lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--stac", "--overwrite"],
+         2, ("--stac", "f.json", "not a file infer --stac wrote"), setup=lambda w: _precious(w, "f.json")),
+    # a false refusal of the commonest 8-bit delivery
+    Case("infer-rgba-uint8-off-the-grid", lambda w: [*infer, w.inp / "rgba" / "ms.tif", "--pan",
+                                                     w.inp / "rgba" / "pan.tif", "-o", w.out / "f.tif", *hcs, "-q"],
+         0, (), setup=_rgba_off_grid, outputs=lambda w: [w.out / "f.tif"]),
+    Case("prepare-full-rgba-uint8-off-the-grid",
+         lambda w: ["prepare", w.inp / "rgba" / "ms.tif", w.out / "t", "--mode", "full", "--pan",
+                    w.inp / "rgba" / "pan.tif", "--tile-size", 32, "-q"],
+         0, (), setup=_rgba_off_grid, outputs=lambda w: [w.out / "t"]),
+    Case("score-rgba-uint8-off-the-grid", lambda w: ["score", w.out / "f.tif", "--format", "json"],
+         0, (), setup=lambda w: (_rgba_off_grid(w), runner.invoke(app, [str(a) for a in (
+             *infer, w.inp / "rgba" / "ms.tif", "--pan", w.inp / "rgba" / "pan.tif", "-o", w.out / "f.tif", *hcs,
+             "-q")])), stdout='"d_lambda_k": 0.'),
+    # tracebacks
+    Case("infer-o-name-of-300-characters", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / ("a" * 296 + ".tif"),
+                                                      *hcs],
+         2, ("file name is too long", "choose a shorter name")),
+    Case("prepare-out-name-too-long-for-its-staging-folder",
+         lambda w: ["prepare", w.spacenet, w.out / ("t" * 250), "--size", 32],
+         2, ("file name is too long",)),
+    Case("infer-scale-1e-300", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", "--scale", "1e-300"],
+         2, ("--scale 1e-300", "float32")),
+    Case("infer-scale-far-below-the-values", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif",
+                                                        "--method", "brovey", "--srf", "regress", "--scale", "1e-30"],
+         2, ("--scale 1e-30", "maps the largest value")),
+    Case("infer-uint8-ms-beside-a-uint16-pan-with-nodata-65535",
+         lambda w: [*infer, w.inp / "mixed" / "ms.tif", "--pan", w.inp / "mixed" / "pan.tif", "-o", w.out / "f.tif",
+                    *hcs],
+         0, ("pan's nodata 65535", "does not fit the uint8 output", "--nodata"), setup=_uint8_ms_uint16_pan_nodata,
+         outputs=lambda w: [w.out / "f.tif"]),
+    # silently wrong
+    Case("infer-int8-mostly-negative", lambda w: [*infer, w.inp / "int8" / "ms.tif", "--pan", w.inp / "int8" / "pan.tif",
+                                                  "-o", w.out / "f.tif", *hcs],
+         1, ("int8/ms.tif", "valid values are negative"), setup=_int8_mostly_negative),
+    Case("infer-many-names-a-loose-scene", lambda w: [*infer, w.spacenet, "-o", w.out / "fused", "--method", "interp"],
+         0, ("note:", "loose.tif", "left out"), setup=_loose_scene,
+         outputs=lambda w: [w.out / "fused" / f"t{k}.tif" for k in range(3)]),
+    Case("prepare-names-a-loose-scene", lambda w: ["prepare", w.spacenet, w.out / "t", "--size", 32],
+         0, ("loose.tif", "left out"), setup=_loose_scene, outputs=lambda w: [w.out / "t"]),
+    # refused wrongly
+    Case("infer-101x103-pan-and-26x26-ms-without-georeferencing",
+         lambda w: [*infer, w.inp / "odd" / "ms.tif", "--pan", w.inp / "odd" / "pan.tif", "-o", w.out / "f.tif", *hcs,
+                    "-q"],
+         0, (), setup=_odd_sizes_without_georeferencing, outputs=lambda w: [w.out / "f.tif"]),
+    # not one line
+    Case("infer-gdal-warning-is-one-note", lambda w: [*infer, w.inp / "photometric" / "ms.tif", "--pan",
+                                                      w.inp / "photometric" / "pan.tif", "-o", w.out / "f.tif", *hcs],
+         0, ("note: GDAL:", "TIFFReadDirectory"), setup=_bad_photometric, outputs=lambda w: [w.out / "f.tif"]),
+    Case("infer-complex-ms-without-a-python-warning",
+         lambda w: [*infer, w.inp / "complex" / "ms.tif", "--pan", w.inp / "complex" / "pan.tif", "-o",
+                    w.out / "f.tif", *hcs],
+         1, ("complex/ms.tif", "unsupported data type complex64"), setup=_complex_ms),
+    Case("infer-hcs-smooth-even", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs,
+                                             "--hcs-smooth", 4],
+         2, ("--hcs-smooth 4", "odd")),
+    Case("infer-co-without-a-value", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs, "--co",
+                                                "COMPRESS"],
+         2, ("--co COMPRESS", "NAME=VALUE")),
+    Case("infer-gain-nan", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *ADAPT, "--gain", "nan"],
+         2, ("--gain", "nan is not a finite number")),
+    Case("prepare-test-fraction-nan", lambda w: ["prepare", w.spacenet, w.out / "t", "--test-fraction=nan"],
+         2, ("--test-fraction", "nan is not a finite number")),
+    Case("train-range-fraction-nan", lambda w: ["train", "--tiles", w.tiles, "--steps", 1, "--range-fraction", "nan"],
+         2, ("--range-fraction", "nan is not a finite number")),
+    Case("infer-pan-coarser-than-the-ms", lambda w: [*infer, w.inp / "coarse" / "ms.tif", "--pan",
+                                                     w.inp / "coarse" / "pan.tif", "-o", w.out / "f.tif", *hcs],
+         1, ("coarse/pan.tif", "coarser", "swapped"), setup=_coarse_pan),
+    Case("no-command", lambda w: [], 2, ("no command given", "infer")),
+]
+CASES += R3
+
+
+# A line pansharp did not write: GDAL's ("Warning 1: ...", "ERROR 1: ...", "CPLE_..."), libtiff's
+# ("_tiffWriteProc: ..."), Python's warnings ("...Warning: ..." and their source line) and
+# destructors' ("Exception ignored in ..."). pansharp's lines start with error:, note:, wrote...
+RAW_LINE = re.compile(r"^(Warning \d+:|ERROR \d+:|CPLE_|_?TIFF\w*:|Exception ignored|Traceback|\S+\.py:\d+: \w*Warning|"
+                      r"\w*Warning: )")
+
+
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.id)
 def test_bad_input_matrix(case, tmp_path, monkeypatch):
     w = World(tmp_path)
@@ -614,6 +821,8 @@ def test_bad_input_matrix(case, tmp_path, monkeypatch):
     assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
     assert r.exit_code == case.code, (r.exit_code, r.stdout[-2000:], r.stderr[-2000:])
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    raw = [ln for ln in lines if RAW_LINE.search(ln)]  # GDAL's and Python's own lines, not pansharp's
+    assert not raw, r.stderr
     if case.says:
         assert any(all(s in ln for s in case.says) for ln in lines), (case.says, r.stderr)
     if case.code != 0:  # one message, not one per window, tile or (working) scene
@@ -624,6 +833,8 @@ def test_bad_input_matrix(case, tmp_path, monkeypatch):
     after = snapshot(tmp_path)
     allowed = {str(q.relative_to(tmp_path)) for p in case.outputs(w) for q in (p, *p.parents)
                if q != tmp_path and tmp_path in q.parents}
+    allowed |= {k for p in case.outputs(w) if p.is_dir() for k in after  # an output folder's whole content
+                if k.startswith(str(p.relative_to(tmp_path)) + "/")}
     # a case's own outputs may be rewritten (--overwrite of an earlier identical run: a new "created" time)
     changed = sorted(k for k in before if after.get(k) != before[k] and k not in allowed)
     assert not changed, f"inputs or earlier files changed: {changed}"
@@ -823,6 +1034,42 @@ def test_a_full_disk_is_named_once_and_leaves_nothing(tmp_path, full_disk):
     assert r.exit_code == 1 and "Traceback" not in r.stderr, r.stderr
     assert "p.png: writing failed: no space left on the device" in r.stderr
     assert sorted(p.name for p in full_disk.iterdir()) == ["filler"]
+
+
+def test_a_full_disk_under_the_preview_leaves_no_output_and_one_line(tmp_path, full_disk):
+    """The GeoTIFF fits, its PNG does not: one error line naming the PNG (no destructor's
+    "Exception ignored" after it), nothing at -o (so the rerun is not told it "exists"), no
+    temporary anywhere; once there is room the same command succeeds."""
+    ms, pan = make_pair(tmp_path / "s", size=256, seed=4)
+    out, png = tmp_path / "out.tif", full_disk / "p.png"
+    (full_disk / "filler").write_bytes(b"\0" * (88 << 10))
+    argv = ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--method", "hcs", "--preview", str(png)]
+    proc = subprocess.run([*PANSHARP, *argv], capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]
+    assert proc.returncode == 1 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("error:") and "p.png: writing failed: no space left on the device" in lines[0]
+    assert not out.exists() and sorted(p.name for p in full_disk.iterdir()) == ["filler"]
+    assert not _temporaries(tmp_path)
+    (full_disk / "filler").unlink()
+    r = runner.invoke(app, [*argv, "-q"])
+    assert r.exit_code == 0 and out.is_file() and png.is_file(), r.stderr
+
+
+def test_a_full_disk_under_a_cog_or_a_prepare_folder_is_one_line_naming_the_output(tmp_path, full_disk):
+    """GDAL's and libtiff's own lines (`_tiffWriteProc: No space left on device.`) never reach
+    the user; prepare names its OUT, not its hidden staging folder."""
+    ms, pan = make_pair(tmp_path / "s", size=512, seed=5)
+    proc = subprocess.run([*PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(full_disk / "c.tif"), "--method",
+                           "interp", "--cog", "--co", "COMPRESS=NONE"], capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]
+    assert proc.returncode == 1 and len(lines) == 1 and "c.tif: writing failed: no space left" in lines[0], proc.stderr
+    assert list(full_disk.iterdir()) == []
+    proc = subprocess.run([*PANSHARP, "prepare", str(ms), str(full_disk / "tiles"), "--mode", "full", "--pan", str(pan),
+                           "--tile-size", "256"], capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]
+    assert proc.returncode == 1 and len(lines) == 1 and "no space left" in lines[0], proc.stderr
+    assert ".partial" not in proc.stderr and "~" not in lines[0] and str(full_disk / "tiles") in lines[0]
+    assert list(full_disk.iterdir()) == []
 
 
 def test_the_library_option_types_refuse_the_numbers_the_cli_refuses(tmp_path):

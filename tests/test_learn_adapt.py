@@ -373,14 +373,17 @@ def test_a_preempted_adaptation_resumes_to_the_uninterrupted_result(tmp_path, un
     if signum == signal.SIGTERM:
         assert "checkpoint saved at step" in stderr and "the same command continues" in stderr, stderr
     assert not out.exists() and not save.exists() and ckpt.exists()
-    r = subprocess.run(_adapt_argv(ms, pan, out, save), capture_output=True, text=True, timeout=600)
+    argv = _adapt_argv(ms, pan, out, save)
+    r = subprocess.run([*argv[:-1], "--json"], capture_output=True, text=True, timeout=600)  # the same, not quiet
     assert r.returncode == 0, r.stderr
     assert np.array_equal(_pixels(out), _pixels(ref_out))
+    reported = json.loads(r.stdout)["adapted"]["resumed_from"]  # the summary and --json say it resumed
+    assert reported > 0 and f"resumed from step {reported} of a stopped run" in " ".join(r.stderr.split())
     a, b = _tensors(save), _tensors(ref_save)
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
     with rasterio.open(out) as ds:
         resumed = json.loads(ds.tags()["PANSHARP_MODEL"])["adapt"]["resumed_from"]
-    assert 0 < resumed < STEPS  # SIGTERM: the step the signal came in; SIGKILL: the last periodic checkpoint
+    assert resumed == reported and 0 < resumed < STEPS  # SIGTERM: the step the signal came in; SIGKILL: the last periodic checkpoint
     assert signum == signal.SIGTERM or resumed % adapt.CHECKPOINT_EVERY == 0
     assert not ckpt.exists()  # done: the output is written
     assert sorted(p.name for p in out.parent.iterdir()) == ["f.tif", "m.safetensors"]

@@ -41,7 +41,30 @@ def test_info_reports_pairing_radiometry_bands_and_what_applies(tmp_path):
                      transform=None, crs=None)
     rep = info.scene_info(alpha, flat)
     assert rep["bands"][0]["constant"] and not rep["bands"][1]["constant"] and rep["footprint"] is None
+    # infer refuses a constant band whatever the method: info says so for each, not "applies"
+    assert all(why.startswith("no: ") and "band 1 is constant" in why and "-b 2" in why
+               for why in rep["methods"].values()), rep["methods"]
+    two = write_tif(tmp_path / "b.tif", np.stack([np.arange(256, dtype="uint16").reshape(16, 16) + 7 * k
+                                                  for k in range(2)]), transform=None, crs=None)
+    rep = info.scene_info(two, flat)
     assert rep["methods"]["default model"].startswith("no: ") and "from scratch" in rep["methods"]["--adapt"]
+    assert rep["methods"]["hcs"] == "applies"
+
+
+def test_info_says_nothing_applies_where_infer_refuses_the_scene(tmp_path):
+    """A scene with no valid MS pixel (all nodata): `info` says so for every method, as `infer`
+    refuses it; the table gives the reason once."""
+    ms, pan = make_pair(tmp_path / "s", size=64, ms_nodata=0)
+    import rasterio
+
+    with rasterio.open(ms, "r+") as ds:
+        ds.write(np.zeros((4, 16, 16), np.uint16))
+    rep = info.scene_info(ms, pan)
+    assert all(why.startswith("no: ") and "no valid pixel" in why for why in rep["methods"].values())
+    r = CliRunner().invoke(app, ["info", str(ms), "--pan", str(pan)], env={"COLUMNS": "300"})
+    assert r.exit_code == 0 and "every method" in r.stdout and r.stdout.count("no valid pixel") == 1, r.stdout
+    r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--method", "hcs"])
+    assert r.exit_code == 1 and "no valid pixel" in r.stderr
 
 
 def test_info_imports_no_torch(tmp_path):

@@ -254,3 +254,28 @@ def test_a_folder_of_pairs_with_different_sensor_mtfs_is_prepared_with_the_gener
     prepare(synthetic_root, same, PrepareOptions(mode="full", tile_size=32, test_fraction=0.5, infer_ratio=True,
                                                  sensor_mtf=True))
     assert json.loads((same / "manifest.json").read_text())["parameters"]["mtf"]["sensor"] == "QB"
+
+
+def test_an_unreadable_pair_does_not_leave_the_others_mtfs_unreconciled(synthetic_root, tmp_path):
+    """tileA names QuickBird, tileB no sensor, tileC's pan is truncated: tileC fails on its own,
+    and the two others still share the generic gains, so the manifest's MTF is each tile's
+    (it recorded tileA's for tiles degraded with others when one pair was unreadable)."""
+    import json
+
+    import rasterio
+
+    from pansharp_cli.experiments.synthetic import write_synthetic_scene
+
+    write_synthetic_scene(synthetic_root, size=64, seed=3, key="tileC")
+    pan_c = synthetic_root / "PAN" / "PAN_tileC.tif"
+    pan_c.write_bytes(pan_c.read_bytes()[:300])
+    with rasterio.open(synthetic_root / "MS" / "MS_tileA.tif", "r+") as ds:
+        ds.update_tags(SATELLITEID="QB02")
+    out = tmp_path / "full"
+    rep = prepare(synthetic_root, out, PrepareOptions(mode="full", tile_size=32, test_fraction=0.5, infer_ratio=True,
+                                                      sensor_mtf=True))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "tileC" in manifest["errors"] and any("different MTFs" in w for w in rep.warnings)
+    drop = lambda m: {k: v for k, v in m.items() if k != "origin"}  # noqa: E731
+    assert manifest["parameters"]["mtf"]["sensor"] == "generic"
+    assert all(drop(t["mtf"]) == drop(manifest["parameters"]["mtf"]) for t in manifest["tiles"].values())

@@ -57,6 +57,7 @@ class _Conventions:
             if flag in flags and value.lower() in ("true", "false", "yes", "no", "on", "off", "1", "0"):
                 raise typer.BadParameter(f"{flag} is a flag and takes no value: write {flag} alone "
                                          f"(or leave it out), not {flag} {value}", ctx=ctx)
+        _check_finite(self.get_params(ctx), args, ctx)
         return super().parse_args(ctx, args)
 
     def invoke(self, ctx):
@@ -71,8 +72,103 @@ class _Conventions:
             raise typer.Exit(EXIT_BROKEN_PIPE) from None
 
 
+NAN_MEANS_SOMETHING = {"nodata"}  # --nodata nan: NaN marks a float output's empty pixels
+
+
+def _check_finite(params, args: list[str], ctx) -> None:
+    """Refuse ``nan`` and ``inf`` for every number option, in one wording, before Typer's range
+    checks (which tell ``nan`` that it "should be greater than or equal to 0")."""
+    floats = {o for p in params if _is_float(p) and p.name not in NAN_MEANS_SOMETHING for o in p.opts}
+    for k, arg in enumerate(args):
+        if arg == "--":
+            return
+        name, eq, value = arg.partition("=")
+        if name not in floats or (not eq and k + 1 >= len(args)):
+            continue
+        value = value if eq else args[k + 1]
+        try:
+            number = float(value)
+        except ValueError:
+            continue  # not a number: Typer says so
+        if not math.isfinite(number):
+            raise typer.BadParameter(f"{value} is not a finite number", ctx=ctx, param_hint=f"'{name}'")
+
+
+def _is_float(param) -> bool:
+    """Whether an option takes a float (``float`` or ``float | None``)."""
+    kind = getattr(getattr(param, "type_descriptor", None), "annotation", None)
+    return kind is float or (getattr(kind, "__args__", None) is not None and float in kind.__args__)
+
+
+class _Notes:
+    """What GDAL and Python warn about while a command runs, as one-line ``note:`` lines: GDAL's
+    warnings (``TIFFReadDirectory: ...``, which it would print raw on stderr) and Python's
+    (``RuntimeWarning: ...``) once each as they come; GDAL's errors, which also come as exceptions
+    that end in one ``error:`` line, only when the command succeeds anyway. Nothing with ``-q``."""
+
+    def __init__(self, quiet: bool):
+        import logging
+
+        self.quiet, self.seen, self.held = quiet, set(), []
+        notes = self
+
+        class Handler(logging.Handler):
+            def emit(self, record: logging.LogRecord) -> None:
+                text = " ".join(record.getMessage().split())
+                for prefix in ("CPLE_AppDefined in ", "CPLE_FileIO in ", "CPLE_NotSupported in "):
+                    text = text.removeprefix(prefix)
+                if record.levelno >= logging.ERROR:
+                    notes.held.append(f"GDAL: {text}")
+                else:
+                    notes.say(f"GDAL: {text}")
+
+        self.handler = Handler(logging.WARNING)
+
+    def say(self, text: str) -> None:
+        import re
+
+        key = re.sub(r"^GDAL: \S+?\.(?:tiff?|vrt|png|jpe?g): ", "GDAL: ", text, flags=re.IGNORECASE)  # once, with or without the file
+        if key not in self.seen and not self.quiet:
+            self.seen.add(key)
+            err.print(f"[yellow]note:[/] {escape(text)}")
+
+    def warning(self, message, category, filename, lineno, file=None, line=None) -> None:
+        self.say(f"{category.__name__}: {' '.join(str(message).split())} ({Path(filename).name}:{lineno})")
+
+    @contextmanager
+    def catching(self):
+        import logging
+        import warnings
+
+        import rasterio
+
+        logger = logging.getLogger("rasterio")
+        level, propagate = logger.level, logger.propagate
+        logger.addHandler(self.handler)
+        logger.propagate = False  # not also to Python's last-resort handler, which prints it raw
+        if logger.level == logging.NOTSET or logger.level > logging.WARNING:
+            logger.setLevel(logging.WARNING)
+        try:
+            # GDAL prints "Warning 1: ..." itself outside a rasterio environment; inside, it
+            # reports to rasterio's logger
+            with warnings.catch_warnings(), rasterio.Env():
+                warnings.showwarning = self.warning  # what the filters let through (RuntimeWarning, ...)
+                for developers_only in (DeprecationWarning, PendingDeprecationWarning, FutureWarning,
+                                        rasterio.errors.NotGeoreferencedWarning):  # said in a note of ours
+                    warnings.filterwarnings("ignore", category=developers_only)
+                yield
+                for text in self.held:
+                    self.say(text)
+        finally:
+            logger.removeHandler(self.handler)
+            logger.setLevel(level)
+            logger.propagate = propagate
+
+
 class _Command(_Conventions, TyperCommand):
-    pass
+    def invoke(self, ctx):
+        with _Notes(bool(ctx.params.get("quiet"))).catching():
+            return super().invoke(ctx)
 
 
 class _Group(_Conventions, TyperGroup):
@@ -83,6 +179,10 @@ class _Group(_Conventions, TyperGroup):
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
         try:
             rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _click.exceptions.NoArgsIsHelpError as e:  # the help is printed: say what is missing
+            _fail(f"no command given: choose one of {', '.join(self.list_commands(e.ctx))} "
+                  "(pansharp COMMAND --help tells each)")
+            sys.exit(e.exit_code)
         except _click.exceptions.ClickException as e:
             where = e.ctx.command_path if getattr(e, "ctx", None) is not None else "pansharp"
             _fail(f"{e.format_message()} (see: {where} --help)")
@@ -217,6 +317,11 @@ def _errors():
         raise _fail(str(e)) from None
     except RasterioError as e:
         raise _fail(f"raster error: {e}") from None
+    except BrokenPipeError:
+        raise  # stdout closed early: quiet, exit 141 (_Conventions.invoke)
+    except OSError as e:  # the system refused a file operation pansharp did not foresee: name the file
+        where = f"{e.filename}: " if e.filename else ""
+        raise _fail(f"{where}{e.strerror or e}") from None
     except KeyboardInterrupt as e:
         code = signals.exit_code(e)
         note = getattr(e, "note", "")

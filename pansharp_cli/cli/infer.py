@@ -119,7 +119,8 @@ class _Shown:
 
 def _adapted_line(a: dict) -> str:
     return (f"adapted on the scene: {a['steps']} steps on {a['tiles']} tiles of {a['tile']} px in {a['seconds']:.1f} s, "
-            f"loss {a['first_loss']:.4g} -> {a['last_loss']:.4g}, seed {a['seed']}, from {escape(a['init'])}")
+            f"loss {a['first_loss']:.4g} -> {a['last_loss']:.4g}, seed {a['seed']}, from {escape(a['init'])}"
+            + (f", resumed from step {a['resumed_from']} of a stopped run" if a.get("resumed_from") else ""))
 
 
 def _report_json(report) -> dict:

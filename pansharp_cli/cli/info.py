@@ -69,8 +69,12 @@ def info(
         t.add_row(f"band {b['band']}" + (f" ({escape(b['name'])})" if b["name"] else ""),
                   f"share of the pan {_num(b['share'], '.2f')}, correlation {_num(b['correlation'], '.2f')}"
                   + (f"; {'; '.join(flags)}" if flags else ""))
-    for m, why in rep["methods"].items():
-        t.add_row(m, escape(why))
+    reasons = set(rep["methods"].values())
+    if len(reasons) == 1 and next(iter(reasons)).startswith("no:"):  # infer refuses the scene whatever the method
+        t.add_row("every method", escape(next(iter(reasons))))
+    else:
+        for m, why in rep["methods"].items():
+            t.add_row(m, escape(why))
     for note in rep["notes"]:
         t.add_row("note", escape(note))
     out.print(t)

@@ -101,6 +101,35 @@ def find_scenes(src: Path) -> list[SceneFiles]:
     return tiles
 
 
+def unplaced_rasters(src: Path, scenes: list[SceneFiles]) -> list[Path]:
+    """GeoTIFFs in ``src`` or in its immediate folders that none of ``scenes`` (what
+    :func:`find_scenes` found there) uses: a scene dropped loose beside the layout, a file named
+    outside its conventions. Sorted; for a note, since a batch would otherwise pass them over
+    without a word."""
+    src = Path(src)
+    used = {p.resolve() for s in scenes for p in (s.pan, s.ms, s.ref) if p is not None}
+    found = []
+    for d in [src, *sorted(c for c in src.iterdir() if c.is_dir())]:
+        try:
+            entries = sorted(d.iterdir())
+        except OSError:
+            continue
+        found += [f for f in entries if _is_tif(f) and f.resolve() not in used]
+    return found
+
+
+def unplaced_note(src: Path, scenes: list[SceneFiles]) -> list[str]:
+    """The note on :func:`unplaced_rasters` (none when every GeoTIFF is placed)."""
+    loose = unplaced_rasters(src, scenes)
+    if not loose:
+        return []
+    shown = ", ".join(str(p.relative_to(src)) for p in loose[:4]) + (f" and {len(loose) - 4} more" if len(loose) > 4
+                                                                      else "")
+    return [f"{src}: {len(loose)} GeoTIFF{'s' if len(loose) > 1 else ''} outside the layout the folder was read in "
+            f"({shown}) left out: name {'them' if len(loose) > 1 else 'it'} by the SpaceNet conventions "
+            "(PAN/PAN_<key>.tif, MS/MS_<key>.tif, or <key>/MS.tif and <key>/PAN.tif), or list the scenes in a .txt"]
+
+
 def find_pan_for(ms_path: Path) -> Path:
     """The pan that belongs to an MS file by the SpaceNet conventions.
 

@@ -55,7 +55,8 @@ class ClassicalOptions:
         if self.hcs_mode not in HCS_MODES:
             raise PansharpError(f"unknown HCS mode {self.hcs_mode!r}; choose from {', '.join(HCS_MODES)}")
         if self.hcs_smooth < 1 or self.hcs_smooth % 2 == 0:
-            raise PansharpError(f"HCS smoothing window must be odd and positive, got {self.hcs_smooth}")
+            raise UsageError(f"--hcs-smooth {self.hcs_smooth}: the smoothing box is an odd number of pan pixels "
+                             "(1, 3, 5, ...)")
 
     def check_fits(self, pan_shape: tuple[int, int], pan_path) -> None:
         """Refuse an HCS smoothing box the pan cannot hold (its reflect padding needs a half

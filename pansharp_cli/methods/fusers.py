@@ -272,7 +272,7 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
         net, info, report = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
         level = report.levels[0]
         return (ModelFuser(net, info, dev, report.input_level / level, level, precision=opts.precision,
-                           adapted=info["adapt"]["report"], checkpoint=ckpt), mtf_for_pair(mtf, pair))
+                           adapted=_adapted(info), checkpoint=ckpt), mtf_for_pair(mtf, pair))
     return make
 
 
@@ -309,6 +309,12 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
-        return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=info["adapt"]["report"]),
+        return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info)),
                 mtf_for_pair(mtf, pair))
     return make
+
+
+def _adapted(info: dict) -> dict:
+    """What an adaptation did, for the summary and ``--json``: its report and the step it
+    resumed from (0: a fresh start)."""
+    return info["adapt"]["report"] | {"resumed_from": info["adapt"]["resumed_from"]}

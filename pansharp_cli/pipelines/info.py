@@ -98,8 +98,25 @@ def shipped_models() -> list[dict]:
     return out
 
 
-def applicable(pair: ScenePair, models: list[dict]) -> dict:
-    """Which methods and shipped models fit the pair, with the reason when one does not."""
+def refusal(pair: ScenePair) -> tuple[str | None, list[str]]:
+    """Why ``infer`` would refuse the pair whatever the method (no valid MS pixel over the pan, a
+    constant band: :func:`io.pairing.check_ms_has_data`, :func:`physics.bandcheck.check_bands`,
+    the same checks on the same sample), or None; and the band notes it would print."""
+    from ..errors import PansharpError
+    from ..io.pairing import check_ms_has_data
+    from ..physics.bandcheck import check_bands
+
+    try:
+        with SceneReader(pair) as reader:
+            check_ms_has_data(reader, pair)
+        return None, check_bands(pair)
+    except PansharpError as e:
+        return str(e), []
+
+
+def applicable(pair: ScenePair, models: list[dict], refused: str | None = None) -> dict:
+    """Which methods and shipped models fit the pair, with the reason when one does not
+    (``refused``: why infer refuses the pair with every method, :func:`refusal`)."""
     kind = (pair.bands, pair.ratio)
     fits = [m for m in models if (m["bands"], m["ratio"]) == kind]
     default = next((m for m in models if m["id"] == DEFAULT_MODEL_NAME), None)
@@ -111,6 +128,8 @@ def applicable(pair: ScenePair, models: list[dict]) -> dict:
                              f"the scene has {pair.bands} at ratio {pair.ratio}" if default else "not installed")
     rows["--adapt"] = f"applies, starting from {start['id']}" if start else (
         "applies, from scratch (no shipped model of this band count and ratio)")
+    if refused is not None:
+        rows = {m: f"no: {refused}" for m in rows}
     return {"methods": rows, "models": [m | {"fits": (m["bands"], m["ratio"]) == kind} for m in models]}
 
 
@@ -136,6 +155,7 @@ def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, s
     with SceneReader(pair) as reader:
         p, pv = reader.read_pan(pan_win)
         m, mv = reader.read_ms(lr_win)
+    refused, band_notes = refusal(pair)
     names = [d or None for d in pair.descriptions]
     fit = band_weights(m, mv, p, pv, pair.ratio)
     bands = []
@@ -166,7 +186,7 @@ def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, s
                         "convention": "pan r×r block means = Σ weight·MS band + intercept, non-negative least squares, "
                                       "[0, 1] units, no MTF; share = weight·band mean / pan mean; outside the pan: "
                                       f"share < {OUTSIDE[0]} and correlation with the pan < {OUTSIDE[1]}"},
-            **applicable(pair, shipped_models()),
-            "notes": list(pair.notes) + (["ratio 1: the MS has the pan's resolution (a pan-sharpened product?); there "
+            **applicable(pair, shipped_models(), refused),
+            "notes": list(pair.notes) + band_notes + (["ratio 1: the MS has the pan's resolution (a pan-sharpened product?); there "
                                           "is nothing to sharpen (`prepare --mode simulate` makes pairs from such "
                                           "products)"] if pair.ratio == 1 else [])}

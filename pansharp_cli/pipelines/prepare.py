@@ -37,8 +37,9 @@ from .. import __version__
 from ..physics import operators as physics
 from ..choices import PREPARE_MODES as MODES
 from ..errors import PansharpError, UsageError
-from ..io.fsutil import check_not_an_input, sha256, staged_dir, write_json
-from ..io.layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes
+from ..io.fsutil import check_not_an_input, public_message, sha256, staged_dir, write_json
+from ..io.ownership import check_prepare_folder
+from ..io.layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes, unplaced_note
 from ..physics.bandcheck import check_bands
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTF, MTFSettings
@@ -268,9 +269,10 @@ def _pair_mtf(opts: PrepareOptions, pair, common: MTF | None) -> MTF:
 
 
 def _common_mtf(scenes: list[SceneFiles], opts: PrepareOptions, warnings: list[str]) -> MTF | None:
-    """One MTF for a folder of several pairs under the sensor default: None when every pair's
-    own MTF is the same (or a pair cannot be read: its own error comes later), else the generic
-    gains, with a note (one prepare folder trains with one MTF)."""
+    """One MTF for a folder of several pairs under the sensor default: None when every readable
+    pair's own MTF is the same, else the generic gains, with a note (one prepare folder trains
+    with one MTF). A pair that cannot be read is left out here (its own error comes later): it
+    makes no tiles, so it cannot make the others' MTFs disagree with the manifest."""
     if not opts.sensor_mtf or len(scenes) < 2:
         return None
     found, records = {}, set()
@@ -279,8 +281,10 @@ def _common_mtf(scenes: list[SceneFiles], opts: PrepareOptions, warnings: list[s
             pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
                               ms_block=opts.ms_block, align=opts.align)
             m = _pair_mtf(opts, pair, None)
+        except UsageError:
+            raise
         except PansharpError:
-            return None
+            continue
         found[scene.key] = m
         records.add(json.dumps({k: v for k, v in m.describe(pair.bands).items() if k != "origin"}, sort_keys=True))
     if len(records) == 1:
@@ -390,6 +394,8 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
     if not src.exists():
         raise PansharpError(f"{src}: no such file or folder")
     check_not_an_input(out, (src, pan, opts.split_file), folder=True, option="OUT")
+    if overwrite and (out / MANIFEST).is_file():
+        check_prepare_folder(out, MANIFEST)  # a user's notes in it would go with the folder
     _check_mtf_fits_tiles(opts)
     warnings: list[str] = []
     rows: list[TileRow] = []
@@ -399,6 +405,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
             if src.is_file():
                 raise PansharpError(f"{src}: simulation mode needs a folder of SpaceNet-style tiles")
             scenes = find_scenes(src)
+            warnings += unplaced_note(src, scenes)
             split, w = make_split([s.key for s in scenes], opts.split_file, opts.test_fraction, opts.seed)
             warnings += w
             for k, scene in enumerate(scenes, 1):
@@ -410,11 +417,13 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                 except UsageError:
                     raise  # the options' fault, the same for every key: stop with one message
                 except PansharpError as e:
-                    rows.append(TileRow(scene.key, split[scene.key], str(e)))
+                    rows.append(TileRow(scene.key, split[scene.key], public_message(str(e), stage, out)))
                 if progress:
                     progress(scene.key, k, len(scenes))
         else:
             pairs = _pairs(src, pan, opts.mode)
+            if src.is_dir():
+                warnings += unplaced_note(src, find_scenes(src))
             if opts.estimate_mtf and len(pairs) > 1:
                 raise UsageError(f"--sigma auto: {src} holds {len(pairs)} pairs, and one prepare folder trains with "
                                  "one MTF; prepare each pair on its own, or pass --sigma or --sensor")
@@ -434,7 +443,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                 except UsageError:
                     raise
                 except PansharpError as e:
-                    rows.append(TileRow(scene.key, "-", str(e)))
+                    rows.append(TileRow(scene.key, "-", public_message(str(e), stage, out)))
                 if progress:
                     progress(scene.key, k, len(pairs))
             split, w = make_split([m[0] for m in made], opts.split_file, opts.test_fraction, opts.seed)
@@ -446,7 +455,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
         if not tiles:
             raise PansharpError(f"{src}: no tile could be prepared ({rows[0].status if rows else 'nothing found'})")
         mtf = opts.mtf if opts.mode == "simulate" else replace(opts.mtf, ratio=next(iter(ratios)))
-        mtf_record = (next(iter(tiles.values()))["mtf"] if opts.estimate_mtf or opts.sensor_mtf
+        mtf_record = (_one_mtf(tiles) if opts.estimate_mtf or opts.sensor_mtf
                       else mtf.describe(_bands_of(stage, tiles)))
         manifest = {
             "tool": "pansharp", "version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -479,6 +488,17 @@ def _check_mtf_fits_tiles(opts: PrepareOptions) -> None:
         return  # an estimate, a sensor's, or the default sigma = the ratio, not known yet: each pair is checked
     if side:
         opts.mtf.check_fits((side, side), None, f"--size {side}" if opts.mode == "simulate" else f"--tile-size {side}")
+
+
+def _one_mtf(tiles: dict[str, dict]) -> dict:
+    """The MTF every tile was degraded with (what the manifest records for ``train`` and ``score
+    --tiles``); an error, not a guess, if the tiles' MTFs differ (their origins may)."""
+    records = {json.dumps({k: v for k, v in e["mtf"].items() if k != "origin"}, sort_keys=True): e["mtf"]
+               for e in tiles.values()}
+    if len(records) > 1:
+        raise PansharpError(f"the tiles were degraded with {len(records)} different MTFs, and one prepare folder "
+                            "records one: prepare each pair on its own, or pass --sensor or --sigma")
+    return next(iter(records.values()))
 
 
 def _bands_of(stage: Path, tiles: dict[str, dict]) -> int:

@@ -299,6 +299,10 @@ def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) 
             shared_ckpt = None
         make_fuser = _shared_adapter(req, rep, opts, shared_ckpt)
     listed = list_scenes(req.scene)
+    if Path(req.scene).is_dir():
+        from ...io.layouts import unplaced_note
+
+        rep.notes(unplaced_note(Path(req.scene), [x.files for x in listed if x.files is not None]))
     if req.shard_kn is not None:
         k, n = req.shard_kn
         total, listed = len(listed), select_shard(listed, k, n)
