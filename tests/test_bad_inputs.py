@@ -1040,7 +1040,7 @@ def test_a_full_disk_under_the_preview_leaves_no_output_and_one_line(tmp_path, f
     """The GeoTIFF fits, its PNG does not: one error line naming the PNG (no destructor's
     "Exception ignored" after it), nothing at -o (so the rerun is not told it "exists"), no
     temporary anywhere; once there is room the same command succeeds."""
-    ms, pan = make_pair(tmp_path / "s", size=256, seed=4)
+    ms, pan = make_pair(tmp_path / "s", size=64, seed=4)
     out, png = tmp_path / "out.tif", full_disk / "p.png"
     (full_disk / "filler").write_bytes(b"\0" * (88 << 10))
     argv = ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--method", "hcs", "--preview", str(png)]

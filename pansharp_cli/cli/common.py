@@ -151,7 +151,7 @@ class _Notes:
         try:
             # GDAL prints "Warning 1: ..." itself outside a rasterio environment; inside, it
             # reports to rasterio's logger
-            with warnings.catch_warnings(), rasterio.Env():
+            with warnings.catch_warnings(), rasterio.Env(), _libtiff_errors_unprinted():
                 warnings.showwarning = self.warning  # what the filters let through (RuntimeWarning, ...)
                 for developers_only in (DeprecationWarning, PendingDeprecationWarning, FutureWarning,
                                         rasterio.errors.NotGeoreferencedWarning):  # said in a note of ours
@@ -163,6 +163,34 @@ class _Notes:
             logger.removeHandler(self.handler)
             logger.setLevel(level)
             logger.propagate = propagate
+
+
+@contextmanager
+def _libtiff_errors_unprinted():
+    """libtiff's process-wide error handler off while a command runs: GDAL reports each failed
+    TIFF write or read to pansharp as an exception (one ``error:`` line), while libtiff would
+    also print its own line to the process's stderr (``_tiffWriteProc: No space left on
+    device.``, several times for one full disk), where Python cannot catch it. Best effort:
+    the libtiff loaded into this process is found in ``/proc/self/maps`` (Linux); elsewhere
+    nothing changes."""
+    import ctypes
+
+    lib = None
+    try:
+        with open("/proc/self/maps") as maps:
+            path = next((ln.split()[-1] for ln in maps if "libtiff" in ln.split()[-1]), None)
+        if path:
+            lib = ctypes.CDLL(path)
+            lib.TIFFSetErrorHandler.restype = ctypes.c_void_p
+            lib.TIFFSetErrorHandler.argtypes = [ctypes.c_void_p]
+    except (OSError, AttributeError, IndexError):
+        lib = None
+    previous = lib.TIFFSetErrorHandler(None) if lib is not None else None
+    try:
+        yield
+    finally:
+        if lib is not None:
+            lib.TIFFSetErrorHandler(previous)
 
 
 class _Command(_Conventions, TyperCommand):
