@@ -27,6 +27,7 @@ import stat
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -814,11 +815,16 @@ def test_bad_input_matrix(case, tmp_path, monkeypatch):
     monkeypatch.chdir(w.work)
     before, models_before = snapshot(tmp_path), snapshot(MODELS)
     env = {"COLUMNS": "400", **(case.env(w) if case.env else {})}
-    r = runner.invoke(app, [str(a) for a in case.argv(w)], env=env)
+    with warnings.catch_warnings(record=True) as escaped:  # a Python warning is a note: line, never raw
+        warnings.simplefilter("always")
+        r = runner.invoke(app, [str(a) for a in case.argv(w)], env=env)
+    leaked = [f"{x.category.__name__}: {x.message}" for x in escaped
+              if not issubclass(x.category, (DeprecationWarning, PendingDeprecationWarning))]
     for extra in set(snapshot(MODELS)) - set(models_before):  # never leave a file in the checkout
         (MODELS / extra).unlink()
     assert snapshot(MODELS) == models_before, "the models folder changed"
     assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
+    assert not leaked, leaked
     assert r.exit_code == case.code, (r.exit_code, r.stdout[-2000:], r.stderr[-2000:])
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     raw = [ln for ln in lines if RAW_LINE.search(ln)]  # GDAL's and Python's own lines, not pansharp's
