@@ -36,7 +36,8 @@ t = time.perf_counter()
 import torch
 out = {"import torch": time.perf_counter() - t}
 t = time.perf_counter()
-from pansharp_cli.io.pairing import pair_scene, scene_level
+from pansharp_cli.io.pairing import scene_level
+from pansharp_cli.physics.registration import pair_registered
 from pansharp_cli.learn import adapt, tiles as tiles_mod
 from pansharp_cli.physics import spectral
 from pansharp_cli.physics.kernels import MTFSettings
@@ -49,7 +50,7 @@ def timed(name, fn):
     out[name] = time.perf_counter() - t
     return value
 
-pair = timed("pairing", lambda: pair_scene(sys.argv[1] + "/ms.tif", sys.argv[1] + "/pan.tif"))
+pair = timed("pairing", lambda: pair_registered(sys.argv[1] + "/ms.tif", sys.argv[1] + "/pan.tif"))
 opts = adapt.AdaptOptions(steps=1)
 mtf = timed("MTF estimate", lambda: mtf_for_pair(MTFSettings(estimate=True), pair))
 side = tiles_mod.tile_side(pair, opts.tile)
@@ -64,13 +65,13 @@ print(json.dumps(out))
 WHOLE = r'''
 import importlib, json, sys, threading, time
 import torch
-from pansharp_cli.io.pairing import pair_scene
+from pansharp_cli.physics.registration import pair_registered
 from pansharp_cli.learn import adapt
 from pansharp_cli.physics.kernels import MTFSettings
 t = time.perf_counter()
 if sys.argv[2] == "overlapped":
     threading.Thread(target=importlib.import_module, args=("torch._dynamo",), daemon=True).start()
-pair = pair_scene(sys.argv[1] + "/ms.tif", sys.argv[1] + "/pan.tif")
+pair = pair_registered(sys.argv[1] + "/ms.tif", sys.argv[1] + "/pan.tif")
 _, _, report = adapt.adapt([pair], MTFSettings(estimate=True), adapt.AdaptOptions(steps=1))
 whole = time.perf_counter() - t
 print(json.dumps({"pairing + adapt, 1 step": whole, "the step": report.seconds}))

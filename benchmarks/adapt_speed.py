@@ -91,12 +91,12 @@ def adapt_library(tile: Path, out: Path, fields: dict) -> dict:
     meta = out.with_suffix(".json")
     if out.is_file() and meta.is_file():
         return json.loads(meta.read_text())
-    from pansharp_cli.io.pairing import pair_scene
+    from pansharp_cli.physics.registration import pair_registered
     from pansharp_cli.learn import adapt
     from pansharp_cli.physics.kernels import MTFSettings
 
     t0 = time.perf_counter()
-    pair = pair_scene(tile / "lrms.tif", tile / "pan.tif")
+    pair = pair_registered(tile / "lrms.tif", tile / "pan.tif")
     net, info, report = adapt.adapt([pair], MTFSettings(estimate=True), adapt.AdaptOptions(**fields))
     weights = out.with_suffix(".safetensors")
     adapt.save(weights, net, info, overwrite=True)
@@ -159,14 +159,14 @@ def profile(args) -> None:
     from torch.profiler import ProfilerActivity
     from torch.profiler import profile as torch_profile
 
-    from pansharp_cli.io.pairing import pair_scene
+    from pansharp_cli.physics.registration import pair_registered
     from pansharp_cli.learn import adapt
     from pansharp_cli.physics.kernels import MTFSettings
 
     name = args.scenes.split(",")[0]
     red, _ = reduced(name, Path(args.work))
     key = next(iter(json.loads((red / "manifest.json").read_text())["tiles"]))
-    pair = pair_scene(red / key / "lrms.tif", red / key / "pan.tif")
+    pair = pair_registered(red / key / "lrms.tif", red / key / "pan.tif")
     opts = adapt.AdaptOptions(steps=5)
     adapt.adapt([pair], MTFSettings(estimate=True), opts)  # warm-up (and the MTF estimate's first run)
     t0 = time.perf_counter()

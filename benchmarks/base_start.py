@@ -102,12 +102,12 @@ def base_model(folder: Path, steps: int, out: Path) -> dict:
     meta = out.with_suffix(".json")
     if out.is_file() and meta.is_file():
         return json.loads(meta.read_text())
-    from pansharp_cli.io.pairing import pair_scene
+    from pansharp_cli.physics.registration import pair_registered
     from pansharp_cli.learn import adapt
     from pansharp_cli.physics.kernels import MTFSettings
 
     print(f"$ (in process) adapt {folder} {steps} steps from scratch -> {out}", flush=True)
-    pair = pair_scene(folder / "ms.tif", folder / "pan.tif")
+    pair = pair_registered(folder / "ms.tif", folder / "pan.tif")
     net, info, report = adapt.adapt([pair], MTFSettings(estimate=True), adapt.AdaptOptions(steps=steps, init="scratch"))
     adapt.save(out, net, info, overwrite=True)
     rec = {"steps": report.steps, "seconds": round(report.seconds, 1), "last_loss": report.last_loss}

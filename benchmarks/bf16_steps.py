@@ -40,13 +40,13 @@ def main() -> None:
     args = ap.parse_args()
     import torch
 
-    from pansharp_cli.io.pairing import pair_scene
+    from pansharp_cli.physics.registration import pair_registered
     from pansharp_cli.learn import adapt, precision
     from pansharp_cli.physics.kernels import MTFSettings
 
     red, _ = reduced(args.scene, Path(args.work))
     key = next(iter(json.loads((red / "manifest.json").read_text())["tiles"]))
-    pair = pair_scene(red / key / "lrms.tif", red / key / "pan.tif")
+    pair = pair_registered(red / key / "lrms.tif", red / key / "pan.tif")
     n32, n16 = map(int, args.steps.split(","))
     adapt.adapt([pair], MTFSettings(estimate=True), adapt.AdaptOptions(steps=2))  # warm-up
     rows = []

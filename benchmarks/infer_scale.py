@@ -37,7 +37,8 @@ import rasterio
 from rasterio.transform import Affine
 from rasterio.windows import Window
 
-from pansharp_cli.io.pairing import lr_grid_transform, pair_scene, SceneReader
+from pansharp_cli.io.pairing import lr_grid_transform, SceneReader
+from pansharp_cli.physics.registration import pair_registered
 
 from pansharp_cli.io.writing import output_profile
 
@@ -54,7 +55,7 @@ MEASURE = ("import resource, subprocess, sys, time; t = time.perf_counter(); "
 def source_arrays() -> tuple[np.ndarray, np.ndarray, object, Affine, str]:
     """The base pan (1, H, W) and LR-grid MS (C, H/4, W/4) as uint16, with CRS and pan transform."""
     if (SHARED / "ms.tif").is_file():
-        pair = pair_scene(SHARED / "ms.tif", SHARED / "pan.tif")
+        pair = pair_registered(SHARED / "ms.tif", SHARED / "pan.tif")
         h, w = pair.lr_shape
         with SceneReader(pair) as r:
             ms, _ = r.read_ms(Window(0, 0, w, h))

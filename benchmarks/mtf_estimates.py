@@ -32,7 +32,8 @@ import numpy as np
 import rasterio
 
 from pansharp_cli.physics import kernels, mtf_estimate
-from pansharp_cli.io.pairing import lr_grid_transform, pair_scene
+from pansharp_cli.io.pairing import lr_grid_transform
+from pansharp_cli.physics.registration import pair_registered
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -76,7 +77,7 @@ def spacenet_simulated(work: Path) -> Path | None:
 
 def mirrored(size: int, work: Path) -> tuple[Path, Path]:
     """osman-urban repeated to ``size``² pan pixels (uint16 GeoTIFFs)."""
-    pair = pair_scene(DATA / "osman-urban" / "ms.tif", DATA / "osman-urban" / "pan.tif")
+    pair = pair_registered(DATA / "osman-urban" / "ms.tif", DATA / "osman-urban" / "pan.tif")
     from rasterio.windows import Window
 
     from pansharp_cli.io.pairing import SceneReader
@@ -101,7 +102,7 @@ def mirrored(size: int, work: Path) -> tuple[Path, Path]:
 
 
 def row(name: str, ms: Path, pan: Path) -> dict:
-    pair = pair_scene(ms, pan)
+    pair = pair_registered(ms, pan)
     t = time.perf_counter()
     est = mtf_estimate.estimate(mtf_estimate.sample_windows(pair), pair.ratio)
     return {"scene": name, "ratio": pair.ratio, "bands": pair.bands, "pan_shape": list(pair.pan_shape),

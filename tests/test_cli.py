@@ -372,9 +372,11 @@ def test_align_pixels_fuses_prepares_and_scores_a_pair_whose_geotransforms_contr
     r = run("infer", msp, "--pan", pan, "-o", tmp_path / "no.tif", "--method", "gs")
     _one_line_error(r, "only ms.tif is georeferenced")
     r = run("infer", msp, "--pan", pan, "-o", tmp_path / "f.tif", "--method", "gs", "--align", "pixels")
-    assert r.exit_code == 0 and "--align pixels: MS pixel i taken to cover pan pixels 4·i … 4·i+3" in r.stderr
+    assert r.exit_code == 0 and "--align pixels: the MS placed by the pixel grids (ratio 4" in r.stderr
+    assert "MS grid phase (1.50, 1.50) pan px (corner)" in r.stderr  # too small a pair to estimate it: corner
     with rasterio.open(tmp_path / "f.tif") as ds:
         assert ds.shape == (64, 64) and ds.crs is None and ds.tags()["PANSHARP_ALIGN"] == "pixels"
+        assert ds.tags()["PANSHARP_MS_PHASE"] == "1.5000,1.5000"  # score reads the pair the same way
     r = run("score", tmp_path / "f.tif", "--format", "json")  # the tag says how the pair was aligned
     assert r.exit_code == 0 and "qnr" in json.loads(r.stdout.splitlines()[0]), r.stderr
     r = run("prepare", msp, tmp_path / "red", "--mode", "reduced", "--pan", pan, "--align", "pixels",

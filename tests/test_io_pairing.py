@@ -10,6 +10,7 @@ from rasterio.windows import Window
 from pansharp_cli.io import pairing
 from pansharp_cli.errors import PansharpError, UsageError
 from pansharp_cli.io.pairing import SceneReader, pair_scene
+from pansharp_cli.physics.registration import register
 
 from pansharp_cli.io.pairing import lr_grid_transform
 
@@ -190,14 +191,16 @@ def test_align_pixels_pairs_contradicting_geotransforms_by_their_grids(tmp_path)
     ms, pan = _contradicting_pair(tmp_path / "a")
     with pytest.raises(PansharpError, match="only ms.tif is georeferenced"):
         pair_scene(ms, pan)
-    pair = pair_scene(ms, pan, align="pixels")
-    assert (pair.ratio, pair.ms_offset, pair.georeferenced, pair.crs, pair.align) == (4, (0, 0), False, None, "pixels")
-    assert any("MS pixel i taken to cover pan pixels 4·i … 4·i+3 (ratio 4 from the sizes)" in n
+    pair = register(pair_scene(ms, pan, align="pixels"))  # 16×16 MS pixels, too few to estimate its phase: corner
+    assert (pair.ratio, pair.ms_offset, pair.georeferenced, pair.crs, pair.align) == (4, None, False, None, "pixels")
+    assert pair.ms_phase == (1.5, 1.5)
+    assert any("--align pixels: the MS placed by the pixel grids (ratio 4 from the sizes" in n
                and "EPSG:4326, 2.4 × 2.4 pixels) ignored" in n and "not georeferenced" in n for n in pair.notes)
+    assert any("MS grid phase (1.50, 1.50) pan px (corner)" in n and "taken as corner" in n for n in pair.notes)
     ms2, pan2 = _contradicting_pair(tmp_path / "b", pan_georef=True)
     with pytest.raises(PansharpError, match="CRS differ"):
         pair_scene(ms2, pan2)
-    kept = pair_scene(ms2, pan2, align="pixels", ratio=4)
+    kept = pair_scene(ms2, pan2, align="pixels", ratio=4, ms_phase="center")
     assert kept.georeferenced and kept.crs == UTM and kept.pan_transform == PAN_T and kept.ms_offset == (0, 0)
     assert any("from --ratio" in n and "the output takes the pan's georeferencing" in n for n in kept.notes)
     with pytest.raises(PansharpError, match="not within 2% of the requested ratio 2"):
@@ -216,7 +219,8 @@ def test_the_same_geotransform_on_both_files_is_refused_and_align_pixels_fuses_i
     pan = write_tif(tmp_path / "pan.tif", np.kron(ms.mean(0), np.ones((4, 4)))[None].astype("uint16"), UTM, PAN_T)
     with pytest.raises(PansharpError, match="ratio 1.*4.00x the MS's pixels per side.*--align pixels"):
         pair_scene(msp, pan)
-    pair = pair_scene(msp, pan, align="pixels")
+    assert register(pair_scene(msp, pan, align="pixels")).ms_phase == (1.5, 1.5)  # too small to tell: corner
+    pair = pair_scene(msp, pan, align="pixels", ms_phase="center")
     assert pair.ratio == 4 and pair.pan_transform == PAN_T and pair.ms_offset == (0, 0)
     with SceneReader(pair) as rd:
         a, valid = rd.read_ms(Window(0, 0, 16, 16))

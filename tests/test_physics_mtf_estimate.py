@@ -212,3 +212,57 @@ def test_an_unreadable_platform_or_a_preset_without_the_bands_falls_back_to_the_
     assert MTFSettings().build(4).ms_sigmas(4) == (4.0,) * 4  # no pair: the paper's sigma = r
     old = {"sigma": None, "sensor": None, "ratio": 4, "ms_sigmas": [4.0] * 4}  # a record of that default
     assert MTFSettings.from_record(old).sigma == 4.0
+
+
+# ---------------------------------------------------------------- the grid's phase, estimated with the blur (issue 32)
+
+
+def _simulated_at(bands: int, ratio: int, gain: float, phase, size: int = 256, seed: int = 1):
+    """As :func:`_simulated`, the MS sampled on the LR grid of ``phase`` (``tiling.grid``)."""
+    from pansharp_cli.physics.operators import a_sr_on
+    from pansharp_cli.tiling.grid import Grid
+
+    x = synthetic_hrms(size, seed=seed, bands=min(bands, 4))
+    if bands > 4:
+        x = np.concatenate([x, x[::-1] * 0.8 + 0.05])[:bands]
+    xt = torch.from_numpy(np.ascontiguousarray(x)).float()[None]
+    sigma = kernels.sigma_from_gain(gain, ratio)
+    ms = a_sr_on(xt, (sigma,), Grid(ratio, phase))[0]
+    w = torch.rand(bands, generator=torch.Generator().manual_seed(seed)) + 0.2
+    pan = (xt[0] * (w / w.sum())[:, None, None]).sum(0, keepdim=True)
+    g = torch.Generator().manual_seed(seed + 1)
+    return ms + 0.003 * torch.randn(ms.shape, generator=g), pan + 0.003 * torch.randn(pan.shape, generator=g), sigma
+
+
+@pytest.mark.parametrize("bands", [4, 8])
+@pytest.mark.parametrize("ratio,phase", [(4, (0.0, 0.0)), (4, (1.5, 1.5)), (4, (2.0, 2.0)), (4, (0.7, 2.6)),
+                                         (2, (0.0, 0.0)), (2, (0.5, 0.5)), (2, (1.0, 1.0)), (2, (0.7, -0.4))])
+def test_a_known_phase_and_blur_come_back_together(bands, ratio, phase):
+    """The center, corner ((r−1)/2), toolbox (r/2) and an arbitrary sub-pixel phase: within 0.05 pan
+    pixels, and the blur within 5 % (it is not read as blur)."""
+    ms, pan, sigma = _simulated_at(bands, ratio, 0.3, phase)
+    est = mtf_estimate.estimate([_window(ms, pan)], ratio, None)
+    assert est.fallback is None and est.phase_estimated, est.fallback
+    assert np.abs(np.subtract(est.phase, phase)).max() < 0.05, (est.phase, phase)
+    assert abs(est.sigma / sigma - 1) < 0.05, (est.sigma, sigma)
+    assert "MS grid phase" in est.describe_line()
+
+
+def test_misregistration_read_as_blur_when_the_phase_is_assumed():
+    """At the corner phase but assumed at the center, the blur comes out too large and the fit
+    worse; searched, both come back."""
+    ms, pan, sigma = _simulated_at(4, 4, 0.3, (1.5, 1.5))
+    assumed = mtf_estimate.estimate([_window(ms, pan)], 4)
+    found = mtf_estimate.estimate([_window(ms, pan)], 4, None)
+    assert assumed.sigma > 1.15 * sigma and assumed.residual > 5 * found.residual
+    assert abs(found.sigma / sigma - 1) < 0.05
+
+
+def test_a_pan_its_bands_do_not_make_is_not_given_a_blur():
+    """A residual above RESIDUAL_MAX: the generic gains, and the reason says the pair looks
+    misregistered or mismatched (a pan of another scene here)."""
+    ms, _, _ = _simulated_at(4, 4, 0.3, (0.0, 0.0), seed=1)
+    _, other, _ = _simulated_at(4, 4, 0.3, (0.0, 0.0), seed=7)
+    est = mtf_estimate.estimate([_window(ms, other)], 4, None)
+    assert est.fallback is not None and "misregistered" in est.fallback, est
+    assert (est.ms_gain, est.pan_gain) == (0.3, 0.15)

@@ -2,10 +2,13 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from pansharp_cli.physics import operators as physics, kernels
+from pansharp_cli.physics import operators
+from pansharp_cli.tiling.grid import Grid
 from pansharp_cli.errors import PansharpError, ShapeError
 from pansharp_cli.physics.kernels import MTF
 
@@ -135,3 +138,42 @@ def test_no_module_thresholds_a_blurred_mask_on_its_own():
     found = [f"{p.name}:{i}" for p in Path(pansharp_cli.__file__).parent.rglob("*.py")
              for i, line in enumerate(p.read_text().splitlines(), 1) if pattern.search(line)]
     assert found == []
+
+
+# ---------------------------------------------------------------- A_SR on an LR grid of any phase (issue 32)
+
+
+@pytest.mark.parametrize("ratio", [2, 4])
+def test_a_sr_at_the_center_phase_is_the_operator_of_before(ratio):
+    x = torch.rand(1, 4, 32, 32, dtype=torch.float32)
+    sig = (1.1, 1.3, 0.9, 1.6)
+    before = operators.a_sr(x, kernels.gaussian_kernel(sig), ratio)
+    assert torch.allclose(operators.a_sr_on(x, sig, Grid(ratio)), before, atol=1e-6)
+
+
+@pytest.mark.parametrize("ratio,phase", [(4, (2.0, 3.0)), (2, (1.0, 1.0))])
+def test_a_sr_at_an_integer_phase_samples_the_blurred_image_there(ratio, phase):
+    x = torch.rand(1, 2, 40, 40, dtype=torch.float32)
+    blurred = operators.blur(x, kernels.gaussian_kernel((1.4,)))
+    y = operators.a_sr_on(x, (1.4,), Grid(ratio, phase))
+    assert y.shape[-2:] == (40 // ratio, 40 // ratio)
+    py, px = map(int, phase)
+    assert torch.allclose(y, blurred[..., py::ratio, px::ratio], atol=1e-6)
+
+
+@pytest.mark.parametrize("ratio,phase", [(4, (1.5, 1.5)), (4, (2.25, 0.6)), (2, (0.5, 0.5))])
+def test_a_sr_at_a_fractional_phase_samples_between_pixels(ratio, phase):
+    """A Gaussian blur of a cosine is the cosine times exp(−σ²ω²/2): A_SR samples it at r·i + p."""
+    sigma, wy, wx = 1.5, 0.31, 0.23
+    H = W = 64
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    x = torch.from_numpy(np.cos(wy * yy) * np.cos(wx * xx))[None, None].float()
+    g = Grid(ratio, phase)
+    y = operators.a_sr_on(x, (sigma,), g)[0, 0].numpy()
+    cy, cx = g.centres(y.shape[0], 0), g.centres(y.shape[1], 1)
+    truth = (math.exp(-(sigma * wy) ** 2 / 2) * math.exp(-(sigma * wx) ** 2 / 2)
+             * np.cos(wy * cy)[:, None] * np.cos(wx * cx)[None, :])
+    m = 4  # away from the reflected edges
+    assert np.abs(y - truth)[m:-m, m:-m].max() < 2e-3
+
+

@@ -20,7 +20,9 @@ def test_band_weights_find_the_bands_a_pan_is_made_of_and_one_it_does_not_see():
     rng = np.random.default_rng(0)
     ms = rng.uniform(0.1, 0.9, (3, 32, 32)).astype(np.float32)
     ms[1] = 0.5 * ms[0] + 0.5 * rng.uniform(0.1, 0.9, (32, 32))  # a band correlated with the first
-    pan = np.kron(0.6 * ms[0] + 0.4 * ms[1], np.ones((4, 4)))[None]  # band 3 is not in the pan
+    # band 3 is not in the pan; each LR pixel's value over the 4×4 pan pixels around its centre on
+    # the center grid (rows 4i−1 … 4i+2), where the MS is read
+    pan = np.roll(np.kron(0.6 * ms[0] + 0.4 * ms[1], np.ones((4, 4))), (-1, -1), (0, 1))[None]
     fit = info.band_weights(ms, np.ones((32, 32), bool), pan, np.ones((128, 128), bool), 4)
     assert fit["r2"] == pytest.approx(1, abs=1e-6) and fit["weights"] == pytest.approx([0.6, 0.4, 0], abs=1e-6)
     assert fit["share"][2] == pytest.approx(0, abs=1e-6) and abs(fit["correlation"][2]) < 0.2
@@ -76,7 +78,7 @@ def test_info_imports_no_torch(tmp_path):
 
 
 @pytest.mark.parametrize("scene,outside", [("landsat8-reflectance", [4]), ("osman-urban", []),
-                                           ("landsat89-dn", []), ("grip-wv2-8band", [7])])
+                                           ("landsat89-dn", []), ("grip-wv2-8band", [7, 8])])  # WV2 pan 450-800 nm: NIR1, NIR2 outside (found once the MS is registered, issue 32)
 def test_info_on_the_real_pairs_json_and_table(shared_data, scene, outside):
     ms, pan = shared_data / scene / "ms.tif", shared_data / scene / "pan.tif"
     r = runner.invoke(app, ["info", str(ms), "--pan", str(pan), "--json"])

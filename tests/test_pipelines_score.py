@@ -258,15 +258,17 @@ def test_osman_urban_brovey_regression(shared_data, tmp_path):
 def test_grip_wv2_reduced_resolution_regression_prints_q8(shared_data, tmp_path):
     # pansharp prepare ../shared/data/grip-wv2-8band/ms.tif tiles --mode reduced --pan ../shared/data/grip-wv2-8band/pan.tif
     # pansharp infer tiles/<tile>/lrms.tif --pan tiles/<tile>/pan.tif --method gs -o gs.tif; pansharp score gs.tif --format json
-    # (both with --sigma 4: the default of 2026-12-14)
+    # (both with --sigma 4: the default of 2026-12-14; and --ms-phase center, the reading of the pair
+    # then: since issue 32 the pair's MS is placed at the phase estimated from it, which changes the
+    # reference this regression of the metrics' formulas was recorded on)
     d = shared_data / "grip-wv2-8band"
     tiles = tmp_path / "tiles"
     assert _cli("prepare", d / "ms.tif", tiles, "--mode", "reduced", "--pan", d / "pan.tif", "--sigma", 4,
-                "-q").exit_code == 0
+                "--ms-phase", "center", "-q").exit_code == 0
     tile = next(p for p in tiles.iterdir() if p.is_dir())
     fused = tmp_path / "gs.tif"
     assert _cli("infer", tile / "lrms.tif", "--pan", tile / "pan.tif", "--method", "gs", "--sigma", 4, "-o", fused,
-                "-q").exit_code == 0
+                "--ms-phase", "center", "-q").exit_code == 0
     rec = score_job(resolve_job(fused))
     assert rec["config"]["q2n_name"] == "Q8"
     for k, v in REGRESSION_GRIP_GS.items():

@@ -301,7 +301,8 @@ Scale = Annotated[float | None, typer.Option("--scale", callback=_positive,
                                              help="Value that maps to 1.0, > 0 (default: from bit depth).")]
 Bidx = Annotated[str | None, typer.Option("-b", "--bidx", help="MS bands to use, 1-based, comma-separated (default: all).")]
 Align = _choices("Align", ALIGN_MODES)
-AlignOpt = Annotated[Align, typer.Option("--align", help="How the MS sits on the pan: geo (by the geotransforms) or pixels (by the pixel grids alone: MS pixel i covers pan pixels r*i ... r*i+r-1, the ratio from the sizes or --ratio; the MS's georeferencing is ignored, the pan's kept; for chips whose geotransforms are missing or contradict each other).")]
+AlignOpt = Annotated[Align, typer.Option("--align", help="How the MS sits on the pan: geo (by the geotransforms) or pixels (by the pixel grids alone, the ratio from the sizes or --ratio, the phase from --ms-phase; the MS's georeferencing is ignored, the pan's kept; for chips whose geotransforms are missing or contradict each other).")]
+MsPhase = Annotated[str, typer.Option("--ms-phase", metavar="auto|center|corner|toolbox|DY,DX", help="Where MS pixel (0, 0) is centred on the pan when the files do not say (no georeferencing, or --align pixels): auto (estimated from the pair with its blur; corner when the pair cannot tell), center (on pan pixel 0), corner (pixel-is-area: MS pixel i covers pan pixels r*i ... r*i+r-1, centre r*i+(r-1)/2), toolbox (r*i + r/2, the toolboxes' reduced datasets) or DY,DX in pan pixels.")]
 MsBlock = Annotated[int, typer.Option("--ms-block", min=1, help="The MS was nearest-upsampled by its provider into KxK blocks of equal pixels: read it at its true resolution.")]
 DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]

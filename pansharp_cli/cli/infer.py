@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..errors import UsageError
-from .common import (Align, AlignOpt, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
+from .common import (Align, AlignOpt, MsPhase, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
                      Overwrite, Padding, PaddingOpt, PanAsset, PanOpt, Precision, Quiet, Ratio, SEED_MAX,
                      Scale, SensorOpt, Sigma, Srf, SrfWeights, _bidx, _errors, _finite,
                      _positive, _progress, _srf_weights, _warn, command, err, out)
@@ -26,6 +26,7 @@ def infer(
     bidx: Bidx = None,
     ms_block: MsBlock = 1,
     align: AlignOpt = Align.geo,
+    ms_phase: MsPhase = "auto",
     method: Annotated[Method | None, typer.Option("--method", help="Fusion method (default: the shipped model; model: a trained network).")] = None,
     model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file (default: the shipped one).")] = None,
     device: DeviceOpt = Device.auto,
@@ -68,7 +69,7 @@ def infer(
     with _errors():  # a contradiction between options: a usage error naming them
         try:
             req = InferRequest(
-                scene=scene, output=output, pan=pan, bidx=_bidx(bidx), ms_block=ms_block, align=align.value,
+                scene=scene, output=output, pan=pan, bidx=_bidx(bidx), ms_block=ms_block, align=align.value, ms_phase=ms_phase,
                 method=method.value if method else None, model=model, device=device.value, ratio=ratio, sigma=sigma,
                 sensor=sensor.value if sensor else None, padding=padding.value, srf=srf.value if srf else None,
                 srf_weights=_srf_weights(srf_weights), adapt=adapt, adapt_steps=adapt_steps, adapt_minutes=adapt_minutes,

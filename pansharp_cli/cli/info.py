@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import (Align, AlignOpt, Bidx, JsonOpt, MsAsset, MsBlock, PanAsset, PanOpt, Ratio, Scale, _bidx, _errors,
+from .common import (Align, AlignOpt, MsPhase, Bidx, JsonOpt, MsAsset, MsBlock, PanAsset, PanOpt, Ratio, Scale, _bidx, _errors,
                      command, out)
 
 
@@ -27,6 +27,7 @@ def info(
     bidx: Bidx = None,
     ms_block: MsBlock = 1,
     align: AlignOpt = Align.geo,
+    ms_phase: MsPhase = "auto",
     ratio: Ratio = None,
     scale: Scale = None,
     as_json: JsonOpt = False,
@@ -36,7 +37,7 @@ def info(
     from ..pipelines.info import scene_info
 
     with _errors():
-        rep = scene_info(scene, pan, ratio, scale, _bidx(bidx), ms_block, align.value, ms_asset, pan_asset)
+        rep = scene_info(scene, pan, ratio, scale, _bidx(bidx), ms_block, align.value, ms_phase, ms_asset, pan_asset)
     if as_json:
         out.print_json(json.dumps(rep))
         return
@@ -51,7 +52,8 @@ def info(
     p, r = rep["pairing"], rep["radiometry"]
     t.add_row("ratio, alignment", f"{p['ratio']}, " + ("MS on the LR grid" if p["ms_on_grid"] else
                                                        "MS resampled onto the LR grid") + f" (--align {p['align']})"
-              + (f", --ms-block {p['ms_block']}" if p["ms_block"] > 1 else ""))
+              + (f", --ms-block {p['ms_block']}" if p["ms_block"] > 1 else "")
+              + (f"; MS grid phase ({p['ms_phase'][0]:.2f}, {p['ms_phase'][1]:.2f}) pan px" if any(p["ms_phase"]) else ""))
     t.add_row("radiometry", escape(f"MS ÷ {r['ms']['scale']:g} ({r['ms']['rule']}); pan ÷ {r['pan']['scale']:g} "
                                    f"({r['pan']['rule']})"))
     s = rep["sample"]

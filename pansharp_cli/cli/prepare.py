@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import (Align, AlignOpt, MsBlock, Overwrite, Padding, PaddingOpt, PanOpt, PrepMode, Quiet, SEED_MAX,
+from .common import (Align, AlignOpt, MsPhase, MsBlock, Overwrite, Padding, PaddingOpt, PanOpt, PrepMode, Quiet, SEED_MAX,
                      Scale, SensorOpt, Sigma, _errors, _finite, _progress, _warn,
                      command, err)
 
@@ -31,6 +31,7 @@ def prepare(
     test_fraction: Annotated[float, typer.Option("--test-fraction", min=0.0, max=0.99, help="Test share without --split.")] = 0.1,
     ms_block: MsBlock = 1,
     align: AlignOpt = Align.geo,
+    ms_phase: MsPhase = "auto",
     tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full/reduced mode: tile side in output pan pixels (MS pixels in reduced mode).")] = 256,
     scale: Scale = None,
     overwrite: Overwrite = False,
@@ -42,7 +43,7 @@ def prepare(
 
     with _errors():
         opts = PrepareOptions.from_choices(mode=mode.value, ratio=ratio, sigma=sigma, sensor=sensor.value if sensor else None,
-                                           padding=padding.value, size=size, gain=gain, ms_block=ms_block, align=align.value, seed=seed,
+                                           padding=padding.value, size=size, gain=gain, ms_block=ms_block, align=align.value, ms_phase=ms_phase, seed=seed,
                                            test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                                            scale=scale)
         with _progress(quiet, "tiles") as cb:

@@ -64,6 +64,7 @@ def score(
     bidx: Annotated[str | None, typer.Option("-b", "--bidx", help="The MS bands the fused file was made from, 1-based (default: from its tags, else all).")] = None,
     ms_block: Annotated[int | None, typer.Option("--ms-block", min=1, help="As in infer (default: from the fused file's tags, else 1).")] = None,
     align: Annotated[Align | None, typer.Option("--align", help="As in infer (default: from the fused file's tags, else geo).")] = None,
+    ms_phase: Annotated[str | None, typer.Option("--ms-phase", metavar="auto|center|corner|toolbox|DY,DX", help="As in infer (default: from the fused file's tags, else auto).")] = None,
     jobs: Annotated[int, typer.Option("-j", "--jobs", min=1, help="Score N files in parallel (output stays in input order).")] = 1,
     plot: Annotated[Path | None, typer.Option("--plot", help="Also draw every metric per file into this PNG.")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing --plot file.")] = False,
@@ -83,7 +84,7 @@ def score(
         try:
             kwargs = score_options(sigma, sensor.value if sensor else None, padding.value if padding else None, ms=ms,
                                    pan=pan, ref=ref, tiles=tiles, scale=scale, ms_block=ms_block, bidx=_bidx(bidx),
-                                   align=align.value if align else None)
+                                   align=align.value if align else None, ms_phase=ms_phase)
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None
     if plot is not None:

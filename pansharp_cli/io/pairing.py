@@ -61,6 +61,9 @@ class ScenePair:
     source_bands: int | None = None  # band count of the MS file
     ms_block: int = 1  # > 1: the MS is read in blocks of ms_block² pixels (--ms-block)
     align: str = "geo"  # "pixels": aligned by the pixel grids alone, the MS's georeferencing ignored (--align)
+    ms_phase: tuple[float, float] = (0.0, 0.0)  # pan pixels: where the MS file's pixel (0, 0) is centred (tiling.grid)
+    ms_transform: Affine | None = None  # the MS's grid on the pan's when it is read by its phase (no georeferencing)
+    ms_phase_known: bool = True  # False: placed by the pixel grids, the phase still to estimate (physics.registration)
 
     def describe(self) -> dict:
         """Plain-JSON summary for metadata and manifests."""
@@ -71,7 +74,7 @@ class ScenePair:
                 "ms_bands": list(self.ms_bands) if self.ms_bands else None,
                 "ms_resampled": self.ms_offset is None, "ms_block": self.ms_block, "align": self.align,
                 "ms_scale": self.ms_radiometry.scale, "pan_scale": self.pan_radiometry.scale,
-                "notes": list(self.notes)}
+                "ms_phase": list(self.ms_phase) if self.ms_phase_known else None, "notes": list(self.notes)}
 
 
 VRT_TYPES = {"uint8": "Byte", "int8": "Int8", "uint16": "UInt16", "int16": "Int16", "uint32": "UInt32",
@@ -178,8 +181,11 @@ def _ratio_by_shape(pan: tuple[int, int], ms: tuple[int, int]) -> int | None:
 
 
 def lr_grid_transform(pan_transform: Affine, ratio: int) -> Affine:
-    """Geotransform of the LR grid whose pixel ``i`` is centred on pan pixel ``r·i``."""
-    return pan_transform @ Affine.translation(-(ratio - 1) / 2, -(ratio - 1) / 2) @ Affine.scale(ratio)
+    """Geotransform of the LR grid whose pixel ``i`` is centred on pan pixel ``r·i`` (the grid
+    every job reads the MS on: :meth:`tiling.grid.Grid.lr_transform` at the ``center`` phase)."""
+    from ..tiling.grid import Grid
+
+    return Grid(ratio).lr_transform(pan_transform)
 
 
 def _check_axis_aligned(t: Affine, path: Path) -> None:
@@ -203,7 +209,7 @@ def _centre_coverage(lr_t: Affine, h: int, w: int, bounds) -> float:
 
 def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: float | None = None,
                tolerance: float = RATIO_TOLERANCE, bidx: tuple[int, ...] | None = None,
-               ms_block: int = 1, align: str = "geo") -> ScenePair:
+               ms_block: int = 1, align: str = "geo", ms_phase: str = "auto") -> ScenePair:
     """Check an MS/pan pair and work out how the MS maps onto the LR grid.
 
     Refuses (one-line :class:`PansharpError` naming both files) a pan with more than one band,
@@ -215,6 +221,13 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
     a note. ``align="pixels"`` (``--align pixels``, GDAL's ``-spat_adjust none``) ignores the
     geotransforms: MS pixel i covers pan pixels r·i … r·i+r−1 (the ratio from the sizes or
     ``ratio``), the pan's georeferencing is kept when it has one, and a note says so.
+
+    Where the MS grid sits on the pan (its phase, :mod:`tiling.grid`): georeferencing says it
+    (the MS is resampled onto the ``center`` grid when it is not on it). Without georeferencing
+    or with ``--align pixels`` the pixel grids alone say nothing about it: ``ms_phase`` (the
+    ``--ms-phase`` text) names it (:func:`place_at`), or ``auto`` (default) leaves the pair with
+    ``ms_phase_known`` False, read on the file's grid, for :func:`physics.registration.register`
+    to estimate from the pair (every pipeline pairs through :func:`physics.registration.pair_registered`).
     """
     ms_path, pan_path = Path(ms_path), Path(pan_path)
     both = f"{ms_path} vs {pan_path}"
@@ -282,8 +295,8 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
             offset = (0, 0)
             crs, pan_t = (pan.crs, pan.transform) if geo_pan else (None, None)
             lr_t = lr_grid_transform(pan_t, r) if geo_pan else None
-            notes.append(f"--align pixels: MS pixel i taken to cover pan pixels {r}·i … {r}·i+{r - 1} (ratio {r} "
-                         f"from {'--ratio' if ratio is not None else 'the sizes'})"
+            notes.append(f"--align pixels: the MS placed by the pixel grids (ratio {r} "
+                         f"from {'--ratio' if ratio is not None else 'the sizes'}; its phase below)"
                          + (f"; the MS's georeferencing ({ignored}) ignored" if ignored else "")
                          + ("; the output takes the pan's georeferencing" if geo_pan else
                             "; outputs are not georeferenced"))
@@ -313,8 +326,13 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
                 raise PansharpError(f"{both}: MS is {ms.height}x{ms.width}, expected {h}x{w} for a "
                                     f"{H}x{W} pan at ratio {r} (files without georeferencing must match exactly)")
             lr_t, offset, crs, pan_t = None, (0, 0), None, None
-            notes.append("not georeferenced: assuming LR pixel i is centred on pan pixel ratio*i; "
-                         "outputs are not georeferenced")
+            notes.append("not georeferenced: outputs are not georeferenced")
+        from ..tiling.grid import parse_phase
+
+        given_phase = parse_phase(ms_phase, r)
+        if given_phase is not None and geo_ms and align == "geo":
+            raise UsageError(f"--ms-phase {ms_phase}: {ms_path.name} is georeferenced, which says where its grid "
+                             "sits; add --align pixels to place it by the pixel grids and this phase")
         if ms_block == 1 and (k := detect_block(ms, ms_path)):
             notes.append(f"the MS looks nearest-upsampled by its provider (blocks of {k}x{k} equal pixels); "
                          f"if so, its true ratio is {k} times {r}: declare it with --ms-block {k}")
@@ -329,9 +347,37 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
                 notes.append(f"{path.name}: {rad.negative:.1%} of its valid values are negative (down to "
                              f"{rad.lowest:g}); they are read as 0")
         desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
-        return ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
+        pair = ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
                          offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count, ms_block,
                          align)
+    if align == "pixels" or not geo_ms:  # the pixel grids say nothing of the phase: --ms-phase, or unknown
+        if given_phase is not None:
+            return place_at(pair, given_phase, "from --ms-phase")
+        from dataclasses import replace
+
+        return replace(pair, ms_phase_known=False)  # physics.registration.register estimates it
+    return pair
+
+
+def place_at(pair: ScenePair, phase: tuple[float, float], how: str) -> ScenePair:
+    """``pair`` with its MS grid at ``phase`` (pan pixels, :mod:`tiling.grid`), for a pair placed
+    by its pixel grids (no georeferencing, or ``--align pixels``); ``how`` says where the phase
+    comes from, in the note. An MS off the ``center`` grid is read resampled onto it
+    (:class:`SceneReader`, GDAL cubic), as a georeferenced MS off the grid is."""
+    from dataclasses import replace
+
+    from ..tiling.grid import Grid, describe_phase
+
+    r = pair.ratio
+    phase = (float(phase[0]), float(phase[1]))
+    notes = list(pair.notes)
+    notes.append(f"MS grid phase {describe_phase(phase, r)}: MS pixel (0, 0) centred there on the pan, {how}"
+                 + ("; the MS is resampled onto the center grid (GDAL cubic)" if any(phase) else ""))
+    if not any(phase):
+        return replace(pair, notes=notes, ms_phase=phase, ms_phase_known=True)
+    base = pair.pan_transform if pair.pan_transform is not None else Affine.identity()
+    return replace(pair, notes=notes, ms_phase=phase, ms_phase_known=True, ms_offset=None,
+                   ms_transform=Grid(r, phase).lr_transform(base))
 
 
 class SceneReader:
@@ -348,9 +394,16 @@ class SceneReader:
         self._vrt = None
         if pair.ms_offset is None:
             h, w = pair.lr_shape
-            self._vrt = WarpedVRT(self._ms, crs=pair.crs, transform=pair.lr_transform, width=w, height=h,
+            placed = {}  # an MS placed by its phase: its grid and the LR grid on the pan's (or on pixel units)
+            if pair.ms_transform is not None:
+                base = pair.pan_transform if pair.pan_transform is not None else Affine.identity()
+                placed = dict(src_transform=pair.ms_transform, src_crs=pair.crs)
+                lr_t = lr_grid_transform(base, pair.ratio)
+            else:
+                lr_t = pair.lr_transform
+            self._vrt = WarpedVRT(self._ms, crs=pair.crs, transform=lr_t, width=w, height=h,
                                   resampling=Resampling.cubic, dtype="float32",
-                                  src_nodata=self._ms.nodata, nodata=np.nan)
+                                  src_nodata=self._ms.nodata, nodata=np.nan, **placed)
 
     def __enter__(self) -> SceneReader:
         return self

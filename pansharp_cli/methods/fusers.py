@@ -26,6 +26,7 @@ from ..physics.kernels import MTF, MTFSettings
 from ..learn.precision import arithmetic, check as check_precision
 from ..io.pairing import ScenePair
 from ..physics.resample import upsample
+from ..tiling.grid import Grid
 
 
 @dataclass
@@ -48,15 +49,6 @@ def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
     return F.max_pool2d(bad[None, None].float(), 2 * radius + 1, stride=1, padding=radius)[0, 0] > 0
 
 
-def _bicubic_taps(bad_lr: torch.Tensor) -> torch.Tensor:
-    """``(h, w)`` bool: LR pixel ``k`` is True when any of ``k − 1 … k + 2`` (both axes) is:
-    the taps the bicubic interpolation reads for the pan pixels ``r·k … r·k + r − 1``."""
-    if not bad_lr.any():
-        return bad_lr
-    x = F.pad(bad_lr[None, None].float(), (1, 2, 1, 2), value=0.0)
-    return F.max_pool2d(x, 4, stride=1)[0, 0] > 0
-
-
 def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
                     ratio: int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0)) -> WindowTensors:
     """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs.
@@ -71,10 +63,7 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
     H, W = pan_t.shape[-2:]
     ms_up = upsample(ms_t, ratio, opts.upsample, size=(H, W))
-    bad_lr = ~torch.from_numpy(ms_valid)
-    if support[0] is None:
-        bad_lr = _bicubic_taps(bad_lr)
-    bad_up = bad_lr.repeat_interleave(ratio, 0).repeat_interleave(ratio, 1)[:H, :W]
+    bad_up = Grid(ratio).upsampled_mask(~torch.from_numpy(ms_valid), (H, W), taps=support[0] is None)
     if support[0] is not None:
         bad_up = _dilate(bad_up, support[0])
     pan_ok = torch.from_numpy(pan_valid)

@@ -267,9 +267,19 @@ def decimate_at(blurred: torch.Tensor, ratio: int, phases: list[tuple[int, int]]
                 start: int = 0) -> torch.Tensor:
     """Band ``b`` of ``blurred (B, C, A, A')`` at rows ``start + row_b + r·i`` (``i < n``) and
     columns ``start + col_b + r·j`` (``j < m``): ``(B, C, n, m)``. The decimation of
-    :func:`degrade_at`, and of :mod:`metrics.tiled` on a tile read with its halo."""
-    return torch.stack([blurred[:, b, start + py:: ratio, start + px:: ratio][:, :n, :m]
-                        for b, (py, px) in enumerate(phases)], 1)
+    :func:`degrade_at`, and of :mod:`metrics.tiled` on a tile read with its halo (at most the
+    samples the image holds: :func:`tiling.grid.sample_at`)."""
+    from ..tiling.grid import sample_at
+
+    def held(want: int, size: int, first: int) -> int:  # samples first, first + r, ... below size
+        return min(want, max(0, -(-(size - first) // ratio)))
+
+    A, B = blurred.shape[-2:]
+    out = []
+    for b, (py, px) in enumerate(phases):
+        y0, x0 = start + py, start + px
+        out.append(sample_at(blurred[:, b], ratio, (y0, x0), held(n, A, y0), held(m, B, x0)))
+    return torch.stack(out, 1)
 
 
 def extend_index(idx: torch.Tensor, n: int, padding: str) -> torch.Tensor:

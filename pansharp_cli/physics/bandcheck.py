@@ -17,27 +17,29 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import PansharpError
+from ..tiling.grid import Grid
 
 CONSTANT = 1e-6  # spread of values, [0, 1] units
 NEGATIVE = -0.2  # Pearson correlation with the pan at the MS scale
 
 
 def band_stats(windows, ratio: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per band: (min, max, correlation with the r×r-averaged pan) over valid pixels of
+    """Per band: (min, max, correlation with the pan averaged over each LR pixel's r×r footprint, :meth:`tiling.grid.Grid.box_means`) over valid pixels of
     ``windows`` (each ``(ms (C, h, w), ms_valid (h, w), pan (1, H, W), pan_valid (H, W))``,
     numpy arrays or CPU tensors, ``H ≈ r·h``). Returns three ``(C,)`` float64 arrays; the
     correlation is NaN where a band or the pan has no spread. No torch: ``pansharp info`` runs it."""
     xs, ys = [], []
     for ms, mv, pan, pv in windows:
         ms, mv, pan, pv = (np.asarray(a) for a in (ms, mv, pan, pv))
-        # LR pixels whose whole r×r footprint lies in the pan window (a last partial one does not)
-        h, w = min(ms.shape[-2], pan.shape[-2] // ratio), min(ms.shape[-1], pan.shape[-1] // ratio)
-        p = pan[0, : h * ratio, : w * ratio].astype(np.float64)
-        ok = pv[: h * ratio, : w * ratio].astype(np.float64)
-        pan_lr = (p * ok).reshape(h, ratio, w, ratio).mean((1, 3))
-        frac = ok.reshape(h, ratio, w, ratio).mean((1, 3))
-        keep = mv[:h, :w] & (frac > 0.999)
-        xs.append(ms[:, :h, :w][:, keep].astype(np.float64))
+        # the pan over each LR pixel's footprint on the center grid the MS is read on (tiling.grid),
+        # for the LR pixels whose whole footprint lies in the pan window
+        ok = pv.astype(np.float64)
+        pan_lr, (i0, j0) = Grid(ratio).box_means(pan[0].astype(np.float64) * ok)
+        frac, _ = Grid(ratio).box_means(ok)
+        h, w = min(pan_lr.shape[0], ms.shape[-2] - i0), min(pan_lr.shape[1], ms.shape[-1] - j0)
+        pan_lr, frac = pan_lr[:h, :w], frac[:h, :w]
+        keep = mv[i0:i0 + h, j0:j0 + w] & (frac > 0.999)
+        xs.append(ms[:, i0:i0 + h, j0:j0 + w][:, keep].astype(np.float64))
         ys.append((pan_lr / np.maximum(frac, 1e-12))[keep])
     if not xs:
         raise PansharpError("no window to check the bands on")

@@ -63,6 +63,27 @@ def gaussian_kernel(sigmas: tuple[float, ...], radius: int | None = None) -> tor
     return torch.stack(kernels).to(torch.float32)
 
 
+def shifted_gaussian(sigmas: tuple[float, ...], offset: tuple[float, float], radius: int | None = None) -> torch.Tensor:
+    """Gaussian kernels centred ``offset = (fy, fx)`` pan pixels past their central tap (each in
+    [0, 1): the fractional part of a grid's phase, :meth:`tiling.grid.Grid.split`), each
+    normalised to sum 1: ``(C, 2·radius + 1, 2·radius + 1)`` float32. Correlating an image with it
+    gives the blurred image ``offset`` pixels further along each axis. ``radius`` defaults to
+    :func:`kernel_radius` of the largest σ, one more with a shift. ``offset (0, 0)``:
+    :func:`gaussian_kernel`."""
+    if any(s <= 0 for s in sigmas):
+        raise PansharpError(f"MTF sigma must be positive, got {sigmas}")
+    if not any(offset) and radius is None:
+        return gaussian_kernel(tuple(sigmas))
+    radius = kernel_radius(max(sigmas)) + (1 if any(offset) else 0) if radius is None else radius
+    d = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    out = []
+    for s in sigmas:
+        gy = torch.exp(-((d - offset[0]) ** 2) / (2 * s * s))
+        gx = torch.exp(-((d - offset[1]) ** 2) / (2 * s * s))
+        out.append(torch.outer(gy / gy.sum(), gx / gx.sum()))
+    return torch.stack(out).to(torch.float32)
+
+
 @dataclass(frozen=True)
 class MTF:
     """The degradation settings shared by ``prepare``, the classical methods and the metrics.

@@ -37,12 +37,15 @@ import torch
 import torch.nn.functional as F
 
 from . import kernels
+from ..tiling.grid import sample_at
 from ..io.pairing import SAMPLE_COUNT, SAMPLE_SIDE
 
 GAIN_RANGE = (0.95, 0.002)  # the searched relative Nyquist gains (σ from 0.10·r to 1.12·r)
 COARSE, FINE = 20, 9  # grid points: the whole range, then between the neighbours of the best
 WINDOW, MAX_WINDOWS = SAMPLE_SIDE, SAMPLE_COUNT  # pan pixels; windows read
 MIN_SAMPLES = 256  # valid LR pixels needed
+PHASE_STEP = 0.25  # pan pixels: the phases searched first, in [−1, r); then a sixteenth around the best
+RESIDUAL_MAX = 0.2  # above it the pair is not this model (misregistered, or a pan its bands do not make)
 GENERIC_MS_GAIN, GENERIC_PAN_GAIN = 0.3, 0.15  # the toolboxes' defaults for an unknown sensor
 
 
@@ -50,7 +53,7 @@ GENERIC_MS_GAIN, GENERIC_PAN_GAIN = 0.3, 0.15  # the toolboxes' defaults for an 
 class MTFEstimate:
     """What :func:`estimate` found (or why it fell back to the generic gains)."""
 
-    ms_gain: float  # relative Nyquist gain of every MS band
+    ms_gain: float  # relative Nyquist gain of every MS band (the common blur)
     pan_gain: float  # the pan's kernel (the same as the MS's for an estimate)
     sigma: float | None  # pan pixels; None when it fell back
     residual: float | None  # relative residual of the fit at sigma
@@ -58,41 +61,52 @@ class MTFEstimate:
     windows: int
     ratio: int
     fallback: str | None = None  # why the generic gains were used
+    phase: tuple[float, float] = (0.0, 0.0)  # the MS grid's phase used (tiling.grid), pan pixels
+    phase_estimated: bool = False  # True: ``phase`` was estimated with the blur
+    residual_at_center: float | None = None  # with the phase estimated: the fit's residual at phase (0, 0)
 
     def describe_line(self) -> str:
+        where = ""
+        if self.phase_estimated:
+            from ..tiling.grid import describe_phase
+
+            where = f"; MS grid phase {describe_phase(self.phase, self.ratio)} estimated with it"
         if self.fallback is not None:
             return (f"generic Nyquist gains {self.ms_gain:g} (MS) and {self.pan_gain:g} (pan): no estimate from the "
                     f"pair ({self.fallback})")
         return (f"estimated from the pair: relative Nyquist gain {self.ms_gain:.3f} (sigma {self.sigma:.3f} pan px, "
                 f"ratio {self.ratio}) for every MS band and the pan; fit residual {self.residual:.4f} on "
-                f"{self.samples} LR pixels of {self.windows} window(s)")
+                f"{self.samples} LR pixels of {self.windows} window(s){where}")
 
 
-def _degrade(pan: torch.Tensor, sigma: float, ratio: int, radius: int) -> torch.Tensor:
-    """``A_SR(pan; σ)`` computed at the decimated positions only: ``(1, 1, H, W)`` →
-    ``(1, 1, ⌈H/r⌉, ⌈W/r⌉)``, reflect padding by ``radius`` (≥ the kernel's)."""
-    x = np.arange(-radius, radius + 1, dtype=np.float64)
-    g = torch.from_numpy(np.exp(-x * x / (2 * sigma * sigma)))
-    g = (g / g.sum()).to(pan.dtype)
-    p = F.pad(pan, (radius, radius, radius, radius), mode="reflect")
-    p = F.conv2d(p, g.view(1, 1, 1, -1), stride=(1, ratio))
-    return F.conv2d(p, g.view(1, 1, -1, 1), stride=(ratio, 1))
+def _degrade(pan: torch.Tensor, sigma: float, ratio: int, radius: int,
+             phase: tuple[float, float] = (0.0, 0.0)) -> torch.Tensor:
+    """``A_SR(pan; σ)`` at the LR centres ``r·i + p`` of a grid of ``phase``
+    (:func:`tiling.grid.gaussian_at_centres`): ``(1, 1, H, W)`` → ``(1, 1, ⌈H/r⌉, ⌈W/r⌉)``,
+    reflect padding by ``radius`` (≥ the kernel's) plus the phase's reach."""
+    from ..tiling.grid import gaussian_at_centres
+
+    pad = radius + ratio + 1
+    h, w = -(-pan.shape[-2] // ratio), -(-pan.shape[-1] // ratio)
+    p = F.pad(pan, (pad, pad, pad, pad), mode="reflect")
+    return gaussian_at_centres(p, sigma, ratio, phase, radius, h, w)
 
 
 class _Sums:
-    """Normal equations of ``A_SR(pan; σ) ≈ Σ_c w_c ms_c + b``, one set per σ."""
+    """Normal equations of ``A_SR(pan; σ, p) ≈ Σ_c w_c ms_c + b``, one set per candidate ``(σ, p)``."""
 
-    def __init__(self, sigmas: np.ndarray, bands: int):
+    def __init__(self, sigmas, bands: int, phases=None):
         p = bands + 1
-        self.sigmas = sigmas
-        self.xtx = torch.zeros(len(sigmas), p, p, dtype=torch.float64)
-        self.xty = torch.zeros(len(sigmas), p, dtype=torch.float64)
-        self.yy = torch.zeros(len(sigmas), dtype=torch.float64)
-        self.y = torch.zeros(len(sigmas), dtype=torch.float64)
+        self.sigmas = np.asarray(sigmas, dtype=np.float64)
+        self.phases = list(phases) if phases is not None else [(0.0, 0.0)] * len(self.sigmas)
+        self.xtx = torch.zeros(len(self.sigmas), p, p, dtype=torch.float64)
+        self.xty = torch.zeros(len(self.sigmas), p, dtype=torch.float64)
+        self.yy = torch.zeros(len(self.sigmas), dtype=torch.float64)
+        self.y = torch.zeros(len(self.sigmas), dtype=torch.float64)
         self.n = 0
 
     def residuals(self) -> np.ndarray:
-        """Relative residual per σ: RSS / total sum of squares about the mean."""
+        """Relative residual per candidate: RSS / total sum of squares about the mean."""
         out = []
         for k in range(len(self.sigmas)):
             beta = torch.linalg.lstsq(self.xtx[k], self.xty[k].unsqueeze(-1)).solution.squeeze(-1)
@@ -114,7 +128,7 @@ def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
 
 @dataclass
 class _Window:
-    """One window ready for every σ: the pan, the LR pixels counted and their design matrix."""
+    """One window ready for every candidate: the pan, the LR pixels counted and their design matrix."""
 
     pan: torch.Tensor  # (1, 1, H, W) float32
     keep: torch.Tensor  # (h, w) bool
@@ -123,15 +137,16 @@ class _Window:
 
 
 def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_valid: torch.Tensor, ratio: int,
-             radius: int) -> _Window | None:
+             radius: int, shift: int = 0) -> _Window | None:
     """``ms (C, h, w)``, ``ms_valid (h, w)``, ``pan (1, H, W)``, ``pan_valid (H, W)`` with
     ``H = r·h``: the LR pixels away from the window's edges and from invalid pixels by a kernel's
-    reach (``radius`` pan pixels); None when none is left."""
+    reach (``radius`` pan pixels, plus ``shift`` for the phases searched); None when none is left."""
     c, h, w = ms.shape
+    radius = radius + shift
     reach = -(-radius // ratio) + 1  # LR pixels a kernel reaches
-    if h <= 2 * reach or w <= 2 * reach:
+    if h <= 2 * reach or w <= 2 * reach or min(pan.shape[-2:]) <= radius + ratio + 1:
         return None
-    bad = _dilate(~pan_valid, radius)[::ratio, ::ratio][:h, :w] | _dilate(~ms_valid, reach)
+    bad = sample_at(_dilate(~pan_valid, radius), ratio, (0, 0), h, w) | _dilate(~ms_valid, reach)
     keep = ~bad
     keep[:reach] = keep[-reach:] = False
     keep[:, :reach] = keep[:, -reach:] = False
@@ -143,10 +158,10 @@ def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_va
 
 
 def _accumulate(sums: _Sums, win: _Window, ratio: int, radius: int) -> None:
-    """Add one prepared window's normal equations at every σ of ``sums``."""
+    """Add one prepared window's normal equations at every candidate of ``sums``."""
     h, w = win.keep.shape
-    for k, sigma in enumerate(sums.sigmas):
-        y = _degrade(win.pan, float(sigma), ratio, radius)[0, 0, :h, :w][win.keep].double()
+    for k, (sigma, phase) in enumerate(zip(sums.sigmas, sums.phases)):
+        y = _degrade(win.pan, float(sigma), ratio, radius, phase)[0, 0, :h, :w][win.keep].double()
         sums.xtx[k] += win.xtx
         sums.xty[k] += win.x @ y
         sums.yy[k] += y @ y
@@ -154,60 +169,91 @@ def _accumulate(sums: _Sums, win: _Window, ratio: int, radius: int) -> None:
     sums.n += win.x.shape[1]
 
 
-def _best(sigmas: np.ndarray, res: np.ndarray) -> tuple[int, float]:
-    """Index of the smallest residual and the σ of a parabola's vertex through it and its
-    neighbours, in ``log σ`` (the grid point itself at an end or a flat spot)."""
-    i = int(np.nanargmin(res))
-    if i == 0 or i == len(sigmas) - 1:
-        return i, float(sigmas[i])
-    x, y = np.log(sigmas[i - 1:i + 2]), res[i - 1:i + 2]
+def _vertex(xs: np.ndarray, ys: np.ndarray) -> tuple[int, float]:
+    """Index of the smallest ``ys`` and the ``x`` of a parabola's vertex through it and its
+    neighbours (the grid point itself at an end or a flat spot)."""
+    i = int(np.nanargmin(ys))
+    if i == 0 or i == len(xs) - 1:
+        return i, float(xs[i])
+    x, y = xs[i - 1:i + 2], ys[i - 1:i + 2]
     den = (x[0] - x[1]) * (x[0] - x[2]) * (x[1] - x[2])
     a = (x[2] * (y[1] - y[0]) + x[1] * (y[0] - y[2]) + x[0] * (y[2] - y[1])) / den
     b = (x[2] ** 2 * (y[0] - y[1]) + x[1] ** 2 * (y[2] - y[0]) + x[0] ** 2 * (y[1] - y[2])) / den
-    if a <= 0:
-        return i, float(sigmas[i])
-    return i, float(np.exp(np.clip(-b / (2 * a), x[0], x[2])))
+    if a <= 0 or not np.isfinite(a):
+        return i, float(xs[i])
+    return i, float(np.clip(-b / (2 * a), x[0], x[2]))
 
 
-def _fallback(ratio: int, samples: int, windows: int, why: str) -> MTFEstimate:
-    return MTFEstimate(GENERIC_MS_GAIN, GENERIC_PAN_GAIN, None, None, samples, windows, ratio, why)
+def _best(sigmas: np.ndarray, res: np.ndarray) -> tuple[int, float]:
+    """:func:`_vertex` in ``log σ``."""
+    i, v = _vertex(np.log(sigmas), res)
+    return i, float(np.exp(v))
 
 
-def estimate(windows, ratio: int) -> MTFEstimate:
+def _fallback(ratio: int, samples: int, windows: int, why: str, phase=(0.0, 0.0), searched=False) -> MTFEstimate:
+    return MTFEstimate(GENERIC_MS_GAIN, GENERIC_PAN_GAIN, None, None, samples, windows, ratio, why,
+                       tuple(phase), searched)
+
+
+def _phase_axis(evaluate, cur: list[float], axis: int, values: np.ndarray) -> None:
+    """Set ``cur[axis]`` to the value of ``values`` (refined by a parabola) of the smallest residual."""
+    cands = [tuple(v if a == axis else cur[a] for a in (0, 1)) for v in values]
+    res = evaluate(cands)
+    _, cur[axis] = _vertex(values, res)
+
+
+def estimate(windows, ratio: int, phase: tuple[float, float] | None = (0.0, 0.0)) -> MTFEstimate:
     """Estimate the relative MTF from ``windows``: a list of ``(ms (C, h, w), ms_valid (h, w),
-    pan (1, r·h, r·w), pan_valid (r·h, r·w))`` tensors (see the module docstring)."""
+    pan (1, r·h, r·w), pan_valid (r·h, r·w))`` tensors (see the module docstring), the MS on a
+    grid of ``phase`` (:mod:`tiling.grid`); ``phase=None`` estimates the phase with the blur."""
     windows = list(windows)
     gains = np.exp(np.linspace(math.log(GAIN_RANGE[0]), math.log(GAIN_RANGE[1]), COARSE))
     coarse = np.array([kernels.sigma_from_gain(g, ratio) for g in gains])
     bands = windows[0][0].shape[0] if windows else 1
     radius = kernels.kernel_radius(float(coarse.max()))
-    ready = [p for p in (_prepare(*win, ratio, radius) for win in windows) if p is not None]
+    searched = phase is None
+    cur = [0.0, 0.0] if searched else [float(p) for p in phase]
+    shift = ratio + 1 if searched or any(cur) else 0
+    ready = [p for p in (_prepare(*win, ratio, radius, shift) for win in windows) if p is not None]
     used = len(ready)
 
-    def search(sigmas: np.ndarray) -> tuple[_Sums, int]:
-        sums = _Sums(sigmas, bands)
+    def search(sigmas, phases=None) -> _Sums:
+        sums = _Sums(sigmas, bands, phases)
         for win in ready:
             _accumulate(sums, win, ratio, radius)
-        return sums, used
+        return sums
 
-    sums, used = search(coarse)
+    sums = search(coarse, [tuple(cur)] * len(coarse))
     if sums.n < MIN_SAMPLES:
         return _fallback(ratio, sums.n, used, f"{sums.n} valid LR pixels away from edges and nodata, "
-                                              f"{MIN_SAMPLES} needed")
+                                              f"{MIN_SAMPLES} needed", cur, searched)
     res = sums.residuals()
     if not np.isfinite(res).any() or float(np.nanmax(res) - np.nanmin(res)) < 1e-3 * float(np.nanmax(res)):
-        return _fallback(ratio, sums.n, used, "no spatial detail to fit: the residual does not depend on the blur")
+        return _fallback(ratio, sums.n, used, "no spatial detail to fit: the residual does not depend on the blur",
+                         cur, searched)
+    if searched:  # coordinate descent: the phase per axis at the blur found, then the blur again
+        for values in (np.arange(-1.0, ratio, PHASE_STEP), None):
+            i, sigma = _best(coarse, res)
+            for axis in (0, 1):
+                grid = values if values is not None else cur[axis] + np.arange(-4, 5) * PHASE_STEP / 4
+                _phase_axis(lambda cands: search([sigma] * len(cands), cands).residuals(), cur, axis, grid)
+            sums = search(coarse, [tuple(cur)] * len(coarse))
+            res = sums.residuals()
     i, _ = _best(coarse, res)
     if i == 0 or i == len(coarse) - 1:
         end = "sharper" if i == 0 else "blurrier"
         return _fallback(ratio, sums.n, used, f"the best fit lies at the {end} end of the searched range "
-                                              f"(gains {GAIN_RANGE[0]}..{GAIN_RANGE[1]})")
+                                              f"(gains {GAIN_RANGE[0]}..{GAIN_RANGE[1]})", cur, searched)
     fine = np.exp(np.linspace(math.log(coarse[i - 1]), math.log(coarse[i + 1]), FINE))
-    sums, used = search(fine)
+    sums = search(fine, [tuple(cur)] * len(fine))
     res = sums.residuals()
     j, sigma = _best(fine, res)
+    if res[j] > RESIDUAL_MAX:
+        return _fallback(ratio, sums.n, used, f"the best fit leaves {res[j]:.3f} of the pan's variance unexplained "
+                                              f"(more than {RESIDUAL_MAX}): the pair looks misregistered or its "
+                                              "bands do not make its pan", cur, searched)
     gain = math.exp(-(math.pi * sigma) ** 2 / (2 * ratio * ratio))
-    return MTFEstimate(gain, gain, sigma, float(res[j]), sums.n, used, ratio)
+    return MTFEstimate(gain, gain, sigma, float(res[j]), sums.n, used, ratio, None, tuple(cur), searched)
 
 
 def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
@@ -272,7 +318,32 @@ def estimate_pair(pair) -> MTFEstimate:
 
     key = (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
            fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.align, pair.ms_radiometry.scale,
-           pair.pan_radiometry.scale)
+           pair.pan_radiometry.scale, pair.ms_phase)
     if key not in _CACHE:
         _CACHE[key] = estimate(sample_windows(pair), pair.ratio)
     return _CACHE[key]
+
+
+_PHASES: dict[tuple, MTFEstimate] = {}
+
+
+def estimate_phase(pair) -> MTFEstimate:
+    """Where the MS grid of a pair placed by its pixel grids sits on the pan: :func:`estimate`
+    with the phase searched, on :func:`sample_windows` read on the file's own grid (``pair`` as
+    :func:`io.pairing.pair_scene` makes it before placing it); ``residual_at_center`` is the fit
+    at phase (0, 0), for the note. Once per pair of files (cached as :func:`estimate_pair`)."""
+    from dataclasses import replace
+
+    from ..io.fsutil import fingerprint
+
+    key = (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
+           fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.align, pair.ms_radiometry.scale,
+           pair.pan_radiometry.scale)
+    if key not in _PHASES:
+        windows = sample_windows(pair)
+        found = estimate(windows, pair.ratio, None)
+        if found.fallback is None:
+            at_center = estimate(windows, pair.ratio, (0.0, 0.0))
+            found = replace(found, residual_at_center=at_center.residual)
+        _PHASES[key] = found
+    return _PHASES[key]

@@ -5,7 +5,8 @@ Pure functions on ``torch`` tensors (``SPEC.md`` §1). Shapes: ``x`` is the HR m
 image ``(B, C, H, W)``, ``y_ms = A_SR x`` is ``(B, C, h, w)`` with ``h = ceil(H / r)``.
 
 Convention: decimation keeps every r-th pixel **starting at index 0**, so LR pixel ``i`` is
-centred on HR pixel ``r·i`` (the interpolation partner is :func:`pansharp_cli.physics.resample.upsample`).
+centred on HR pixel ``r·i``: the ``center`` grid of :mod:`tiling.grid`, where the grid convention
+lives (the interpolation partner is :func:`pansharp_cli.physics.resample.upsample`).
 Blur is a correlation with a normalised, symmetric kernel over a padded image; ``padding`` is a
 named choice: ``"reflect"`` (default, for real tiles; mirrors about the edge pixel, no repeat) or
 ``"circular"`` (the authors' code).
@@ -18,6 +19,7 @@ import torch.nn.functional as F
 
 from ..choices import PADDINGS
 from ..errors import PansharpError, check_shape
+from ..tiling.grid import Grid
 
 
 def _pad(x: torch.Tensor, p: int, padding: str) -> torch.Tensor:
@@ -170,9 +172,9 @@ def blur_adjoint(y: torch.Tensor, kernel: torch.Tensor, padding: str = "reflect"
 
 
 def decimate(x: torch.Tensor, ratio: int) -> torch.Tensor:
-    """Keep every ``ratio``-th pixel starting at index 0: ``(B, C, H, W)`` → ``(B, C, ceil(H/r), ceil(W/r))``."""
-    check_shape(x, ["B", "C", "H", "W"], "x")
-    return x[..., ::ratio, ::ratio]
+    """Keep every ``ratio``-th pixel starting at index 0: ``(B, C, H, W)`` → ``(B, C, ceil(H/r), ceil(W/r))``
+    (:meth:`tiling.grid.Grid.decimate` at the ``center`` phase)."""
+    return Grid(ratio).decimate(x)
 
 
 def decimate_adjoint(y: torch.Tensor, ratio: int, size: tuple[int, int]) -> torch.Tensor:
@@ -180,13 +182,7 @@ def decimate_adjoint(y: torch.Tensor, ratio: int, size: tuple[int, int]) -> torc
 
     Not an upsampler (it divides mean intensity by ``r²``): use :func:`resample.upsample`.
     """
-    c = check_shape(y, ["B", "C", "h", "w"], "y")["C"]
-    h, w = size
-    if (h + ratio - 1) // ratio != y.shape[-2] or (w + ratio - 1) // ratio != y.shape[-1]:
-        raise PansharpError(f"HR size {size} does not decimate by {ratio} to {tuple(y.shape[-2:])}")
-    out = y.new_zeros(y.shape[0], c, h, w)
-    out[..., ::ratio, ::ratio] = y
-    return out
+    return Grid(ratio).decimate_adjoint(y, size)
 
 
 def a_sr(x: torch.Tensor, kernel: torch.Tensor, ratio: int, padding: str = "reflect") -> torch.Tensor:
@@ -205,6 +201,28 @@ def a_sr_adjoint(y: torch.Tensor, kernel: torch.Tensor, ratio: int, size: tuple[
                  padding: str = "reflect") -> torch.Tensor:
     """Exact adjoint of :func:`a_sr`; ``y``: ``(B, C, h, w)`` → ``(B, C, H, W)`` with ``(H, W) = size``."""
     return blur_adjoint(decimate_adjoint(y, ratio, size), kernel, padding)
+
+
+def a_sr_on(x: torch.Tensor, sigmas: tuple[float, ...], grid: Grid, padding: str = "reflect") -> torch.Tensor:
+    """``A_SR x`` on an LR grid of any phase (:class:`tiling.grid.Grid`): each band blurred by its
+    Gaussian MTF (``sigmas``: one for all bands or one per band, pan pixels) and sampled at the
+    LR centres ``r·i + p``; the phase's fractional part shifts the Gaussian
+    (:func:`kernels.shifted_gaussian`), its whole part the sampling, so nothing is resampled.
+
+    Args:
+        x: ``(B, C, H, W)``.
+
+    Returns:
+        ``(B, C, ceil(H/r), ceil(W/r))``; at the center phase it equals :func:`a_sr` with
+        :func:`kernels.gaussian_kernel`.
+    """
+    from .kernels import shifted_gaussian
+
+    c = check_shape(x, ["B", "C", "H", "W"], "x")["C"]
+    if len(sigmas) not in (1, c):
+        raise PansharpError(f"{len(sigmas)} MTF sigmas for {c} bands")
+    _, frac = grid.split()
+    return grid.sample_centres(blur(x, shifted_gaussian(tuple(sigmas), frac), padding))
 
 
 def poisson_noise(y: torch.Tensor, gain: float, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -21,7 +21,8 @@ from rasterio.windows import Window
 from ..choices import METHODS
 from ..installed import DEFAULT_MODEL_NAME, model_dirs
 from ..io.layouts import resolve_scene
-from ..io.pairing import SceneReader, ScenePair, pair_scene
+from ..io.pairing import SceneReader, ScenePair
+from ..physics.registration import pair_registered
 from ..io.rasters import open_raster
 
 SAMPLE = 1024  # pan pixels a side of the centre window the statistics read
@@ -49,7 +50,8 @@ def _window(pair: ScenePair) -> tuple[Window, Window]:
 
 def band_weights(ms: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
                  ratio: int) -> dict:
-    """Non-negative least squares of the pan's ``ratio``² block means on the MS bands plus a free
+    """Non-negative least squares of the pan's means over each LR pixel's ``ratio``² footprint
+    (:meth:`tiling.grid.Grid.box_means`, centred on the LR pixel) on the MS bands plus a free
     intercept (SRF weights are not negative), over the pixels valid in both.
 
     ``ms`` ``(C, h, w)`` and ``pan`` ``(1, h·r, w·r)`` in [0, 1] units with their valid masks.
@@ -60,9 +62,15 @@ def band_weights(ms: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_vali
     """
     from scipy.optimize import nnls
 
-    c, h, w = ms.shape
-    blocks = pan[0, :h * ratio, :w * ratio].reshape(h, ratio, w, ratio).mean((1, 3))
-    ok = ms_valid & pan_valid[:h * ratio, :w * ratio].reshape(h, ratio, w, ratio).all((1, 3))
+    from ..tiling.grid import Grid
+
+    c = ms.shape[0]
+    grid = Grid(ratio)  # the center grid every MS is read on: each LR pixel's r×r footprint of pan
+    blocks, (i0, j0) = grid.box_means(pan[0].astype(np.float64))
+    whole, _ = grid.box_means(pan_valid.astype(np.float64))
+    h, w = min(blocks.shape[0], ms.shape[1] - i0), min(blocks.shape[1], ms.shape[2] - j0)
+    ms, ms_valid, blocks = ms[:, i0:i0 + h, j0:j0 + w], ms_valid[i0:i0 + h, j0:j0 + w], blocks[:h, :w]
+    ok = ms_valid & (whole[:h, :w] == 1.0)
     n = int(ok.sum())
     if n < c + 2:
         return {"weights": None, "intercept": None, "r2": None, "share": None, "correlation": None, "pixels": n}
@@ -135,7 +143,7 @@ def applicable(pair: ScenePair, models: list[dict], refused: str | None = None) 
 
 def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, scale: float | None = None,
                bidx: tuple[int, ...] | None = None, ms_block: int = 1, align: str = "geo",
-               ms_asset: str | None = None, pan_asset: str | None = None) -> dict:
+               ms_phase: str = "auto", ms_asset: str | None = None, pan_asset: str | None = None) -> dict:
     """Everything ``pansharp info`` reports on a scene (module docstring), as plain JSON; a STAC
     Item's pan and MS are its assets (:mod:`io.stac_in`, ``ms_asset``/``pan_asset``)."""
     from rasterio.warp import transform_bounds
@@ -150,7 +158,7 @@ def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, s
         raise UsageError("--ms-asset/--pan-asset: only when SCENE is a STAC Item (.json)")
     else:
         files = resolve_scene(Path(scene), pan)
-    pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align)
+    pair = pair_registered(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align, ms_phase=ms_phase)
     pan_win, lr_win = _window(pair)
     with SceneReader(pair) as reader:
         p, pv = reader.read_pan(pan_win)
@@ -173,6 +181,7 @@ def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, s
         footprint = {"bounds": list(b), "wgs84": [float(v) for v in transform_bounds(pair.crs, "EPSG:4326", *b)]}
     return {"ms": file_info(files.ms), "pan": file_info(files.pan),
             "pairing": {"ratio": pair.ratio, "align": pair.align, "georeferenced": pair.georeferenced,
+                        "ms_phase": list(pair.ms_phase),
                         "crs": pair.crs.to_string() if pair.crs else None, "pan_shape": list(pair.pan_shape),
                         "lr_shape": list(pair.lr_shape),
                         "ms_on_grid": pair.ms_offset is not None, "ms_offset": list(pair.ms_offset) if pair.ms_offset else None,

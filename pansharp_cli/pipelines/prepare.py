@@ -45,7 +45,8 @@ from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTF, MTFSettings
 from ..tiling.windows import whole_tiles
 from ..io.rasters import TAG_PREFIX, is_georeferenced, open_raster, pair_radiometry, read_window
-from ..io.pairing import SceneReader, lr_grid_transform, pair_scene
+from ..io.pairing import SceneReader, lr_grid_transform
+from ..physics.registration import pair_registered
 from ..io.writing import write_array
 from ..physics.resample import resize
 from ..io.layouts import MANIFEST, read_manifest
@@ -69,6 +70,7 @@ class PrepareOptions:
     infer_ratio: bool = False  # full/reduced: the ratio of each pair from its geotransforms (mtf.ratio unused)
     ms_block: int = 1  # full/reduced: the MS was nearest-upsampled into blocks of ms_block² pixels
     align: str = "geo"  # full/reduced: "pixels" aligns by the pixel grids alone (io.pairing.pair_scene)
+    ms_phase: str = "auto"  # full/reduced: where an MS placed by its pixel grids sits (--ms-phase)
     estimate_mtf: bool = False  # full/reduced: the MTF estimated from the pair (--sigma auto), not mtf's kernels
     sensor_mtf: bool = False  # full/reduced, no MTF chosen: each pair's sensor MTF (mtf_estimate.sensor_mtf)
 
@@ -278,8 +280,8 @@ def _common_mtf(scenes: list[SceneFiles], opts: PrepareOptions, warnings: list[s
     found, records = {}, set()
     for scene in scenes:
         try:
-            pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
-                              ms_block=opts.ms_block, align=opts.align)
+            pair = pair_registered(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
+                              ms_block=opts.ms_block, align=opts.align, ms_phase=opts.ms_phase)
             m = _pair_mtf(opts, pair, None)
         except UsageError:
             raise
@@ -304,8 +306,8 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     protocol) degrades the MS by ``A_SR`` and the pan by its MTF to MS scale, and keeps the MS as
     the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode)."""
     reduced = opts.mode == "reduced"
-    pair = pair_scene(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
-                      ms_block=opts.ms_block, align=opts.align)
+    pair = pair_registered(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
+                      ms_block=opts.ms_block, align=opts.align, ms_phase=opts.ms_phase)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
     warnings += [f"{scene.key}: {n}" for n in check_bands(pair)]
     r = pair.ratio
@@ -464,11 +466,12 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                            "ratio": mtf.ratio, "mtf": mtf_record, "gain": opts.gain, "seed": opts.seed,
                            "test_fraction": opts.test_fraction,
                            "split_file": str(Path(opts.split_file).resolve()) if opts.split_file else None,
-                           "scale": opts.scale, "ms_block": opts.ms_block, "align": opts.align, "dtype": "float32", "units": "[0, 1] = source value / source scale",
+                           "scale": opts.scale, "ms_block": opts.ms_block, "align": opts.align, "ms_phase": opts.ms_phase, "dtype": "float32", "units": "[0, 1] = source value / source scale",
                            "resize": "antialiased bicubic, align_corners=False" if opts.mode == "simulate" else None,
                            "tile_size_grid": {"simulate": None, "full": "pan pixels",
                                               "reduced": "MS pixels (the reduced pan grid)"}[opts.mode],
-                           "decimation": "keep every ratio-th pixel from index 0 (LR pixel i centred on pan pixel ratio*i)"},
+                           "decimation": "keep every ratio-th pixel from index 0 (LR pixel i centred on pan pixel ratio*i)",
+                           "lr_phase": [0.0, 0.0]},  # the center grid of tiling.grid: where the tiles' LR MS sits
             "split": {name: sorted(k for k, e in tiles.items() if e["split"] == name)
                       for name in sorted({e["split"] for e in tiles.values()})},
             "tiles": tiles,

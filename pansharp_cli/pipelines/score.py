@@ -29,7 +29,8 @@ from ..io.layouts import tile_folder
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
 from ..io.rasters import TAG_PREFIX, Radiometry, bounded_gdal_cache, is_georeferenced, open_raster, radiometry
-from ..io.pairing import SceneReader, pair_scene
+from ..io.pairing import SceneReader
+from ..physics.registration import pair_registered
 from ..io.layouts import MANIFEST, read_manifest
 
 METRIC_ORDER = assess.METRIC_ORDER
@@ -50,6 +51,7 @@ class ScoreJob:
     scale: float | None = None  # --scale: one scale for every file (else each file's rule)
     ms_block: int = 1
     align: str = "geo"
+    ms_phase: str = "auto"  # where an MS placed by its pixel grids sits (--ms-phase, else the fused file's tag)
 
 
 def _tags(path: Path) -> dict[str, str]:
@@ -104,14 +106,16 @@ def tagged_input(tags: dict[str, str], role: str, fused: Path) -> Path:
 def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, ref: Path | None = None,
                 tiles: Path | None = None, mtf: MTFSettings | None = None, scale: float | None = None,
                 ms_block: int | None = None, padding: str | None = None,
-                bidx: tuple[int, ...] | None = None, align: str | None = None) -> ScoreJob:
+                bidx: tuple[int, ...] | None = None, align: str | None = None,
+                ms_phase: str | None = None) -> ScoreJob:
     """Work out what ``fused`` is to be scored against (see the module docstring).
 
     ``scale`` defaults to the ``--scale`` an ``infer`` output records (its inputs were read at
     it). ``mtf`` (``--sigma``/``--sensor``) replaces the recorded MTF kernels, ``padding`` its border rule
     (any value, ``reflect`` included, overrides a tag), ``bidx`` the MS bands the file was made
     from (default: the ``PANSHARP_BIDX`` tag ``infer -b`` writes, else all), ``align`` how the
-    MS sits on the pan (default: the ``PANSHARP_ALIGN`` tag ``infer --align`` writes, else geo).
+    MS sits on the pan (default: the ``PANSHARP_ALIGN`` tag ``infer --align`` writes, else geo),
+    ``ms_phase`` where an MS placed by its pixel grids sits (default: the ``PANSHARP_MS_PHASE`` tag).
     """
     fused = Path(fused)
     tags = _tags(fused)
@@ -152,8 +156,9 @@ def resolve_job(fused: Path, ms: Path | None = None, pan: Path | None = None, re
         bidx = tuple(int(b) for b in tags[TAG_PREFIX + "BIDX"].split(","))
     block = ms_block if ms_block is not None else int(tags.get(TAG_PREFIX + "MS_BLOCK", 1))
     align = align if align is not None else tags.get(TAG_PREFIX + "ALIGN", "geo")
+    ms_phase = ms_phase if ms_phase is not None else tags.get(TAG_PREFIX + "MS_PHASE", "auto")
     return ScoreJob(fused, Path(ms), Path(pan), Path(ref) if ref else None, settings,
-                    found_by, ratio, bidx, scale, block, align)
+                    found_by, ratio, bidx, scale, block, align, ms_phase)
 
 
 @dataclass(frozen=True)
@@ -237,7 +242,8 @@ def score_job(job: ScoreJob, progress=None) -> dict:
 
     ``progress(done, total)`` is called after each tile of each pass.
     """
-    pair = pair_scene(job.ms, job.pan, job.ratio, job.scale, bidx=job.bidx, ms_block=job.ms_block, align=job.align)
+    pair = pair_registered(job.ms, job.pan, job.ratio, job.scale, bidx=job.bidx, ms_block=job.ms_block, align=job.align,
+                      ms_phase=job.ms_phase)
     mtf = mtf_for_pair(job.mtf, pair)
     mtf.check_fits(pair.pan_shape, pair.bands, job.pan)
 
@@ -318,7 +324,7 @@ def score_options(sigma: float | str | None = None, sensor: str | None = None, p
                   **options) -> dict:
     """The keyword arguments of :func:`score_many` from a command line's choices: ``sigma``
     (pan pixels, or ``"auto"``) or ``sensor`` replace the MTF kernels an output records,
-    ``padding`` its border rule; ``options``: ms, pan, ref, tiles, scale, ms_block, bidx, align."""
+    ``padding`` its border rule; ``options``: ms, pan, ref, tiles, scale, ms_block, bidx, align, ms_phase."""
     if sigma is not None and sensor is not None:
         raise UsageError("give --sigma or --sensor, not both")
     bidx = options.get("bidx")

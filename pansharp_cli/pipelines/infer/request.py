@@ -58,6 +58,7 @@ class InferRequest:
     bidx: tuple[int, ...] | None = None
     ms_block: int = 1
     align: str = "geo"
+    ms_phase: str = "auto"  # --ms-phase: where an MS placed by its pixel grids sits (tiling.grid)
     method: str | None = None
     model: Path | None = None
     device: str = "auto"
@@ -232,7 +233,7 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
         from ...learn.device import resolve_device
         batch_windows = 4 if req.use_model and resolve_device(req.device).type == "cuda" else 1
     kwargs = dict(ratio=req.ratio, scale=req.scale, bidx=req.bidx, ms_block=req.ms_block, align=req.align,
-                  window=req.window,
+                  ms_phase=req.ms_phase, window=req.window,
                   creation_options=creation, nodata=req.nodata, cog=req.cog, batch=batch_windows, inputs=inputs,
                   stac=req.stac)
     if req.many:
@@ -283,7 +284,7 @@ def batch_settings(req: InferRequest, precision: str, opts, weights: tuple[Path,
             "srf": req.srf_mode, "srf_weights": list(req.srf_weights) if req.srf_weights else None,
             "hcs": [req.hcs_mode, req.hcs_smooth] if req.method == "hcs" else None,
             "bidx": list(req.bidx) if req.bidx else None, "ms_block": req.ms_block, "align": req.align,
-            "ratio": req.ratio,
+            "ms_phase": req.ms_phase, "ratio": req.ratio,
             "scale": req.scale, "nodata": "nan" if nodata is not None and nodata != nodata else nodata,
             "cog": req.cog, "creation_options": dict(sorted(creation.items())), "precision": precision,
             "version": __version__}
@@ -321,7 +322,7 @@ def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) 
 
 def _shared_adapter(req: InferRequest, rep: Reporter, opts, checkpoint: Path | None):
     """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
-    from ...io.pairing import pair_scene
+    from ...physics.registration import pair_registered
     from ...methods.fusers import shared_adapt_fuser
 
     pairs, skipped = [], []
@@ -329,8 +330,8 @@ def _shared_adapter(req: InferRequest, rep: Reporter, opts, checkpoint: Path | N
         if x.files is None or x.problem:
             continue
         try:
-            pairs.append(pair_scene(x.files.ms, x.files.pan, req.ratio, req.scale, bidx=req.bidx,
-                                    ms_block=req.ms_block, align=req.align))
+            pairs.append(pair_registered(x.files.ms, x.files.pan, req.ratio, req.scale, bidx=req.bidx,
+                                    ms_block=req.ms_block, align=req.align, ms_phase=req.ms_phase))
         except PansharpError as e:
             skipped.append(f"{x.key}: not learnt from ({e})")
     if not pairs:

@@ -29,7 +29,8 @@ from ...physics.kernels import MTF
 from ...io.layouts import SceneFiles
 from ...io.rasters import TAG_PREFIX, bounded_gdal_cache
 from ...io.writing import RasterWriter, check_creation_options, check_nodata, output_profile
-from ...io.pairing import SceneReader, ScenePair, check_ms_has_data, pair_scene
+from ...io.pairing import SceneReader, ScenePair, check_ms_has_data
+from ...physics.registration import pair_registered
 from ...tiling.windows import SceneWindow, count_windows, iter_scene_windows, round_up
 from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, accumulate, prepare_tensors)
 
@@ -97,6 +98,8 @@ def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None, outpu
         tags["MS_BLOCK"] = str(pair.ms_block)
     if pair.align != "geo":
         tags["ALIGN"] = pair.align
+    if pair.align == "pixels" or not pair.georeferenced:  # the phase it was placed at, for score to re-read
+        tags["MS_PHASE"] = f"{pair.ms_phase[0]:.4f},{pair.ms_phase[1]:.4f}"
     if ref is not None:
         tags |= input_tags("REF", ref, output)
     return {TAG_PREFIX + k: v for k, v in tags.items()}
@@ -272,7 +275,7 @@ WINDOW_HALO_FACTOR = 2  # the window is at least this many halos wide (a window 
 
 def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio: int | None = None,
                scale: float | None = None, bidx: tuple[int, ...] | None = None, ms_block: int = 1,
-               align: str = "geo", window: int = DEFAULT_WINDOW,
+               align: str = "geo", ms_phase: str = "auto", window: int = DEFAULT_WINDOW,
                overwrite: bool = False, creation_options: dict[str, str] | None = None,
                nodata: float | None = None, cog: bool = False, preview: Path | None = None,
                progress: Progress | None = None, batch: int = 1, inputs: tuple[Path, ...] = (),
@@ -315,7 +318,7 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         check_replaceable(Path(preview), overwrite, "png", "--preview")
     if cog:
         check_creation_options(creation_options or {}, "COG")
-    pair = pair_scene(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align)
+    pair = pair_registered(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align, ms_phase=ms_phase)
     band_notes = check_bands(pair)  # a constant band is refused before any learning or writing
     fuser, mtf = make_fuser(pair, output)
     notes = ([f"MTF {mtf.origin}"] if mtf.origin else []) + band_notes

@@ -1,0 +1,46 @@
+"""Where an MS placed by its pixel grids sits on its pan, estimated from the pair (issue 32).
+
+Files without georeferencing, and pairs read with ``--align pixels``, say nothing of their MS
+grid's phase (:mod:`tiling.grid`): :func:`io.pairing.pair_scene` leaves such a pair with
+``ms_phase_known`` False, read on the file's own grid. :func:`register` estimates the phase with
+the blur (:func:`physics.mtf_estimate.estimate_phase`) and places the MS there
+(:func:`io.pairing.place_at`), with a note: an estimate within :data:`PHASE_SNAP` pan pixels of a
+named grid is taken as that grid (read as it is when that is the center grid), and a pair whose
+estimate falls back (too small, no detail, a residual above the ceiling) is taken as ``corner``,
+pixel-is-area and corner-aligned, GeoTIFF's default raster space. Every pipeline pairs scenes
+through :func:`pair_registered`.
+"""
+
+from __future__ import annotations
+
+from ..io.pairing import ScenePair, pair_scene, place_at
+from ..tiling.grid import PHASE_NAMES, named_phase
+
+PHASE_SNAP = 0.1  # pan pixels: an estimated phase this close to a named one is taken as it
+
+
+def register(pair: ScenePair) -> ScenePair:
+    """``pair`` with its MS grid placed: as it is when its phase is known (georeferenced, or
+    ``--ms-phase`` given), else at the phase estimated from the pair (module docstring)."""
+    if pair.ms_phase_known:
+        return pair
+    from .mtf_estimate import estimate_phase
+
+    r = pair.ratio
+    est = estimate_phase(pair)
+    if est.fallback is not None:
+        return place_at(pair, (named_phase("corner", r),) * 2,
+                        f"taken as corner, pixel-is-area (the pair does not resolve it: {est.fallback}; "
+                        "--ms-phase sets it)")
+    near = [n for n in PHASE_NAMES if max(abs(p - named_phase(n, r)) for p in est.phase) <= PHASE_SNAP]
+    phase = (named_phase(near[0], r),) * 2 if near else est.phase
+    how = (f"estimated from the pair with its blur ({est.phase[0]:.2f}, {est.phase[1]:.2f}"
+           + (f", taken as {near[0]}" if near else "") + f"; fit residual {est.residual:.3f}"
+           + (f", {est.residual_at_center:.3f} at the center phase" if est.residual_at_center is not None else "")
+           + "; --ms-phase sets it)")
+    return place_at(pair, phase, how)
+
+
+def pair_registered(ms_path, pan_path, ratio: int | None = None, scale: float | None = None, **options) -> ScenePair:
+    """:func:`io.pairing.pair_scene` (same arguments), then :func:`register`."""
+    return register(pair_scene(ms_path, pan_path, ratio, scale, **options))

@@ -1,0 +1,101 @@
+"""physics.registration (and io.pairing's --ms-phase): where the MS grid of a pair placed by its
+pixel grids sits (issue 32): estimated from the pair, named by --ms-phase, and the same fused
+pixels as the georeferenced twin."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rasterio
+import torch
+from typer.testing import CliRunner
+
+from pansharp_cli.cli import app
+from pansharp_cli.errors import UsageError
+from pansharp_cli.experiments.synthetic import synthetic_hrms
+from pansharp_cli.io.pairing import pair_scene
+from pansharp_cli.physics.registration import pair_registered
+from pansharp_cli.physics import kernels
+from pansharp_cli.physics.operators import a_sr_on
+from pansharp_cli.tiling.grid import Grid
+
+from conftest import PAN_T, UTM, write_tif
+
+runner = CliRunner()
+SCALE = 2047
+
+
+def _scene(folder, phase, ratio=4, bands=4, size=256, gain=0.3, georef=False, seed=3):
+    """An HR scene degraded by a Gaussian MTF onto the LR grid of ``phase`` (pan pixels) and its pan
+    (the bands' mean), uint16 at 11 bits; ``georef``: the MS's geotransform says where its grid is."""
+    x = torch.from_numpy(np.ascontiguousarray(synthetic_hrms(size, seed=seed, bands=bands))).float()[None]
+    sigma = kernels.sigma_from_gain(gain, ratio)
+    ms = a_sr_on(x, (sigma,), Grid(ratio, phase))[0].numpy()
+    pan = x[0].mean(0, keepdim=True).numpy()
+    folder.mkdir(parents=True, exist_ok=True)
+    to_dn = lambda a: np.clip(np.round(a * SCALE), 0, SCALE).astype(np.uint16)  # noqa: E731
+    if georef:
+        ms_t = Grid(ratio, phase).lr_transform(PAN_T)
+        write_tif(folder / "ms.tif", to_dn(ms), UTM, ms_t)
+        write_tif(folder / "pan.tif", to_dn(pan), UTM, PAN_T)
+    else:
+        write_tif(folder / "ms.tif", to_dn(ms), None, None)
+        write_tif(folder / "pan.tif", to_dn(pan), None, None)
+    return folder / "ms.tif", folder / "pan.tif"
+
+
+@pytest.mark.parametrize("ratio,phase", [(4, (1.5, 1.5)), (4, (2.0, 2.0)), (4, (0.0, 0.0)), (4, (0.7, 2.3)),
+                                         (2, (0.5, 0.5)), (2, (1.0, 0.25))])
+def test_a_pair_without_georeferencing_is_placed_at_the_phase_it_has(tmp_path, ratio, phase):
+    ms, pan = _scene(tmp_path, phase, ratio)
+    assert not pair_scene(ms, pan).ms_phase_known  # io leaves it to the estimate
+    pair = pair_registered(ms, pan)
+    assert np.abs(np.subtract(pair.ms_phase, phase)).max() < 0.1, pair.ms_phase
+    assert any("MS grid phase" in n and "estimated from the pair" in n for n in pair.notes), pair.notes
+    assert (pair.ms_offset is None) == any(pair.ms_phase)  # off the center grid: read resampled onto it
+
+
+def test_ms_phase_names_the_phase_and_is_refused_where_georeferencing_says_it(tmp_path):
+    ms, pan = _scene(tmp_path / "a", (1.5, 1.5))
+    assert pair_scene(ms, pan, ms_phase="toolbox").ms_phase == (2.0, 2.0)
+    assert pair_scene(ms, pan, ms_phase="0.5,1").ms_phase == (0.5, 1.0)
+    assert any("from --ms-phase" in n for n in pair_scene(ms, pan, ms_phase="corner").notes)
+    gms, gpan = _scene(tmp_path / "b", (1.5, 1.5), georef=True)
+    with pytest.raises(UsageError, match="--ms-phase corner: ms.tif is georeferenced.*--align pixels"):
+        pair_scene(gms, gpan, ms_phase="corner")
+    assert pair_scene(gms, gpan, align="pixels", ms_phase="corner").ms_phase == (1.5, 1.5)
+
+
+def test_a_pair_that_cannot_tell_its_phase_is_taken_as_corner(tmp_path):
+    folder = tmp_path / "flat"
+    folder.mkdir()
+    write_tif(folder / "ms.tif", np.full((4, 16, 16), 500, np.uint16), None, None)
+    write_tif(folder / "pan.tif", np.full((1, 64, 64), 600, np.uint16), None, None)
+    pair = pair_registered(folder / "ms.tif", folder / "pan.tif")
+    assert pair.ms_phase == (1.5, 1.5)
+    assert any("taken as corner, pixel-is-area" in n for n in pair.notes), pair.notes
+
+
+def _fuse(ms, pan, out, *extra):
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--method", "gs", "-q", *extra])
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(out) as ds:
+        return ds.read().astype(np.float64), ds.tags()
+
+
+def test_the_twin_without_georeferencing_fuses_as_the_georeferenced_pair(tmp_path):
+    """A corner-aligned MS (pixel-is-area, the grids sharing a corner), georeferenced and not: the
+    same fused pixels within 0.5 % of the range; --align pixels --ms-phase corner: the same to 1 DN."""
+    gms, gpan = _scene(tmp_path / "geo", (1.5, 1.5), georef=True)
+    ms, pan = _scene(tmp_path / "plain", (1.5, 1.5), georef=False)
+    geo, _ = _fuse(gms, gpan, tmp_path / "geo.tif")
+    plain, tags = _fuse(ms, pan, tmp_path / "plain.tif")
+    by_pixels, _ = _fuse(gms, gpan, tmp_path / "pixels.tif", "--align", "pixels", "--ms-phase", "corner")
+    m = 8  # away from the edges, where the resampling's borders differ
+    core = (slice(None), slice(m, -m), slice(m, -m))
+    assert np.abs(plain - geo)[core].mean() < 0.005 * SCALE, np.abs(plain - geo)[core].mean()
+    assert np.abs(by_pixels - geo)[core].max() <= 1.0
+    assert tags["PANSHARP_MS_PHASE"].startswith("1.")
+    # told the wrong phase, the same arrays fuse further from the georeferenced result
+    wrong, _ = _fuse(ms, pan, tmp_path / "wrong.tif", "--ms-phase", "center")
+    assert np.abs(wrong - geo)[core].mean() > 2 * np.abs(plain - geo)[core].mean()
