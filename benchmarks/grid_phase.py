@@ -37,7 +37,8 @@ PAIRS = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance"
 def measure(name: str, align: str) -> dict | None:
     ms, pan = DATA / name / "ms.tif", DATA / name / "pan.tif"
     try:
-        raw = pair_scene(ms, pan, align=align, ms_phase="center")  # read on the file's grid (or the georeferenced one)
+        # read on the file's own grid (pixels) or on the center grid by its georeferencing (geo)
+        raw = pair_scene(ms, pan, align=align, **({"ms_phase": "center"} if align == "pixels" else {}))
     except PansharpError as e:
         return {"scene": name, "align": align, "refused": str(e)}
     if align == "geo" and not raw.georeferenced:

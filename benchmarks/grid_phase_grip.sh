@@ -9,10 +9,10 @@
 # The CHECKOUT's code runs (its folder first on PYTHONPATH) with this repository's .venv.
 # Prints one JSON line per fused file (score --tiles --format json).
 set -euo pipefail
-code=$(cd "$1" && pwd); work=$2
+code=$(cd "$1" && pwd); work=$(mkdir -p "$2" && cd "$2" && pwd)
 here=$(cd "$(dirname "$0")/.." && pwd)
 data=$here/../shared/data/grip-wv2-8band
-ps() { PYTHONPATH=$code "$here/.venv/bin/python" -m pansharp_cli.cli "$@"; }
+ps() { (cd "$code" && PYTHONPATH=$code "$here/.venv/bin/python" -m pansharp_cli.cli "$@"); }  # -m puts the cwd first
 mkdir -p "$work"
 [ -f "$work/red/manifest.json" ] || ps prepare "$data/ms.tif" "$work/red" --mode reduced --pan "$data/pan.tif" \
     --sensor WV2 --test-fraction 0 --tile-size 100000 -q

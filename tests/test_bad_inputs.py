@@ -799,6 +799,16 @@ R3 = [
 ]
 CASES += R3
 
+# issue 32: where the MS grid sits, named by the user
+CASES += [
+    Case("infer-ms-phase-outside-the-ratio", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif", *hcs,
+                                                       "--ms-phase", "4,0"],
+         2, ("--ms-phase 4,0", "pan pixels in (−4, 4)")),
+    Case("infer-ms-phase-on-georeferenced-files", lambda w: [*infer, w.ms, "--pan", w.pan, "-o", w.out / "f.tif",
+                                                            *hcs, "--ms-phase", "corner"],
+         2, ("--ms-phase corner", "is georeferenced", "--align pixels")),
+]
+
 
 # A line pansharp did not write: GDAL's ("Warning 1: ...", "ERROR 1: ...", "CPLE_..."), libtiff's
 # ("_tiffWriteProc: ..."), Python's warnings ("...Warning: ..." and their source line) and

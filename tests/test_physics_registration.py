@@ -99,3 +99,28 @@ def test_the_twin_without_georeferencing_fuses_as_the_georeferenced_pair(tmp_pat
     # told the wrong phase, the same arrays fuse further from the georeferenced result
     wrong, _ = _fuse(ms, pan, tmp_path / "wrong.tif", "--ms-phase", "center")
     assert np.abs(wrong - geo)[core].mean() > 2 * np.abs(plain - geo)[core].mean()
+
+
+def test_a_georeferenced_pair_whose_content_disagrees_is_noted(tmp_path):
+    """The georeferencing is kept, but a note says where the content puts the MS: here a
+    corner-aligned MS whose geotransform is written one and a half pan pixels off (as centred)."""
+    from pansharp_cli.io.pairing import lr_grid_transform
+
+    gms, gpan = _scene(tmp_path / "right", (1.5, 1.5), georef=True)
+    right = pair_registered(gms, gpan)
+    assert not any("content places the MS" in n for n in right.notes), right.notes
+    wrong = tmp_path / "wrong"
+    wrong.mkdir()
+    with rasterio.open(gms) as ds:
+        write_tif(wrong / "ms.tif", ds.read(), UTM, lr_grid_transform(PAN_T, 4))  # says center: 1.5 px off
+    doubted = pair_registered(wrong / "ms.tif", gpan)
+    assert any("content places the MS (+1.5" in n and "--align pixels" in n for n in doubted.notes), doubted.notes
+    assert not any("content places" in n for n in pair_registered(wrong / "ms.tif", gpan, check=False).notes)
+
+
+def test_landsat8_reflectance_is_placed_by_its_content_one_pan_pixel_off(shared_data):
+    """Measured (benchmarks/grid_phase.py): its georeferencing leaves the fit 0.104 unexplained,
+    its content 0.011 about one pan pixel away."""
+    d = shared_data / "landsat8-reflectance"
+    pair = pair_registered(d / "ms.tif", d / "pan.tif")
+    assert any("content places the MS (-0.8" in n and ", +0.98) pan px" in n for n in pair.notes), pair.notes

@@ -114,9 +114,10 @@ class _Notes:
 
         class Handler(logging.Handler):
             def emit(self, record: logging.LogRecord) -> None:
-                text = " ".join(record.getMessage().split())
-                for prefix in ("CPLE_AppDefined in ", "CPLE_FileIO in ", "CPLE_NotSupported in "):
-                    text = text.removeprefix(prefix)
+                import re
+
+                # "CPLE_AppDefined in ...", "CPLE_AppDefined:...": GDAL's error class, not the message
+                text = re.sub(r"^CPLE_\w+(?: in |:)", "", " ".join(record.getMessage().split()))
                 if record.levelno >= logging.ERROR:
                     notes.held.append(f"GDAL: {text}")
                 else:

@@ -8,7 +8,8 @@ the blur (:func:`physics.mtf_estimate.estimate_phase`) and places the MS there
 named grid is taken as that grid (read as it is when that is the center grid), and a pair whose
 estimate falls back (too small, no detail, a residual above the ceiling) is taken as ``corner``,
 pixel-is-area and corner-aligned, GeoTIFF's default raster space. Every pipeline pairs scenes
-through :func:`pair_registered`.
+through :func:`pair_registered`, which also checks a georeferenced pair against its content
+(a note where the content places the MS more than half a pan pixel from its georeferencing).
 """
 
 from __future__ import annotations
@@ -17,14 +18,33 @@ from ..io.pairing import ScenePair, pair_scene, place_at
 from ..tiling.grid import PHASE_NAMES, named_phase
 
 PHASE_SNAP = 0.1  # pan pixels: an estimated phase this close to a named one is taken as it
+GEOREF_DOUBT = 0.5  # pan pixels: a georeferenced pair whose content says its MS lies further off is noted
 
 
-def register(pair: ScenePair) -> ScenePair:
+def register(pair: ScenePair, check: bool = True) -> ScenePair:
     """``pair`` with its MS grid placed: as it is when its phase is known (georeferenced, or
-    ``--ms-phase`` given), else at the phase estimated from the pair (module docstring)."""
-    if pair.ms_phase_known:
-        return pair
+    ``--ms-phase`` given), else at the phase estimated from the pair (module docstring).
+
+    With ``check``, a georeferenced pair is also checked against its content: where the phase
+    estimated on the grid its georeferencing gives lies more than :data:`GEOREF_DOUBT` pan pixels
+    from (0, 0) and fits at least twice as well, a note says so (the georeferencing is kept)."""
+    from dataclasses import replace
+
     from .mtf_estimate import estimate_phase
+
+    if pair.ms_phase_known:
+        if not (check and pair.georeferenced and pair.align == "geo"):
+            return pair
+        est = estimate_phase(pair)
+        off = max(abs(p) for p in est.phase)
+        if (est.fallback is None and est.residual_at_center is not None and off > GEOREF_DOUBT
+                and est.residual <= est.residual_at_center / 2):
+            note = (f"the pair's content places the MS ({est.phase[0]:+.2f}, {est.phase[1]:+.2f}) pan px from where its "
+                    f"georeferencing puts it (fit residual {est.residual:.3f} there, {est.residual_at_center:.3f} as "
+                    "georeferenced): the georeferencing may not register the pair; --align pixels places it by its "
+                    "content")
+            return replace(pair, notes=[*pair.notes, note])
+        return pair
 
     r = pair.ratio
     est = estimate_phase(pair)
@@ -41,6 +61,8 @@ def register(pair: ScenePair) -> ScenePair:
     return place_at(pair, phase, how)
 
 
-def pair_registered(ms_path, pan_path, ratio: int | None = None, scale: float | None = None, **options) -> ScenePair:
-    """:func:`io.pairing.pair_scene` (same arguments), then :func:`register`."""
-    return register(pair_scene(ms_path, pan_path, ratio, scale, **options))
+def pair_registered(ms_path, pan_path, ratio: int | None = None, scale: float | None = None, check: bool = True,
+                    **options) -> ScenePair:
+    """:func:`io.pairing.pair_scene` (same arguments), then :func:`register` (``check``: its
+    check of a georeferenced pair against its content)."""
+    return register(pair_scene(ms_path, pan_path, ratio, scale, **options), check)

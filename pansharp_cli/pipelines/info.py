@@ -158,7 +158,8 @@ def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, s
         raise UsageError("--ms-asset/--pan-asset: only when SCENE is a STAC Item (.json)")
     else:
         files = resolve_scene(Path(scene), pan)
-    pair = pair_registered(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align, ms_phase=ms_phase)
+    pair = pair_registered(files.ms, files.pan, ratio, scale, bidx=bidx, ms_block=ms_block, align=align, ms_phase=ms_phase,
+                           check=False)  # no torch for a georeferenced pair: info reads, it does not estimate
     pan_win, lr_win = _window(pair)
     with SceneReader(pair) as reader:
         p, pv = reader.read_pan(pan_win)
