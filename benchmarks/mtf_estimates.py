@@ -7,9 +7,11 @@ For each real pair (osman-urban, grip-wv2-8band, landsat89-dn, landsat8-reflecta
 time. Two checks where the truth is known:
 
 * grip-wv2-8band is a WorldView-2 pair. The WV2 preset's MS gains are 0.35 (NIR2 0.27) and its pan
-  gain is 0.11 at the pan's own Nyquist frequency. If both blurs are Gaussian, the MS blur relative
-  to the pan is `sqrt(sigma_ms^2 - sigma_pan^2)`, which is the number the estimator measures, and
-  the script prints it beside the estimate.
+  gain 0.11. Taking 0.11 as the pan's own MTF at the pan's Nyquist frequency (what a sensor sheet
+  quotes; not the meaning pansharp's `pan_gain` has, the gain at the MS's Nyquist of the filter
+  that takes the pan to the MS scale: `kernels.MTF`), and both blurs as Gaussians, the MS blur
+  relative to the pan is `sqrt(sigma_ms^2 - sigma_pan^2)`, which is the number the estimator
+  measures; the script prints it beside the estimate.
 * SpaceNet-4: a test tile simulated by `prepare` with the paper's blur (sigma = ratio = 4) must
   come back as sigma 4.
 
@@ -58,7 +60,7 @@ def cpu() -> str:
 def wv2_expected(ratio: int = 4) -> tuple[float, float]:
     """The WV2 preset's MS blur relative to its pan, Gaussian model: (sigma, gain) at ``ratio``."""
     s_ms = kernels.sigma_from_gain(0.35, ratio)
-    s_pan = kernels.sigma_from_gain(0.11, 1)  # the pan's gain is at its own Nyquist frequency
+    s_pan = kernels.sigma_from_gain(0.11, 1)  # 0.11 read as the sensor sheet reads it: at the pan's own Nyquist
     s = math.sqrt(s_ms ** 2 - s_pan ** 2)
     return s, math.exp(-(math.pi * s) ** 2 / (2 * ratio ** 2))
 

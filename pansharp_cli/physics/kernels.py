@@ -101,7 +101,11 @@ class MTF:
     selection: tuple[int, ...] | None = None  # 1-based bands picked (-b) from a product of source_bands
     source_bands: int | None = None
     gains: tuple[float, ...] | None = None  # MS Nyquist gains, one or one per band
-    pan_gain: float | None = None  # the pan's, with gains
+    # pan_gain, the one meaning it has everywhere: the Nyquist gain, at the MS's Nyquist frequency
+    # 1/(2r) cycles per pan pixel, of the Gaussian that takes the pan to the MS scale (the pan's
+    # A_SR for D_s, the SRF regression and the band checks): a preset's value (physics.sensors), or
+    # an estimate's, which degrades the pan like the MS (mtf_estimate: the same gain as the MS's)
+    pan_gain: float | None = None
     origin: str | None = None  # where the kernels come from ("estimated from the pair ...", "recognised ...")
 
     def __post_init__(self) -> None:

@@ -54,7 +54,7 @@ class MTFEstimate:
     """What :func:`estimate` found (or why it fell back to the generic gains)."""
 
     ms_gain: float  # relative Nyquist gain of every MS band (the common blur)
-    pan_gain: float  # the pan's kernel (the same as the MS's for an estimate)
+    pan_gain: float  # the kernel that takes the pan to the MS scale (kernels.MTF.pan_gain): the MS's, here
     sigma: float | None  # pan pixels; None when it fell back
     residual: float | None  # relative residual of the fit at sigma
     samples: int  # LR pixels used

@@ -1,7 +1,12 @@
 """Sensor MTF presets, and which sensor a GeoTIFF says it comes from.
 
 Presets are Nyquist gains of the MTF (``SPEC.md`` §1; the values of Vivone et al.'s toolbox):
-one per MS band (by band count) and one for the pan, each at its own Nyquist frequency.
+one per MS band (by band count) and one for the pan. Every gain is read, as the toolboxes'
+filters apply them (their ``MTF`` and ``MTF_PAN`` put the gain at ``fcut = 1/ratio`` of the pan's
+band), **at the MS's Nyquist frequency**, ``1/(2r)`` cycles per pan pixel: ``pan_gain`` is the
+gain there of the Gaussian that takes the pan to the MS scale (:attr:`kernels.MTF.pan_gain`).
+Sensor sheets quote the pan's MTF at the pan's own Nyquist; the toolboxes use that number at the
+MS's, and so does pansharp.
 ``generic`` is the toolboxes' fallback for an unknown sensor: 0.3 for every MS band, 0.15 for
 the pan.
 
