@@ -189,3 +189,24 @@ def test_a_pan_given_beside_an_item_is_linked_beside_it(tmp_path, validate_stac)
     validate_stac(it)
     links = {(x["title"], _href(tmp_path / "o.json", x["href"])) for x in it["links"] if x["rel"] == "derived_from"}
     assert links == {("input STAC Item", item.resolve()), ("input pan", pan.resolve())}
+
+
+def test_the_item_is_made_from_the_staged_output_before_it_is_renamed(tmp_path):
+    """stage_item reads a temporary of the output and writes the Item to a temporary beside its
+    path, naming the output as it will be: fuse_files renames both only once both are made."""
+    import shutil
+
+    from pansharp_cli.io.stac_out import item_path_for, stage_item
+
+    ms, pan = make_pair(tmp_path / "s", size=64)
+    made = tmp_path / "made.tif"
+    assert runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(made), "--method", "gs", "-q"]).exit_code == 0
+    out = tmp_path / "out.tif"
+    staged = tmp_path / ".out.tif~staged.tmp.tif"
+    shutil.copy(made, staged)
+    path, tmp, _ = stage_item(out, staged)
+    assert path == item_path_for(out) and not path.exists() and tmp.is_file() and tmp.parent == path.parent
+    item = json.loads(tmp.read_text())
+    assert item["id"] == "out" and item["assets"]["data"]["href"] == "out.tif"
+    with rasterio.open(made) as ds:
+        assert item["properties"]["proj:shape"] == [ds.height, ds.width]

@@ -178,9 +178,11 @@ def _raster_bands(ds) -> list:
 
 
 def build_item(output: Path, item_path: Path, *, preview: Path | None = None, cog: bool = False,
-               source: StacScene | None = None):
+               source: StacScene | None = None, read_from: Path | None = None):
     """The ``pystac.Item`` of a written output (see the module's conventions) and its notes;
-    ``source`` the input Item the scene's files came from, when they did."""
+    ``source`` the input Item the scene's files came from, when they did; ``read_from`` the
+    file to read the output's content from (its staged temporary, before it is renamed to
+    ``output``, which the Item names)."""
     import pystac
     from pystac.extensions.eo import EOExtension
     from pystac.extensions.processing import ProcessingExtension
@@ -191,7 +193,7 @@ def build_item(output: Path, item_path: Path, *, preview: Path | None = None, co
 
     output, item_path = Path(output), Path(item_path)
     item_dir = item_path.resolve().parent
-    with open_raster(output) as ds:
+    with open_raster(read_from or output) as ds:
         tags = ds.tags()
         fp = valid_footprint(ds)
         settings = settings_from_tags(tags)
@@ -257,3 +259,22 @@ def write_item(output: Path, *, overwrite: bool = False, **kw) -> tuple[Path, li
     item, notes = build_item(output, path, **kw)
     write_json(path, item.to_dict(include_self_link=False, transform_hrefs=False), overwrite=overwrite)
     return path, notes
+
+
+def stage_item(output: Path, staged_output: Path, **kw) -> tuple[Path, Path, list[str]]:
+    """The Item of ``output`` built from its staged temporary ``staged_output`` and written to a
+    temporary beside :func:`item_path_for` (``kw``: :func:`build_item`'s); returns the Item's
+    path, its temporary (for :func:`fsutil.commit_file` once the output is renamed) and notes."""
+    import json
+
+    from .fsutil import temp_path_for, write_failed
+
+    path = item_path_for(output)
+    item, notes = build_item(output, path, read_from=staged_output, **kw)
+    tmp = temp_path_for(path)
+    try:
+        tmp.write_text(json.dumps(item.to_dict(include_self_link=False, transform_hrefs=False), indent=1) + "\n")
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise write_failed(path, e) from None
+    return path, tmp, notes

@@ -30,11 +30,11 @@ def register(pair: ScenePair, check: bool = True) -> ScenePair:
     from (0, 0) and fits at least twice as well, a note says so (the georeferencing is kept)."""
     from dataclasses import replace
 
+    if pair.ms_phase_known and not (check and pair.georeferenced and pair.align == "geo"):
+        return pair  # before importing the estimate: `info` on a georeferenced pair imports no torch
     from .mtf_estimate import estimate_phase
 
     if pair.ms_phase_known:
-        if not (check and pair.georeferenced and pair.align == "geo"):
-            return pair
         est = estimate_phase(pair)
         off = max(abs(p) for p in est.phase)
         if (est.fallback is None and est.residual_at_center is not None and off > GEOREF_DOUBT

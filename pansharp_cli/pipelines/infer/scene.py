@@ -287,7 +287,8 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     With ``cog`` the creation options go to GDAL's COG driver; the tiled GeoTIFF written first
     is a temporary file. Neither ``output`` nor ``preview`` may be one of the scene's files or
     of ``inputs`` (the model's weights, the other scenes of a batch). With ``stac`` the Item
-    (:func:`io.stac_out.write_item`, at ``OUT.json``) is written last; ``stac_source`` is the
+    (:func:`io.stac_out.stage_item`, at ``OUT.json``) is made from the staged output and renamed
+    into place right after it, so a failure making it leaves neither; ``stac_source`` is the
     :class:`io.stac_in.StacScene` the files came from, when they did. A ``window`` narrower than
     ``WINDOW_HALO_FACTOR`` halos of the method is raised to that, with a note: below it, the
     halo read around every window would cost more than the window itself.
@@ -344,17 +345,22 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
             to_cog(staged[0], staged[1], True, creation_options, shown_as=output)
         if preview is not None:
             write_preview(pair, staged[-1], Path(preview), overwrite)
-        commit_file(staged[-1], output)
+        item_notes: list[str] = []
+        if stac:  # the Item too is made before anything is renamed into place
+            from ...io.stac_out import stage_item
+
+            report.item, item_tmp, item_notes = stage_item(output, staged[-1], preview=preview, cog=cog,
+                                                           source=stac_source)
+            staged.append(item_tmp)
+        commit_file(staged[-1 - bool(stac)], output)
+        if stac:
+            commit_file(staged[-1], report.item)
     finally:
         for tmp in staged:
             tmp.unlink(missing_ok=True)
     report.output = output
     report.notes[:0] = notes
-    if stac:
-        from ...io.stac_out import write_item
-
-        report.item, item_notes = write_item(output, overwrite=overwrite, preview=preview, cog=cog, source=stac_source)
-        report.notes += item_notes
+    report.notes += item_notes
     if isinstance(fuser, ModelFuser) and fuser.checkpoint is not None:
         fuser.checkpoint.unlink(missing_ok=True)  # the adaptation is done: its output is written
     return report
