@@ -4,6 +4,8 @@ pixels as the georeferenced twin."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import rasterio
@@ -124,3 +126,29 @@ def test_landsat8_reflectance_is_placed_by_its_content_one_pan_pixel_off(shared_
     d = shared_data / "landsat8-reflectance"
     pair = pair_registered(d / "ms.tif", d / "pan.tif")
     assert any("content places the MS (-0.8" in n and ", +0.98) pan px" in n for n in pair.notes), pair.notes
+
+
+def test_reduced_tiles_of_a_placed_pair_keep_the_ms_as_delivered_and_degrade_the_pan_at_its_phase(tmp_path):
+    """prepare --mode reduced of a pair placed at a phase: the reference is the MS file's own
+    pixels (not resampled onto the center grid), and the reduced pan is the pan degraded at
+    those pixels' centres, so the two stay registered."""
+    from pansharp_cli.physics.kernels import MTFSettings
+
+    ms, pan = _scene(tmp_path / "s", (1.5, 1.5))
+    out = tmp_path / "red"
+    r = runner.invoke(app, ["prepare", str(ms), str(out), "--mode", "reduced", "--pan", str(pan),
+                            "--ms-phase", "corner", "--sensor", "generic", "--tile-size", "64", "--test-fraction", "0"])
+    assert r.exit_code == 0, r.stderr
+    assert "the reference is the MS on its own grid" in r.stderr
+    tile = sorted(p for p in out.iterdir() if p.is_dir())[0]
+    manifest = json.loads((out / "manifest.json").read_text())
+    r0, c0, th, tw = manifest["tiles"][tile.name]["sources"]["window"]
+    with rasterio.open(ms) as src, rasterio.open(tile / "ref.tif") as ref:
+        delivered = src.read(window=((r0, r0 + th), (c0, c0 + tw))).astype(np.float64) / SCALE
+        assert np.abs(ref.read() - delivered).max() < 1e-6  # the delivered pixels themselves
+    mtf = MTFSettings(sensor="generic").build(4)
+    with rasterio.open(pan) as src, rasterio.open(tile / "pan.tif") as red:
+        hr = torch.from_numpy(src.read(window=((4 * r0, 4 * (r0 + th)), (4 * c0, 4 * (c0 + tw)))).astype(np.float64)
+                              / SCALE)[None]
+        want = a_sr_on(hr, (mtf.pan_sigma(),), Grid(4, (1.5, 1.5)))[0].numpy()
+        assert np.abs(red.read() - want).max() < 1e-5

@@ -43,6 +43,7 @@ from ..io.layouts import TILE_NAMES, SceneFiles, find_pan_for, find_scenes, unpl
 from ..physics.bandcheck import check_bands
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTF, MTFSettings
+from ..tiling.grid import Grid
 from ..tiling.windows import whole_tiles
 from ..io.rasters import TAG_PREFIX, is_georeferenced, open_raster, pair_radiometry, read_window
 from ..io.pairing import SceneReader, lr_grid_transform
@@ -317,17 +318,31 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     if opts.tile_size % r:
         raise UsageError(f"--tile-size {opts.tile_size} must be a multiple of the ratio {r} of {scene.ms} "
                          f"(inferred from the geotransforms)")
-    grid_t = pair.lr_transform if reduced else pair.pan_transform  # output pan grid
+    # reduced, an MS placed at a phase (no georeferencing, --align pixels): the reference is the
+    # MS on its own grid, as delivered, and the pan is degraded at that grid's centres (tiling.grid)
+    # instead of the MS being resampled onto the center grid
+    own = reduced and pair.ms_transform is not None
+    if own:
+        from dataclasses import replace
+
+        warnings.append(f"{scene.key}: reduced: the reference is the MS on its own grid (phase "
+                        f"({pair.ms_phase[0]:.2f}, {pair.ms_phase[1]:.2f}) pan px), not resampled; the pan is degraded "
+                        "at its pixels' centres")
+        read_as = replace(pair, ms_offset=(0, 0), ms_transform=None)
+    else:
+        read_as = pair
+    grid_t = (pair.ms_transform if own else pair.lr_transform) if reduced else pair.pan_transform  # output pan grid
     # reduced: tiles on the MS grid as far as the pan covers them r times over
     grid_shape = (pair.pan_shape[0] // r, pair.pan_shape[1] // r) if reduced else pair.pan_shape
     origins, th, tw = _tile_origins(grid_shape, opts.tile_size, r, scene.key, warnings)
     mtf.check_fits((th, tw), pair.bands, scene.ms if reduced else scene.pan)
-    ms_kernel, pan_kernel = mtf.ms_kernel(pair.bands), mtf.pan_kernel()
+    ms_kernel = mtf.ms_kernel(pair.bands)
     out, skipped = [], 0
     # A reduced scene smaller than one tile is kept whole even with nodata (for scoring; its
     # invalid pixels, and those whose MTF footprint reaches one, are NaN, the tiles' nodata).
     whole_with_nodata = reduced and len(origins) == 1 and (th, tw) != (opts.tile_size, opts.tile_size)
-    with SceneReader(pair) as reader:
+    pan_grid = Grid(r, pair.ms_phase if own else (0.0, 0.0))  # where the reduced pan's pixels sit on the pan
+    with SceneReader(read_as) as reader:
         for r0, c0 in origins:
             if reduced:
                 ref, mv = reader.read_ms(Window(c0, r0, tw, th))
@@ -345,10 +360,11 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                     skipped += 1  # the pan does not extend r× beyond this tile
                     continue
                 ms = physics.a_sr(ref_t, ms_kernel, r, mtf.padding)[0].numpy()
-                pan = physics.a_sr(pan_t_hr, pan_kernel, r, mtf.padding)[0].numpy()
+                pan = physics.a_sr_on(pan_t_hr, (mtf.pan_sigma(),), pan_grid, mtf.padding)[0].numpy()
                 if not (pv.all() and mv.all()):
                     bad_ms = physics.a_sr(torch.from_numpy(~mv).float()[None, None], ms_kernel[:1], r, mtf.padding)
-                    bad_pan = physics.a_sr(torch.from_numpy(~pv).float()[None, None], pan_kernel, r, mtf.padding)
+                    bad_pan = physics.a_sr_on(torch.from_numpy(~pv).float()[None, None], (mtf.pan_sigma(),), pan_grid,
+                                              mtf.padding)
                     ms[:, ~physics.valid_after_blur(bad_ms[0, 0]).numpy()] = np.nan
                     pan[:, ~physics.valid_after_blur(bad_pan[0, 0]).numpy()] = np.nan
                     ref = ref.copy()
