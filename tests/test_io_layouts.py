@@ -1,5 +1,7 @@
 """Tests of pansharp_cli.io.layouts: SpaceNet folder conventions."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -69,3 +71,18 @@ def test_shared_spacenet_subset_layout(shared_data):
     scenes = layouts.find_scenes(shared_data / "spacenet4-subset")
     assert len(scenes) == 15
     assert all(s.pan is not None and s.ref is not None and s.ms is None for s in scenes)
+
+
+def test_split_from_fraction_is_seeded_and_from_file_is_exact(tmp_path):
+    keys = [f"k{i}" for i in range(20)]
+    a, _ = layouts.make_split(keys, None, 0.1, seed=1)
+    b, _ = layouts.make_split(list(reversed(keys)), None, 0.1, seed=1)
+    assert a == b and sum(v == "test" for v in a.values()) == 2
+    assert "test" in layouts.make_split(["x", "y"], None, 0.1, 0)[0].values()  # at least one test key
+    f = tmp_path / "split.json"
+    f.write_text(json.dumps({"train": ["k1"], "test": ["k2", "zz"]}))
+    s, warnings = layouts.make_split(["k1", "k2", "k3"], f, 0.1, 0)
+    assert s == {"k1": "train", "k2": "test", "k3": "unassigned"} and len(warnings) == 2
+    f.write_text("{not json")
+    with pytest.raises(PansharpError, match="not valid JSON"):
+        layouts.make_split(keys, f, 0.1, 0)

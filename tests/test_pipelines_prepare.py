@@ -12,24 +12,9 @@ from pansharp_cli.errors import PansharpError
 from pansharp_cli.io.fsutil import sha256
 from pansharp_cli.physics.kernels import MTF
 from pansharp_cli.io.pairing import lr_grid_transform
-from pansharp_cli.pipelines.prepare import PrepareOptions, make_split, prepare
+from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 
 from conftest import make_pair
-
-
-def test_split_from_fraction_is_seeded_and_from_file_is_exact(tmp_path):
-    keys = [f"k{i}" for i in range(20)]
-    a, _ = make_split(keys, None, 0.1, seed=1)
-    b, _ = make_split(list(reversed(keys)), None, 0.1, seed=1)
-    assert a == b and sum(v == "test" for v in a.values()) == 2
-    assert "test" in make_split(["x", "y"], None, 0.1, 0)[0].values()  # at least one test key
-    f = tmp_path / "split.json"
-    f.write_text(json.dumps({"train": ["k1"], "test": ["k2", "zz"]}))
-    s, warnings = make_split(["k1", "k2", "k3"], f, 0.1, 0)
-    assert s == {"k1": "train", "k2": "test", "k3": "unassigned"} and len(warnings) == 2
-    f.write_text("{not json")
-    with pytest.raises(PansharpError, match="not valid JSON"):
-        make_split(keys, f, 0.1, 0)
 
 
 def test_simulation_writes_the_protocol(synthetic_root, tmp_path):

@@ -13,6 +13,7 @@ Layouts recognised (file names case-insensitive, ``.tif`` or ``.tiff``):
 from __future__ import annotations
 
 import json
+import random
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -203,3 +204,40 @@ def read_manifest(folder: Path) -> dict:
         return json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise PansharpError(f"{path}: not valid JSON ({e})") from None
+
+
+# ---------------------------------------------------------------- a prepare folder's split
+
+
+def make_split(keys: list[str], split_file: Path | None, test_fraction: float, seed: int) -> tuple[dict[str, str], list[str]]:
+    """Assign each key to ``train`` or ``test``.
+
+    From ``split_file`` (JSON ``{"train": [...], "test": [...]}``; unlisted keys go to
+    ``unassigned``) or else a seeded shuffle with ``round(test_fraction · n)`` test keys (at
+    least one when the fraction is positive and there are two or more keys).
+    """
+    warnings: list[str] = []
+    if split_file is not None:
+        try:
+            spec = json.loads(Path(split_file).read_text())
+        except FileNotFoundError:
+            raise PansharpError(f"{split_file}: no such split file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise PansharpError(f"{split_file}: not valid JSON ({e})") from None
+        if not isinstance(spec, dict) or not all(isinstance(v, list) for v in spec.values()):
+            raise PansharpError(f"{split_file}: expected {{\"train\": [...], \"test\": [...]}}")
+        where = {k: name for name, ks in spec.items() for k in ks}
+        missing = sorted(set(where) - set(keys))
+        if missing:
+            warnings.append(f"{len(missing)} keys of the split file were not found: {', '.join(missing[:5])}")
+        out = {k: where.get(k, "unassigned") for k in keys}
+        if any(v == "unassigned" for v in out.values()):
+            warnings.append(f"{sum(v == 'unassigned' for v in out.values())} keys are not in the split file")
+        return out, warnings
+    n_test = round(test_fraction * len(keys))
+    if test_fraction > 0 and len(keys) >= 2:
+        n_test = max(1, n_test)
+    order = sorted(keys)
+    random.Random(seed).shuffle(order)
+    test = set(order[:n_test])
+    return {k: ("test" if k in test else "train") for k in keys}, warnings
