@@ -22,7 +22,7 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import cpu  # noqa: E402
+from mtf_estimates import commit, cpu  # noqa: E402
 
 from pansharp_cli.errors import PansharpError  # noqa: E402
 from pansharp_cli.io.pairing import pair_scene  # noqa: E402
@@ -67,13 +67,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args()
     rows = [r for name in PAIRS for align in ("geo", "pixels") if (r := measure(name, align)) is not None]
-    machine = cpu()
+    machine, at = cpu(), commit()
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "grid_phase.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps({**r, "cpu": machine, "date": date.today().isoformat()}) + "\n")
+            f.write(json.dumps({**r, "cpu": machine, "commit": at, "date": date.today().isoformat()}) + "\n")
     lines = [f"# Where the MS grid sits: the phase estimated with the blur ({date.today().isoformat()})", "",
-             f"CPU: {machine}. Command: `python benchmarks/grid_phase.py`. Phase: where MS pixel (0, 0) is centred, "
+             f"CPU: {machine}, commit {at}. Command: `python benchmarks/grid_phase.py`. Phase: where MS pixel (0, 0) is centred, "
              "pan pixels (row, column); `geo`: the MS read by its georeferencing, resampled onto the pan's center "
              "grid (a registered pair finds about (0, 0)); `pixels`: the file's own grid, as a pair without "
              "georeferencing is read. Residual: the fit's unexplained share of the degraded pan's variance.", "",

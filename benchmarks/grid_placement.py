@@ -46,7 +46,7 @@ from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import cpu  # noqa: E402
+from mtf_estimates import commit, cpu  # noqa: E402
 
 from pansharp_cli.io.pairing import SceneReader  # noqa: E402
 from pansharp_cli.metrics import indices  # noqa: E402
@@ -143,13 +143,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args()
     rows = [row for name in SCENES for row in run_scene(name)]
-    machine = cpu()
+    machine, at = cpu(), commit()
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "grid_placement.jsonl", "w") as f:
         for row in rows:
-            f.write(json.dumps({**row, "cpu": machine, "date": date.today().isoformat()}) + "\n")
+            f.write(json.dumps({**row, "cpu": machine, "commit": at, "date": date.today().isoformat()}) + "\n")
     lines = [f"# An MS off the center grid: its own grid, resampled, or assumed centred ({date.today().isoformat()})",
-             "", f"CPU: {machine}. Command: `python benchmarks/grid_placement.py` (protocol: its docstring). "
+             "", f"CPU: {machine}, commit {at}. Command: `python benchmarks/grid_placement.py` (protocol: its docstring). "
              "ERGAS / SAM (°) against the reference; lower is better.", "",
              "| scene | phase | method | own grid | resampled (GDAL cubic) | resampled (GDAL lanczos) | assumed center |",
              "|---|---|---|---|---|---|---|"]

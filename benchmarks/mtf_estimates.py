@@ -57,6 +57,20 @@ def cpu() -> str:
     return f"{model} ({', '.join(isa) or 'flags unknown'})"
 
 
+def commit() -> str:
+    """The checkout's commit, with ``-dirty`` when its tracked files differ from it ("unknown"
+    outside git)."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=ROOT).returncode != 0
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
 def wv2_expected(ratio: int = 4) -> tuple[float, float]:
     """The WV2 preset's MS blur relative to its pan, Gaussian model: (sigma, gain) at ``ratio``."""
     s_ms = kernels.sigma_from_gain(0.35, ratio)

@@ -311,14 +311,20 @@ def _estimated(settings: kernels.MTFSettings, pair, why: str) -> kernels.MTF:
 _CACHE: dict[tuple, MTFEstimate] = {}
 
 
+def _files_key(pair) -> tuple:
+    """A pair of files as they are (paths, fingerprints) and how they are read: what an estimate
+    of the pair depends on, for the caches below."""
+    from ..io.fsutil import fingerprint
+
+    return (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
+            fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.align, pair.ms_radiometry.scale,
+            pair.pan_radiometry.scale)
+
+
 def estimate_pair(pair) -> MTFEstimate:
     """:func:`estimate` on :func:`sample_windows` of a :class:`pairing.ScenePair`, once per pair
     of files as they are (cached by their fingerprints and how they are read)."""
-    from ..io.fsutil import fingerprint
-
-    key = (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
-           fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.align, pair.ms_radiometry.scale,
-           pair.pan_radiometry.scale, pair.ms_phase)
+    key = (*_files_key(pair), pair.ms_phase)
     if key not in _CACHE:
         _CACHE[key] = estimate(sample_windows(pair), pair.ratio)
     return _CACHE[key]
@@ -328,17 +334,14 @@ _PHASES: dict[tuple, MTFEstimate] = {}
 
 
 def estimate_phase(pair) -> MTFEstimate:
-    """Where the MS grid of a pair placed by its pixel grids sits on the pan: :func:`estimate`
-    with the phase searched, on :func:`sample_windows` read on the file's own grid (``pair`` as
-    :func:`io.pairing.pair_scene` makes it before placing it); ``residual_at_center`` is the fit
+    """Where the MS grid of a pair sits on the pan as the pair is read: :func:`estimate` with the
+    phase searched, on :func:`sample_windows` (a pair placed by its pixel grids read on the file's
+    own grid, as :func:`io.pairing.pair_scene` makes it before placing it; a georeferenced one on
+    the grid its georeferencing gives, for :func:`physics.registration.register`'s check); ``residual_at_center`` is the fit
     at phase (0, 0), for the note. Once per pair of files (cached as :func:`estimate_pair`)."""
     from dataclasses import replace
 
-    from ..io.fsutil import fingerprint
-
-    key = (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
-           fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.align, pair.ms_radiometry.scale,
-           pair.pan_radiometry.scale)
+    key = _files_key(pair)
     if key not in _PHASES:
         windows = sample_windows(pair)
         found = estimate(windows, pair.ratio, None)
