@@ -130,3 +130,27 @@ def test_the_grid_convention_lives_in_tiling_grid_alone():
              if pattern.search(strings.sub('""', line.split("#")[0]))
              and not line.strip().startswith(("\"", "'", "*", "``"))]
     assert found == [], "\n".join(found)
+
+
+@pytest.mark.parametrize("ratio,phase", [(4, (0.0, 0.0)), (4, (1.5, 1.5)), (4, (0.7, -1.4)), (4, (2.0, 3.0)),
+                                         (2, (0.5, -0.5)), (2, (1.0, 0.25))])
+def test_the_upsampled_mask_is_where_the_interpolation_reads_an_invalid_pixel(ratio, phase):
+    """At any phase: NaN put in the LR pixels of a mask spreads, through :meth:`Grid.upsample`, to
+    exactly the pan pixels :meth:`Grid.upsampled_mask` marks (away from the edges, where the
+    interpolation reflects and the mask counts nothing beyond); without taps, each pan pixel is
+    marked from the LR pixel at or before its position, ``⌊(j − p)/r⌋``."""
+    import torch
+
+    g = Grid(ratio, phase)
+    rng = np.random.default_rng(5)
+    bad = torch.from_numpy(rng.random((14, 15)) < 0.08)
+    bad[:3] = bad[-3:] = False
+    bad[:, :3] = bad[:, -3:] = False
+    ms = torch.where(bad, torch.tensor(float("nan")), torch.rand(14, 15, dtype=torch.float64))[None, None]
+    size = (ratio * 14, ratio * 15)
+    spread = torch.isnan(g.upsample(ms, "bicubic", size))[0, 0]
+    assert torch.equal(spread, g.upsampled_mask(bad, size)) and bool(spread.any())
+    cover = g.upsampled_mask(bad, size, taps=False)
+    rows = np.floor((np.arange(size[0]) - phase[0]) / ratio + 1e-9).astype(int).clip(0, 13)
+    cols = np.floor((np.arange(size[1]) - phase[1]) / ratio + 1e-9).astype(int).clip(0, 14)
+    assert torch.equal(cover, bad[rows][:, cols])

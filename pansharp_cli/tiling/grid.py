@@ -102,6 +102,10 @@ def _weights(ratio: int, phase: float, mode: str) -> tuple[np.ndarray, np.ndarra
         w = np.stack([0 * t, 1 - t, t, 0 * t], -1)
     elif mode == "nearest":  # round half up: position i + t goes to i when t < 0.5
         w = np.stack([0 * t, (t < 0.5) * 1.0, (t >= 0.5) * 1.0, 0 * t], -1)
+    elif mode == "reach":  # every tap (which LR pixels a pan pixel reads: Grid.upsampled_mask)
+        w = np.ones((ratio, 4))
+    elif mode == "cover":  # the LR pixel at or before the position (u in [i, i + 1) reads pixel i)
+        w = np.stack([0 * t, 1 + 0 * t, 0 * t, 0 * t], -1)
     else:
         raise PansharpError(f"unknown upsampling mode {mode!r}; choose from {UPSAMPLE_MODES}")
     return base.astype(int) - 1, w
@@ -110,8 +114,10 @@ def _weights(ratio: int, phase: float, mode: str) -> tuple[np.ndarray, np.ndarra
 UPSAMPLE_MODES = ("nearest", "bilinear", "bicubic")
 
 
-def _upsample_axis(x: torch.Tensor, ratio: int, phase: float, mode: str, n_out: int) -> torch.Tensor:
-    """Interpolate the last axis: ``(..., n)`` → ``(..., n_out)``, ``n_out ≤ r·n`` (see :func:`_weights`)."""
+def _upsample_axis(x: torch.Tensor, ratio: int, phase: float, mode: str, n_out: int,
+                   pad_mode: str | None = None) -> torch.Tensor:
+    """Interpolate the last axis: ``(..., n)`` → ``(..., n_out)``, ``n_out ≤ r·n`` (see :func:`_weights`);
+    the LR axis extended by reflection (replication when too short), or zeros with ``pad_mode="constant"``."""
     import torch
     import torch.nn.functional as F
 
@@ -119,7 +125,8 @@ def _upsample_axis(x: torch.Tensor, ratio: int, phase: float, mode: str, n_out: 
     first, w = _weights(ratio, phase, mode)
     lo, hi = max(0, -int(first.min())), max(0, int(first.max()) + 4 - 1)
     flat = x.reshape(-1, 1, n)
-    pad_mode = "reflect" if n > max(lo, hi) else "replicate"
+    if pad_mode is None:
+        pad_mode = "reflect" if n > max(lo, hi) else "replicate"
     padded = F.pad(flat, (lo, hi), mode=pad_mode)  # LR index k sits at padded index k + lo
     k = math.ceil(n_out / ratio)
     wt = torch.as_tensor(w, dtype=x.dtype, device=x.device)
@@ -281,18 +288,15 @@ class Grid:
 
     def upsampled_mask(self, bad_lr, size: tuple[int, int], taps: bool = True):
         """Which pan pixels an LR mask reaches, ``bad_lr (h, w)`` bool → ``(H, W)`` bool (torch):
-        with ``taps``, each pan pixel whose bicubic taps (:meth:`upsample` at the ``center`` phase:
-        LR pixels ``⌊j/r⌋ − 1 … ⌊j/r⌋ + 2``) hold a True pixel; without, each pan pixel ``j`` of LR
-        pixel ``⌊j/r⌋`` (its r pan pixels ``r·i … r·i + r − 1``, for a dilation to widen)."""
-        import torch.nn.functional as F
-
-        if any(self.phase):
-            raise PansharpError("upsampled masks are written for the center phase only")
-        r = self.ratio
-        if taps and bool(bad_lr.any()):
-            x = F.pad(bad_lr[None, None].float(), (1, 2, 1, 2), value=0.0)
-            bad_lr = F.max_pool2d(x, 4, stride=1)[0, 0] > 0
-        return bad_lr.repeat_interleave(r, 0).repeat_interleave(r, 1)[: size[0], : size[1]]
+        with ``taps``, each pan pixel whose bicubic taps (:meth:`upsample`: pan pixel ``j`` at LR
+        position ``u = (j − p)/r`` reads LR pixels ``⌊u⌋ − 1 … ⌊u⌋ + 2``) hold a True pixel; without,
+        each pan pixel ``j`` of LR pixel ``⌊u⌋`` (at the center phase its r pan pixels ``r·i … r·i + r − 1``,
+        for a dilation to widen). Taps beyond the LR edge count as False (valid)."""
+        x = bad_lr[None, None].float()
+        mode = "reach" if taps else "cover"
+        out = _upsample_axis(x, self.ratio, self.phase[1], mode, size[1], "constant")
+        out = _upsample_axis(out.transpose(-1, -2), self.ratio, self.phase[0], mode, size[0], "constant")
+        return out.transpose(-1, -2)[0, 0] > 0
 
     def box_means(self, pan: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
         """Means of the pan over each LR pixel's footprint, the r×r pan pixels nearest its centre
