@@ -28,13 +28,23 @@ def test_pair_on_the_convention_grid_is_read_directly(pair):
         np.testing.assert_allclose(ms, ds.read().astype(np.float32) / 2047, rtol=1e-6)
 
 
-def test_block_aligned_ms_is_resampled_by_its_geotransform(tmp_path):
-    # A typical delivery: MS pixel i covers pan pixels 4i..4i+3 (grid = pan grid scaled by 4),
-    # which is 1.5 pan pixels off our convention grid: it must be resampled, and said so.
+def test_block_aligned_ms_is_read_on_its_own_grid_with_its_phase(tmp_path):
+    # A typical delivery: MS pixel i covers pan pixels 4i..4i+3 (grid = pan grid scaled by 4), its
+    # centre 1.5 pan pixels past the pan's center grid: read as it is, the 1.5 the grid's phase
+    # (issue 32: measured better than resampling it, README "Where the MS grid sits").
     ms, pan = make_pair(tmp_path, ms_transform=PAN_T @ Affine.scale(4))
     p = pair_scene(ms, pan)
-    assert p.ms_offset is None and any("resampled" in n for n in p.notes)
-    with SceneReader(p) as r:
+    assert p.ms_offset == (0, 0) and p.lr_phase == (1.5, 1.5) and p.grid.phase == (1.5, 1.5)
+    assert any("own grid, not resampled" in n for n in p.notes) and not any("resampled onto" in n for n in p.notes)
+    assert p.ms_transform == PAN_T @ Affine.scale(4)  # the LR grid at its phase is the file's grid
+    with SceneReader(p) as r, rasterio.open(ms) as ds:
+        a, valid = r.read_ms(Window(0, 0, 16, 16))
+        np.testing.assert_allclose(a, ds.read().astype(np.float32) / 2047, rtol=1e-6)
+    assert valid.all()
+    # what takes the center grid alone reads it resampled onto it, as before
+    c = p.on_center_grid()
+    assert c.ms_offset is None and c.lr_phase == (0.0, 0.0)
+    with SceneReader(c) as r:
         a, valid = r.read_ms(Window(0, 0, 16, 16))
     assert a.shape == (4, 16, 16) and valid[1:-1, 1:-1].all()
 
@@ -192,8 +202,8 @@ def test_align_pixels_pairs_contradicting_geotransforms_by_their_grids(tmp_path)
     with pytest.raises(PansharpError, match="only ms.tif is georeferenced"):
         pair_scene(ms, pan)
     pair = register(pair_scene(ms, pan, align="pixels"))  # 16×16 MS pixels, too few to estimate its phase: corner
-    assert (pair.ratio, pair.ms_offset, pair.georeferenced, pair.crs, pair.align) == (4, None, False, None, "pixels")
-    assert pair.ms_phase == (1.5, 1.5)
+    assert (pair.ratio, pair.ms_offset, pair.georeferenced, pair.crs, pair.align) == (4, (0, 0), False, None, "pixels")
+    assert pair.ms_phase == pair.lr_phase == (1.5, 1.5)  # read on its own grid at that phase
     assert any("--align pixels: the MS placed by the pixel grids (ratio 4 from the sizes" in n
                and "EPSG:4326, 2.4 × 2.4 pixels) ignored" in n and "not georeferenced" in n for n in pair.notes)
     assert any("MS grid phase (1.50, 1.50) pan px (corner)" in n and "taken as corner" in n for n in pair.notes)
@@ -229,11 +239,11 @@ def test_the_same_geotransform_on_both_files_is_refused_and_align_pixels_fuses_i
 
 def test_a_band_tagged_alpha_is_read_as_a_band(tmp_path):
     """A 4-band uint8 MS as GDAL writes it by default (band 4 tagged alpha) and off the LR grid
-    (so resampled): read as four bands, like its twin tagged MINISBLACK, not masked by band 4."""
+    at another scale (so resampled): read as four bands, like its twin tagged MINISBLACK, not masked by band 4."""
     rng = np.random.default_rng(0)
     ms = rng.integers(20, 230, (4, 16, 16)).astype(np.uint8)
     pan = np.kron(ms.mean(0), np.ones((4, 4))).astype(np.uint8)[None]
-    t = lr_grid_transform(PAN_T, 4) @ Affine.translation(0.3, 0.2)
+    t = lr_grid_transform(PAN_T, 4) @ Affine.translation(0.3, 0.2) @ Affine.scale(1.002)
     reads = []
     for name, extra in (("rgba", {}), ("grey", {"photometric": "MINISBLACK"})):
         (tmp_path / name).mkdir()

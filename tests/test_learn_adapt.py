@@ -458,3 +458,30 @@ def test_smaller_tiles_early_are_an_adaptation_of_their_own(tmp_path):
     assert early["adapt"]["key"] != whole["adapt"]["key"] and rep_e.steps == 2 and rep_e.first_loss != rep.first_loss
     with pytest.raises(UsageError, match="smaller tiles early"):
         adapt.AdaptOptions(early_tile=128, early_steps=10)
+
+
+def test_adapting_on_an_ms_off_the_center_grid_learns_with_its_phase(tmp_path):
+    """issue 32: a corner-aligned MS without georeferencing, learnt on its own grid. Told its phase
+    (``--ms-phase corner``), the physics and the network sit on its pixels and the loss the
+    adaptation starts from is well below the one of the same data told ``center`` (measured
+    0.0011 against 0.0020 at step 1)."""
+    import torch
+
+    from pansharp_cli.physics import kernels
+    from pansharp_cli.physics.operators import a_sr_on
+    from pansharp_cli.tiling.grid import Grid
+
+    x = torch.from_numpy(np.ascontiguousarray(synthetic_hrms(128, seed=2, bands=4))).float()[None]
+    ms = a_sr_on(x, (kernels.sigma_from_gain(0.3, 4),), Grid(4, (1.5, 1.5)))[0].numpy()
+    dn = lambda a: np.clip(np.round(a * 2047), 0, 2047).astype(np.uint16)  # noqa: E731
+    msp = write_tif(tmp_path / "ms.tif", dn(ms), None, None)
+    pp = write_tif(tmp_path / "pan.tif", dn(x[0].mean(0, keepdim=True).numpy()), None, None)
+    first = {}
+    for phase in ("corner", "center"):
+        out = tmp_path / f"{phase}.tif"
+        r = runner.invoke(app, ["infer", str(msp), "--pan", str(pp), "-o", str(out), "--adapt", "--adapt-steps", "1",
+                                "--device", "cpu", "--ms-phase", phase, "--sensor", "generic", "--json"])
+        assert r.exit_code == 0, r.stderr
+        first[phase] = json.loads(r.stdout)["adapted"]["curve"][0]
+        assert _read(out)[1]["PANSHARP_MS_PHASE"] == ("1.5000,1.5000" if phase == "corner" else "0.0000,0.0000")
+    assert first["corner"] < 0.75 * first["center"], first

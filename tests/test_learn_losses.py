@@ -224,3 +224,34 @@ def test_masked_terms_ignore_the_fillers_at_invalid_pixels():
     a2[..., 2, 5] += 100.0  # a filler's value changes nothing where it is masked
     assert torch.allclose(mse(a2, b, w), mse(a, b, w)) and torch.allclose(tv(a2 - b, w), tv(a - b, w))
     assert not torch.allclose(mse(a2, b), mse(a, b))
+
+
+def test_the_physics_on_an_ms_grid_off_the_center_is_a_sr_on_and_the_network_is_told_its_phase():
+    """issue 32: an MS read on its own grid trains (``--adapt``) with ``A`` and the pan's
+    degradation at the grid's phase (shifted kernels: :func:`operators.a_sr_on`), and the network
+    called with that phase (:func:`tiles.tiles_context`), whose upsampler then sits on the MS's
+    pixels; at the center phase the physics is the plain one."""
+    from pansharp_cli.learn.nets import PanNet, PanNetConfig
+    from pansharp_cli.learn.tiles import tiles_context
+    from pansharp_cli.tiling.grid import Grid
+
+    mtf = kernels.MTF(ratio=4, sensor="QB")
+    srf = torch.full((4,), 0.25)
+    x, pan = torch.rand(2, 4, 64, 64), torch.rand(2, 1, 64, 64)
+    g = Grid(4, (1.5, 0.7))
+    ph = TrainPhysics.on_grid(mtf, 4, srf, g)
+    assert ph.phase == (1.5, 0.7)
+    assert torch.allclose(ph.A(x), physics.a_sr_on(x, mtf.ms_sigmas(4), g), atol=1e-6)
+    assert torch.allclose(ph.degrade_pan(pan), physics.a_sr_on(pan, (mtf.pan_sigma(),), g), atol=1e-6)
+    center = TrainPhysics.on_grid(mtf, 4, srf, Grid(4))
+    assert center.grid is None and torch.equal(center.A(x), physics.a_sr(x, mtf.ms_kernel(4), 4))
+    torch.manual_seed(0)
+    net = PanNet(PanNetConfig(bands=4, highpass=9)).eval()
+    tile = {"ms": torch.rand(4, 16, 16), "pan": torch.rand(1, 64, 64)}
+    with torch.no_grad():
+        ctx = tiles_context(net, [tile], ph, torch.Generator(), torch.Generator(), torch.device("cpu"))
+        told = net(tile["ms"][None], tile["pan"][None], phase=(1.5, 0.7))
+        assert torch.equal(ctx.x_hat, told)
+        assert not torch.allclose(told, net(tile["ms"][None], tile["pan"][None]), atol=1e-4)
+        plain = tiles_context(net, [tile], center, torch.Generator(), torch.Generator(), torch.device("cpu"))
+        assert torch.equal(plain.x_hat, net(tile["ms"][None], tile["pan"][None]))

@@ -129,3 +129,36 @@ def test_what_is_skipped_is_counted():
     _, _, sums = _tiled(*data, 128)
     skipped = assess.skipped(sums)
     assert skipped["d_rho_constant_windows"] == 37 * 37
+
+
+@pytest.mark.parametrize("ratio,phase,tol", [(4, (1.5, 1.5), 1e-9), (4, (0.7, 2.6), 1e-9), (2, (0.5, 0.5), 1e-9),
+                                             (4, (0.7, -1.3), 2e-3)])
+def test_the_metrics_degrade_on_the_ms_grid_at_its_phase(ratio, phase, tol):
+    """An MS on a grid off the center phase (issue 32): the metrics' kernels and decimations at the
+    grid's phase (``AssessConfig.phase``, as ``score`` builds it) make the reference itself score a
+    perfect consistency with that MS (Khan's D_λ and the reprojection ERGAS at 0) where the center
+    grid's config, the phase ignored, does not. A negative phase samples its first LR column
+    outside the image, where the metrics reflect the image before the (shifted, asymmetric) blur
+    and ``a_sr_on`` after it: the one edge column differs (D_λ 0.001 over the scene)."""
+    from pansharp_cli.physics.kernels import shifted_gaussian
+    from pansharp_cli.tiling.grid import Grid
+
+    bands, size = 4, (160, 160)
+    ref = _smooth(bands, 160, 3)
+    mtf = kernels.MTF(ratio=ratio, sensor="QB")
+    grid = Grid(ratio, phase)
+    ms = physics.a_sr_on(ref, mtf.ms_sigmas(bands), grid)
+    pan = ref.mean(1, keepdim=True)
+    _, frac = grid.split()
+    on = assess.AssessConfig(ratio, shifted_gaussian(mtf.ms_sigmas(bands), frac), shifted_gaussian((mtf.pan_sigma(),), frac),
+                             tile=4096, phase=phase)
+    off = assess.AssessConfig(ratio, mtf.ms_kernel(bands), mtf.pan_kernel(), tile=4096)
+    src = lambda t: assess.array_source(t[0].numpy())  # noqa: E731
+    got = {}
+    for name, cfg in (("on", on), ("off", off)):
+        sums, _ = assess.accumulate(src(pan), src(ms), src(ref), src(ref), cfg)
+        got[name] = assess.finalize(sums, bands, ratio, True)
+    assert got["on"]["d_lambda_k"] < tol and got["on"]["r_ergas"] < 1e3 * tol, got["on"]
+    assert got["off"]["d_lambda_k"] > 30 * max(got["on"]["d_lambda_k"], 1e-9)
+    assert got["off"]["r_ergas"] > 5 * got["on"]["r_ergas"]
+    assert on.describe(bands)["ms_grid_phase"] == list(phase)

@@ -54,7 +54,7 @@ def test_a_pair_without_georeferencing_is_placed_at_the_phase_it_has(tmp_path, r
     pair = pair_registered(ms, pan)
     assert np.abs(np.subtract(pair.ms_phase, phase)).max() < 0.1, pair.ms_phase
     assert any("MS grid phase" in n and "estimated from the pair" in n for n in pair.notes), pair.notes
-    assert (pair.ms_offset is None) == any(pair.ms_phase)  # off the center grid: read resampled onto it
+    assert pair.ms_offset == (0, 0) and pair.lr_phase == pair.ms_phase  # read on its own grid, at its phase
 
 
 def test_ms_phase_names_the_phase_and_is_refused_where_georeferencing_says_it(tmp_path):
@@ -86,17 +86,20 @@ def _fuse(ms, pan, out, *extra):
 
 
 def test_the_twin_without_georeferencing_fuses_as_the_georeferenced_pair(tmp_path):
-    """A corner-aligned MS (pixel-is-area, the grids sharing a corner), georeferenced and not: the
-    same fused pixels within 0.5 % of the range; --align pixels --ms-phase corner: the same to 1 DN."""
+    """A corner-aligned MS (pixel-is-area, the grids sharing a corner), georeferenced and not:
+    both read on the MS's own grid at the corner phase (the georeferenced one by its geotransform,
+    the other by the estimate, snapped to corner), so the same fused pixels to 1 DN everywhere;
+    --align pixels --ms-phase corner too."""
     gms, gpan = _scene(tmp_path / "geo", (1.5, 1.5), georef=True)
     ms, pan = _scene(tmp_path / "plain", (1.5, 1.5), georef=False)
+    assert pair_registered(gms, gpan).lr_phase == pair_registered(ms, pan).lr_phase == (1.5, 1.5)
     geo, _ = _fuse(gms, gpan, tmp_path / "geo.tif")
     plain, tags = _fuse(ms, pan, tmp_path / "plain.tif")
     by_pixels, _ = _fuse(gms, gpan, tmp_path / "pixels.tif", "--align", "pixels", "--ms-phase", "corner")
-    m = 8  # away from the edges, where the resampling's borders differ
+    m = 8
     core = (slice(None), slice(m, -m), slice(m, -m))
-    assert np.abs(plain - geo)[core].mean() < 0.005 * SCALE, np.abs(plain - geo)[core].mean()
-    assert np.abs(by_pixels - geo)[core].max() <= 1.0
+    assert np.abs(plain - geo).max() <= 1.0, np.abs(plain - geo).max()
+    assert np.abs(by_pixels - geo).max() <= 1.0
     assert tags["PANSHARP_MS_PHASE"].startswith("1.")
     # told the wrong phase, the same arrays fuse further from the georeferenced result
     wrong, _ = _fuse(ms, pan, tmp_path / "wrong.tif", "--ms-phase", "center")
@@ -152,3 +155,38 @@ def test_reduced_tiles_of_a_placed_pair_keep_the_ms_as_delivered_and_degrade_the
                               / SCALE)[None]
         want = a_sr_on(hr, (mtf.pan_sigma(),), Grid(4, (1.5, 1.5)))[0].numpy()
         assert np.abs(red.read() - want).max() < 1e-5
+
+
+@pytest.mark.parametrize("phase", [(1.5, 1.5), (2.0, 2.0), (0.7, 2.6)])
+def test_an_ms_on_its_own_grid_fuses_closer_to_the_scene_than_resampled_onto_the_center_grid(tmp_path, phase):
+    """What issue 32 measured on real scenes (README, "Where the MS grid sits"), on a synthetic one
+    with its truth: a georeferenced MS off the pan's center grid, read on its own grid with the
+    phase in the physics (what pansharp does), against the same MS resampled onto the center
+    grid (GDAL cubic, what it did before): GS and interpolation both land closer to the HR scene."""
+    from rasterio.windows import Window
+
+    from pansharp_cli.io.pairing import SceneReader
+    from pansharp_cli.methods.classical import ClassicalOptions
+    from pansharp_cli.methods.fusers import fuse_whole
+    from pansharp_cli.metrics import indices
+    from pansharp_cli.physics.kernels import MTF
+
+    size, r = 256, 4
+    x = synthetic_hrms(size, seed=3, bands=4)
+    gms, gpan = _scene(tmp_path / "geo", phase, georef=True)
+    own = pair_registered(gms, gpan)
+    assert own.lr_phase == phase and own.ms_offset == (0, 0)
+    mtf = MTF(ratio=r, gains=(0.3,), pan_gain=0.3)
+    m = 12  # away from the edges, where GDAL's resampling leaves nodata
+    errors = {}
+    for name, pair in (("own", own), ("resampled", own.on_center_grid())):
+        with SceneReader(pair) as rd:
+            ms, mv = rd.read_ms(Window(0, 0, size // r, size // r))
+            pan, pv = rd.read_pan(Window(0, 0, size, size))
+        ms, mv = np.nan_to_num(ms), mv | True  # the resampling's border: scored away from it
+        for method in ("interp", "gs"):
+            fused, _ = fuse_whole(ms, mv, pan, pv, pair.grid, ClassicalOptions(method=method), mtf)
+            f = torch.from_numpy(fused[0].numpy()[:, m:-m, m:-m]).double()[None]
+            errors[name, method] = float(indices.ergas(f, torch.from_numpy(x[:, m:-m, m:-m]).double()[None], r))
+    for method in ("interp", "gs"):
+        assert errors["own", method] < 0.97 * errors["resampled", method], errors

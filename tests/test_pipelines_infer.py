@@ -19,10 +19,14 @@ from pansharp_cli.experiments.synthetic import write_synthetic_scene
 from conftest import PAN_T, make_pair
 
 
-@pytest.fixture
-def scene(tmp_path):
+@pytest.fixture(params=[None, "0.7,2.3", "corner"], ids=["center", "phase-0.7-2.3", "corner"])
+def scene(tmp_path, request):
+    """The synthetic pair, and the same files placed by their pixel grids at an arbitrary
+    sub-pixel phase and at the corner phase (read on the MS's own grid: issue 32)."""
     files = write_synthetic_scene(tmp_path / "sn", size=96, seed=4, key="s")
-    return pair_scene(files["ms"], files["pan"])
+    if request.param is None:
+        return pair_scene(files["ms"], files["pan"])
+    return pair_scene(files["ms"], files["pan"], align="pixels", ms_phase=request.param)
 
 
 OPTIONS = [ClassicalOptions(method="interp"), ClassicalOptions(method="brovey", srf="regress"),
@@ -36,7 +40,7 @@ def test_windowed_equals_whole_image(scene, tmp_path, opts):
     with SceneReader(scene) as r:
         ms, mv = r.read_ms(Window(0, 0, 24, 24))
         pan, pv = r.read_pan(Window(0, 0, 96, 96))
-    whole, _ = fuse_whole(ms, mv, pan, pv, 4, opts, mtf)
+    whole, _ = fuse_whole(ms, mv, pan, pv, scene.grid, opts, mtf)
     expected = scene.ms_radiometry.to_dn(whole[0].numpy())
     for window in (32, 48, 1024):
         out = tmp_path / f"w{window}.tif"
@@ -118,7 +122,8 @@ def test_real_pair_fuses_onto_the_pan_grid(shared_data, tmp_path):
     assert rep.invalid_pixels == 0
 
 
-def test_model_windowed_equals_whole_image(tmp_path):
+@pytest.mark.parametrize("phase", [None, "0.7,2.3"])
+def test_model_windowed_equals_whole_image(tmp_path, phase):
     # A (randomly initialised) PanNet through the windowed path: same values as one whole pass,
     # to 1e-5 in [0, 1] units, everywhere including window borders.
     import torch
@@ -130,14 +135,14 @@ def test_model_windowed_equals_whole_image(tmp_path):
     write_synthetic_scene(tmp_path / "sn", size=192, seed=5, key="m")
     prepare(tmp_path / "sn", tmp_path / "tiles", PrepareOptions(size=0, test_fraction=0))
     t = tmp_path / "tiles" / "m"
-    pair = pair_scene(t / "lrms.tif", t / "pan.tif")
+    pair = pair_scene(t / "lrms.tif", t / "pan.tif", **({} if phase is None else {"align": "pixels", "ms_phase": phase}))
     torch.manual_seed(0)
     fuser = ModelFuser(PanNet(PanNetConfig(bands=4, highpass=9)), {"id": "random-init"})
     mtf = MTF(ratio=4)
     with SceneReader(pair) as r:
         ms, mv = r.read_ms(Window(0, 0, 48, 48))
         pan, pv = r.read_pan(Window(0, 0, 192, 192))
-    whole, _ = fuse_whole(ms, mv, pan, pv, 4, fuser, mtf)
+    whole, _ = fuse_whole(ms, mv, pan, pv, pair.grid, fuser, mtf)
     expected = np.clip(whole[0].numpy(), 0, 1)
     for window, batch in ((64, 1), (96, 1), (64, 3)):
         out = tmp_path / f"m{window}_{batch}.tif"

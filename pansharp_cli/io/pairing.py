@@ -3,12 +3,14 @@ a pair (what every job reads a scene through).
 
 Conventions:
 
-* **Grids.** The LR-MS grid is derived from the pan grid: LR pixel ``i`` is centred on pan
-  pixel ``r·i`` (the decimation convention of :mod:`physics.operators`), so its geotransform is
-  ``pan.transform · translate(−(r−1)/2) · scale(r)``. An MS on exactly that grid (or an integer
-  LR-pixel offset from it) is read directly; any other MS is resampled onto it by its
-  geotransform (GDAL cubic), provided the CRS is the same and the inferred ratio is within
-  :data:`RATIO_TOLERANCE` of an integer.
+* **Grids.** The LR grid is derived from the pan grid (:mod:`tiling.grid`): on its ``center``
+  phase LR pixel ``i`` is centred on pan pixel ``r·i``, so its geotransform is
+  ``pan.transform · translate(−(r−1)/2) · scale(r)``. An MS at the pan's scale covering that
+  grid is read on **its own grid**, not resampled: an integer offset into the file, the fraction
+  left as the grid's phase ``lr_phase`` (pan px; +1.5 for a corner-aligned delivery at ratio 4),
+  which the physics takes (:meth:`ScenePair.grid`); so is a pair placed by its pixel grids
+  (:func:`place_at`). Any other MS is resampled onto the center grid by its geotransform (GDAL
+  cubic), if the CRS is the same and the ratio within :data:`RATIO_TOLERANCE` of an integer.
 * **Validity.** A pixel is invalid where any band equals the file's nodata, is NaN, or lies
   outside the MS coverage after alignment.
 """
@@ -31,6 +33,7 @@ from .rasters import (DN_MIN_BITS, Radiometry, check_dtype, is_georeferenced, op
                       read_window)
 from ..choices import ALIGN_MODES
 from ..errors import PansharpError, UsageError, first_line
+from ..tiling.grid import Grid
 from ..tiling.windows import iter_blocks
 
 
@@ -62,8 +65,22 @@ class ScenePair:
     ms_block: int = 1  # > 1: the MS is read in blocks of ms_block² pixels (--ms-block)
     align: str = "geo"  # "pixels": aligned by the pixel grids alone, the MS's georeferencing ignored (--align)
     ms_phase: tuple[float, float] = (0.0, 0.0)  # pan pixels: where the MS file's pixel (0, 0) is centred (tiling.grid)
-    ms_transform: Affine | None = None  # the MS's grid on the pan's when it is read by its phase (no georeferencing)
+    ms_transform: Affine | None = None  # the MS's own grid on the pan's when it is read on it (lr_phase ≠ 0)
     ms_phase_known: bool = True  # False: placed by the pixel grids, the phase still to estimate (physics.registration)
+    lr_phase: tuple[float, float] = (0.0, 0.0)  # pan pixels: the phase of the LR grid SceneReader reads the MS on
+
+    def on_center_grid(self) -> ScenePair:
+        """This pair with its MS read resampled onto the pan's center grid (GDAL cubic), for
+        what takes the center grid alone (``prepare``'s full-resolution tiles)."""
+        from dataclasses import replace
+
+        return self if not any(self.lr_phase) else replace(self, ms_offset=None, lr_phase=(0.0, 0.0))
+
+    @property
+    def grid(self):
+        """The LR grid the MS is read on (:class:`tiling.grid.Grid`): the MS file's own grid,
+        ``lr_phase`` off the center grid, or the center grid when it is resampled onto it."""
+        return Grid(self.ratio, self.lr_phase)
 
     def describe(self) -> dict:
         """Plain-JSON summary for metadata and manifests."""
@@ -183,8 +200,6 @@ def _ratio_by_shape(pan: tuple[int, int], ms: tuple[int, int]) -> int | None:
 def lr_grid_transform(pan_transform: Affine, ratio: int) -> Affine:
     """Geotransform of the LR grid whose pixel ``i`` is centred on pan pixel ``r·i`` (the grid
     every job reads the MS on: :meth:`tiling.grid.Grid.lr_transform` at the ``center`` phase)."""
-    from ..tiling.grid import Grid
-
     return Grid(ratio).lr_transform(pan_transform)
 
 
@@ -288,6 +303,7 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
                 f"{'the integer ' + str(r) if ratio is None else 'the requested ratio ' + str(r)}")
         h, w = math.ceil(H / r), math.ceil(W / r)
         offset: tuple[int, int] | None
+        lr_phase, own_t = (0.0, 0.0), None
         if align == "pixels":
             if (ms.height, ms.width) != (h, w):
                 raise PansharpError(f"{both}: MS is {ms.height}x{ms.width}, expected {h}x{w} for a {H}x{W} pan at "
@@ -314,9 +330,15 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
             same_scale = (math.isclose(ms.transform.a, lr_t.a, rel_tol=1e-6)
                           and math.isclose(ms.transform.e, lr_t.e, rel_tol=1e-6))
             on_grid = (abs(col - round(col)) < ALIGN_TOLERANCE and abs(row - round(row)) < ALIGN_TOLERANCE)
-            inside = (round(row) >= 0 and round(col) >= 0 and round(row) + h <= ms.height
-                      and round(col) + w <= ms.width)
-            offset = (round(row), round(col)) if same_scale and on_grid and inside else None
+            # the file's first row read: the nearest whole offset, else the other neighbour, if inside
+            first = [next((k for k in ((round(v),) if on_grid else (round(v), math.floor(v), math.ceil(v)))
+                           if 0 <= k and k + n <= size), None) for v, n, size in ((row, h, ms.height), (col, w, ms.width))]
+            offset = (first[0], first[1]) if same_scale and None not in first else None
+            if offset is not None and not on_grid:  # its own grid, off the pan's center grid: the phase in the physics
+                lr_phase = (round(r * (offset[0] - row), 6), round(r * (offset[1] - col), 6))  # to float noise
+                own_t = Grid(r, lr_phase).lr_transform(pan.transform)
+                notes.append(f"MS read on its own grid, not resampled: its pixel centres lie ({lr_phase[0]:+.2f}, "
+                             f"{lr_phase[1]:+.2f}) pan px from the pan's center grid (the phase the physics takes)")
             if offset is None:
                 notes.append("MS resampled onto the LR grid derived from the pan (GDAL cubic): "
                              f"ratio {rx:.4f} x {ry:.4f}, offset ({row:+.3f}, {col:+.3f}) MS pixels")
@@ -349,7 +371,7 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
         desc = tuple(ms.descriptions[b - 1] for b in bidx) if bidx else tuple(ms.descriptions)
         pair = ScenePair(ms_path, pan_path, r, (H, W), (h, w), n_bands, crs, pan_t, lr_t, geo_ms,
                          offset, ms_rad, pan_rad, desc, notes, tuple(bidx) if bidx else None, ms.count, ms_block,
-                         align)
+                         align, ms_transform=own_t, lr_phase=lr_phase)
     if align == "pixels" or not geo_ms:  # the pixel grids say nothing of the phase: --ms-phase, or unknown
         if given_phase is not None:
             return place_at(pair, given_phase, "from --ms-phase")
@@ -362,22 +384,20 @@ def pair_scene(ms_path: Path, pan_path: Path, ratio: int | None = None, scale: f
 def place_at(pair: ScenePair, phase: tuple[float, float], how: str) -> ScenePair:
     """``pair`` with its MS grid at ``phase`` (pan pixels, :mod:`tiling.grid`), for a pair placed
     by its pixel grids (no georeferencing, or ``--align pixels``); ``how`` says where the phase
-    comes from, in the note. An MS off the ``center`` grid is read resampled onto it
-    (:class:`SceneReader`, GDAL cubic), as a georeferenced MS off the grid is."""
+    comes from, in the note. The MS is read on its own grid (``lr_phase = phase``), not
+    resampled: the physics takes the phase."""
     from dataclasses import replace
 
-    from ..tiling.grid import Grid, describe_phase
+    from ..tiling.grid import describe_phase
 
     r = pair.ratio
     phase = (float(phase[0]), float(phase[1]))
     notes = list(pair.notes)
     notes.append(f"MS grid phase {describe_phase(phase, r)}: MS pixel (0, 0) centred there on the pan, {how}"
-                 + ("; the MS is resampled onto the center grid (GDAL cubic)" if any(phase) else ""))
-    if not any(phase):
-        return replace(pair, notes=notes, ms_phase=phase, ms_phase_known=True)
+                 + ("; the MS is read on its own grid, not resampled" if any(phase) else ""))
     base = pair.pan_transform if pair.pan_transform is not None else Affine.identity()
-    return replace(pair, notes=notes, ms_phase=phase, ms_phase_known=True, ms_offset=None,
-                   ms_transform=Grid(r, phase).lr_transform(base))
+    return replace(pair, notes=notes, ms_phase=phase, ms_phase_known=True, lr_phase=phase,
+                   ms_transform=Grid(r, phase).lr_transform(base) if any(phase) else None)
 
 
 class SceneReader:
@@ -395,7 +415,7 @@ class SceneReader:
         if pair.ms_offset is None:
             h, w = pair.lr_shape
             placed = {}  # an MS placed by its phase: its grid and the LR grid on the pan's (or on pixel units)
-            if pair.ms_transform is not None:
+            if pair.ms_transform is not None and (pair.align == "pixels" or not pair.georeferenced):
                 base = pair.pan_transform if pair.pan_transform is not None else Affine.identity()
                 placed = dict(src_transform=pair.ms_transform, src_crs=pair.crs)
                 lr_t = lr_grid_transform(base, pair.ratio)

@@ -351,12 +351,13 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     if not tiles:
         raise PansharpError(f"{first.pan_path}: no {side}×{side} window with at most {MAX_INVALID:.0%} nodata to learn "
                             "from (a smaller --adapt-tile finds room between the holes)")
-    srfs = [spectral.srf_for_tiles(opts.srf, bands, [t for t in tiles if t["scene"] == k] or tiles, mk, opts.srf_weights)
+    srfs = [spectral.srf_for_tiles(opts.srf, bands, [t for t in tiles if t["scene"] == k] or tiles, mk, opts.srf_weights,
+                                   pairs[k].grid)
             for k, mk in enumerate(mtfs)]
     srf = srfs[0]
     gains = [opts.gain * input_level / level for level in levels]  # the Poisson gain at the network's level
-    phys = [TrainPhysics(ratio, mk.ms_kernel(bands), mk.pan_kernel(), sk.float(), mk.padding, g, g > 0).to(dev)
-            for mk, sk, g in zip(mtfs, srfs, gains, strict=True)]
+    phys = [TrainPhysics.on_grid(mk, bands, sk.float(), p.grid, g, g > 0).to(dev)  # each MS on its own grid
+            for p, mk, sk, g in zip(pairs, mtfs, srfs, gains, strict=True)]
     gain = gains[0]
     loss = build_loss("gdd", opts.group, opts.range_fraction, bands=bands)
     if opts.balance > 0 and bands > 1:

@@ -31,6 +31,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..physics import operators as physics, spectral
+from ..tiling.grid import Grid
 from ..transforms.groups import Group, warp
 
 SURE_TAU = 0.01
@@ -41,7 +42,9 @@ class TrainPhysics:
     """The known forward model during training: MTF kernels, ratio, SRF and noise.
 
     ``srf`` is a ``(C,)`` tensor (``average``/``fixed``/``regress``) or an ``nn.Parameter``
-    (``joint``, learned with the network).
+    (``joint``, learned with the network). ``grid`` is the MS's LR grid (:mod:`tiling.grid`;
+    None: the center grid); off it, the kernels are the Gaussians shifted by the phase's
+    fraction (:meth:`on_grid` builds them) and ``A`` samples at the grid's whole-pixel centres.
     """
 
     ratio: int
@@ -51,15 +54,37 @@ class TrainPhysics:
     padding: str = "reflect"
     gain: float = 0.0
     noisy: bool = False
+    grid: Grid | None = None
+
+    @staticmethod
+    def on_grid(mtf, bands: int, srf: torch.Tensor, grid: Grid, gain: float = 0.0, noisy: bool = False) -> TrainPhysics:
+        """The physics of an MTF (:class:`kernels.MTF`) on ``grid``: its Gaussians shifted by the
+        phase's fraction (:func:`kernels.shifted_gaussian`), so ``A`` is :func:`operators.a_sr_on`."""
+        from ..physics.kernels import shifted_gaussian
+
+        _, frac = grid.split()
+        return TrainPhysics(grid.ratio, shifted_gaussian(mtf.ms_sigmas(bands), frac),
+                            shifted_gaussian((mtf.pan_sigma(),), frac), srf, mtf.padding, gain, noisy,
+                            grid if any(grid.phase) else None)
 
     def to(self, device: torch.device | str, dtype: torch.dtype = torch.float32) -> TrainPhysics:
         srf = self.srf if isinstance(self.srf, nn.Parameter) else self.srf.to(device, dtype)
         return TrainPhysics(self.ratio, self.ms_kernel.to(device, dtype), self.pan_kernel.to(device, dtype),
-                            srf, self.padding, self.gain, self.noisy)
+                            srf, self.padding, self.gain, self.noisy, self.grid)
+
+    @property
+    def phase(self) -> tuple[float, float]:
+        """The MS grid's phase, pan pixels (``(0, 0)``: the center grid)."""
+        return self.grid.phase if self.grid is not None else (0.0, 0.0)
+
+    def _degrade(self, x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+        if self.grid is None:
+            return physics.a_sr(x, kernel, self.ratio, self.padding)
+        return self.grid.sample_centres(physics.blur(x, kernel, self.padding))
 
     def A(self, x: torch.Tensor) -> torch.Tensor:
         """``A_SR``: ``(B, C, H, W)`` → ``(B, C, h, w)``."""
-        return physics.a_sr(x, self.ms_kernel, self.ratio, self.padding)
+        return self._degrade(x, self.ms_kernel)
 
     def R(self, x: torch.Tensor) -> torch.Tensor:
         """``R_pan``: ``(B, C, H, W)`` → ``(B, 1, H, W)``."""
@@ -67,7 +92,7 @@ class TrainPhysics:
 
     def degrade_pan(self, pan: torch.Tensor) -> torch.Tensor:
         """The pan through its own MTF and decimation: ``(B, 1, H, W)`` → ``(B, 1, h, w)``."""
-        return physics.a_sr(pan, self.pan_kernel, self.ratio, self.padding)
+        return self._degrade(pan, self.pan_kernel)
 
     def noise(self, y: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """η: Poisson noise of the data's gain when the data are noisy, else identity."""
@@ -230,10 +255,8 @@ class BandBalanceLoss(Loss):
         self.weight, self.floor = weight, floor
 
     def forward(self, ctx: LossContext) -> dict[str, torch.Tensor]:
-        from ..physics.resample import upsample
-
         x = ctx.x_hat
-        up = upsample(ctx.ms, ctx.physics.ratio, "bicubic", size=tuple(x.shape[-2:]))
+        up = Grid(ctx.physics.ratio, ctx.physics.phase).upsample(ctx.ms, "bicubic", size=tuple(x.shape[-2:]))
         g = torch.log(x.clamp_min(self.floor)) - torch.log(up.clamp_min(self.floor))
         return {"balance": self.weight * g.var(dim=1, unbiased=False).mean()}
 

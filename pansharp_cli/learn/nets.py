@@ -2,7 +2,7 @@
 
 ``x̂ = up(y_ms) + g([hp(pan), up(hp(y_ms))])`` where ``g`` is conv3×3 → ReLU → residual blocks
 (conv-ReLU-conv + skip) → conv3×3 to C bands, ``hp(z) = z − box_k(z)`` and ``up`` is
-:func:`resample.upsample` (bicubic, intensities kept; not the adjoint of decimation).
+:meth:`tiling.grid.Grid.upsample` at the MS grid's phase (bicubic, intensities kept; not the adjoint of decimation).
 
 Shapes: ``ms`` ``(B, C, h, w)``, ``pan`` ``(B, 1, H, W)`` with ``H ≤ r·h``; output ``(B, C, H, W)``.
 Fully convolutional: any tile size works. The high-pass box is ``k`` pan pixels (the paper's
@@ -18,7 +18,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..errors import PansharpError, check_shape
-from ..physics.resample import upsample
+from ..tiling.grid import Grid
 from ..tiling.windows import spans, with_halo
 from .precision import memory_format
 
@@ -107,8 +107,10 @@ class PanNet(nn.Module):
         self.tail = nn.Conv2d(n, c, 3, padding=1)
 
     def forward(self, ms: torch.Tensor, pan: torch.Tensor,
-                core: tuple[slice, slice] | None = None) -> torch.Tensor:
-        """``core``: (row, col) slices of the pan grid whose output is wanted (e.g. a window's
+                core: tuple[slice, slice] | None = None, phase: tuple[float, float] | None = None) -> torch.Tensor:
+        """``phase``: the phase of the LR grid ``ms`` is on (pan pixels, :mod:`tiling.grid`; None:
+        the center grid), where the interpolation puts its pixels: a property of the data, not of
+        the weights. ``core``: (row, col) slices of the pan grid whose output is wanted (e.g. a window's
         core inside its halo); the output is then ``(B, C, rows, cols)``. The high-pass boxes and
         the interpolation see the whole input; the convolutions run on the core plus their own
         receptive field only (``2 + 2·blocks`` pixels, clipped to the input, where zero padding
@@ -118,8 +120,9 @@ class PanNet(nn.Module):
         check_shape(ms, ["B", cfg.bands, "h", "w"], "ms")
         check_shape(pan, [ms.shape[0], 1, "H", "W"], "pan")
         size = tuple(pan.shape[-2:])
-        up = upsample(ms, cfg.ratio, cfg.upsample, size=size)
-        hp_ms = upsample(box_highpass(ms, cfg.highpass_lr), cfg.ratio, cfg.upsample, size=size)
+        grid = Grid(cfg.ratio, (0.0, 0.0) if phase is None else tuple(phase))
+        up = grid.upsample(ms, cfg.upsample, size=size)
+        hp_ms = grid.upsample(box_highpass(ms, cfg.highpass_lr), cfg.upsample, size=size)
         z = torch.cat([box_highpass(pan, cfg.highpass), hp_ms], 1)
         if core is not None:
             (y0, y1, _), (x0, x1, _) = (sl.indices(n) for sl, n in zip(core, size))

@@ -3,7 +3,9 @@ method (:class:`ClassicalFuser`) and a network (:class:`ModelFuser`, learnt befo
 scene by ``--adapt``), and the factories that make one for a scene (:data:`MakeFuser`).
 
 Shapes: a window's tensors are ``(B, C, h, w)`` MS on its LR grid and ``(B, 1, H, W)`` pan,
-``H = ratio·h``; a fuser returns ``(B, C, H, W)`` in [0, 1] units.
+``H = ratio·h``; a fuser returns ``(B, C, H, W)`` in [0, 1] units. The LR grid is a
+:class:`tiling.grid.Grid`: the ratio and the phase the MS is read at (``ScenePair.grid``); an
+integer ratio means the center grid.
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTF, MTFSettings
 from ..learn.precision import arithmetic, check as check_precision
 from ..io.pairing import ScenePair
-from ..physics.resample import upsample
 from ..tiling.grid import Grid
 
 
@@ -40,6 +41,7 @@ class WindowTensors:
     ms_valid: torch.Tensor  # (h, w) bool
     pan_valid: torch.Tensor  # (H, W) bool
     pan_smooth: torch.Tensor | None = None
+    grid: Grid | None = None  # the MS's LR grid (None: the center grid)
 
 
 def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
@@ -49,41 +51,48 @@ def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
     return F.max_pool2d(bad[None, None].float(), 2 * radius + 1, stride=1, padding=radius)[0, 0] > 0
 
 
+def as_grid(grid: Grid | int) -> Grid:
+    """A :class:`Grid`; an integer ratio is its center grid."""
+    return grid if isinstance(grid, Grid) else Grid(int(grid))
+
+
 def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-                    ratio: int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0)) -> WindowTensors:
+                    grid: Grid | int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0)) -> WindowTensors:
     """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs.
 
     The ``valid`` mask covers every pixel the method reads, ``support = (ms, pan)``: on the MS,
-    ``None`` means the bicubic taps (pan pixel ``j`` reads LR pixels ``⌊j/r⌋ − 1 … ⌊j/r⌋ + 2``),
-    an integer that no invalid LR pixel (covering pan pixels ``r·i … r·i + r − 1``) lies
-    within that many pan pixels; on the pan, that no invalid pan pixel lies within ``pan``
+    ``None`` means the bicubic taps at the grid's phase (:meth:`Grid.upsampled_mask`; at the
+    center phase pan pixel ``j`` reads LR pixels ``⌊j/r⌋ − 1 … ⌊j/r⌋ + 2``), an integer that no
+    invalid LR pixel (covering pan pixels ``r·i + p … r·i + p + r − 1``) lies within that many pan
+    pixels; on the pan, that no invalid pan pixel lies within ``pan``
     pixels. A fuser's support stays within its halo, so windowed masks equal whole-image ones.
     """
     ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
     pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
     H, W = pan_t.shape[-2:]
-    ms_up = upsample(ms_t, ratio, opts.upsample, size=(H, W))
-    bad_up = Grid(ratio).upsampled_mask(~torch.from_numpy(ms_valid), (H, W), taps=support[0] is None)
+    grid = as_grid(grid)
+    ms_up = grid.upsample(ms_t, opts.upsample, size=(H, W))
+    bad_up = grid.upsampled_mask(~torch.from_numpy(ms_valid), (H, W), taps=support[0] is None)
     if support[0] is not None:
         bad_up = _dilate(bad_up, support[0])
     pan_ok = torch.from_numpy(pan_valid)
     valid = ~(bad_up | _dilate(~pan_ok, support[1]))
     ps = classical.box_smooth(pan_t, opts.hcs_smooth) if opts.needs_smooth_pan else None
-    return WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps)
+    return WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps, grid)
 
 
-def accumulate(m: Moments, t: WindowTensors, mtf: MTF, ratio: int,
+def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
                inner: tuple[slice, slice], inner_lr: tuple[slice, slice]) -> None:
     """Add the core region of one window to the scene moments.
 
     LR pixels count for the regression only where the MS is valid and the pan's MTF footprint
-    holds no invalid pan pixel.
+    holds no invalid pan pixel; the pan is degraded at the MS grid's centres (``grid``).
     """
     rs, cs = inner
     lrs, lcs = inner_lr
-    kernel = mtf.pan_kernel()
-    pan_lr = physics.a_sr(t.pan, kernel, ratio, mtf.padding)
-    pan_bad_lr = physics.a_sr((~t.pan_valid).float()[None, None], kernel, ratio, mtf.padding)[0, 0]
+    grid, sigma = as_grid(grid), (mtf.pan_sigma(),)
+    pan_lr = physics.a_sr_on(t.pan, sigma, grid, mtf.padding)
+    pan_bad_lr = physics.a_sr_on((~t.pan_valid).float()[None, None], sigma, grid, mtf.padding)[0, 0]
     valid_lr = t.ms_valid & physics.valid_after_blur(pan_bad_lr)
     m.add(t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
           t.ms_lr[0][:, lrs, lcs], pan_lr[0][:, lrs, lcs], valid_lr[lrs, lcs],
@@ -158,7 +167,8 @@ class ModelFuser:
         then skip the rest of the halo (:meth:`nets.PanNet.forward`'s ``core``)."""
         g = self.gain
         with torch.no_grad(), arithmetic(self.precision, self.device):
-            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g, inner).float().cpu()
+            phase = t.grid.phase if t.grid is not None else None
+            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g, inner, phase=phase).float().cpu()
         return out if g == 1.0 else out / g
 
     def tags(self) -> dict[str, str]:
@@ -186,18 +196,20 @@ Fuser = ClassicalFuser | ModelFuser
 
 
 def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-               ratio: int, fuser: Fuser | ClassicalOptions, mtf: MTF) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fuse a whole image held in memory (the reference the windowed path must equal).
+               grid: Grid | int, fuser: Fuser | ClassicalOptions, mtf: MTF) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fuse a whole image held in memory (the reference the windowed path must equal); ``grid``
+    the MS's LR grid (an integer ratio: the center grid).
 
     Returns ``(fused (1, C, H, W), valid (H, W))``.
     """
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)
-    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, ratio, fuser.opts, fuser.support(ratio))
+    grid = as_grid(grid)
+    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, grid, fuser.opts, fuser.support(grid.ratio))
     m = None
     if fuser.needs_stats:
         m = Moments(ms_lr.shape[0])
-        accumulate(m, t, mtf, ratio, (slice(None), slice(None)), (slice(None), slice(None)))
+        accumulate(m, t, mtf, grid, (slice(None), slice(None)), (slice(None), slice(None)))
     fuser.fit(m, ms_lr.shape[0])
     return fuser.apply(t), t.valid
 

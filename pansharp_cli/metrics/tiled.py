@@ -11,10 +11,8 @@ computation (:mod:`metrics.indices`, :mod:`metrics.fullres`, :mod:`metrics.q2n`)
 any tile size; memory depends on the tile, not the scene.
 
 Two passes: the first chooses each band's reprojection phase from the MS and the pan alone;
-the second computes everything else.
-
-Sources (:mod:`metrics.sources`) give ``(C, h, w)`` float64 on [0, 1] and a validity mask for any
-window inside them; invalid pixels hold 0.
+the second computes everything else. Sources (:mod:`metrics.sources`) give ``(C, h, w)``
+float64 on [0, 1] and a validity mask for any window inside them; invalid pixels hold 0.
 """
 
 from __future__ import annotations
@@ -32,6 +30,7 @@ from ..errors import PansharpError
 from ..physics.operators import blur_valid, valid_after_blur
 from .q2n import padded_bands, q2n_blocks
 from .sources import Source, array_source, read_clipped, read_extended  # noqa: F401 (array_source: the API)
+from ..tiling.grid import Grid
 from ..tiling.windows import cells
 
 # The CSV's column order: the columns of earlier versions first (shell pipelines that cut by
@@ -87,8 +86,8 @@ class AssessConfig:
     the pan MTF (``P_LR`` for D_s). Blocks: ``q_block`` at the pan scale (UIQI, Q2n against a
     reference) and ``q_block // ratio`` at the MS scale (the standard QNR's MS blocks and
     Khan's Q2n, the area of the toolbox's 32-pixel blocks on its upsampled MS); R-Q2n on
-    ``q2n_block`` blocks of the MS (Scarpa & Ciotola's 32).
-    """
+    ``q2n_block`` blocks of the MS (Scarpa & Ciotola's 32). ``phase``: the MS grid's (:mod:`tiling.grid`), whose
+    fraction the kernels carry (:func:`kernels.shifted_gaussian`); decimation starts at its whole part."""
 
     ratio: int
     ms_kernel: torch.Tensor
@@ -98,6 +97,11 @@ class AssessConfig:
     q2n_block: int = 32
     phase_window: int = 4
     tile: int | None = None  # pan pixels; default from the band count
+    phase: tuple[float, float] = (0.0, 0.0)  # the MS grid's, pan pixels (the kernels carry its fraction)
+
+    @property
+    def whole(self) -> tuple[int, int]:  # the whole pan pixels of the phase: where decimation starts
+        return Grid(self.ratio, self.phase).split()[0]
 
     @property
     def lr_block(self) -> int:
@@ -106,7 +110,7 @@ class AssessConfig:
     def describe(self, bands: int) -> dict:
         r = self.ratio
         return {
-            "ratio": r, "padding": self.padding,
+            "ratio": r, "padding": self.padding, "ms_grid_phase": [round(float(v), 4) for v in self.phase],
             "q_block": self.q_block, "q_block_ms": self.lr_block, "q2n_block_reduced": self.q_block,
             "q2n_shift": "= block (non-overlapping)", "q2n_bands_padded_to": padded_bands(bands),
             "khan": {"q2n_block_ms": self.lr_block, "kernel_size": int(self.ms_kernel.shape[-1]),
@@ -224,7 +228,7 @@ class _TileData:
         blurred = blur_valid(torch.cat([self.pan, _t((~self.pan_valid).astype(np.float64))[:, None]], 1),
                              cfg.pan_kernel.double())
         nh, nw = t.u1 - t.u0 + 2 * M, t.v1 - t.v0 + 2 * M
-        lr = metrics_fr.decimate_at(blurred, r, [(0, 0), (0, 0)], nh, nw, P - r * M - kp)
+        lr = metrics_fr.decimate_at(blurred, r, [cfg.whole] * 2, nh, nw, P - r * M - kp)
         return lr[:, :1], self.ms_valid & valid_after_blur(lr[:, 1])
 
     @property
@@ -259,13 +263,16 @@ class _TileData:
 
     def degraded(self, cfg: AssessConfig, phases: list[tuple[int, int]], extra: int = 0
                  ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The fused image through the MS MTF at ``phases`` over the MS core (+ ``extra``), and
+        """The fused image through the MS MTF at ``phases`` (relative to the MS grid's start,
+        :attr:`AssessConfig.whole`) over the MS core (+ ``extra``), and
         where that is valid (every band's support valid, inside the MS, MS valid)."""
         k = cfg.ms_kernel.shape[-1] // 2
         c = self.fused.shape[1]
         blurred = self._fused_blurred
         n, m = self.t.u1 - self.t.u0 + extra, self.t.v1 - self.t.v0 + extra
-        out = metrics_fr.decimate_at(blurred, cfg.ratio, phases + phases, n, m, self.P - k)
+        wy, wx = cfg.whole
+        at = [(py + wy, px + wx) for py, px in phases]  # relative to the MS grid's whole-pixel start
+        out = metrics_fr.decimate_at(blurred, cfg.ratio, at + at, n, m, self.P - k)
         valid = valid_after_blur(out[:, c:]).all(1) & self.core_lr(self.ms_valid, extra)
         return out[:, :c], valid
 
@@ -285,7 +292,7 @@ def _phase_sums(d: _TileData, cfg: AssessConfig, sums: Sums) -> None:
     cnt = np.zeros((c, r, r))
     for py in range(r):
         for px in range(r):
-            lr = metrics_fr.decimate_at(blurred, r, [(py, px)] * (2 * c), n, m, d.P - k)
+            lr = metrics_fr.decimate_at(blurred, r, [(py + cfg.whole[0], px + cfg.whole[1])] * (2 * c), n, m, d.P - k)
             mask = d.core_lr(d.ms_valid, w - 1) & valid_after_blur(lr[:, c:]).all(1)
             if min(ms.shape[-2:]) < w:
                 continue

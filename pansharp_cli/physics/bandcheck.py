@@ -23,19 +23,21 @@ CONSTANT = 1e-6  # spread of values, [0, 1] units
 NEGATIVE = -0.2  # Pearson correlation with the pan at the MS scale
 
 
-def band_stats(windows, ratio: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def band_stats(windows, ratio: int, phase: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per band: (min, max, correlation with the pan averaged over each LR pixel's r×r footprint, :meth:`tiling.grid.Grid.box_means`) over valid pixels of
     ``windows`` (each ``(ms (C, h, w), ms_valid (h, w), pan (1, H, W), pan_valid (H, W))``,
     numpy arrays or CPU tensors, ``H ≈ r·h``). Returns three ``(C,)`` float64 arrays; the
-    correlation is NaN where a band or the pan has no spread. No torch: ``pansharp info`` runs it."""
+    correlation is NaN where a band or the pan has no spread; ``phase`` the MS grid's
+    (``ScenePair.lr_phase``). No torch: ``pansharp info`` runs it."""
     xs, ys = [], []
     for ms, mv, pan, pv in windows:
         ms, mv, pan, pv = (np.asarray(a) for a in (ms, mv, pan, pv))
-        # the pan over each LR pixel's footprint on the center grid the MS is read on (tiling.grid),
+        # the pan over each LR pixel's footprint on the grid the MS is read on (tiling.grid),
         # for the LR pixels whose whole footprint lies in the pan window
         ok = pv.astype(np.float64)
-        pan_lr, (i0, j0) = Grid(ratio).box_means(pan[0].astype(np.float64) * ok)
-        frac, _ = Grid(ratio).box_means(ok)
+        grid = Grid(ratio, phase)
+        pan_lr, (i0, j0) = grid.box_means(pan[0].astype(np.float64) * ok)
+        frac, _ = grid.box_means(ok)
         h, w = min(pan_lr.shape[0], ms.shape[-2] - i0), min(pan_lr.shape[1], ms.shape[-1] - j0)
         pan_lr, frac = pan_lr[:h, :w], frac[:h, :w]
         keep = mv[i0:i0 + h, j0:j0 + w] & (frac > 0.999)
@@ -61,7 +63,7 @@ def check_bands(pair, windows=None) -> list[str]:
     from ..io.pairing import sample_windows
 
     windows = sample_windows(pair) if windows is None else windows
-    lo, hi, corr = band_stats(windows, pair.ratio)
+    lo, hi, corr = band_stats(windows, pair.ratio, pair.lr_phase)
     file_bands = list(pair.ms_bands) if pair.ms_bands else list(range(1, pair.bands + 1))
     constant = [b for b, a, z in zip(file_bands, lo, hi, strict=True) if np.isfinite(a) and z - a < CONSTANT]
     if constant:

@@ -63,7 +63,7 @@ class MTFEstimate:
     fallback: str | None = None  # why the generic gains were used
     phase: tuple[float, float] = (0.0, 0.0)  # the MS grid's phase used (tiling.grid), pan pixels
     phase_estimated: bool = False  # True: ``phase`` was estimated with the blur
-    residual_at_center: float | None = None  # with the phase estimated: the fit's residual at phase (0, 0)
+    residual_at_center: float | None = None  # with the phase estimated: the fit's residual at the pair's read phase
 
     def describe_line(self) -> str:
         where = ""
@@ -322,11 +322,12 @@ def _files_key(pair) -> tuple:
 
 
 def estimate_pair(pair) -> MTFEstimate:
-    """:func:`estimate` on :func:`sample_windows` of a :class:`pairing.ScenePair`, once per pair
-    of files as they are (cached by their fingerprints and how they are read)."""
-    key = (*_files_key(pair), pair.ms_phase)
+    """:func:`estimate` on :func:`sample_windows` of a :class:`pairing.ScenePair`, at the phase
+    of the grid its MS is read on (``pair.lr_phase``), once per pair of files as they are (cached
+    by their fingerprints and how they are read)."""
+    key = (*_files_key(pair), pair.ms_phase, pair.lr_phase)
     if key not in _CACHE:
-        _CACHE[key] = estimate(sample_windows(pair), pair.ratio)
+        _CACHE[key] = estimate(sample_windows(pair), pair.ratio, pair.lr_phase)
     return _CACHE[key]
 
 
@@ -338,15 +339,15 @@ def estimate_phase(pair) -> MTFEstimate:
     phase searched, on :func:`sample_windows` (a pair placed by its pixel grids read on the file's
     own grid, as :func:`io.pairing.pair_scene` makes it before placing it; a georeferenced one on
     the grid its georeferencing gives, for :func:`physics.registration.register`'s check); ``residual_at_center`` is the fit
-    at phase (0, 0), for the note. Once per pair of files (cached as :func:`estimate_pair`)."""
+    at the phase the pair is read with (``pair.lr_phase``; (0, 0) for a pair not yet placed), for the note. Once per pair of files (cached as :func:`estimate_pair`)."""
     from dataclasses import replace
 
-    key = _files_key(pair)
+    key = (*_files_key(pair), pair.lr_phase)
     if key not in _PHASES:
         windows = sample_windows(pair)
         found = estimate(windows, pair.ratio, None)
         if found.fallback is None:
-            at_center = estimate(windows, pair.ratio, (0.0, 0.0))
-            found = replace(found, residual_at_center=at_center.residual)
+            as_read = estimate(windows, pair.ratio, pair.lr_phase)
+            found = replace(found, residual_at_center=as_read.residual)
         _PHASES[key] = found
     return _PHASES[key]

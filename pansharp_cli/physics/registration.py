@@ -26,8 +26,8 @@ def register(pair: ScenePair, check: bool = True) -> ScenePair:
     ``--ms-phase`` given), else at the phase estimated from the pair (module docstring).
 
     With ``check``, a georeferenced pair is also checked against its content: where the phase
-    estimated on the grid its georeferencing gives lies more than :data:`GEOREF_DOUBT` pan pixels
-    from (0, 0) and fits at least twice as well, a note says so (the georeferencing is kept)."""
+    lies more than :data:`GEOREF_DOUBT` pan pixels from the one its georeferencing gives
+    (``pair.lr_phase``) and fits at least twice as well, a note says so (the georeferencing is kept)."""
     from dataclasses import replace
 
     if pair.ms_phase_known and not (check and pair.georeferenced and pair.align == "geo"):
@@ -36,10 +36,11 @@ def register(pair: ScenePair, check: bool = True) -> ScenePair:
 
     if pair.ms_phase_known:
         est = estimate_phase(pair)
-        off = max(abs(p) for p in est.phase)
+        off = max(abs(p - q) for p, q in zip(est.phase, pair.lr_phase))
         if (est.fallback is None and est.residual_at_center is not None and off > GEOREF_DOUBT
                 and est.residual <= est.residual_at_center / 2):
-            note = (f"the pair's content places the MS ({est.phase[0]:+.2f}, {est.phase[1]:+.2f}) pan px from where its "
+            dy, dx = (p - q for p, q in zip(est.phase, pair.lr_phase))
+            note = (f"the pair's content places the MS ({dy:+.2f}, {dx:+.2f}) pan px from where its "
                     f"georeferencing puts it (fit residual {est.residual:.3f} there, {est.residual_at_center:.3f} as "
                     "georeferenced): the georeferencing may not register the pair; --align pixels places it by its "
                     "content")

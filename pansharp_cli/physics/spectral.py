@@ -149,7 +149,8 @@ def srf_regress(ms_lr: torch.Tensor, pan_lr: torch.Tensor, mask: torch.Tensor | 
     return srf_from_sums(*srf_sums(x, y))[0]
 
 
-def srf_for_tiles(mode: str, bands: int, tiles, mtf, weights: tuple[float, ...] | None = None) -> torch.Tensor:
+def srf_for_tiles(mode: str, bands: int, tiles, mtf, weights: tuple[float, ...] | None = None,
+                  grid=None) -> torch.Tensor:
     """The SRF a training run or an adaptation learns with, ``(C,)`` float64.
 
     Args:
@@ -161,8 +162,11 @@ def srf_for_tiles(mode: str, bands: int, tiles, mtf, weights: tuple[float, ...] 
             pixel then counts where its MS is valid and the pan kernel's footprint is
             (:func:`operators.valid_after_blur`).
         mtf: a :class:`kernels.MTF` (its ratio, pan kernel and padding).
+        grid: the LR grid the tiles' MS is on (:class:`tiling.grid.Grid`; None: the center grid),
+            where the pan is degraded (:func:`operators.a_sr_on`).
     """
-    from .operators import a_sr, valid_after_blur
+    from .operators import a_sr_on, valid_after_blur
+    from ..tiling.grid import Grid
 
     if mode == "fixed":
         return srf_fixed(list(weights or ()), bands)
@@ -170,13 +174,14 @@ def srf_for_tiles(mode: str, bands: int, tiles, mtf, weights: tuple[float, ...] 
         return srf_average(bands)
     if mode != "regress":
         raise PansharpError(f"unknown SRF mode {mode!r}")
-    kernel = mtf.pan_kernel().double()
+    grid = grid if grid is not None else Grid(mtf.ratio)
+    sigma = (mtf.pan_sigma(),)
 
     def sample(t: dict) -> tuple[torch.Tensor, torch.Tensor]:
         x = t["ms"].reshape(bands, -1)
-        y = a_sr(t["pan"][None].double(), kernel, mtf.ratio, mtf.padding).reshape(-1)
+        y = a_sr_on(t["pan"][None].double(), sigma, grid, mtf.padding).reshape(-1)
         if "ms_valid" in t:
-            pan_bad = a_sr(1.0 - t["pan_valid"][None].double(), kernel, mtf.ratio, mtf.padding)[0]
+            pan_bad = a_sr_on(1.0 - t["pan_valid"][None].double(), sigma, grid, mtf.padding)[0]
             keep = ((t["ms_valid"] > 0) & valid_after_blur(pan_bad)).reshape(-1)
             x, y = x[:, keep], y[keep]
         return x, y

@@ -49,10 +49,11 @@ def _window(pair: ScenePair) -> tuple[Window, Window]:
 
 
 def band_weights(ms: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-                 ratio: int) -> dict:
+                 ratio: int, phase: tuple[float, float] = (0.0, 0.0)) -> dict:
     """Non-negative least squares of the pan's means over each LR pixel's ``ratio``² footprint
     (:meth:`tiling.grid.Grid.box_means`, centred on the LR pixel) on the MS bands plus a free
-    intercept (SRF weights are not negative), over the pixels valid in both.
+    intercept (SRF weights are not negative), over the pixels valid in both; ``phase`` the MS
+    grid's (``ScenePair.lr_phase``), where each footprint lies.
 
     ``ms`` ``(C, h, w)`` and ``pan`` ``(1, h·r, w·r)`` in [0, 1] units with their valid masks.
     Returns ``weights`` (C), ``intercept``, ``r2``, ``share`` (each band's weight times its mean,
@@ -65,7 +66,7 @@ def band_weights(ms: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_vali
     from ..tiling.grid import Grid
 
     c = ms.shape[0]
-    grid = Grid(ratio)  # the center grid every MS is read on: each LR pixel's r×r footprint of pan
+    grid = Grid(ratio, phase)  # the grid the MS is read on: each LR pixel's r×r footprint of pan
     blocks, (i0, j0) = grid.box_means(pan[0].astype(np.float64))
     whole, _ = grid.box_means(pan_valid.astype(np.float64))
     h, w = min(blocks.shape[0], ms.shape[1] - i0), min(blocks.shape[1], ms.shape[2] - j0)
@@ -166,7 +167,7 @@ def scene_info(scene: Path, pan: Path | None = None, ratio: int | None = None, s
         m, mv = reader.read_ms(lr_win)
     refused, band_notes = refusal(pair)
     names = [d or None for d in pair.descriptions]
-    fit = band_weights(m, mv, p, pv, pair.ratio)
+    fit = band_weights(m, mv, p, pv, pair.ratio, pair.lr_phase)
     bands = []
     for k, name in enumerate(names):
         vals = m[k][mv]

@@ -284,19 +284,21 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     if opts.tile_size % r:
         raise UsageError(f"--tile-size {opts.tile_size} must be a multiple of the ratio {r} of {scene.ms} "
                          f"(inferred from the geotransforms)")
-    # reduced, an MS placed at a phase (no georeferencing, --align pixels): the reference is the
-    # MS on its own grid, as delivered, and the pan is degraded at that grid's centres (tiling.grid)
-    # instead of the MS being resampled onto the center grid
-    own = reduced and pair.ms_transform is not None
+    # An MS read on its own grid (off the pan's center grid: lr_phase): reduced, the reference is
+    # that MS as delivered and the pan is degraded at its pixels' centres (tiling.grid); full
+    # resolution, the tiles a training run learns from are on the center grid, so the MS is
+    # resampled onto it (training takes the center grid alone)
+    own = reduced and any(pair.lr_phase)
     if own:
-        from dataclasses import replace
-
         warnings.append(f"{scene.key}: reduced: the reference is the MS on its own grid (phase "
-                        f"({pair.ms_phase[0]:.2f}, {pair.ms_phase[1]:.2f}) pan px), not resampled; the pan is degraded "
+                        f"({pair.lr_phase[0]:.2f}, {pair.lr_phase[1]:.2f}) pan px), not resampled; the pan is degraded "
                         "at its pixels' centres")
-        read_as = replace(pair, ms_offset=(0, 0), ms_transform=None)
-    else:
         read_as = pair
+    else:
+        read_as = pair.on_center_grid()
+        if read_as is not pair:
+            warnings.append(f"{scene.key}: full: the tiles are on the pan's center grid, the MS resampled onto it "
+                            "(GDAL cubic): training takes the center grid")
     grid_t = (pair.ms_transform if own else pair.lr_transform) if reduced else pair.pan_transform  # output pan grid
     # reduced: tiles on the MS grid as far as the pan covers them r times over
     grid_shape = (pair.pan_shape[0] // r, pair.pan_shape[1] // r) if reduced else pair.pan_shape
@@ -307,7 +309,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     # A reduced scene smaller than one tile is kept whole even with nodata (for scoring; its
     # invalid pixels, and those whose MTF footprint reaches one, are NaN, the tiles' nodata).
     whole_with_nodata = reduced and len(origins) == 1 and (th, tw) != (opts.tile_size, opts.tile_size)
-    pan_grid = Grid(r, pair.ms_phase if own else (0.0, 0.0))  # where the reduced pan's pixels sit on the pan
+    pan_grid = pair.grid if own else Grid(r)  # where the reduced pan's pixels sit on the pan
     with SceneReader(read_as) as reader:
         for r0, c0 in origins:
             if reduced:

@@ -237,6 +237,18 @@ def _ref_bands(ds, path: Path, pair) -> list[int] | None:
     raise PansharpError(f"{path}: reference has {ds.count} bands, the fused image {pair.bands}")
 
 
+def assessment_config(mtf, pair) -> assess.AssessConfig:
+    """The metrics' settings for a pair: its MTF's kernels on the grid its MS is read on
+    (``pair.grid``; at the center phase the plain Gaussians)."""
+    from ..physics.kernels import shifted_gaussian
+
+    if not any(pair.lr_phase):
+        return assess.AssessConfig(pair.ratio, mtf.ms_kernel(pair.bands), mtf.pan_kernel(), mtf.padding)
+    _, frac = pair.grid.split()
+    return assess.AssessConfig(pair.ratio, shifted_gaussian(mtf.ms_sigmas(pair.bands), frac),
+                               shifted_gaussian((mtf.pan_sigma(),), frac), mtf.padding, phase=pair.lr_phase)
+
+
 def score_job(job: ScoreJob, progress=None) -> dict:
     """Compute every applicable metric for one job, window by window; returns the JSON-ready record.
 
@@ -277,7 +289,7 @@ def score_job(job: ScoreJob, progress=None) -> dict:
             bands = _ref_bands(rds, job.ref, pair)
             ref = sources.file_source(rds, job.ref, _radiometry_of(rds, job.ref, pair.ms_radiometry, job.scale),
                                rows, cols, (0, 0), bands)
-        cfg = assess.AssessConfig(r, mtf.ms_kernel(pair.bands), mtf.pan_kernel(), mtf.padding)
+        cfg = assessment_config(mtf, pair)
         sums, phases = assess.accumulate(pan, ms, fused, ref, cfg, progress)
     values = assess.finalize(sums, pair.bands, r, ref is not None)
     valid, total = float(sums.get("hr.valid")), float(sums.get("hr.total"))

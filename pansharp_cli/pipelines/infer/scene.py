@@ -58,7 +58,14 @@ class FuseReport:
 def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
-    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.ratio, fuser.opts, fuser.support(pair.ratio))
+    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio))
+
+
+def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
+    """The halo of pan pixels read around each window: the fuser's, and one LR pixel more when
+    the MS grid is off the center phase (its taps and footprints then reach up to ``r`` pan
+    pixels further on one side)."""
+    return fuser.halo(pair.ratio) + (pair.ratio if any(pair.lr_phase) else 0)
 
 
 def input_tags(role: str, path: Path, output: Path) -> dict[str, str]:
@@ -193,7 +200,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)
     start = time.perf_counter()
-    wins = list(iter_scene_windows(pair.pan_shape, pair.ratio, window, fuser.halo(pair.ratio)))
+    wins = list(iter_scene_windows(pair.pan_shape, pair.ratio, window, scene_halo(fuser, pair)))
     total = count_windows(pair.pan_shape, pair.ratio, window)
     out_nodata, nodata_note = output_nodata(nodata, ms_rad, pair.pan_radiometry, pair.pan_path)
     if out_nodata is None and np.issubdtype(np.dtype(ms_rad.dtype), np.floating):
@@ -204,7 +211,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         if fuser.needs_stats:
             m = Moments(pair.bands)
             for k, sw in enumerate(wins, 1):
-                accumulate(m, _read(reader, sw, pair, fuser), mtf, pair.ratio, sw.inner, sw.inner_lr)
+                accumulate(m, _read(reader, sw, pair, fuser), mtf, pair.grid, sw.inner, sw.inner_lr)
                 if progress:
                     progress("statistics", k, total)
             if m.n < 2:
@@ -328,9 +335,9 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
         fuser = ClassicalFuser(fuser, mtf)
     if isinstance(fuser, ClassicalFuser):
         fuser.opts.check_fits(pair.pan_shape, pair.pan_path)
-    least = round_up(WINDOW_HALO_FACTOR * fuser.halo(pair.ratio), pair.ratio)
+    least = round_up(WINDOW_HALO_FACTOR * scene_halo(fuser, pair), pair.ratio)
     if window < least:
-        notes.append(f"--window {window} is narrower than twice the {fuser.halo(pair.ratio)}-pixel halo that "
+        notes.append(f"--window {window} is narrower than twice the {scene_halo(fuser, pair)}-pixel halo that "
                      f"{fuser.name} reads around each window; using --window {least}")
         window = least
     # The output is made in temporaries beside it and renamed into place only once the preview
