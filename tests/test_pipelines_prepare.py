@@ -264,3 +264,58 @@ def test_an_unreadable_pair_does_not_leave_the_others_mtfs_unreconciled(syntheti
     drop = lambda m: {k: v for k, v in m.items() if k != "origin"}  # noqa: E731
     assert manifest["parameters"]["mtf"]["sensor"] == "generic"
     assert all(drop(t["mtf"]) == drop(manifest["parameters"]["mtf"]) for t in manifest["tiles"].values())
+
+
+@pytest.mark.parametrize("phase,expect", [("toolbox", (2.0, 2.0)), ("corner", (1.5, 1.5)), ("0.7,-1.3", (0.7, -1.3))])
+def test_reduced_tiles_are_decimated_at_a_stated_phase_and_read_back_at_it(tmp_path, phase, expect):
+    """issue 32: ``prepare --mode reduced --lr-phase`` decimates the reference at the phase (the
+    toolboxes' Wald protocol keeps pixel r/2 of each block), records it in the manifest and in the
+    LR tiles' geotransforms, so that reading a tile pair back places the LR MS at that phase on
+    its own grid; training refuses such a folder (it learns on the center grid), naming it."""
+    from typer.testing import CliRunner
+
+    from pansharp_cli.cli import app
+    from pansharp_cli.io.pairing import pair_scene
+    from pansharp_cli.tiling.grid import Grid
+
+    ms, pan = make_pair(tmp_path / "scene", size=256)
+    out = tmp_path / "red"
+    prepare(ms, out, PrepareOptions(mode="reduced", tile_size=32, test_fraction=0.25, lr_phase=phase), pan=pan)
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["parameters"]["lr_phase"] == list(expect)
+    d = out / "scene_r00000_c00032"
+    with rasterio.open(d / "ref.tif") as ref, rasterio.open(d / "lrms.tif") as m:
+        assert m.transform.almost_equals(Grid(4, expect).lr_transform(ref.transform))
+        sigmas = MTF(ratio=4).ms_sigmas(4)
+        want = physics.a_sr_on(torch.from_numpy(ref.read())[None], sigmas, Grid(4, expect))[0].numpy()
+        np.testing.assert_allclose(m.read(), want, atol=1e-6)
+        assert not np.allclose(m.read(), physics.a_sr(torch.from_numpy(ref.read())[None], MTF(ratio=4).ms_kernel(4), 4)[0].numpy(), atol=1e-3)
+    back = pair_scene(d / "lrms.tif", d / "pan.tif")
+    assert back.ms_offset is not None and np.allclose(back.lr_phase, expect, atol=1e-6)
+    r = CliRunner().invoke(app, ["train", "--tiles", str(out), "--steps", "1", "--out", str(tmp_path / "run")])
+    assert r.exit_code != 0 and "--lr-phase" in r.stderr and str(out) in r.stderr, r.stderr
+
+
+def test_a_stated_phase_is_refused_where_it_means_nothing(tmp_path):
+    from pansharp_cli.errors import UsageError
+
+    with pytest.raises(UsageError, match="--lr-phase corner: full-resolution tiles are cut"):
+        PrepareOptions(mode="full", lr_phase="corner")
+    with pytest.raises(UsageError, match="--lr-phase auto: the tiles are decimated here"):
+        PrepareOptions(mode="reduced", lr_phase="auto")
+    with pytest.raises(UsageError, match=r"--lr-phase 9,9: each offset must be"):
+        PrepareOptions(mode="simulate", lr_phase="9,9")
+
+
+def test_simulated_tiles_are_decimated_at_a_stated_phase(tmp_path):
+    from pansharp_cli.experiments.synthetic import write_synthetic_scene
+    from pansharp_cli.tiling.grid import Grid
+
+    write_synthetic_scene(tmp_path / "sn", size=96, seed=4, key="s")
+    prepare(tmp_path / "sn", tmp_path / "sim", PrepareOptions(size=0, test_fraction=0, lr_phase="toolbox"))
+    t = tmp_path / "sim" / "s"
+    assert json.loads((tmp_path / "sim" / "manifest.json").read_text())["parameters"]["lr_phase"] == [2.0, 2.0]
+    with rasterio.open(t / "ref.tif") as ref, rasterio.open(t / "lrms.tif") as m:
+        assert m.transform.almost_equals(Grid(4, (2.0, 2.0)).lr_transform(ref.transform))
+        want = physics.a_sr_on(torch.from_numpy(ref.read())[None], MTF(ratio=4).ms_sigmas(4), Grid(4, (2.0, 2.0)))
+        np.testing.assert_allclose(m.read(), want[0].numpy(), atol=1e-6)

@@ -45,7 +45,7 @@ from ..physics.kernels import MTF, MTFSettings
 from ..tiling.grid import Grid
 from ..tiling.windows import whole_tiles
 from ..io.rasters import TAG_PREFIX, is_georeferenced, open_raster, pair_radiometry, read_window
-from ..io.pairing import SceneReader, lr_grid_transform
+from ..io.pairing import SceneReader
 from ..physics.registration import pair_registered
 from ..io.writing import write_array
 from ..physics.resample import resize
@@ -72,6 +72,7 @@ class PrepareOptions:
     ms_block: int = 1  # full/reduced: the MS was nearest-upsampled into blocks of ms_block² pixels
     align: str = "geo"  # full/reduced: "pixels" aligns by the pixel grids alone (io.pairing.pair_scene)
     ms_phase: str = "auto"  # full/reduced: where an MS placed by its pixel grids sits (--ms-phase)
+    lr_phase: str = "center"  # simulate/reduced: the grid the LR tiles are decimated on (--lr-phase, tiling.grid)
     estimate_mtf: bool = False  # full/reduced: the MTF estimated from the pair (--sigma auto), not mtf's kernels
     sensor_mtf: bool = False  # full/reduced, no MTF chosen: each pair's sensor MTF (mtf_estimate.sensor_mtf)
 
@@ -94,6 +95,20 @@ class PrepareOptions:
             raise UsageError(f"--gain {self.gain:g}: must be a finite number >= 0")
         if not 0 <= self.seed < 2**63:
             raise UsageError(f"--seed {self.seed}: must be from 0 to 2**63 - 1")
+        if self.lr_phase.strip().lower() != "center":
+            if self.mode == "full":
+                raise UsageError(f"--lr-phase {self.lr_phase}: full-resolution tiles are cut from the pair, not "
+                                 "decimated; the phase is simulate's and reduced's")
+            if self.lr_phase.strip().lower() == "auto":
+                raise UsageError("--lr-phase auto: the tiles are decimated here, at a phase you state "
+                                 "(center, corner, toolbox or DY,DX)")
+            self.phase_at(r)  # a malformed phase is refused before any file is read
+
+    def phase_at(self, ratio: int) -> tuple[float, float]:
+        """The LR tiles' phase at ``ratio`` (pan pixels, :mod:`tiling.grid`): ``--lr-phase`` parsed."""
+        from ..tiling.grid import parse_phase
+
+        return parse_phase(self.lr_phase, ratio, "--lr-phase")
 
     @staticmethod
     def from_choices(mode: str = "simulate", ratio: int | None = None, sigma: float | str | None = None,
@@ -178,14 +193,15 @@ def _simulate_one(scene: SceneFiles, tile_dir: Path, opts: PrepareOptions) -> tu
     ref = (resize(ref, (H, W)) if opts.size else ref[..., :H, :W]).clamp(0, 1)
     pan = (resize(pan, (H, W)) if opts.size else pan[..., :H, :W]).clamp(0, 1)
     opts.mtf.check_fits((H, W), ref.shape[1], scene.ref)
-    lrms = physics.a_sr(ref, opts.mtf.ms_kernel(ref.shape[1]), r, opts.mtf.padding)
+    grid = Grid(r, opts.phase_at(r))  # the LR grid decimated on (--lr-phase; center by default)
+    lrms = physics.a_sr_on(ref, opts.mtf.ms_sigmas(ref.shape[1]), grid, opts.mtf.padding)
     g = _key_generator(opts.seed, scene.key)
     lrms = physics.poisson_noise(lrms, opts.gain, g)
     pan = physics.poisson_noise(pan, opts.gain, g)
     hr_t = lr_t = None
     if georef:
         hr_t = src_t @ Affine.scale(W0 / W if opts.size else 1, H0 / H if opts.size else 1)
-        lr_t = lr_grid_transform(hr_t, r)
+        lr_t = grid.lr_transform(hr_t)
     tile_dir.mkdir()
     files = {}
     for role, arr, t in (("lrms", lrms, lr_t), ("pan", pan, hr_t), ("ref", ref, hr_t)):
@@ -304,7 +320,8 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     grid_shape = (pair.pan_shape[0] // r, pair.pan_shape[1] // r) if reduced else pair.pan_shape
     origins, th, tw = _tile_origins(grid_shape, opts.tile_size, r, scene.key, warnings)
     mtf.check_fits((th, tw), pair.bands, scene.ms if reduced else scene.pan)
-    ms_kernel = mtf.ms_kernel(pair.bands)
+    ms_sigmas = mtf.ms_sigmas(pair.bands)
+    lr_grid = Grid(r, opts.phase_at(r))  # reduced: the grid the reference is decimated on (--lr-phase)
     out, skipped = [], 0
     # A reduced scene smaller than one tile is kept whole even with nodata (for scoring; its
     # invalid pixels, and those whose MTF footprint reaches one, are NaN, the tiles' nodata).
@@ -327,10 +344,10 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                 if pan_t_hr.shape[-2:] != (th * r, tw * r):
                     skipped += 1  # the pan does not extend r× beyond this tile
                     continue
-                ms = physics.a_sr(ref_t, ms_kernel, r, mtf.padding)[0].numpy()
+                ms = physics.a_sr_on(ref_t, ms_sigmas, lr_grid, mtf.padding)[0].numpy()
                 pan = physics.a_sr_on(pan_t_hr, (mtf.pan_sigma(),), pan_grid, mtf.padding)[0].numpy()
                 if not (pv.all() and mv.all()):
-                    bad_ms = physics.a_sr(torch.from_numpy(~mv).float()[None, None], ms_kernel[:1], r, mtf.padding)
+                    bad_ms = physics.a_sr_on(torch.from_numpy(~mv).float()[None, None], ms_sigmas[:1], lr_grid, mtf.padding)
                     bad_pan = physics.a_sr_on(torch.from_numpy(~pv).float()[None, None], (mtf.pan_sigma(),), pan_grid,
                                               mtf.padding)
                     ms[:, ~physics.valid_after_blur(bad_ms[0, 0]).numpy()] = np.nan
@@ -342,7 +359,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
             tile_dir.mkdir()
             files = {}
             pan_t = grid_t @ Affine.translation(c0, r0) if pair.georeferenced else None
-            lr_t = lr_grid_transform(pan_t, r) if pan_t is not None else None
+            lr_t = (lr_grid if reduced else Grid(r)).lr_transform(pan_t) if pan_t is not None else None
             roles = [("lrms", ms, lr_t, pair.ms_radiometry.scale), ("pan", pan, pan_t, pair.pan_radiometry.scale)]
             if reduced:
                 roles.append(("ref", ref, pan_t, pair.ms_radiometry.scale))
@@ -454,8 +471,9 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                            "resize": "antialiased bicubic, align_corners=False" if opts.mode == "simulate" else None,
                            "tile_size_grid": {"simulate": None, "full": "pan pixels",
                                               "reduced": "MS pixels (the reduced pan grid)"}[opts.mode],
-                           "decimation": "keep every ratio-th pixel from index 0 (LR pixel i centred on pan pixel ratio*i)",
-                           "lr_phase": [0.0, 0.0]},  # the center grid of tiling.grid: where the tiles' LR MS sits
+                           "decimation": "LR pixel i centred on pan pixel ratio*i + lr_phase (tiling.grid); the MTF "
+                                         "shifted by lr_phase's fraction, sampled at its whole part",
+                           "lr_phase": list(opts.phase_at(mtf.ratio)) if opts.mode != "full" else [0.0, 0.0]},
             "split": {name: sorted(k for k, e in tiles.items() if e["split"] == name)
                       for name in sorted({e["split"] for e in tiles.values()})},
             "tiles": tiles,

@@ -55,9 +55,9 @@ def named_phase(name: str, ratio: int) -> float:
     raise PansharpError(f"unknown grid phase {name!r}; choose from {', '.join(PHASE_NAMES)}")
 
 
-def parse_phase(text: str, ratio: int) -> tuple[float, float] | None:
+def parse_phase(text: str, ratio: int, option: str = "--ms-phase") -> tuple[float, float] | None:
     """``--ms-phase``: ``auto`` (None: estimate it), a name of :data:`PHASE_NAMES` (both axes) or
-    ``DY,DX`` in pan pixels (each in (−r, r)). Raises :class:`UsageError` naming the option."""
+    ``DY,DX`` in pan pixels (each in (−r, r)). Raises :class:`UsageError` naming ``option``."""
     text = text.strip().lower()
     if text == "auto":
         return None
@@ -67,9 +67,9 @@ def parse_phase(text: str, ratio: int) -> tuple[float, float] | None:
     try:
         dy, dx = (float(v) for v in text.split(","))
     except ValueError:
-        raise UsageError(f"--ms-phase {text}: give auto, {', '.join(PHASE_NAMES)} or DY,DX in pan pixels") from None
+        raise UsageError(f"{option} {text}: give auto, {', '.join(PHASE_NAMES)} or DY,DX in pan pixels") from None
     if not all(math.isfinite(v) and -ratio < v < ratio for v in (dy, dx)):
-        raise UsageError(f"--ms-phase {text}: each offset must be a finite number of pan pixels in (−{ratio}, {ratio})")
+        raise UsageError(f"{option} {text}: each offset must be a finite number of pan pixels in (−{ratio}, {ratio})")
     return dy, dx
 
 

@@ -108,6 +108,11 @@ def _build(cfg: TrainConfig, run: Path, device_name: str, world: World = SINGLE)
     if loss.needs_reference and not train_set.has_reference:
         raise PansharpError(f"{cfg.tiles}: --loss {cfg.loss} needs reference tiles (prepare in simulate mode)")
     mtf = _mtf(train_set.parameters)
+    lr_phase = train_set.parameters.get("lr_phase") or [0.0, 0.0]
+    if any(lr_phase):
+        raise PansharpError(f"{cfg.tiles}: its LR tiles are decimated at phase ({lr_phase[0]:g}, {lr_phase[1]:g}) pan px "
+                            "(prepare --lr-phase); training learns on the center grid: prepare the tiles with "
+                            "--lr-phase center to train (infer and score take any phase)")
     noisy = cfg.noise == "poisson" or (cfg.noise == "auto" and train_set.gain > 0)
     if cfg.noise == "poisson" and train_set.gain <= 0:
         raise PansharpError(f"{cfg.tiles}: --noise poisson needs the gain of the data, and the manifest says 0")
