@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/mtf_estimates.py [--out benchmarks/results] [--sizes 4096]
 
 For each real pair (osman-urban, grip-wv2-8band, landsat89-dn, landsat8-reflectance) it runs
-`mtf_estimate.estimate_pair` and records the relative Nyquist gain, sigma, the fit residual and the
+`mtf_estimate.estimate_pair`'s estimate (the pair as `infer` reads it: registered, the MS on its
+own grid at the phase found or given) and records the relative Nyquist gain, sigma, the fit residual and the
 time. Two checks where the truth is known:
 
 * grip-wv2-8band is a WorldView-2 pair. The WV2 preset's MS gains are 0.35 (NIR2 0.27) and its pan
@@ -120,7 +121,7 @@ def mirrored(size: int, work: Path) -> tuple[Path, Path]:
 def row(name: str, ms: Path, pan: Path) -> dict:
     pair = pair_registered(ms, pan)
     t = time.perf_counter()
-    est = mtf_estimate.estimate(mtf_estimate.sample_windows(pair), pair.ratio)
+    est = mtf_estimate.estimate(mtf_estimate.sample_windows(pair), pair.ratio, pair.lr_phase)  # as estimate_pair
     return {"scene": name, "ratio": pair.ratio, "bands": pair.bands, "pan_shape": list(pair.pan_shape),
             "gain": round(est.ms_gain, 4), "sigma": None if est.sigma is None else round(est.sigma, 4),
             "residual": None if est.residual is None else round(est.residual, 4), "samples": est.samples,
