@@ -362,10 +362,6 @@ CASES = [
     Case("prepare-full-lr-phase", lambda w: ["prepare", w.ms, w.out / "tiles", "--mode", "full", "--pan", w.pan,
                                              "--lr-phase", "corner"],
          2, ("--lr-phase corner", "full-resolution tiles are cut")),
-    Case("train-on-tiles-at-a-phase", lambda w: ["train", "--tiles", w.out / "tiles", "--steps", 1, "--out",
-                                                 w.out / "run"],
-         1, ("tiles", "--lr-phase", "center grid"), setup=lambda w: prepare(
-             w.spacenet, w.out / "tiles", PrepareOptions(size=32, lr_phase="corner"))),
     Case("prepare-sigma-1e6", lambda w: ["prepare", w.spacenet, w.out / "tiles", "--size", 32, "--sigma", "1e6"],
          2, ("--size 32", "--sigma 1e+06")),
     Case("prepare-native-size-sigma-1e6", lambda w: ["prepare", w.spacenet, w.out / "tiles", "--size", 0, "--sigma",

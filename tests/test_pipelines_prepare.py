@@ -271,7 +271,7 @@ def test_reduced_tiles_are_decimated_at_a_stated_phase_and_read_back_at_it(tmp_p
     """issue 32: ``prepare --mode reduced --lr-phase`` decimates the reference at the phase (the
     toolboxes' Wald protocol keeps pixel r/2 of each block), records it in the manifest and in the
     LR tiles' geotransforms, so that reading a tile pair back places the LR MS at that phase on
-    its own grid; training refuses such a folder (it learns on the center grid), naming it."""
+    its own grid; training on such a folder learns with the physics at that phase."""
     from typer.testing import CliRunner
 
     from pansharp_cli.cli import app
@@ -292,8 +292,9 @@ def test_reduced_tiles_are_decimated_at_a_stated_phase_and_read_back_at_it(tmp_p
         assert not np.allclose(m.read(), physics.a_sr(torch.from_numpy(ref.read())[None], MTF(ratio=4).ms_kernel(4), 4)[0].numpy(), atol=1e-3)
     back = pair_scene(d / "lrms.tif", d / "pan.tif")
     assert back.ms_offset is not None and np.allclose(back.lr_phase, expect, atol=1e-6)
-    r = CliRunner().invoke(app, ["train", "--tiles", str(out), "--steps", "1", "--out", str(tmp_path / "run")])
-    assert r.exit_code != 0 and "--lr-phase" in r.stderr and str(out) in r.stderr, r.stderr
+    r = CliRunner().invoke(app, ["train", "--tiles", str(out), "--steps", "2", "--out", str(tmp_path / "run"),
+                                 "-q"])
+    assert r.exit_code == 0, r.stderr
 
 
 def test_a_stated_phase_is_refused_where_it_means_nothing(tmp_path):

@@ -258,3 +258,30 @@ def test_the_train_request_refuses_what_the_command_line_refuses(kw, message):
     with pytest.raises(UsageError) as e:
         TrainRequest(**kw)
     assert message in str(e.value)
+
+
+def test_tiles_decimated_at_a_phase_train_with_the_physics_at_it(tmp_path):
+    """``prepare --lr-phase toolbox`` tiles: training takes the phase from the manifest (the MTF
+    shifted, the network's upsampler there), so its first loss, from the shipped model, is well
+    below that of the same tiles whose manifest claims the center grid (the physics then off the
+    data by 2 pan px; measured 0.00105 against 0.00196)."""
+    from pansharp_cli.learn.weights import default_model
+    from pansharp_cli.physics.kernels import MTF
+
+    root = tmp_path / "sn"
+    for k in range(2):
+        write_synthetic_scene(root / "src", size=128, seed=k, key=f"t{k}")
+    split = root / "split.json"
+    split.write_text(json.dumps({"train": ["t0", "t1"], "test": []}))
+    prepare(root / "src", root / "tiles", PrepareOptions(size=64, split_file=split, lr_phase="toolbox",
+                                                         mtf=MTF(ratio=4, sensor="QB")))  # a sensor's blur, not σ = r
+    man = json.loads((root / "tiles" / "manifest.json").read_text())
+    assert man["parameters"]["lr_phase"] == [2.0, 2.0]
+    first = {}
+    for name, phase in (("stated", [2.0, 2.0]), ("ignored", [0.0, 0.0])):
+        man["parameters"]["lr_phase"] = phase
+        (root / "tiles" / "manifest.json").write_text(json.dumps(man))
+        rep = train(TrainConfig(tiles=str(root / "tiles"), steps=1, seed=0, group="pan-tilt", init=str(default_model())),
+                    tmp_path / name)
+        first[name] = rep.first_loss
+    assert first["stated"] < 0.8 * first["ignored"], first

@@ -77,14 +77,16 @@ class TrainPhysics:
         """The MS grid's phase, pan pixels (``(0, 0)``: the center grid)."""
         return self.grid.phase if self.grid is not None else (0.0, 0.0)
 
-    def _degrade(self, x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+    def degrade(self, x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+        """``x`` blurred by ``kernel`` (one of this physics' kernels, in any dtype) and sampled at the
+        MS grid's centres: ``(B, C, H, W)`` → ``(B, C, h, w)``."""
         if self.grid is None:
             return physics.a_sr(x, kernel, self.ratio, self.padding)
         return self.grid.sample_centres(physics.blur(x, kernel, self.padding))
 
     def A(self, x: torch.Tensor) -> torch.Tensor:
         """``A_SR``: ``(B, C, H, W)`` → ``(B, C, h, w)``."""
-        return self._degrade(x, self.ms_kernel)
+        return self.degrade(x, self.ms_kernel)
 
     def R(self, x: torch.Tensor) -> torch.Tensor:
         """``R_pan``: ``(B, C, H, W)`` → ``(B, 1, H, W)``."""
@@ -92,7 +94,7 @@ class TrainPhysics:
 
     def degrade_pan(self, pan: torch.Tensor) -> torch.Tensor:
         """The pan through its own MTF and decimation: ``(B, 1, H, W)`` → ``(B, 1, h, w)``."""
-        return self._degrade(pan, self.pan_kernel)
+        return self.degrade(pan, self.pan_kernel)
 
     def noise(self, y: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """η: Poisson noise of the data's gain when the data are noisy, else identity."""
@@ -112,7 +114,8 @@ class LossContext:
     is None (an operator with one measurement, such as :class:`inpainting.InpaintingPhysics`,
     whose ``ms`` is the masked image); the network is called as ``net(*y)``. ``gen`` (CPU)
     draws transform parameters; ``dev_gen`` (on the data's device) draws noise and SURE
-    probes. ``x_hat`` is computed on first use. ``ms_valid`` ``(B, 1, h, w)`` and ``pan_valid``
+    probes. ``x_hat`` is computed on first use. Physics on a grid off the center phase
+    (:attr:`TrainPhysics.grid`) has the network called with that phase. ``ms_valid`` ``(B, 1, h, w)`` and ``pan_valid``
     ``(B, 1, H, W)`` (float, 1 valid / 0 not; None: all valid) mask the measurement-consistency
     terms where the inputs had nodata (their values there are fillers).
     """
@@ -120,6 +123,12 @@ class LossContext:
     def __init__(self, net, ms: torch.Tensor, pan: torch.Tensor | None, phys,
                  gen: torch.Generator, dev_gen: torch.Generator | None = None, ref: torch.Tensor | None = None,
                  ms_valid: torch.Tensor | None = None, pan_valid: torch.Tensor | None = None):
+        phase = getattr(phys, "phase", (0.0, 0.0))
+        if any(phase):  # an MS grid off the center phase: the network is told it (its upsampler sits there)
+            inner = net
+
+            def net(*args, **kw):  # noqa: F811 (the same network, called with the grid's phase)
+                return inner(*args, phase=phase, **kw)
         self.net, self.ms, self.pan, self.physics, self.ref = net, ms, pan, phys, ref
         self.ms_valid, self.pan_valid = ms_valid, pan_valid
         self.y: tuple[torch.Tensor, ...] = (ms,) if pan is None else (ms, pan)

@@ -108,13 +108,7 @@ def tiles_context(net, group: list[dict], phys: TrainPhysics, gen: torch.Generat
     """The :class:`losses.LossContext` of ``group`` (tiles of one scene and one size) as one batch
     on ``dev``: ``ms`` ``(B, C, h, w)``, ``pan`` ``(B, 1, H, W)``, and the validity masks when any
     tile has one (all ones for the tiles without). Off the center grid (``phys.grid``), the
-    network is called with the grid's phase."""
-    phase = getattr(phys, "phase", (0.0, 0.0))
-    if any(phase):
-        inner = net
-
-        def net(*args, **kw):  # noqa: F811 (the same network, told where the MS grid sits)
-            return inner(*args, phase=phase, **kw)
+    context calls the network with the grid's phase."""
     masks = {}
     for key, image in (("ms_valid", "ms"), ("pan_valid", "pan")):
         if any(key in t for t in group):

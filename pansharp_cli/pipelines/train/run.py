@@ -1,8 +1,8 @@
 """A run of ``pansharp train``: unsupervised training of PanNet on prepared tiles, new or resumed.
 
 Defaults follow ``SPEC.md`` §5: Adam, lr 1e-3, weight decay 1e-8, lr × 0.9 every 500 epochs,
-batch size 1, one transform per step. The physics (ratio, MTF, padding, gain) comes from the
-``prepare`` manifest; ``noise="auto"`` switches the MC terms to SURE when the gain is above 0.
+batch size 1, one transform per step. The physics (ratio, MTF, padding, gain, and the LR tiles' grid phase,
+``lr_phase``: ``prepare --lr-phase``) comes from the ``prepare`` manifest; ``noise="auto"`` switches the MC terms to SURE when the gain is above 0.
 
 Run folder: ``config.json`` (everything needed to rebuild the model and repeat the run, with
 the git commit), ``checkpoint.safetensors`` (model, optimisers, generator states, step; written
@@ -31,7 +31,7 @@ import torch
 from ... import __version__, signals
 from ...learn import checkpoint, distributed, runlog
 from ...metrics import indices as metrics
-from ...physics import operators as physics, spectral
+from ...physics import spectral
 from ...learn.data import TileSet
 from ...learn.distributed import SINGLE, World
 from ...errors import PansharpError, UsageError
@@ -40,6 +40,7 @@ from ...learn.losses import LossContext, TrainPhysics
 from ...learn.objectives import build_loss
 from ...learn.nets import PanNet, PanNetConfig, highpass_size
 from ...physics.kernels import MTF, MTFSettings
+from ...tiling.grid import Grid
 from .config import (CHECKPOINT_FILE, CONFIG_FILE, DEFAULT_EPOCHS, WEIGHTS_FILE, Progress, RunComplete, TrainConfig,
                      TrainingInterrupted, TrainReport, git_commit)
 from ...learn.weights import load_model
@@ -108,11 +109,7 @@ def _build(cfg: TrainConfig, run: Path, device_name: str, world: World = SINGLE)
     if loss.needs_reference and not train_set.has_reference:
         raise PansharpError(f"{cfg.tiles}: --loss {cfg.loss} needs reference tiles (prepare in simulate mode)")
     mtf = _mtf(train_set.parameters)
-    lr_phase = train_set.parameters.get("lr_phase") or [0.0, 0.0]
-    if any(lr_phase):
-        raise PansharpError(f"{cfg.tiles}: its LR tiles are decimated at phase ({lr_phase[0]:g}, {lr_phase[1]:g}) pan px "
-                            "(prepare --lr-phase); training learns on the center grid: prepare the tiles with "
-                            "--lr-phase center to train (infer and score take any phase)")
+    grid = Grid(mtf.ratio, tuple(train_set.parameters.get("lr_phase") or (0.0, 0.0)))  # prepare --lr-phase
     noisy = cfg.noise == "poisson" or (cfg.noise == "auto" and train_set.gain > 0)
     if cfg.noise == "poisson" and train_set.gain <= 0:
         raise PansharpError(f"{cfg.tiles}: --noise poisson needs the gain of the data, and the manifest says 0")
@@ -129,10 +126,13 @@ def _build(cfg: TrainConfig, run: Path, device_name: str, world: World = SINGLE)
                                     batch_norm=cfg.batch_norm, highpass=highpass)).to(device)
     tiles = (train_set[i] for i in range(len(train_set)))
     srf_mode = "average" if cfg.srf == "joint" else cfg.srf  # joint: learnt jointly, from the average
-    srf = spectral.srf_for_tiles(srf_mode, train_set.bands, tiles, mtf, cfg.srf_weights)
+    srf = spectral.srf_for_tiles(srf_mode, train_set.bands, tiles, mtf, cfg.srf_weights, grid)
     srf_t = torch.nn.Parameter(srf.float().to(device)) if cfg.srf == "joint" else srf.float().to(device)
-    phys = TrainPhysics(mtf.ratio, mtf.ms_kernel(train_set.bands), mtf.pan_kernel(), srf_t, mtf.padding,
-                        train_set.gain, noisy).to(device)
+    if any(grid.phase):  # tiles decimated off the center grid: the physics (and the network) at their phase
+        phys = TrainPhysics.on_grid(mtf, train_set.bands, srf_t, grid, train_set.gain, noisy).to(device)
+    else:
+        phys = TrainPhysics(mtf.ratio, mtf.ms_kernel(train_set.bands), mtf.pan_kernel(), srf_t, mtf.padding,
+                            train_set.gain, noisy).to(device)
     loss = loss.to(device)
     params = list(model.parameters()) + ([srf_t] if cfg.srf == "joint" else [])
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -213,10 +213,9 @@ def evaluate(model: PanNet, tiles: TileSet, phys: TrainPhysics, device: torch.de
     with torch.no_grad():
         for i in range(len(tiles)):
             b = tiles.batch([i], device)
-            fused = model(b["ms"], b["pan"]).clamp(0, 1).double().cpu()
+            fused = model(b["ms"], b["pan"], phase=phys.phase if any(phys.phase) else None).clamp(0, 1).double().cpu()
             pan = b["pan"].double().cpu()
-            inputs = metrics.MetricInputs(ms=b["ms"].double().cpu(), pan=pan,
-                                          pan_lr=physics.a_sr(pan, kernel, phys.ratio, phys.padding), ratio=phys.ratio,
+            inputs = metrics.MetricInputs(ms=b["ms"].double().cpu(), pan=pan, pan_lr=phys.degrade(pan, kernel), ratio=phys.ratio,
                                           ref=None if b["ref"] is None else b["ref"].double().cpu())
             for k, v in metrics.evaluate_what_fits(fused, inputs)[0].items():
                 v = float(v[0])
