@@ -302,8 +302,8 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                          f"(inferred from the geotransforms)")
     # An MS read on its own grid (off the pan's center grid: lr_phase): reduced, the reference is
     # that MS as delivered and the pan is degraded at its pixels' centres (tiling.grid); full
-    # resolution, the tiles a training run learns from are on the center grid, so the MS is
-    # resampled onto it (training takes the center grid alone)
+    # resolution, the tiles are put on the center grid, so the MS is resampled onto it (a folder
+    # records one grid for all its tiles, and may mix pairs of several phases)
     own = reduced and any(pair.lr_phase)
     if own:
         warnings.append(f"{scene.key}: reduced: the reference is the MS on its own grid (phase "
@@ -314,7 +314,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
         read_as = pair.on_center_grid()
         if read_as is not pair:
             warnings.append(f"{scene.key}: full: the tiles are on the pan's center grid, the MS resampled onto it "
-                            "(GDAL cubic): training takes the center grid")
+                            "(GDAL cubic): a prepare folder records one grid for all its tiles")
     grid_t = (pair.ms_transform if own else pair.lr_transform) if reduced else pair.pan_transform  # output pan grid
     # reduced: tiles on the MS grid as far as the pan covers them r times over
     grid_shape = (pair.pan_shape[0] // r, pair.pan_shape[1] // r) if reduced else pair.pan_shape
