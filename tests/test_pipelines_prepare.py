@@ -320,3 +320,27 @@ def test_simulated_tiles_are_decimated_at_a_stated_phase(tmp_path):
         assert m.transform.almost_equals(Grid(4, (2.0, 2.0)).lr_transform(ref.transform))
         want = physics.a_sr_on(torch.from_numpy(ref.read())[None], MTF(ratio=4).ms_sigmas(4), Grid(4, (2.0, 2.0)))
         np.testing.assert_allclose(m.read(), want[0].numpy(), atol=1e-6)
+
+
+def test_full_tiles_keep_an_ms_on_its_own_grid_and_a_mixed_folder_resamples(tmp_path):
+    """issue 32: a corner-aligned delivery cut into full-resolution tiles keeps its MS pixels as
+    delivered (the manifest's lr_phase and the LR tiles' geotransforms say where); a folder of
+    pairs at different phases (one folder, one grid) resamples every MS onto the center grid and
+    says so."""
+    from rasterio.transform import Affine
+
+    from conftest import PAN_T
+    from pansharp_cli.tiling.grid import Grid
+
+    ms, pan = make_pair(tmp_path / "src" / "a", size=128, ms_transform=PAN_T @ Affine.scale(4))
+    prepare(ms, tmp_path / "full", PrepareOptions(mode="full", tile_size=64, test_fraction=0), pan=pan)
+    man = json.loads((tmp_path / "full" / "manifest.json").read_text())
+    assert man["parameters"]["lr_phase"] == [1.5, 1.5]
+    d = tmp_path / "full" / "a_r00064_c00000"
+    with rasterio.open(d / "lrms.tif") as m, rasterio.open(d / "pan.tif") as p, rasterio.open(ms) as src:
+        np.testing.assert_allclose(m.read(), src.read()[:, 16:32, 0:16] / 2047, rtol=1e-6)  # not resampled
+        assert m.transform.almost_equals(Grid(4, (1.5, 1.5)).lr_transform(p.transform))
+    make_pair(tmp_path / "src" / "b", size=128, seed=1)  # on the center grid
+    rep = prepare(tmp_path / "src", tmp_path / "mixed", PrepareOptions(mode="full", tile_size=64, test_fraction=0))
+    assert json.loads((tmp_path / "mixed" / "manifest.json").read_text())["parameters"]["lr_phase"] == [0.0, 0.0]
+    assert any("sit at different phases" in w and "resampled onto the center grid" in w for w in rep.warnings)

@@ -153,9 +153,8 @@ def _key_generator(seed: int, key: str) -> torch.Generator:
 
 
 def _file_tags(role: str, key: str, source_scale: float, georef: bool, mtf: dict | None = None) -> dict[str, str]:
-    tags = {TAG_PREFIX + "SCALE": "1", TAG_PREFIX + "ROLE": role, TAG_PREFIX + "KEY": key,
-            TAG_PREFIX + "SOURCE_SCALE": f"{source_scale:g}",
-            TAG_PREFIX + "GEOREFERENCED": "yes" if georef else "no", TAG_PREFIX + "VERSION": __version__}
+    tags = {TAG_PREFIX + "SCALE": "1", TAG_PREFIX + "ROLE": role, TAG_PREFIX + "KEY": key, TAG_PREFIX + "SOURCE_SCALE":
+            f"{source_scale:g}", TAG_PREFIX + "GEOREFERENCED": "yes" if georef else "no", TAG_PREFIX + "VERSION": __version__}
     if mtf is not None:
         tags[TAG_PREFIX + "MTF"] = json.dumps(mtf)
     return tags
@@ -253,44 +252,56 @@ def _pair_mtf(opts: PrepareOptions, pair, common: MTF | None) -> MTF:
     return replace(opts.mtf, ratio=pair.ratio)
 
 
-def _common_mtf(scenes: list[SceneFiles], opts: PrepareOptions, warnings: list[str]) -> MTF | None:
-    """One MTF for a folder of several pairs under the sensor default: None when every readable
-    pair's own MTF is the same, else the generic gains, with a note (one prepare folder trains
-    with one MTF). A pair that cannot be read is left out here (its own error comes later): it
-    makes no tiles, so it cannot make the others' MTFs disagree with the manifest."""
-    if not opts.sensor_mtf or len(scenes) < 2:
-        return None
-    found, records = {}, set()
-    for scene in scenes:
+def _pair_of(scene: SceneFiles, opts: PrepareOptions):  # the pair as every mode reads it
+    return pair_registered(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
+                           ms_block=opts.ms_block, align=opts.align, ms_phase=opts.ms_phase)
+
+
+def _survey(scenes: list[SceneFiles], opts: PrepareOptions, warnings: list[str]) -> tuple[MTF | None, tuple]:
+    """What a folder's readable pairs share (one folder, one MTF and one grid): the MTF under the
+    sensor default, None when every pair's own is the same, else the generic gains (noted); in full
+    mode the phase every MS is read at (``lr_phase``), else (0, 0), all resampled (noted)."""
+    want_mtf, want_phase = opts.sensor_mtf and len(scenes) > 1, opts.mode == "full"
+    mtfs, records, phases = {}, set(), {}
+    for scene in scenes if want_mtf or want_phase else ():
         try:
-            pair = pair_registered(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
-                              ms_block=opts.ms_block, align=opts.align, ms_phase=opts.ms_phase)
-            m = _pair_mtf(opts, pair, None)
+            pair = _pair_of(scene, opts)
+            m = _pair_mtf(opts, pair, None) if want_mtf else None
         except UsageError:
             raise
         except PansharpError:
             continue
-        found[scene.key] = m
-        records.add(json.dumps({k: v for k, v in m.describe(pair.bands).items() if k != "origin"}, sort_keys=True))
-    if len(records) == 1:
-        return None
-    first = next(iter(found.values()))
-    why = "; ".join(f"{k}: {m.origin}" for k, m in found.items())
-    warnings.append(f"the {len(found)} pairs have different MTFs, and one prepare folder trains with one: the "
-                    f"generic gains 0.3 (MS) / 0.15 (pan) serve all (pass --sensor, or prepare each pair on its own "
-                    f"for its own MTF); {why}")
-    return MTF(ratio=first.ratio, sensor="generic", padding=opts.mtf.padding,
-               origin=f"generic gains for {len(found)} pairs whose own MTFs differ")
+        phases[scene.key] = tuple(round(v, 6) for v in pair.lr_phase)
+        if m is not None:
+            mtfs[scene.key] = m
+            records.add(json.dumps({k: v for k, v in m.describe(pair.bands).items() if k != "origin"}, sort_keys=True))
+    common = None  # a pair that cannot be read is left out: its own error comes later, and it makes no tiles
+    if len(records) > 1:
+        why = "; ".join(f"{k}: {m.origin}" for k, m in mtfs.items())
+        warnings.append(f"the {len(mtfs)} pairs have different MTFs, and one prepare folder trains with one: the "
+                        f"generic gains 0.3 (MS) / 0.15 (pan) serve all (pass --sensor, or prepare each pair on its own "
+                        f"for its own MTF); {why}")
+        common = MTF(ratio=next(iter(mtfs.values())).ratio, sensor="generic", padding=opts.mtf.padding,
+                     origin=f"generic gains for {len(mtfs)} pairs whose own MTFs differ")
+    if len(set(phases.values())) > 1:
+        warnings.append(f"the {len(phases)} pairs' MS grids sit at different phases ("
+                        + "; ".join(f"{k}: ({p[0]:.2f}, {p[1]:.2f})" for k, p in phases.items())
+                        + " pan px) and one prepare folder records one grid: every MS is resampled onto the center "
+                          "grid (GDAL cubic); prepare each pair on its own to keep its grid")
+        return common, (0.0, 0.0)
+    return common, next(iter(phases.values()), (0.0, 0.0))
 
 
 def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: list[str],
-                common: MTF | None = None) -> list[tuple[str, dict, tuple[int, int]]]:
+                common: MTF | None = None, folder_phase: tuple[float, float] = (0.0, 0.0)
+                ) -> list[tuple[str, dict, tuple[int, int]]]:
     """Tiles of a real pair: ``full`` keeps its resolution (no reference); ``reduced`` (Wald's
     protocol) degrades the MS by ``A_SR`` and the pan by its MTF to MS scale, and keeps the MS as
-    the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode)."""
+    the reference. ``tile_size`` counts output pan pixels (MS pixels in reduced mode). Full: the
+    MS on its own grid when it sits at ``folder_phase`` (:func:`_survey`), else resampled
+    onto the center grid."""
     reduced = opts.mode == "reduced"
-    pair = pair_registered(scene.ms, scene.pan, None if opts.infer_ratio else opts.mtf.ratio, opts.scale,
-                      ms_block=opts.ms_block, align=opts.align, ms_phase=opts.ms_phase)
+    pair = _pair_of(scene, opts)
     warnings += [f"{scene.key}: {n}" for n in pair.notes]
     warnings += [f"{scene.key}: {n}" for n in check_bands(pair)]
     r = pair.ratio
@@ -302,19 +313,15 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                          f"(inferred from the geotransforms)")
     # An MS read on its own grid (off the pan's center grid: lr_phase): reduced, the reference is
     # that MS as delivered and the pan is degraded at its pixels' centres (tiling.grid); full
-    # resolution, the tiles are put on the center grid, so the MS is resampled onto it (a folder
-    # records one grid for all its tiles, and may mix pairs of several phases)
-    own = reduced and any(pair.lr_phase)
-    if own:
+    # resolution, the LR tiles keep it (the manifest's lr_phase) when the folder's pairs share
+    # its phase, else the MS is resampled onto the center grid (a folder records one grid)
+    phase = tuple(round(v, 6) for v in pair.lr_phase)
+    own = any(phase) and (reduced or phase == tuple(folder_phase))
+    if own and reduced:
         warnings.append(f"{scene.key}: reduced: the reference is the MS on its own grid (phase "
                         f"({pair.lr_phase[0]:.2f}, {pair.lr_phase[1]:.2f}) pan px), not resampled; the pan is degraded "
                         "at its pixels' centres")
-        read_as = pair
-    else:
-        read_as = pair.on_center_grid()
-        if read_as is not pair:
-            warnings.append(f"{scene.key}: full: the tiles are on the pan's center grid, the MS resampled onto it "
-                            "(GDAL cubic): a prepare folder records one grid for all its tiles")
+    read_as = pair if own else pair.on_center_grid()
     grid_t = (pair.ms_transform if own else pair.lr_transform) if reduced else pair.pan_transform  # output pan grid
     # reduced: tiles on the MS grid as far as the pan covers them r times over
     grid_shape = (pair.pan_shape[0] // r, pair.pan_shape[1] // r) if reduced else pair.pan_shape
@@ -359,7 +366,7 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
             tile_dir.mkdir()
             files = {}
             pan_t = grid_t @ Affine.translation(c0, r0) if pair.georeferenced else None
-            lr_t = (lr_grid if reduced else Grid(r)).lr_transform(pan_t) if pan_t is not None else None
+            lr_t = (lr_grid if reduced else pair.grid if own else Grid(r)).lr_transform(pan_t) if pan_t is not None else None
             roles = [("lrms", ms, lr_t, pair.ms_radiometry.scale), ("pan", pan, pan_t, pair.pan_radiometry.scale)]
             if reduced:
                 roles.append(("ref", ref, pan_t, pair.ms_radiometry.scale))
@@ -432,10 +439,10 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                                  "one MTF; prepare each pair on its own, or pass --sigma or --sensor")
             made: list[tuple[str, dict, tuple[int, int]]] = []
             ratios: dict[int, str] = {}
-            common = _common_mtf(pairs, opts, warnings)
+            common, folder_phase = _survey(pairs, opts, warnings)
             for k, scene in enumerate(pairs, 1):
                 try:
-                    cut = _pair_tiles(scene, opts, stage, warnings, common)
+                    cut = _pair_tiles(scene, opts, stage, warnings, common, folder_phase)
                     r = cut[0][1]["pairing"]["ratio"]
                     if ratios and r not in ratios:
                         first = next(iter(ratios.items()))
@@ -473,7 +480,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                                               "reduced": "MS pixels (the reduced pan grid)"}[opts.mode],
                            "decimation": "LR pixel i centred on pan pixel ratio*i + lr_phase (tiling.grid); the MTF "
                                          "shifted by lr_phase's fraction, sampled at its whole part",
-                           "lr_phase": list(opts.phase_at(mtf.ratio)) if opts.mode != "full" else [0.0, 0.0]},
+                           "lr_phase": list(opts.phase_at(mtf.ratio) if opts.mode != "full" else folder_phase)},
             "split": {name: sorted(k for k, e in tiles.items() if e["split"] == name)
                       for name in sorted({e["split"] for e in tiles.values()})},
             "tiles": tiles,
@@ -510,5 +517,3 @@ def _bands_of(stage: Path, tiles: dict[str, dict]) -> int:
     first = next(iter(tiles.values()))["files"]["lrms"]["path"]
     with open_raster(stage / first) as ds:
         return ds.count
-
-
