@@ -1,6 +1,6 @@
 """The MS's grid through the whole tool: `pansharp infer` on deliveries off the pan's center grid.
 
-    .venv/bin/python benchmarks/grid_pipeline.py --checkout DIR --label NAME [--steps 60] [--out benchmarks/results]
+    .venv/bin/python benchmarks/grid_pipeline.py --checkout DIR --label NAME [--steps 60] [--mtf own|protocol] [--out benchmarks/results]
     .venv/bin/python benchmarks/grid_pipeline.py --table [--out benchmarks/results]
 
 `benchmarks/grid_placement.py` compared readings of an off-grid MS with its own code; this runs the
@@ -12,8 +12,10 @@ center phase is the pan, x degraded by the generic MS gain 0.3 and sampled at th
 Each LR MS is written as a delivery would hold it: georeferenced, its geotransform saying where its
 pixels lie (`georef`; a made-up UTM grid of 2 m pan pixels, the same on the pan), and the same arrays
 without georeferencing (`plain`: the tool estimates the phase). Fused by `gs`, `hcs` and `--adapt`
-(`--adapt-steps`, from the shipped model of the band count and ratio, `--sensor generic` so that
-the physics is the protocol's), scored against x: ERGAS (100/r) and SAM (degrees) on the pixels 8
+(`--adapt-steps`, from the shipped model of the band count and ratio) under `--mtf own`, the
+default: each method's own MTF, the tool's estimate from the pair (these files name no sensor),
+not the blur the pair was degraded with (SPEC §1: a learnt result is judged under a blur it did
+not learn under); `--mtf protocol` gives them the degradation's (`--sensor generic`) instead. Scored against x: ERGAS (100/r) and SAM (degrees) on the pixels 8
 pan pixels from the edges. Rows: OUT/grid_pipeline.jsonl (one per checkout, label, scene, phase,
 delivery, method; the CPU and commit recorded); `--table` writes OUT/grid_pipeline.md from them.
 """
@@ -64,9 +66,9 @@ def _commit(checkout: Path) -> str:
     return sha + ("-dirty" if dirty else "")
 
 
-def _infer(checkout: Path, ms: Path, pan: Path, out: Path, method: str, steps: int) -> None:
-    how = (["--adapt", "--adapt-steps", str(steps), "--device", "cpu", "--sensor", "generic"] if method == "adapt"
-           else ["--method", method, "--sensor", "generic"])
+def _infer(checkout: Path, ms: Path, pan: Path, out: Path, method: str, steps: int, mtf: str) -> None:
+    how = (["--adapt", "--adapt-steps", str(steps), "--device", "cpu"] if method == "adapt" else ["--method", method])
+    how += ["--sensor", "generic"] if mtf == "protocol" else []
     env = dict(os.environ, PYTHONPATH=str(checkout))
     cmd = [sys.executable, "-c", "from pansharp_cli.cli import app; app()", "infer", str(ms), "--pan", str(pan),
            "-o", str(out), "-q", *how]
@@ -83,7 +85,7 @@ def _score(out: Path, ref: torch.Tensor, ratio: int) -> dict:
             "sam": round(float(indices.sam(f[core], ref[core])[0]), 4)}
 
 
-def run(checkout: Path, label: str, steps: int, work: Path) -> list[dict]:
+def run(checkout: Path, label: str, steps: int, work: Path, mtf: str = "own") -> list[dict]:
     rows = []
     for name in SCENES:
         x, pan_lr, r = reference(name)
@@ -98,8 +100,8 @@ def run(checkout: Path, label: str, steps: int, work: Path) -> list[dict]:
                 _write(pan, pan_lr[0].numpy(), PAN_T if geo else None)
                 for method in METHODS:
                     out = folder / f"{label}-{delivery}-{method}.tif"
-                    _infer(checkout, ms, pan, out, method, steps)
-                    rows.append({"label": label, "scene": name, "ratio": r, "phase": phase_name, "phase_px": list(phase),
+                    _infer(checkout, ms, pan, out, method, steps, mtf)
+                    rows.append({"label": label, "mtf": mtf, "scene": name, "ratio": r, "phase": phase_name, "phase_px": list(phase),
                                  "delivery": delivery, "method": method if method != "adapt" else f"adapt-{steps}",
                                  **_score(out, x, r)})
                     print(json.dumps(rows[-1]), flush=True)
@@ -110,17 +112,19 @@ def table(out: Path) -> None:
     rows = [json.loads(line) for line in (out / "grid_pipeline.jsonl").read_text().splitlines() if line.strip()]
     labels = list(dict.fromkeys(r["label"] for r in rows))
     at = {r["label"]: f"{r['commit']} on {r['cpu']}" for r in rows}
-    key = {(r["label"], r["scene"], r["phase"], r["delivery"], r["method"]): r for r in rows}
+    key = {(r["label"], r["scene"], r["phase"], r["delivery"], r.get("mtf", "protocol"), r["method"]): r for r in rows}
     lines = [f"# An MS off the center grid through `pansharp infer` ({rows[-1]['date']})", "",
              "Command: `python benchmarks/grid_pipeline.py` (protocol: its docstring). ERGAS / SAM (°) against the "
              "reference; lower is better. " + "; ".join(f"`{k}`: {v}" for k, v in at.items()) + ".", "",
-             "| scene | phase | delivery | method | " + " | ".join(labels) + " |",
-             "|---|---|---|---|" + "---|" * len(labels)]
-    for (lab, scene, phase, delivery, method), r in key.items():
+             "`mtf`: `protocol`, the methods given the degradation's blur (`--sensor generic`); `own`, their own "
+             "estimate from the pair.", "",
+             "| scene | phase | delivery | mtf | method | " + " | ".join(labels) + " |",
+             "|---|---|---|---|---|" + "---|" * len(labels)]
+    for (lab, scene, phase, delivery, mtf, method), r in key.items():
         if lab != labels[0]:
             continue
-        cells = [key.get((k, scene, phase, delivery, method)) for k in labels]
-        lines.append(f"| {scene} | {phase} ({r['phase_px'][0]:g}, {r['phase_px'][1]:g}) | {delivery} | {method} | "
+        cells = [key.get((k, scene, phase, delivery, mtf, method)) for k in labels]
+        lines.append(f"| {scene} | {phase} ({r['phase_px'][0]:g}, {r['phase_px'][1]:g}) | {delivery} | {mtf} | {method} | "
                      + " | ".join(f"{c['ergas']:.3f} / {c['sam']:.3f}" if c else "—" for c in cells) + " |")
     (out / "grid_pipeline.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -131,12 +135,13 @@ def main() -> None:
     ap.add_argument("--checkout", type=Path, default=ROOT)
     ap.add_argument("--label", default="this checkout")
     ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--mtf", choices=("own", "protocol"), default="own")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--table", action="store_true", help="only write the table from the recorded rows")
     args = ap.parse_args()
     if not args.table:
         with tempfile.TemporaryDirectory() as work:
-            rows = run(args.checkout.resolve(), args.label, args.steps, Path(work))
+            rows = run(args.checkout.resolve(), args.label, args.steps, Path(work), args.mtf)
         args.out.mkdir(parents=True, exist_ok=True)
         stamp = {"cpu": cpu(), "commit": _commit(args.checkout), "date": date.today().isoformat()}
         with open(args.out / "grid_pipeline.jsonl", "a") as f:
