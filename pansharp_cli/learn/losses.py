@@ -59,12 +59,9 @@ class TrainPhysics:
     @staticmethod
     def on_grid(mtf, bands: int, srf: torch.Tensor, grid: Grid, gain: float = 0.0, noisy: bool = False) -> TrainPhysics:
         """The physics of an MTF (:class:`kernels.MTF`) on ``grid``: its Gaussians shifted by the
-        phase's fraction (:func:`kernels.shifted_gaussian`), so ``A`` is :func:`operators.a_sr_on`."""
-        from ..physics.kernels import shifted_gaussian
-
-        _, frac = grid.split()
-        return TrainPhysics(grid.ratio, shifted_gaussian(mtf.ms_sigmas(bands), frac),
-                            shifted_gaussian((mtf.pan_sigma(),), frac), srf, mtf.padding, gain, noisy,
+        phase's fraction (:meth:`kernels.MTF.ms_kernel`), so ``A`` is :func:`operators.a_sr_on`; on
+        the center grid, the plain physics."""
+        return TrainPhysics(grid.ratio, mtf.ms_kernel(bands, grid), mtf.pan_kernel(grid), srf, mtf.padding, gain, noisy,
                             grid if any(grid.phase) else None)
 
     def to(self, device: torch.device | str, dtype: torch.dtype = torch.float32) -> TrainPhysics:

@@ -155,13 +155,15 @@ class MTF:
             return float(self.sigma if self.sigma is not None else self.ratio)
         return sigma_from_gain(SENSORS[self.sensor].pan_gain, self.ratio)
 
-    def ms_kernel(self, bands: int) -> torch.Tensor:
-        """``(C, k, k)`` MS kernels."""
-        return gaussian_kernel(self.ms_sigmas(bands))
+    def ms_kernel(self, bands: int, grid=None) -> torch.Tensor:
+        """``(C, k, k)`` MS kernels; on an LR ``grid`` (:class:`tiling.grid.Grid`) off the center
+        phase, shifted by the phase's fraction (:func:`shifted_gaussian`; what a decimation at the
+        grid's whole-pixel centres then samples, :func:`operators.a_sr_on`)."""
+        return shifted_gaussian(self.ms_sigmas(bands), (0.0, 0.0) if grid is None else grid.split()[1])
 
-    def pan_kernel(self) -> torch.Tensor:
-        """``(1, k, k)`` pan kernel."""
-        return gaussian_kernel((self.pan_sigma(),))
+    def pan_kernel(self, grid=None) -> torch.Tensor:
+        """``(1, k, k)`` pan kernel, shifted on a ``grid`` as :meth:`ms_kernel`."""
+        return shifted_gaussian((self.pan_sigma(),), (0.0, 0.0) if grid is None else grid.split()[1])
 
     def check_fits(self, shape: tuple[int, int], bands: int | None, where: Path | str) -> None:
         """Refuse, before any kernel is built, an MTF whose kernel does not fit an image of

@@ -240,13 +240,8 @@ def _ref_bands(ds, path: Path, pair) -> list[int] | None:
 def assessment_config(mtf, pair) -> assess.AssessConfig:
     """The metrics' settings for a pair: its MTF's kernels on the grid its MS is read on
     (``pair.grid``; at the center phase the plain Gaussians)."""
-    from ..physics.kernels import shifted_gaussian
-
-    if not any(pair.lr_phase):
-        return assess.AssessConfig(pair.ratio, mtf.ms_kernel(pair.bands), mtf.pan_kernel(), mtf.padding)
-    _, frac = pair.grid.split()
-    return assess.AssessConfig(pair.ratio, shifted_gaussian(mtf.ms_sigmas(pair.bands), frac),
-                               shifted_gaussian((mtf.pan_sigma(),), frac), mtf.padding, phase=pair.lr_phase)
+    return assess.AssessConfig(pair.ratio, mtf.ms_kernel(pair.bands, pair.grid), mtf.pan_kernel(pair.grid),
+                               mtf.padding, phase=pair.lr_phase)
 
 
 def score_job(job: ScoreJob, progress=None) -> dict:

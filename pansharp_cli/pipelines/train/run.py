@@ -128,11 +128,8 @@ def _build(cfg: TrainConfig, run: Path, device_name: str, world: World = SINGLE)
     srf_mode = "average" if cfg.srf == "joint" else cfg.srf  # joint: learnt jointly, from the average
     srf = spectral.srf_for_tiles(srf_mode, train_set.bands, tiles, mtf, cfg.srf_weights, grid)
     srf_t = torch.nn.Parameter(srf.float().to(device)) if cfg.srf == "joint" else srf.float().to(device)
-    if any(grid.phase):  # tiles decimated off the center grid: the physics (and the network) at their phase
-        phys = TrainPhysics.on_grid(mtf, train_set.bands, srf_t, grid, train_set.gain, noisy).to(device)
-    else:
-        phys = TrainPhysics(mtf.ratio, mtf.ms_kernel(train_set.bands), mtf.pan_kernel(), srf_t, mtf.padding,
-                            train_set.gain, noisy).to(device)
+    # tiles decimated off the center grid: the physics (and the network) at their phase
+    phys = TrainPhysics.on_grid(mtf, train_set.bands, srf_t, grid, train_set.gain, noisy).to(device)
     loss = loss.to(device)
     params = list(model.parameters()) + ([srf_t] if cfg.srf == "joint" else [])
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -213,7 +210,7 @@ def evaluate(model: PanNet, tiles: TileSet, phys: TrainPhysics, device: torch.de
     with torch.no_grad():
         for i in range(len(tiles)):
             b = tiles.batch([i], device)
-            fused = model(b["ms"], b["pan"], phase=phys.phase if any(phys.phase) else None).clamp(0, 1).double().cpu()
+            fused = model(b["ms"], b["pan"], phase=phys.phase).clamp(0, 1).double().cpu()
             pan = b["pan"].double().cpu()
             inputs = metrics.MetricInputs(ms=b["ms"].double().cpu(), pan=pan, pan_lr=phys.degrade(pan, kernel), ratio=phys.ratio,
                                           ref=None if b["ref"] is None else b["ref"].double().cpu())
