@@ -1082,12 +1082,13 @@ def test_a_full_disk_under_a_cog_or_a_prepare_folder_is_one_line_naming_the_outp
     ms, pan = make_pair(tmp_path / "s", size=512, seed=5)
     proc = subprocess.run([*PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(full_disk / "c.tif"), "--method",
                            "interp", "--cog", "--co", "COMPRESS=NONE"], capture_output=True, text=True, timeout=300)
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]
+    # progress lines appear when a step runs long (a loaded machine): the user's, not GDAL's
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith(("note:", "progress:"))]
     assert proc.returncode == 1 and len(lines) == 1 and "c.tif: writing failed: no space left" in lines[0], proc.stderr
     assert list(full_disk.iterdir()) == []
     proc = subprocess.run([*PANSHARP, "prepare", str(ms), str(full_disk / "tiles"), "--mode", "full", "--pan", str(pan),
                            "--tile-size", "256"], capture_output=True, text=True, timeout=300)
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith(("note:", "progress:"))]
     assert proc.returncode == 1 and len(lines) == 1 and "no space left" in lines[0], proc.stderr
     assert ".partial" not in proc.stderr and "~" not in lines[0] and str(full_disk / "tiles") in lines[0]
     assert list(full_disk.iterdir()) == []
