@@ -125,7 +125,11 @@ def row(name: str, ms: Path, pan: Path) -> dict:
     return {"scene": name, "ratio": pair.ratio, "bands": pair.bands, "pan_shape": list(pair.pan_shape),
             "gain": round(est.ms_gain, 4), "sigma": None if est.sigma is None else round(est.sigma, 4),
             "residual": None if est.residual is None else round(est.residual, 4), "samples": est.samples,
-            "windows": est.windows, "fallback": est.fallback, "seconds": round(time.perf_counter() - t, 2)}
+            "windows": est.windows, "fallback": est.fallback, "seconds": round(time.perf_counter() - t, 2),
+            "phase": [round(p, 2) for p in pair.lr_phase],
+            "band_own_sigma": [None if b.own is None else round(b.own, 3) for b in est.bands],
+            "bands_resolved": sum(b.resolved for b in est.bands), "band_gains": [round(g, 3) for g in est.gains],
+            "fine_sigma": None if est.fine_sigma is None else round(est.fine_sigma, 3)}
 
 
 def main() -> None:
@@ -148,23 +152,29 @@ def main() -> None:
             ms, pan = mirrored(size, work)
             rows.append(row(f"osman-urban repeated to {size}²", ms, pan))
             print(json.dumps(rows[-1]))
-    meta = {"date": time.strftime("%Y-%m-%d"), "cpu": cpu(), "wv2_relative_expected": wv2_expected()}
+    meta = {"date": time.strftime("%Y-%m-%d"), "cpu": cpu(), "commit": commit(),
+            "wv2_relative_expected": wv2_expected()}
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "mtf_estimates.jsonl", "w") as f:
         f.write(json.dumps({"meta": meta}) + "\n")
         for r in rows:
             f.write(json.dumps(r) + "\n")
     s, g = meta["wv2_relative_expected"]
-    lines = [f"# `--sigma auto` on the real pairs ({meta['date']}, {meta['cpu']})", "",
-             "Command: `.venv/bin/python benchmarks/mtf_estimates.py`. Gain: the Nyquist gain of the MS relative "
-             "to the pan (one for every band); sigma in pan pixels; residual: the relative residual of the fit of "
-             "the degraded pan on the MS bands.", "",
-             "| scene | ratio | bands | pan pixels | gain | sigma | residual | LR pixels | windows | time (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"# `--sigma auto` on the real pairs ({meta['date']}, {meta['cpu']}, commit {meta['commit']})", "",
+             "Command: `.venv/bin/python benchmarks/mtf_estimates.py`. Phase: where the MS grid is read (pan pixels, "
+             "`tiling.grid`). Gain: the common Nyquist gain of the MS relative to the pan; sigma in pan pixels; "
+             "residual: the relative residual of the fit of the degraded pan on the MS bands. Per band: each band's "
+             "own σ (fitted on its finest scales, brought to the full-scale level; `physics/mtf_estimate.py`), how "
+             "many bands the pair resolves (given their own σ), and the gains the kernels get.", "",
+             "| scene | ratio | bands | pan pixels | phase | gain | sigma | residual | per band: own σ | resolved | "
+             "gains given | LR pixels | windows | time (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        own = ", ".join("–" if v is None else f"{v:.2f}" for v in r["band_own_sigma"]) or "–"
         lines.append(f"| {r['scene']} | {r['ratio']} | {r['bands']} | {r['pan_shape'][0]}×{r['pan_shape'][1]} | "
-                     f"{r['gain']} | {r['sigma']} | {r['residual']} | {r['samples']} | {r['windows']} | "
-                     f"{r['seconds']} |" + (f" fallback: {r['fallback']}" if r["fallback"] else ""))
+                     f"({r['phase'][0]}, {r['phase'][1]}) | {r['gain']} | {r['sigma']} | {r['residual']} | {own} | "
+                     f"{r['bands_resolved']}/{r['bands']} | {', '.join(map(str, r['band_gains']))} | {r['samples']} | "
+                     f"{r['windows']} | {r['seconds']} |" + (f" fallback: {r['fallback']}" if r["fallback"] else ""))
     lines += ["", f"WorldView-2 preset (MS 0.35, pan 0.11 at its own Nyquist), as a Gaussian blur relative to the "
                   f"pan: sigma {s:.3f}, gain {g:.3f}."]
     (args.out / "mtf_estimates.md").write_text("\n".join(lines) + "\n")

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from pansharp_cli.physics import kernels, mtf_estimate, operators as physics
-from pansharp_cli.experiments.synthetic import synthetic_hrms
+from pansharp_cli.experiments.synthetic import synthetic_hrms, turned
 
 
 def _simulated(bands: int, ratio: int, gain: float, size: int = 384, noise: float = 0.003, seed: int = 1):
@@ -266,3 +266,103 @@ def test_a_pan_its_bands_do_not_make_is_not_given_a_blur():
     est = mtf_estimate.estimate([_window(ms, other)], 4, None)
     assert est.fallback is not None and "misregistered" in est.fallback, est
     assert (est.ms_gain, est.pan_gain) == (0.3, 0.15)
+
+
+# ---------------------------------------------------------------- each band's own blur (issue 32, item 3)
+
+QB_LIKE = (0.34, 0.32, 0.30, 0.22, 0.28, 0.36, 0.25, 0.31)  # QuickBird's presets, NIR blurrier; bands 5-8 made up
+
+
+def _simulated_bands(bands: int, ratio: int, gains, phase, size: int = 384, seed: int = 1, foreign: int | None = None):
+    """As :func:`_simulated_at` with one Nyquist gain per band, the scene turned
+    (:func:`experiments.synthetic.turned`: drawn along the pixel grid, the procedural scene puts
+    every edge on an LR sample at some phases, and a band's own fit then reads up to 30 % off;
+    SpaceNet-4's real textures give the same per-band σ at every phase,
+    ``benchmarks/mtf_per_band.py``); ``foreign``: that MS band taken from another scene (detail the pan does
+    not have), and left out of the pan."""
+    from pansharp_cli.physics.operators import a_sr_on
+    from pansharp_cli.tiling.grid import Grid
+
+    big = size * 3 // 2
+    x = synthetic_hrms(big, seed=seed, bands=4)
+    if bands > 4:
+        x2 = synthetic_hrms(big, seed=seed + 50, bands=4)
+        x = np.concatenate([0.7 * x + 0.3 * x2, 0.5 * x[::-1] + 0.5 * x2])[:bands]
+    if foreign is not None:
+        x = x.copy()
+        x[foreign] = synthetic_hrms(big, seed=seed + 99, bands=4)[1]
+    xt = turned(x[:bands], size)
+    sig = tuple(kernels.sigma_from_gain(g, ratio) for g in gains[:bands])
+    w = torch.rand(bands, generator=torch.Generator().manual_seed(seed)) + 0.2
+    if foreign is not None:
+        w[foreign] = 0
+    ms = a_sr_on(xt, sig, Grid(ratio, phase))[0]
+    pan = (xt[0] * (w / w.sum())[:, None, None]).sum(0, keepdim=True)
+    g = torch.Generator().manual_seed(seed + 1)
+    return ms + 0.003 * torch.randn(ms.shape, generator=g), pan + 0.003 * torch.randn(pan.shape, generator=g), sig
+
+
+@pytest.mark.parametrize("bands", [4, 8])
+@pytest.mark.parametrize("ratio,phase", [(4, (0.0, 0.0)), (4, (1.5, 1.5)), (4, (2.0, 2.0)), (4, (0.7, 2.6)),
+                                         (2, (0.0, 0.0)), (2, (0.5, 0.5)), (2, (1.0, 1.0)), (2, (0.7, -0.4))])
+def test_per_band_blurs_and_the_phase_come_back_together(bands, ratio, phase):
+    """QuickBird-like gains (NIR 0.22 against 0.30-0.34), the phase searched: every band's σ
+    within 8 %, the NIR given its own and blurrier than the rest, the phase within 0.1 pan px
+    (0.05 with equal blurs: the common fit the phase is found with is a compromise here)."""
+    ms, pan, sig = _simulated_bands(bands, ratio, QB_LIKE, phase)
+    est = mtf_estimate.estimate([_window(ms, pan)], ratio, None)
+    assert est.fallback is None, est.fallback
+    assert np.abs(np.subtract(est.phase, phase)).max() < 0.1, (est.phase, phase)
+    errors = [b.sigma / s - 1 for b, s in zip(est.bands, sig)]
+    assert max(map(abs, errors)) < 0.08, [round(e, 3) for e in errors]
+    nir = est.bands[3]
+    assert nir.resolved and nir.why == "its own", nir
+    assert kernels.gain_from_sigma(nir.sigma, ratio) == pytest.approx(est.gains[3]) and len(est.gains) == bands
+    assert est.gains[3] < min(g for i, g in enumerate(est.gains[:4]) if i != 3)
+    assert "per MS band" in est.describe_line() and est.pan_gain == est.ms_gain  # the pan takes the common blur
+
+
+@pytest.mark.parametrize("ratio", [2, 4])
+def test_equal_blurs_give_one_gain_and_a_foreign_band_the_common_one(ratio):
+    ms, pan, sig = _simulated_bands(4, ratio, (0.3,) * 4, (0.0, 0.0))
+    est = mtf_estimate.estimate([_window(ms, pan)], ratio)
+    assert est.gains == (est.ms_gain,) and not any(b.resolved for b in est.bands)
+    assert all("within 4 %" in b.why for b in est.bands) and "for every MS band" in est.describe_line()
+    ms, pan, sig = _simulated_bands(4, ratio, QB_LIKE, (0.0, 0.0), foreign=1)
+    est = mtf_estimate.estimate([_window(ms, pan)], ratio)
+    assert not est.bands[1].resolved and "not the pan's" in est.bands[1].why, est.bands[1]
+    assert est.bands[1].sigma == est.sigma and est.bands[3].resolved
+
+
+def test_per_band_gains_reach_the_kernels_of_a_command(tmp_path):
+    """``infer --sigma auto`` on a pair whose NIR is blurrier records one gain per band."""
+    import json
+
+    import rasterio
+    from typer.testing import CliRunner
+
+    from pansharp_cli.cli import app
+    from pansharp_cli.io.pairing import lr_grid_transform
+
+    from conftest import PAN_T, write_tif
+
+    ms, pan, sig = _simulated_bands(4, 4, QB_LIKE, (0.0, 0.0), size=384)
+    write_tif(tmp_path / "ms.tif", np.clip(ms.numpy() * 2047, 0, 2047).astype(np.uint16),
+              transform=lr_grid_transform(PAN_T, 4))
+    write_tif(tmp_path / "pan.tif", np.clip(pan.numpy() * 2047, 0, 2047).astype(np.uint16), transform=PAN_T)
+    out = tmp_path / "f.tif"
+    r = CliRunner().invoke(app, ["infer", str(tmp_path / "ms.tif"), "--pan", str(tmp_path / "pan.tif"), "-o", str(out),
+                                 "--method", "gs", "--sigma", "auto"])
+    assert r.exit_code == 0, r.stderr
+    assert "per MS band" in " ".join(r.stderr.split())
+    with rasterio.open(out) as ds:
+        rec = json.loads(ds.tags()["PANSHARP_MTF"])
+    assert len(rec["gains"]) == 4 and rec["ms_sigmas"][3] > max(rec["ms_sigmas"][:3])
+    assert all(abs(s / t - 1) < 0.08 for s, t in zip(rec["ms_sigmas"], sig))
+
+
+def test_a_small_pair_gives_every_band_the_common_blur():
+    ms, pan, _ = _simulated_bands(4, 4, QB_LIKE, (0.0, 0.0), size=256)
+    est = mtf_estimate.estimate([_window(ms, pan)], 4)
+    assert est.fallback is None and est.gains == (est.ms_gain,)
+    assert all("5000 needed" in b.why for b in est.bands)

@@ -61,6 +61,22 @@ def synthetic_hrms(size: int, seed: int = 0, bands: int = 4) -> np.ndarray:
     return np.clip(img, 0.01, 1.0)
 
 
+def turned(x: np.ndarray, size: int, degrees: float = 13.0):
+    """``(C, S, S)`` → ``(1, C, size, size)`` torch float32: the centre of ``x`` turned by
+    ``degrees`` (bilinear; at 13° a ``size`` up to 0.8·S keeps every corner inside). :func:`synthetic_hrms` draws
+    its roads and roofs along the pixel grid, so at some phases of an LR grid every edge falls on
+    an LR sample, which no real scene does; turned, no edge follows the grid."""
+    import math
+
+    import torch
+    import torch.nn.functional as F
+
+    a, s = math.radians(degrees), size / x.shape[-1]
+    theta = torch.tensor([[[math.cos(a) * s, -math.sin(a) * s, 0.0], [math.sin(a) * s, math.cos(a) * s, 0.0]]])
+    grid = F.affine_grid(theta, (1, x.shape[0], size, size), align_corners=False)
+    return F.grid_sample(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))[None], grid, align_corners=False)
+
+
 def write_synthetic_scene(root: Path, size: int = 256, ratio: int = 4, seed: int = 0,
                           key: str | None = None, pixel: float = 0.5) -> dict[str, Path]:
     """Write one scene as ``root/PAN/PAN_<key>.tif``, ``MS/MS_<key>.tif``, ``Pan-Sharpen/...``.

@@ -10,15 +10,28 @@ refined by a parabola in ``log σ``. Estimating the blur that relates the pan to
 pair alone is the idea of semiblind estimation (Vivone, Simões, Dalla Mura et al., "Pansharpening
 based on semiblind deconvolution", IEEE TGRS 2015); this search is our own, simpler form of it.
 
-One σ serves every MS band: the per-band differences of the sensor presets (QuickBird's NIR at
-0.22 against 0.30–0.34) are not resolved by this fit, whose regression weights absorb them.
+Each band's own blur (:class:`BandBlur`): the regression of every band at once cannot tell the
+bands' blurs apart (its weights absorb them), and a band fitted alone against the degraded pan is
+biased, 10–19 % too blurry on synthetic pairs, by the coarse scales where a band and the pan
+differ in content. So each band is fitted alone on its finest scales only: both sides
+high-passed at the MS scale (:data:`BAND_HIGHPASS`), the σ of the best correlation searched
+(within 8 % of every band's truth on synthetic pairs of known per-band blurs, ratios 2 and 4, 4
+and 8 bands, any phase; tests). On the real pairs of ``../shared/data`` the finest scales read
+every band 7–45 % blurrier than the full-scale fit, and the joint fit of all bands on those
+scales reads the same: the pair's relative MTF is not one Gaussian across scales (or its finest
+scales are less coherent), a property of the scale, not of the band. The bands' own σ are
+therefore taken relative to that joint fine-scale σ and brought to the full-scale level
+(``own_b · σ / σ_joint``): the level from the full-scale fit, the differences between bands from
+their finest scales. A band is given its own σ only when it is more than :data:`BAND_DIFFER` from
+the common one, its two halves agree (:data:`BAND_AGREE`) and the pan explains its fine detail
+(:data:`BAND_RESIDUAL_MAX`); else the common σ, and :attr:`BandBlur.why` says why.
 
 Conventions:
 
 * σ in pan pixels; the gain is the Nyquist gain of the MS relative to the pan,
   ``G = exp(−π²σ²/(2r²))`` (:func:`kernels.sigma_from_gain` inverted). The pan is degraded with
   the same kernel (the estimate is the blur between the two).
-* Decimation keeps LR pixel ``i`` at pan pixel ``r·i`` (as :func:`physics.a_sr`); reflect padding.
+* Decimation keeps LR pixel ``i`` at pan pixel ``r·i + p``, ``p`` the MS grid's phase (:mod:`tiling.grid`; 0 at the center grid); reflect padding.
 * Bounded cost: at most :data:`MAX_WINDOWS` windows of :data:`WINDOW` pan pixels on a grid over the
   scene (a smaller scene is one window); in each, LR pixels within the largest kernel's reach of a
   window edge or of an invalid pixel are not counted; the normal equations are summed over windows.
@@ -47,6 +60,13 @@ MIN_SAMPLES = 256  # valid LR pixels needed
 PHASE_STEP = 0.25  # pan pixels: the phases searched first, in [−1, r); then a sixteenth around the best
 RESIDUAL_MAX = 0.2  # above it the pair is not this model (misregistered, or a pan its bands do not make)
 GENERIC_MS_GAIN, GENERIC_PAN_GAIN = 0.3, 0.15  # the toolboxes' defaults for an unknown sensor
+BAND_HIGHPASS = 0.5  # LR px²: variance of the Gaussian low-pass removed from both sides of a band's fit
+BAND_RANGE, BAND_COARSE = (0.5, 2.0), 25  # a band's σ searched: × the common σ; grid points
+BAND_BLOCK = 16  # LR pixels: the side of the checkerboard blocks of the two halves a band is also fitted on
+BAND_AGREE = 0.10  # the halves' σ within this fraction of each other, or the band's own σ is not resolved
+BAND_DIFFER = 0.04  # a resolved band's σ this far (fraction) from the common σ, or the common σ serves it
+BAND_MIN_SAMPLES = 5000  # LR pixels a band's own fit needs (a 384² pan at ratio 4 has about 6000)
+BAND_RESIDUAL_MAX = 0.8  # above it the band's detail is not the pan's (a band outside the pan's SRF)
 
 
 @dataclass(frozen=True)
@@ -64,6 +84,16 @@ class MTFEstimate:
     phase: tuple[float, float] = (0.0, 0.0)  # the MS grid's phase used (tiling.grid), pan pixels
     phase_estimated: bool = False  # True: ``phase`` was estimated with the blur
     residual_at_center: float | None = None  # with the phase estimated: the fit's residual at the pair's read phase
+    bands: tuple = ()  # BandBlur per MS band (empty when it fell back)
+    fine_sigma: float | None = None  # the joint fit of every band on the finest scales only (module docstring)
+
+    @property
+    def gains(self) -> tuple[float, ...]:
+        """The MS Nyquist gains: one per band (each band's own where resolved, else the common
+        one), or the one common gain when no band is resolved or it fell back."""
+        if not any(b.resolved for b in self.bands):
+            return (self.ms_gain,)
+        return tuple(kernels.gain_from_sigma(b.sigma, self.ratio) for b in self.bands)
 
     def describe_line(self) -> str:
         where = ""
@@ -74,9 +104,18 @@ class MTFEstimate:
         if self.fallback is not None:
             return (f"generic Nyquist gains {self.ms_gain:g} (MS) and {self.pan_gain:g} (pan): no estimate from the "
                     f"pair ({self.fallback})")
-        return (f"estimated from the pair: relative Nyquist gain {self.ms_gain:.3f} (sigma {self.sigma:.3f} pan px, "
-                f"ratio {self.ratio}) for every MS band and the pan; fit residual {self.residual:.4f} on "
-                f"{self.samples} LR pixels of {self.windows} window(s){where}")
+        fit = f"fit residual {self.residual:.4f} on {self.samples} LR pixels of {self.windows} window(s){where}"
+        own = [i for i, b in enumerate(self.bands) if b.resolved]
+        if not own:
+            why = sorted({b.why for b in self.bands})
+            per = (f" (each band's own fit within {100 * BAND_DIFFER:.0f} % of it)" if all("within" in w for w in why)
+                   else f" (no band's own: {'; '.join(why)})" if why else "")
+            return (f"estimated from the pair: relative Nyquist gain {self.ms_gain:.3f} (sigma {self.sigma:.3f} pan "
+                    f"px, ratio {self.ratio}) for every MS band and the pan{per}; {fit}")
+        each = ", ".join(f"{g:.3f}" for g in self.gains)
+        return (f"estimated from the pair: relative Nyquist gains {each} per MS band (band(s) "
+                f"{', '.join(str(i + 1) for i in own)} their own, the rest the common {self.ms_gain:.3f}, sigma "
+                f"{self.sigma:.3f} pan px, ratio {self.ratio}, which the pan takes); {fit}")
 
 
 def _degrade(pan: torch.Tensor, sigma: float, ratio: int, radius: int,
@@ -134,6 +173,7 @@ class _Window:
     keep: torch.Tensor  # (h, w) bool
     x: torch.Tensor  # (C+1, n) float64: the MS bands and a constant
     xtx: torch.Tensor  # (C+1, C+1)
+    ms: torch.Tensor  # (C, h, w) float64: the whole window, for the per-band fits' high-pass
 
 
 def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_valid: torch.Tensor, ratio: int,
@@ -154,7 +194,7 @@ def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_va
     if n == 0:
         return None
     x = torch.cat([ms.double()[:, keep], torch.ones(1, n, dtype=torch.float64)])
-    return _Window(pan[None].float(), keep, x, x @ x.T)  # the blur in float32, the sums in float64
+    return _Window(pan[None].float(), keep, x, x @ x.T, ms.double())  # the blur in float32, the sums in float64
 
 
 def _accumulate(sums: _Sums, win: _Window, ratio: int, radius: int) -> None:
@@ -253,7 +293,111 @@ def estimate(windows, ratio: int, phase: tuple[float, float] | None = (0.0, 0.0)
                                               f"(more than {RESIDUAL_MAX}): the pair looks misregistered or its "
                                               "bands do not make its pan", cur, searched)
     gain = math.exp(-(math.pi * sigma) ** 2 / (2 * ratio * ratio))
-    return MTFEstimate(gain, gain, sigma, float(res[j]), sums.n, used, ratio, None, tuple(cur), searched)
+    bands, fine = _band_blurs(ready, ratio, radius, tuple(cur), sigma, float(coarse.max()))
+    return MTFEstimate(gain, gain, sigma, float(res[j]), sums.n, used, ratio, None, tuple(cur), searched, None,
+                       tuple(bands), fine)
+
+
+
+# ---------------------------------------------------------------- each band's own blur
+
+
+@dataclass(frozen=True)
+class BandBlur:
+    """One MS band's blur (:func:`_band_blurs`): its own where the pair resolves it, else the common one."""
+
+    sigma: float  # pan pixels: the σ the band is given
+    own: float | None  # its own fit's σ (None: the fit lay at an end of the searched range)
+    halves: tuple[float, float] | None  # its own σ on each half of the LR pixels (a checkerboard of blocks)
+    residual: float | None  # relative residual of its high-pass fit at ``own``
+    resolved: bool  # True: ``sigma`` is the band's own
+    why: str  # why the common σ serves it, or "its own"
+
+
+def _highpass(x: torch.Tensor, var: float) -> torch.Tensor:
+    """``(C, h, w)`` minus its blur by a Gaussian of variance ``var`` LR pixels² (reflect padding,
+    separable taps to 3 std)."""
+    rad = max(1, math.ceil(3 * math.sqrt(var)))
+    d = torch.arange(-rad, rad + 1, dtype=torch.float64)
+    t = torch.exp(-d * d / (2 * var))
+    t = (t / t.sum()).to(x.dtype)
+    c = x.shape[0]
+    p = F.pad(x[None], (rad,) * 4, mode="reflect")
+    p = F.conv2d(p, t.view(1, 1, 1, -1).repeat(c, 1, 1, 1), groups=c)
+    return x - F.conv2d(p, t.view(1, 1, -1, 1).repeat(c, 1, 1, 1), groups=c)[0]
+
+
+def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: float,
+                sigma_max: float) -> tuple[list[BandBlur], float | None]:
+    """Each MS band's own σ: the σ whose ``A_SR(pan; σ)``, at the grid's ``phase``, best fits the
+    band alone once both are high-passed at the MS scale (:data:`BAND_HIGHPASS`: what is left of
+    the scene at the MS's finest scales, where the blur acts; the coarse scales, where a band and
+    the pan differ most in content, removed). The relative residual ``1 − corr²`` of that fit over
+    a log grid of σ (:data:`BAND_RANGE` × the common ``sigma0``, at most ``sigma_max``), refined by
+    a parabola; also on each half of the LR pixels (a checkerboard of :data:`BAND_BLOCK` blocks).
+    The bands' σ are then scaled by ``sigma0`` over the σ of the joint fit of every band on the
+    same scales (module docstring). With fewer than :data:`BAND_MIN_SAMPLES` LR pixels every band
+    takes the common σ (on 64² LR pixels a band's own fit was seen 36 % off). A band whose halves disagree by more than :data:`BAND_AGREE`, whose fit lies at an end of the
+    range or leaves more than :data:`BAND_RESIDUAL_MAX`, or whose own σ is within
+    :data:`BAND_DIFFER` of the common one, is given the common σ (``why`` says which). Returns
+    the bands and the joint fine-scale σ (None with too few pixels)."""
+    lo, hi = sigma0 * BAND_RANGE[0], min(sigma0 * BAND_RANGE[1], sigma_max)
+    sigmas = np.geomspace(lo, hi, BAND_COARSE)
+    bands = ready[0].ms.shape[0]
+    rad = max(1, math.ceil(3 * math.sqrt(BAND_HIGHPASS)))
+    my = torch.zeros(2, bands, len(sigmas), dtype=torch.float64)
+    yy = torch.zeros(2, len(sigmas), dtype=torch.float64)
+    mm = torch.zeros(2, bands, bands, dtype=torch.float64)
+    n = 0
+    for win in ready:
+        h, w = win.keep.shape
+        keep = win.keep & ~_dilate(~win.keep, rad)  # the high-pass reads only counted pixels
+        ii, jj = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+        first = (((ii // BAND_BLOCK) + (jj // BAND_BLOCK)) % 2 == 0)[keep]
+        m = _highpass(win.ms, BAND_HIGHPASS)[:, keep]
+        n += m.shape[1]
+        parts = (first, ~first)
+        for half, sel in enumerate(parts):
+            mm[half] += m[:, sel] @ m[:, sel].T
+        for k, sigma in enumerate(sigmas):
+            y = _degrade(win.pan, float(sigma), ratio, radius, phase)[0, :, :h, :w].double()
+            y = _highpass(y, BAND_HIGHPASS)[0][keep]
+            for half, sel in enumerate(parts):
+                my[half, :, k] += m[:, sel] @ y[sel]
+                yy[half, k] += y[sel] @ y[sel]
+
+    def fit(a, b, c):  # per band: the grid index and σ of the smallest 1 − corr², the residual there
+        res = (1 - a ** 2 / (b[None] * torch.diagonal(c)[:, None]).clamp_min(1e-300)).numpy()
+        return [(*_best(sigmas, r), float(r.min())) for r in res]
+
+    def joint(a, b, c):  # every band at once on the same scales: σ of the smallest residual of the pan's fit
+        res = np.array([1 - float(a[:, k] @ torch.linalg.lstsq(c, a[:, k:k + 1]).solution[:, 0]) / float(b[k])
+                        for k in range(len(sigmas))])
+        return _best(sigmas, res)
+
+    if n < BAND_MIN_SAMPLES:
+        return [BandBlur(sigma0, None, None, None, False, f"{n} LR pixels to fit a band on, {BAND_MIN_SAMPLES} needed")
+                for _ in range(bands)], None
+    whole = fit(my.sum(0), yy.sum(0), mm.sum(0))
+    halves = [fit(my[h], yy[h], mm[h]) for h in (0, 1)]
+    _, level = joint(my.sum(0), yy.sum(0), mm.sum(0))
+    scale = sigma0 / level  # the full-scale blur over the fine scales' (module docstring)
+    out = []
+    for b in range(bands):
+        i, own, res = whole[b]
+        pair = (halves[0][b][1], halves[1][b][1])
+        if i == 0 or i == len(sigmas) - 1:
+            out.append(BandBlur(sigma0, None, None, res, False, "its own fit lies at an end of the searched range"))
+            continue
+        own, pair = own * scale, (pair[0] * scale, pair[1] * scale)
+        apart = abs(pair[0] - pair[1]) / own
+        why = ("its own" if res <= BAND_RESIDUAL_MAX and apart <= BAND_AGREE and abs(own / sigma0 - 1) > BAND_DIFFER
+               else f"its detail is not the pan's (high-pass residual {res:.2f})" if res > BAND_RESIDUAL_MAX
+               else f"its two halves disagree by {100 * apart:.0f} %" if apart > BAND_AGREE
+               else f"its own is within {100 * BAND_DIFFER:.0f} % of it")
+        resolved = why == "its own"
+        out.append(BandBlur(own if resolved else sigma0, own, pair, res, resolved, why))
+    return out, level
 
 
 def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
@@ -304,7 +448,7 @@ def sensor_mtf(settings: kernels.MTFSettings, pair) -> kernels.MTF:
 
 def _estimated(settings: kernels.MTFSettings, pair, why: str) -> kernels.MTF:
     est = estimate_pair(pair)
-    return kernels.MTF(ratio=pair.ratio, padding=settings.padding, gains=(est.ms_gain,), pan_gain=est.pan_gain,
+    return kernels.MTF(ratio=pair.ratio, padding=settings.padding, gains=est.gains, pan_gain=est.pan_gain,
                        origin=why + est.describe_line())
 
 
