@@ -31,7 +31,8 @@ def scene(tmp_path, request):
 
 OPTIONS = [ClassicalOptions(method="interp"), ClassicalOptions(method="brovey", srf="regress"),
            ClassicalOptions(method="gs"), ClassicalOptions(method="hcs"),
-           ClassicalOptions(method="hcs", hcs_mode="naive")]
+           ClassicalOptions(method="hcs", hcs_mode="naive"), ClassicalOptions(method="mtf-glp-hpm"),
+           ClassicalOptions(method="mtf-glp-fs")]
 
 
 @pytest.mark.parametrize("opts", OPTIONS, ids=lambda o: f"{o.method}-{o.srf}-{o.hcs_mode}")

@@ -1,4 +1,5 @@
-"""Classical pansharpening baselines: interpolation, weighted Brovey, Gram-Schmidt adaptive, HCS.
+"""Classical pansharpening baselines: interpolation, weighted Brovey, Gram-Schmidt adaptive, HCS,
+and the multiresolution MTF-GLP-HPM and MTF-GLP-FS (:mod:`methods.glp`).
 
 Each method is split into a global **fit** (statistics over the whole scene, accumulated window
 by window in :class:`Moments`) and a local **apply** on one window, so that windowed results do
@@ -27,11 +28,13 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
+from . import glp
 from ..physics import spectral
 from ..choices import HCS_MODES, METHODS, SRF_MODES
 from ..errors import PansharpError, UsageError, check_shape
 
 EPS = 1e-6
+GLP_METHODS = ("mtf-glp-hpm", "mtf-glp-fs")
 
 
 @dataclass(frozen=True)
@@ -68,14 +71,23 @@ class ClassicalOptions:
 
     @property
     def needs_stats(self) -> bool:
-        return self.method in ("gs", "hcs") or (self.method == "brovey" and self.srf == "regress")
+        return self.method in ("gs", "hcs", *GLP_METHODS) or (self.method == "brovey" and self.srf == "regress")
+
+    @property
+    def needs_pan_low(self) -> bool:
+        """True for the GLP methods: each band's low-pass pan (:func:`glp.pan_lowpass`)."""
+        return self.method in GLP_METHODS
 
     @property
     def needs_smooth_pan(self) -> bool:
         return self.method == "hcs" and self.hcs_mode == "smart"
 
     def halo(self, ratio: int, pan_kernel_radius: int) -> int:
-        """Support of the window operations in pan pixels: bicubic taps + MTF kernel + box."""
+        """Support of the window operations in pan pixels: bicubic taps + MTF kernel + box; the
+        GLP methods' low-pass pan (``pan_kernel_radius`` then the widest MS kernel's) is read
+        through the taps twice, after its decimation and in the MS's upsampling."""
+        if self.needs_pan_low:
+            return 4 * ratio + pan_kernel_radius
         return 3 * ratio + pan_kernel_radius + self.hcs_smooth // 2
 
 
@@ -109,6 +121,11 @@ class Moments:
     n_lr: float = 0.0
     xtx: torch.Tensor = field(default=None)
     xty: torch.Tensor = field(default=None)
+    n_low: float = 0.0  # the GLP low-pass pan P_L,c (methods.glp): its sums, and with M̃_c and P
+    s_l: torch.Tensor = field(default=None)
+    s_ll: torch.Tensor = field(default=None)
+    s_lp: torch.Tensor = field(default=None)
+    s_mp: torch.Tensor = field(default=None)
 
     def __post_init__(self) -> None:
         c = self.bands
@@ -117,10 +134,14 @@ class Moments:
         self.s_msms = z(c, c) if self.s_msms is None else self.s_msms
         self.xtx = z(c + 1, c + 1) if self.xtx is None else self.xtx
         self.xty = z(c + 1) if self.xty is None else self.xty
+        for name in ("s_l", "s_ll", "s_lp", "s_mp"):
+            if getattr(self, name) is None:
+                setattr(self, name, z(c))
 
     def add(self, ms_up: torch.Tensor, pan: torch.Tensor, valid: torch.Tensor,
             ms_lr: torch.Tensor | None = None, pan_lr: torch.Tensor | None = None,
-            valid_lr: torch.Tensor | None = None, pan_smooth: torch.Tensor | None = None) -> None:
+            valid_lr: torch.Tensor | None = None, pan_smooth: torch.Tensor | None = None,
+            pan_low: torch.Tensor | None = None) -> None:
         """Add one window's core pixels. HR tensors ``(C|1, H, W)``, LR ``(C|1, h, w)``, masks ``(H, W)``."""
         m = valid.reshape(-1)
         x = ms_up.reshape(self.bands, -1)[:, m].double()
@@ -138,6 +159,13 @@ class Moments:
             ps2 = pan_smooth.reshape(-1)[m].double() ** 2
             self.s_ps2 += float(ps2.sum())
             self.s_ps4 += float((ps2 * ps2).sum())
+        if pan_low is not None:
+            lo = pan_low.reshape(self.bands, -1)[:, m].double()
+            self.n_low += float(m.sum())
+            self.s_l += lo.sum(1)
+            self.s_ll += (lo * lo).sum(1)
+            self.s_lp += lo @ p
+            self.s_mp += x @ p
         if ms_lr is not None:
             ml = valid_lr.reshape(-1)
             xtx, xty = spectral.srf_sums(ms_lr.reshape(self.bands, -1)[:, ml], pan_lr.reshape(-1)[ml])
@@ -179,6 +207,19 @@ class Moments:
     def ps2_mean_std(self) -> tuple[float, float]:
         self._need()
         return self._mean_std(self.s_ps2, self.s_ps4, self.n)
+
+    def pan_low_mean_var(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and variance of each band's low-pass pan ``P_L,c`` (``(C,)`` each)."""
+        if self.n_low < 2:
+            raise PansharpError("too few valid pixels to estimate the scene statistics")
+        mu = self.s_l / self.n_low
+        return mu, self.s_ll / self.n_low - mu * mu
+
+    def pan_covariances(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(cov(M̃_c, P), cov(P_L,c, P))`` per band, ``(C,)`` each."""
+        mu_l, _ = self.pan_low_mean_var()
+        mu_p = self.s_p / self.n
+        return self.s_mp / self.n - self.ms_mean() * mu_p, self.s_lp / self.n_low - mu_l * mu_p
 
     def regression(self, intercept: bool) -> torch.Tensor:
         """Least squares of ``pan_lr`` on the LR-MS and a constant: ``(C+1,)`` with the intercept
@@ -306,12 +347,21 @@ def fit(opts: ClassicalOptions, m: Moments | None, bands: int):
         return fit_gsa(m)
     if opts.method == "hcs":
         return fit_hcs(m, opts.hcs_mode, opts.hcs_smooth)
+    if opts.method == "mtf-glp-hpm":
+        return glp.fit_hpm(m)
+    if opts.method == "mtf-glp-fs":
+        return glp.fit_fs(m)
     return None
 
 
 def apply(opts: ClassicalOptions, params, ms_up: torch.Tensor, pan: torch.Tensor,
-          pan_smooth: torch.Tensor | None = None) -> torch.Tensor:
-    """Run the method on one window: ``(B, C, H, W)``, ``(B, 1, H, W)`` → ``(B, C, H, W)``."""
+          pan_smooth: torch.Tensor | None = None, pan_low: torch.Tensor | None = None) -> torch.Tensor:
+    """Run the method on one window: ``(B, C, H, W)``, ``(B, 1, H, W)`` → ``(B, C, H, W)``;
+    ``pan_low (B, C, H, W)`` the GLP methods' low-pass pan."""
+    if opts.method in GLP_METHODS:
+        if pan_low is None:
+            raise PansharpError(f"{opts.method} needs the low-pass pan of each band")
+        return (glp.hpm if opts.method == "mtf-glp-hpm" else glp.fs)(ms_up, pan, pan_low, params)
     if opts.method == "interp":
         return ms_up
     if opts.method == "brovey":
@@ -325,6 +375,8 @@ def describe_params(params) -> dict | list | None:
     """Fitted parameters as plain JSON for the output tags."""
     if params is None:
         return None
+    if isinstance(params, (glp.HPMParams, glp.FSParams)):
+        return glp.describe(params)
     if isinstance(params, torch.Tensor):
         return [round(float(v), 8) for v in params]
     d = {}

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from . import classical
+from . import classical, glp
 from ..physics import operators as physics, kernels
 from .classical import ClassicalOptions, Moments
 from ..errors import PansharpError
@@ -42,6 +42,7 @@ class WindowTensors:
     pan_valid: torch.Tensor  # (H, W) bool
     pan_smooth: torch.Tensor | None = None
     grid: Grid | None = None  # the MS's LR grid (None: the center grid)
+    pan_low: torch.Tensor | None = None  # (1, C, H, W): the GLP methods' low-pass pan of each band
 
 
 def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
@@ -57,7 +58,8 @@ def as_grid(grid: Grid | int) -> Grid:
 
 
 def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
-                    grid: Grid | int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0)) -> WindowTensors:
+                    grid: Grid | int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0),
+                    mtf: MTF | None = None) -> WindowTensors:
     """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs.
 
     The ``valid`` mask covers every pixel the method reads, ``support = (ms, pan)``: on the MS,
@@ -66,6 +68,8 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     invalid LR pixel (covering pan pixels ``r·i + p … r·i + p + r − 1``) lies within that many pan
     pixels; on the pan, that no invalid pan pixel lies within ``pan``
     pixels. A fuser's support stays within its halo, so windowed masks equal whole-image ones.
+    The GLP methods also get each band's low-pass pan (:func:`glp.pan_lowpass` with ``mtf``'s
+    kernels).
     """
     ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
     pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
@@ -78,7 +82,12 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     pan_ok = torch.from_numpy(pan_valid)
     valid = ~(bad_up | _dilate(~pan_ok, support[1]))
     ps = classical.box_smooth(pan_t, opts.hcs_smooth) if opts.needs_smooth_pan else None
-    return WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps, grid)
+    low = None
+    if opts.needs_pan_low:
+        if mtf is None:
+            raise PansharpError(f"{opts.method} needs the pair's MTF for its low-pass pan")
+        low = glp.pan_lowpass(pan_t, mtf.ms_sigmas(ms_t.shape[1]), grid, opts.upsample, mtf.padding)
+    return WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps, grid, low)
 
 
 def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
@@ -96,7 +105,8 @@ def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
     valid_lr = t.ms_valid & physics.valid_after_blur(pan_bad_lr)
     m.add(t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
           t.ms_lr[0][:, lrs, lcs], pan_lr[0][:, lrs, lcs], valid_lr[lrs, lcs],
-          None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs])
+          None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs],
+          None if t.pan_low is None else t.pan_low[0][:, rs, cs])
 
 
 class ClassicalFuser:
@@ -111,11 +121,15 @@ class ClassicalFuser:
         return self.opts.needs_stats
 
     def halo(self, ratio: int) -> int:
-        return self.opts.halo(ratio, kernels.kernel_radius(self.mtf.pan_sigma()))
+        sigma = self.mtf.widest_ms_sigma() if self.opts.needs_pan_low else self.mtf.pan_sigma()
+        return self.opts.halo(ratio, kernels.kernel_radius(sigma) + 1)
 
     def support(self, ratio: int) -> tuple[int | None, int]:
         """``(ms, pan)`` of :func:`prepare_tensors`: the MS through the bicubic taps, the pan
-        pixel by pixel or through HCS's smoothing box."""
+        pixel by pixel, through HCS's smoothing box, or (GLP) through the low-pass pan: the
+        widest MS kernel at each LR centre the interpolation reads (within ``3r`` pan pixels)."""
+        if self.opts.needs_pan_low:
+            return None, kernels.kernel_radius(self.mtf.widest_ms_sigma()) + 1 + 3 * ratio
         return None, (self.opts.hcs_smooth // 2 if self.opts.needs_smooth_pan else 0)
 
     def fit(self, m: Moments | None, bands: int) -> None:
@@ -123,7 +137,7 @@ class ClassicalFuser:
 
     def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
         """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it."""
-        out = classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth)
+        out = classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth, t.pan_low)
         return out if inner is None else out[..., inner[0], inner[1]]
 
     def tags(self) -> dict[str, str]:
@@ -205,7 +219,8 @@ def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_val
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)
     grid = as_grid(grid)
-    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, grid, fuser.opts, fuser.support(grid.ratio))
+    t = prepare_tensors(ms_lr, ms_valid, pan, pan_valid, grid, fuser.opts, fuser.support(grid.ratio),
+                        getattr(fuser, "mtf", mtf))
     m = None
     if fuser.needs_stats:
         m = Moments(ms_lr.shape[0])

@@ -147,6 +147,15 @@ class MTF:
             return (float(self.sigma if self.sigma is not None else self.ratio),) * bands
         return tuple(sigma_from_gain(g, self.ratio) for g in self.ms_gains(bands))
 
+    def widest_ms_sigma(self) -> float:
+        """The largest MS σ these settings give any band count (a preset's widest band; HR
+        pixels): what a window's halo must hold before the band count is known."""
+        if self.gains is not None:
+            return max(sigma_from_gain(g, self.ratio) for g in self.gains)
+        if self.sensor is not None:
+            return max(sigma_from_gain(g, self.ratio) for gains in SENSORS[self.sensor].ms_gains.values() for g in gains)
+        return float(self.sigma if self.sigma is not None else self.ratio)
+
     def pan_sigma(self) -> float:
         """Gaussian std of the pan MTF (used to degrade the pan for ``D_s``), HR pixels."""
         if self.gains is not None:

@@ -58,7 +58,8 @@ class FuseReport:
 def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
-    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio))
+    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
+                           getattr(fuser, "mtf", None))
 
 
 def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
@@ -134,8 +135,10 @@ def _stack(ts: list[WindowTensors]) -> WindowTensors:
     if len(ts) == 1:
         return ts[0]
     ps = None if ts[0].pan_smooth is None else torch.cat([t.pan_smooth for t in ts])
+    low = None if ts[0].pan_low is None else torch.cat([t.pan_low for t in ts])
     return WindowTensors(torch.cat([t.ms_lr for t in ts]), torch.cat([t.ms_up for t in ts]),
-                         torch.cat([t.pan for t in ts]), ts[0].valid, ts[0].ms_valid, ts[0].pan_valid, ps)
+                         torch.cat([t.pan for t in ts]), ts[0].valid, ts[0].ms_valid, ts[0].pan_valid, ps,
+                         ts[0].grid, low)
 
 
 def _keep_off_nodata(dn: np.ndarray, valid: np.ndarray, nodata: float) -> None:

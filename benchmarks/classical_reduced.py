@@ -1,0 +1,102 @@
+"""Every classical method on every real pair at reduced resolution, the MS decimated at the center
+and at the toolboxes' phase (issue 33: the multiresolution methods beside the component-substitution ones).
+
+    .venv/bin/python benchmarks/classical_reduced.py [--work /tmp/pansharp-classical] [--out benchmarks/results]
+
+Wald's protocol as `benchmarks/physics_eval.py` runs it: each real pair of ../shared/data degraded
+whole by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, the
+toolboxes' `generic` gains 0.3 / 0.15 for the others), with `--lr-phase center` (pansharp's own
+decimation) and `--lr-phase toolbox` (the MS sampled at pixel r/2 of each block, where the
+toolboxes' datasets put it; still pansharp's Gaussian, not the toolboxes' 41-tap filter). Each
+method then fuses the reduced pair with its **own** MTF, never told the degradation (the reduced
+files name no sensor: the estimate from the pair), and `pansharp score --tiles` scores it against
+the original MS. Every command is printed; outputs are reused (delete --work to start over).
+Results: OUT/classical_reduced.{jsonl,md}, with the commit, the CPU and the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mtf_estimates import commit, cpu  # noqa: E402
+
+from pansharp_cli.choices import METHODS  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
+DEGRADE = {"grip-wv2-8band": "WV2"}  # else generic
+PHASES = ("center", "toolbox")
+PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
+
+
+def run(args: list[str]) -> str:
+    """One pansharp command, printed; its stdout (exits with its stderr when it fails)."""
+    print("$ pansharp " + " ".join(args), flush=True)
+    res = subprocess.run([*PANSHARP, *args], capture_output=True, text=True, cwd=ROOT)
+    if res.returncode != 0:
+        sys.exit(f"failed: {res.stderr[-3000:]}")
+    return res.stdout
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-classical"))
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    args = ap.parse_args()
+    rows = []
+    for scene in REAL:
+        src = SHARED / scene
+        if not (src / "ms.tif").is_file():
+            print(f"skipped {scene}: {src} not found")
+            continue
+        sensor = DEGRADE.get(scene, "generic")
+        for phase in PHASES:
+            tiles = args.work / f"{scene}-{phase}"
+            if not (tiles / "manifest.json").is_file():
+                run(["prepare", str(src / "ms.tif"), str(tiles), "--mode", "reduced", "--pan", str(src / "pan.tif"),
+                     "--sensor", sensor, "--lr-phase", phase, "--test-fraction", "0", "--tile-size", "100000", "-q"])
+            key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
+            for method in METHODS:
+                out = args.work / f"{scene}-{phase}-{method}.tif"
+                t = time.perf_counter()
+                if not out.is_file():
+                    run(["infer", str(tiles / key), "-o", str(out), "--method", method, "-q", "--device", "cpu"])
+                secs = time.perf_counter() - t
+                rec = json.loads(run(["score", str(out), "--tiles", str(tiles), "--format", "json"]).splitlines()[0])
+                rows.append({"scene": scene, "degraded_with": sensor, "lr_phase": phase, "method": method,
+                             **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
+                             "seconds": round(secs, 1)})
+    machine, at = cpu(), commit()
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "classical_reduced.jsonl", "w") as f:
+        for r in rows:
+            f.write(json.dumps({**r, "cpu": machine, "commit": at, "date": date.today().isoformat()}) + "\n")
+    lines = [f"# The classical methods at reduced resolution ({date.today().isoformat()}, {machine}, commit {at})", "",
+             "Command: `.venv/bin/python benchmarks/classical_reduced.py` (protocol in its docstring). Reference: the "
+             "original MS. PSNR in dB over [0, 1]; ERGAS with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q2n "
+             "on 32×32 blocks. Each method under its own MTF estimate; best of each scene and phase in bold.", "",
+             "| scene (degraded with) | MS decimated at | method | PSNR | ERGAS | SAM (°) | Q2n |", "|---|---|---|---|---|---|---|"]
+    for scene in REAL:
+        for phase in PHASES:
+            sel = [r for r in rows if r["scene"] == scene and r["lr_phase"] == phase]
+            if not sel:
+                continue
+            best = {k: (max if k in ("psnr", "q2n") else min)(r[k] for r in sel) for k in ("psnr", "ergas", "sam", "q2n")}
+            for r in sel:
+                cell = lambda k, f: (f"**{r[k]:{f}}**" if r[k] == best[k] else f"{r[k]:{f}}")  # noqa: E731
+                lines.append(f"| {scene} ({r['degraded_with']}) | {phase} | {r['method']} | {cell('psnr', '.2f')} | "
+                             f"{cell('ergas', '.3f')} | {cell('sam', '.3f')} | {cell('q2n', '.3f')} |")
+    (args.out / "classical_reduced.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
