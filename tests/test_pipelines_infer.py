@@ -133,7 +133,7 @@ def test_model_windowed_equals_whole_image(tmp_path, phase):
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
     from pansharp_cli.pipelines.prepare import PrepareOptions, prepare
 
-    write_synthetic_scene(tmp_path / "sn", size=192, seed=5, key="m")
+    write_synthetic_scene(tmp_path / "sn", size=320, seed=5, key="m")  # 5 windows of 64 a row: batches of 3 form
     prepare(tmp_path / "sn", tmp_path / "tiles", PrepareOptions(size=0, test_fraction=0))
     t = tmp_path / "tiles" / "m"
     pair = pair_scene(t / "lrms.tif", t / "pan.tif", **({} if phase is None else {"align": "pixels", "ms_phase": phase}))
@@ -141,10 +141,15 @@ def test_model_windowed_equals_whole_image(tmp_path, phase):
     fuser = ModelFuser(PanNet(PanNetConfig(bands=4, highpass=9)), {"id": "random-init"})
     mtf = MTF(ratio=4)
     with SceneReader(pair) as r:
-        ms, mv = r.read_ms(Window(0, 0, 48, 48))
-        pan, pv = r.read_pan(Window(0, 0, 192, 192))
+        ms, mv = r.read_ms(Window(0, 0, 80, 80))
+        pan, pv = r.read_pan(Window(0, 0, 320, 320))
     whole, _ = fuse_whole(ms, mv, pan, pv, pair.grid, fuser, mtf)
     expected = np.clip(whole[0].numpy(), 0, 1)
+    from pansharp_cli.pipelines.infer import scene as scene_mod
+    from pansharp_cli.tiling.windows import iter_scene_windows
+
+    wins = list(iter_scene_windows(pair.pan_shape, 4, 64, scene_mod.scene_halo(fuser, pair)))
+    assert max(map(len, scene_mod._batches(wins, 3))) == 3  # a batch of windows is fused together (it lost the phase once)
     for window, batch in ((64, 1), (96, 1), (64, 3)):
         out = tmp_path / f"m{window}_{batch}.tif"
         rep = fuse_scene(pair, out, fuser, mtf, window=window, batch=batch)
