@@ -52,6 +52,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args()
     rows = []
+    args.work.mkdir(parents=True, exist_ok=True)
     for scene in REAL:
         src = SHARED / scene
         if not (src / "ms.tif").is_file():
