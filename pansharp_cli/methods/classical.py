@@ -1,5 +1,5 @@
 """Classical pansharpening baselines: interpolation, weighted Brovey, Gram-Schmidt adaptive, HCS,
-and the multiresolution MTF-GLP-HPM and MTF-GLP-FS (:mod:`methods.glp`).
+the multiresolution MTF-GLP-HPM and MTF-GLP-FS (:mod:`methods.glp`) and BDSD-PC (:mod:`methods.bdsd`).
 
 Each method is split into a global **fit** (statistics over the whole scene, accumulated window
 by window in :class:`Moments`) and a local **apply** on one window, so that windowed results do
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from . import glp
+from . import bdsd, glp
 from ..physics import spectral
 from ..choices import HCS_MODES, METHODS, SRF_MODES
 from ..errors import PansharpError, UsageError, check_shape
@@ -71,7 +71,7 @@ class ClassicalOptions:
 
     @property
     def needs_stats(self) -> bool:
-        return self.method in ("gs", "hcs", *GLP_METHODS) or (self.method == "brovey" and self.srf == "regress")
+        return self.method in ("gs", "hcs", "bdsd-pc", *GLP_METHODS) or (self.method == "brovey" and self.srf == "regress")
 
     @property
     def needs_pan_low(self) -> bool:
@@ -121,6 +121,9 @@ class Moments:
     n_lr: float = 0.0
     xtx: torch.Tensor = field(default=None)
     xty: torch.Tensor = field(default=None)
+    n_bdsd: float = 0.0  # BDSD-PC (methods.bdsd): normal equations of [P_L, M_L] γ_k ≈ M_k − M_L,k at the LR scale
+    bdsd_gram: torch.Tensor = field(default=None)
+    bdsd_rhs: torch.Tensor = field(default=None)
     n_low: float = 0.0  # the GLP low-pass pan P_L,c (methods.glp): its sums, and with M̃_c and P
     s_l: torch.Tensor = field(default=None)
     s_ll: torch.Tensor = field(default=None)
@@ -134,6 +137,8 @@ class Moments:
         self.s_msms = z(c, c) if self.s_msms is None else self.s_msms
         self.xtx = z(c + 1, c + 1) if self.xtx is None else self.xtx
         self.xty = z(c + 1) if self.xty is None else self.xty
+        self.bdsd_gram = z(c + 1, c + 1) if self.bdsd_gram is None else self.bdsd_gram
+        self.bdsd_rhs = z(c + 1, c) if self.bdsd_rhs is None else self.bdsd_rhs
         for name in ("s_l", "s_ll", "s_lp", "s_mp"):
             if getattr(self, name) is None:
                 setattr(self, name, z(c))
@@ -207,6 +212,14 @@ class Moments:
     def ps2_mean_std(self) -> tuple[float, float]:
         self._need()
         return self._mean_std(self.s_ps2, self.s_ps4, self.n)
+
+    def add_bdsd(self, design: torch.Tensor, target: torch.Tensor) -> None:
+        """BDSD-PC's sums over one window's valid core LR pixels: ``design (C+1, n)`` the rows
+        ``[P_L, M_L,1 … M_L,C]``, ``target (C, n)`` the rows ``M_k − M_L,k``."""
+        h = design.double()
+        self.n_bdsd += float(h.shape[1])
+        self.bdsd_gram += h @ h.T
+        self.bdsd_rhs += h @ target.double().T
 
     def pan_low_mean_var(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and variance of each band's low-pass pan ``P_L,c`` (``(C,)`` each)."""
@@ -351,6 +364,8 @@ def fit(opts: ClassicalOptions, m: Moments | None, bands: int):
         return glp.fit_hpm(m)
     if opts.method == "mtf-glp-fs":
         return glp.fit_fs(m)
+    if opts.method == "bdsd-pc":
+        return bdsd.fit(m)
     return None
 
 
@@ -364,6 +379,8 @@ def apply(opts: ClassicalOptions, params, ms_up: torch.Tensor, pan: torch.Tensor
         return (glp.hpm if opts.method == "mtf-glp-hpm" else glp.fs)(ms_up, pan, pan_low, params)
     if opts.method == "interp":
         return ms_up
+    if opts.method == "bdsd-pc":
+        return bdsd.apply(ms_up, pan, params)
     if opts.method == "brovey":
         return brovey(ms_up, pan, params)
     if opts.method == "gs":
@@ -377,6 +394,8 @@ def describe_params(params) -> dict | list | None:
         return None
     if isinstance(params, (glp.HPMParams, glp.FSParams)):
         return glp.describe(params)
+    if isinstance(params, bdsd.BDSDParams):
+        return bdsd.describe(params)
     if isinstance(params, torch.Tensor):
         return [round(float(v), 8) for v in params]
     d = {}

@@ -91,11 +91,13 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
 
 
 def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
-               inner: tuple[slice, slice], inner_lr: tuple[slice, slice]) -> None:
+               inner: tuple[slice, slice], inner_lr: tuple[slice, slice], opts: ClassicalOptions | None = None) -> None:
     """Add the core region of one window to the scene moments.
 
     LR pixels count for the regression only where the MS is valid and the pan's MTF footprint
-    holds no invalid pan pixel; the pan is degraded at the MS grid's centres (``grid``).
+    holds no invalid pan pixel; the pan is degraded at the MS grid's centres (``grid``). For
+    BDSD-PC (``opts``) also its sums at the LR scale: the MS blurred on its own grid by its MTF
+    (:mod:`methods.bdsd`), on the LR pixels whose kernel holds no invalid MS pixel.
     """
     rs, cs = inner
     lrs, lcs = inner_lr
@@ -103,6 +105,13 @@ def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
     pan_lr = physics.a_sr_on(t.pan, sigma, grid, mtf.padding)
     pan_bad_lr = physics.a_sr_on((~t.pan_valid).float()[None, None], sigma, grid, mtf.padding)[0, 0]
     valid_lr = t.ms_valid & physics.valid_after_blur(pan_bad_lr)
+    if opts is not None and opts.method == "bdsd-pc":
+        sig = mtf.ms_sigmas(t.ms_lr.shape[1])
+        ms_low = physics.blur(t.ms_lr, kernels.gaussian_kernel(sig), mtf.padding)
+        ok = (valid_lr & ~_dilate(~t.ms_valid, kernels.kernel_radius(max(sig))))[lrs, lcs].reshape(-1)
+        design = torch.cat([pan_lr[0][:, lrs, lcs], ms_low[0][:, lrs, lcs]]).reshape(m.bands + 1, -1)[:, ok]
+        target = (t.ms_lr[0] - ms_low[0])[:, lrs, lcs].reshape(m.bands, -1)[:, ok]
+        m.add_bdsd(design, target)
     m.add(t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
           t.ms_lr[0][:, lrs, lcs], pan_lr[0][:, lrs, lcs], valid_lr[lrs, lcs],
           None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs],
@@ -121,6 +130,9 @@ class ClassicalFuser:
         return self.opts.needs_stats
 
     def halo(self, ratio: int) -> int:
+        if self.opts.method == "bdsd-pc":  # its MS blur at the LR scale reaches kernel_radius LR pixels
+            return (self.opts.halo(ratio, kernels.kernel_radius(self.mtf.pan_sigma()) + 1)
+                    + ratio * (kernels.kernel_radius(self.mtf.widest_ms_sigma()) + 1))
         sigma = self.mtf.widest_ms_sigma() if self.opts.needs_pan_low else self.mtf.pan_sigma()
         return self.opts.halo(ratio, kernels.kernel_radius(sigma) + 1)
 
@@ -224,7 +236,7 @@ def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_val
     m = None
     if fuser.needs_stats:
         m = Moments(ms_lr.shape[0])
-        accumulate(m, t, mtf, grid, (slice(None), slice(None)), (slice(None), slice(None)))
+        accumulate(m, t, mtf, grid, (slice(None), slice(None)), (slice(None), slice(None)), fuser.opts)
     fuser.fit(m, ms_lr.shape[0])
     return fuser.apply(t), t.valid
 

@@ -214,7 +214,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         if fuser.needs_stats:
             m = Moments(pair.bands)
             for k, sw in enumerate(wins, 1):
-                accumulate(m, _read(reader, sw, pair, fuser), mtf, pair.grid, sw.inner, sw.inner_lr)
+                accumulate(m, _read(reader, sw, pair, fuser), mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
                 if progress:
                     progress("statistics", k, total)
             if m.n < 2:
