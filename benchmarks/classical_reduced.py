@@ -1,13 +1,15 @@
-"""Every classical method on every real pair at reduced resolution, the MS decimated at the center
-and at the toolboxes' phase (issue 33: the multiresolution methods beside the component-substitution ones).
+"""Every classical method on every real pair at reduced resolution under three degradations: pansharp's
+at the center phase, pansharp's at the toolboxes' phase, and the toolboxes' Wald protocol (issue 33).
 
     .venv/bin/python benchmarks/classical_reduced.py [--work /tmp/pansharp-classical] [--out benchmarks/results]
 
 Wald's protocol as `benchmarks/physics_eval.py` runs it: each real pair of ../shared/data degraded
 whole by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, the
-toolboxes' `generic` gains 0.3 / 0.15 for the others), with `--lr-phase center` (pansharp's own
-decimation) and `--lr-phase toolbox` (the MS sampled at pixel r/2 of each block, where the
-toolboxes' datasets put it; still pansharp's Gaussian, not the toolboxes' 41-tap filter). Each
+toolboxes' `generic` gains 0.3 / 0.15 for the others), three ways: `--lr-phase center`
+(pansharp's own decimation: each band's and the pan's Gaussian MTF), `--lr-phase toolbox` (the
+same, the MS sampled at pixel r/2 of each block, where the toolboxes' datasets put it) and
+`--protocol toolbox` (the toolboxes' Wald protocol: 41-tap MTF-matched Gaussians, the MS at r/2,
+the pan reduced by an anti-aliased bicubic without its MTF; `pipelines/prepare.py`). Each
 method then fuses the reduced pair with its **own** MTF, never told the degradation (the reduced
 files name no sensor: the estimate from the pair), and `pansharp score --tiles` scores it against
 the original MS. Every command is printed; outputs are reused (delete --work to start over).
@@ -33,7 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
 DEGRADE = {"grip-wv2-8band": "WV2"}  # else generic
-PHASES = ("center", "toolbox")
+VARIANTS = {"center": ["--lr-phase", "center"], "toolbox": ["--lr-phase", "toolbox"],
+            "toolbox-protocol": ["--protocol", "toolbox"]}  # the degradations (docstring)
 PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
 
 
@@ -59,11 +62,11 @@ def main() -> None:
             print(f"skipped {scene}: {src} not found")
             continue
         sensor = DEGRADE.get(scene, "generic")
-        for phase in PHASES:
+        for phase, how in VARIANTS.items():
             tiles = args.work / f"{scene}-{phase}"
             if not (tiles / "manifest.json").is_file():
                 run(["prepare", str(src / "ms.tif"), str(tiles), "--mode", "reduced", "--pan", str(src / "pan.tif"),
-                     "--sensor", sensor, "--lr-phase", phase, "--test-fraction", "0", "--tile-size", "100000", "-q"])
+                     "--sensor", sensor, *how, "--test-fraction", "0", "--tile-size", "100000", "-q"])
             key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
             for method in METHODS:
                 out = args.work / f"{scene}-{phase}-{method}.tif"
@@ -72,7 +75,7 @@ def main() -> None:
                     run(["infer", str(tiles / key), "-o", str(out), "--method", method, "-q", "--device", "cpu"])
                 secs = time.perf_counter() - t
                 rec = json.loads(run(["score", str(out), "--tiles", str(tiles), "--format", "json"]).splitlines()[0])
-                rows.append({"scene": scene, "degraded_with": sensor, "lr_phase": phase, "method": method,
+                rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase, "method": method,
                              **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
                              "seconds": round(secs, 1)})
     machine, at = cpu(), commit()
@@ -84,10 +87,10 @@ def main() -> None:
              "Command: `.venv/bin/python benchmarks/classical_reduced.py` (protocol in its docstring). Reference: the "
              "original MS. PSNR in dB over [0, 1]; ERGAS with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q2n "
              "on 32×32 blocks. Each method under its own MTF estimate; best of each scene and phase in bold.", "",
-             "| scene (degraded with) | MS decimated at | method | PSNR | ERGAS | SAM (°) | Q2n |", "|---|---|---|---|---|---|---|"]
+             "| scene (degraded with) | degradation | method | PSNR | ERGAS | SAM (°) | Q2n |", "|---|---|---|---|---|---|---|"]
     for scene in REAL:
-        for phase in PHASES:
-            sel = [r for r in rows if r["scene"] == scene and r["lr_phase"] == phase]
+        for phase in VARIANTS:
+            sel = [r for r in rows if r["scene"] == scene and r["degradation"] == phase]
             if not sel:
                 continue
             best = {k: (max if k in ("psnr", "q2n") else min)(r[k] for r in sel) for k in ("psnr", "ergas", "sam", "q2n")}

@@ -15,6 +15,7 @@ PADDINGS = ("reflect", "circular")  # physics/operators.py
 SRF_MODES = ("average", "fixed", "regress")  # physics/operators.py
 SENSOR_NAMES = ("QB", "IKONOS", "GE1", "WV2", "WV3", "Pleiades", "generic")  # sensors.SENSORS, in its order
 PREPARE_MODES = ("simulate", "full", "reduced")  # pipelines/prepare.py
+PROTOCOLS = ("tool", "toolbox")  # prepare --mode reduced: pansharp's degradation, or the toolboxes' Wald protocol
 NOISE = ("auto", "none", "poisson")  # pipelines/train.py
 TRAIN_SRF = ("average", "fixed", "regress", "joint")  # pipelines/train.py
 PRECISIONS = ("fp32", "tf32", "bf16", "auto")  # learn/precision.py

@@ -344,3 +344,54 @@ def test_full_tiles_keep_an_ms_on_its_own_grid_and_a_mixed_folder_resamples(tmp_
     rep = prepare(tmp_path / "src", tmp_path / "mixed", PrepareOptions(mode="full", tile_size=64, test_fraction=0))
     assert json.loads((tmp_path / "mixed" / "manifest.json").read_text())["parameters"]["lr_phase"] == [0.0, 0.0]
     assert any("sit at different phases" in w and "resampled onto the center grid" in w for w in rep.warnings)
+
+
+# ---------------------------------------------------------------- the toolboxes' Wald protocol (issue 33)
+
+
+def test_reduced_with_the_toolbox_protocol_degrades_as_the_toolboxes_do(tmp_path):
+    """``--protocol toolbox``: the MS through 41-tap Gaussians sampled at pixel r/2 of each block
+    (the phase recorded, (2, 2) at ratio 4), the pan reduced by the anti-aliased bicubic at the MS
+    pixels' centres (a ramp comes back as its value there), no pan MTF; recorded in the manifest."""
+    import json
+
+    import rasterio
+    import torch
+    from typer.testing import CliRunner
+
+    from pansharp_cli.cli import app
+    from pansharp_cli.tiling.grid import Grid
+
+    ms, pan = make_pair(tmp_path, size=128)
+    with rasterio.open(pan, "r+") as ds:  # the pan a ramp along x: its reduction is the ramp at each centre
+        ramp = np.tile(np.arange(128, dtype=np.uint16) * 10 + 100, (128, 1))[None]
+        ds.write(ramp)
+    out = tmp_path / "tb"
+    r = CliRunner().invoke(app, ["prepare", str(ms), str(out), "--mode", "reduced", "--pan", str(pan), "--protocol",
+                                 "toolbox", "--sensor", "generic", "--tile-size", "32", "--test-fraction", "0", "-q"])
+    assert r.exit_code == 0, r.stderr
+    man = json.loads((out / "manifest.json").read_text())["parameters"]
+    assert man["protocol"] == "toolbox" and man["lr_phase"] == [2.0, 2.0] and "41 taps" in man["degradation"]
+    tile = out / next(iter(json.loads((out / "manifest.json").read_text())["tiles"]))
+    with rasterio.open(tile / "pan.tif") as ds:
+        low = ds.read(1).astype(np.float64)
+    centres = 4 * np.arange(low.shape[1], dtype=np.float64)  # make_pair's MS: centred on pan pixel 4j
+    inner = slice(3, -3)  # the reflected ends of a ramp are not a ramp
+    slope, icpt = np.polyfit(centres[inner], low[5, inner], 1)
+    assert np.abs(low[5, inner] - (slope * centres[inner] + icpt)).max() < 1e-5
+    assert abs(icpt / slope - 10.0) < 1e-3  # value ∝ 10·x + 100 at x = the MS pixels' centres
+    with rasterio.open(tile / "ref.tif") as ds:
+        ref = torch.from_numpy(ds.read())[None]
+    with rasterio.open(tile / "lrms.tif") as ds:
+        lrms = ds.read()
+    from pansharp_cli.physics import operators
+    from pansharp_cli.physics.kernels import MTF
+
+    sig = MTF(ratio=4, sensor="generic").ms_sigmas(ref.shape[1])
+    want = operators.a_sr_on(ref, sig, Grid(4, (2.0, 2.0)), "reflect", 20)[0].numpy()
+    assert np.allclose(lrms, want, atol=1e-6)
+    base = ["prepare", str(ms), "--pan", str(pan), "--protocol", "toolbox", "--sensor", "generic"]
+    for k, (extra, why) in enumerate(((["--mode", "full"], "needs --mode reduced"),
+                                      (["--mode", "reduced", "--lr-phase", "corner"], "pixel r/2"))):
+        res = CliRunner().invoke(app, [*base[:2], str(tmp_path / f"bad{k}"), *base[2:], *extra])
+        assert res.exit_code == 2 and why in " ".join(res.stderr.split()), res.stderr

@@ -32,7 +32,8 @@ def prepare(
     ms_block: MsBlock = 1,
     align: AlignOpt = Align.geo,
     ms_phase: MsPhase = "auto",
-    lr_phase: Annotated[str, typer.Option("--lr-phase", metavar="center|corner|toolbox|DY,DX", help="Simulate/reduced: the grid the LR tiles are decimated on, where LR pixel (0, 0) is centred on the pan: center (pan pixel 0, the default), corner ((r-1)/2, pixel-is-area), toolbox (r/2: the toolboxes' Wald protocol) or DY,DX in pan pixels; recorded in the manifest and the tiles' geotransforms.")] = "center",
+    lr_phase: Annotated[str | None, typer.Option("--lr-phase", metavar="center|corner|toolbox|DY,DX", help="Simulate/reduced: the grid the LR tiles are decimated on, where LR pixel (0, 0) is centred on the pan: center (pan pixel 0, the default), corner ((r-1)/2, pixel-is-area), toolbox (r/2: the toolboxes' Wald protocol; the default of --protocol toolbox) or DY,DX in pan pixels; recorded in the manifest and the tiles' geotransforms.")] = None,
+    protocol: Annotated[str, typer.Option("--protocol", metavar="tool|toolbox", help="Reduced: how the pair is degraded. tool (default): each band's and the pan's Gaussian MTF; toolbox: the toolboxes' Wald protocol (Vivone et al. 2021): each band's MTF-matched Gaussian at 41 taps, the MS sampled at pixel r/2 of each block, the pan reduced by an anti-aliased bicubic (MATLAB imresize), no pan MTF.")] = "tool",
     tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full/reduced mode: tile side in output pan pixels (MS pixels in reduced mode).")] = 256,
     scale: Scale = None,
     overwrite: Overwrite = False,
@@ -44,7 +45,7 @@ def prepare(
 
     with _errors():
         opts = PrepareOptions.from_choices(mode=mode.value, ratio=ratio, sigma=sigma, sensor=sensor.value if sensor else None,
-                                           padding=padding.value, size=size, gain=gain, ms_block=ms_block, align=align.value, ms_phase=ms_phase, lr_phase=lr_phase, seed=seed,
+                                           padding=padding.value, size=size, gain=gain, ms_block=ms_block, align=align.value, ms_phase=ms_phase, lr_phase=lr_phase, protocol=protocol, seed=seed,
                                            test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                                            scale=scale)
         with _progress(quiet, "tiles") as cb:

@@ -203,7 +203,8 @@ def a_sr_adjoint(y: torch.Tensor, kernel: torch.Tensor, ratio: int, size: tuple[
     return blur_adjoint(decimate_adjoint(y, ratio, size), kernel, padding)
 
 
-def a_sr_on(x: torch.Tensor, sigmas: tuple[float, ...], grid: Grid, padding: str = "reflect") -> torch.Tensor:
+def a_sr_on(x: torch.Tensor, sigmas: tuple[float, ...], grid: Grid, padding: str = "reflect",
+            radius: int | None = None) -> torch.Tensor:
     """``A_SR x`` on an LR grid of any phase (:class:`tiling.grid.Grid`): each band blurred by its
     Gaussian MTF (``sigmas``: one for all bands or one per band, pan pixels) and sampled at the
     LR centres ``r·i + p``; the phase's fractional part shifts the Gaussian
@@ -211,6 +212,8 @@ def a_sr_on(x: torch.Tensor, sigmas: tuple[float, ...], grid: Grid, padding: str
 
     Args:
         x: ``(B, C, H, W)``.
+        radius: the kernels' half-width (default :func:`kernels.kernel_radius`, one more with a
+            shift; 20 gives the toolboxes' 41 taps).
 
     Returns:
         ``(B, C, ceil(H/r), ceil(W/r))``; at the center phase it equals :func:`a_sr` with
@@ -222,7 +225,7 @@ def a_sr_on(x: torch.Tensor, sigmas: tuple[float, ...], grid: Grid, padding: str
     if len(sigmas) not in (1, c):
         raise PansharpError(f"{len(sigmas)} MTF sigmas for {c} bands")
     _, frac = grid.split()
-    return grid.sample_centres(blur(x, shifted_gaussian(tuple(sigmas), frac), padding))
+    return grid.sample_centres(blur(x, shifted_gaussian(tuple(sigmas), frac, radius), padding))
 
 
 def poisson_noise(y: torch.Tensor, gain: float, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -175,6 +175,36 @@ def gaussian_at_centres(x, sigma: float, ratio: int, phase: tuple[float, float],
     return F.conv2d(p, taps(fy).view(1, 1, -1, 1), stride=(ratio, 1))[..., :n, :]
 
 
+def keys_cubic(s: np.ndarray, a: float = -0.5) -> np.ndarray:
+    """Keys' cubic convolution kernel at ``s`` (in units of its own grid; ``a = −0.5``, the
+    kernel of MATLAB's ``imresize`` and of :meth:`Grid.upsample`'s bicubic), 0 beyond ``|s| = 2``."""
+    t = np.abs(s)
+    return np.where(t <= 1, (a + 2) * t**3 - (a + 3) * t**2 + 1,
+                    np.where(t < 2, a * t**3 - 5 * a * t**2 + 8 * a * t - 4 * a, 0.0))
+
+
+def cubic_at_centres(x, ratio: int, phase: tuple[float, float], n: int, m: int):
+    """A bicubic reduction with anti-aliasing (the cubic kernel stretched ``ratio`` times,
+    ``w(d) ∝ keys_cubic(d / r)``, normalised; what MATLAB's ``imresize(P, 1/r)`` does, the
+    toolboxes' pan degradation) at the LR centres ``r·i + p`` only: ``x (N, 1, A, A')`` extended
+    so that pixel ``(2r + e, 2r + e)`` is pan pixel ``(0, 0)``, ``e = r + 1`` (reflect); returns
+    ``(N, 1, n, m)``."""
+    import torch
+    import torch.nn.functional as F
+
+    g = Grid(ratio, phase)
+    (my, mx), (fy, fx) = g.split()
+    e, radius = ratio + 1, 2 * ratio
+
+    def taps(frac: float):
+        t = keys_cubic((np.arange(-radius, radius + 1, dtype=np.float64) - frac) / ratio)
+        return torch.from_numpy(t / t.sum()).to(x.dtype)
+
+    p = x[..., e + my:, e + mx:]
+    p = F.conv2d(p, taps(fx).view(1, 1, 1, -1), stride=(1, ratio))[..., :m]
+    return F.conv2d(p, taps(fy).view(1, 1, -1, 1), stride=(ratio, 1))[..., :n, :]
+
+
 @dataclass(frozen=True)
 class Grid:
     """An LR grid on the pan grid: ``ratio`` and ``phase = (py, px)`` in pan pixels (module
@@ -285,6 +315,17 @@ class Grid:
         out = _upsample_axis(ms, self.ratio, self.phase[1], mode, size[1])
         out = _upsample_axis(out.transpose(-1, -2), self.ratio, self.phase[0], mode, size[0]).transpose(-1, -2)
         return out.contiguous()
+
+    def reduce_cubic(self, x):
+        """``(B, C, H, W)`` → ``(B, C, ⌈H/r⌉, ⌈W/r⌉)``: :func:`cubic_at_centres` at this grid's
+        centres, reflect padding (the toolboxes' pan degradation, ``prepare --protocol toolbox``)."""
+        import torch.nn.functional as F
+
+        b, c, H, W = x.shape
+        h, w = self.lr_shape((H, W))
+        pad = 2 * self.ratio + self.ratio + 1
+        p = F.pad(x.reshape(b * c, 1, H, W), (pad,) * 4, mode="reflect")
+        return cubic_at_centres(p, self.ratio, self.phase, h, w).reshape(b, c, h, w)
 
     def upsampled_mask(self, bad_lr, size: tuple[int, int], taps: bool = True):
         """Which pan pixels an LR mask reaches, ``bad_lr (h, w)`` bool → ``(H, W)`` bool (torch):
