@@ -2,6 +2,7 @@
 at the center phase, pansharp's at the toolboxes' phase, and the toolboxes' Wald protocol (issue 33).
 
     .venv/bin/python benchmarks/classical_reduced.py [--work /tmp/pansharp-classical] [--out benchmarks/results]
+        [--learned osman-urban] [--learned-variants toolbox-protocol]
 
 Wald's protocol as `benchmarks/physics_eval.py` runs it: each real pair of ../shared/data degraded
 whole by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, the
@@ -12,7 +13,9 @@ same, the MS sampled at pixel r/2 of each block, where the toolboxes' datasets p
 the pan reduced by an anti-aliased bicubic without its MTF; `pipelines/prepare.py`). Each
 method then fuses the reduced pair with its **own** MTF, never told the degradation (the reduced
 files name no sensor: the estimate from the pair), and `pansharp score --tiles` scores it against
-the original MS. Every command is printed; outputs are reused (delete --work to start over).
+the original MS. `--learned SCENES` also runs, on those scenes and `--learned-variants`, the
+shipped default model (`infer` without `--method`, 4-band ratio-4 scenes) and `--adapt` at its
+defaults (1,000 steps: about 15 minutes a scene on 2 cores). Every command is printed; outputs are reused (delete --work to start over).
 Results: OUT/classical_reduced.{jsonl,md}, with the commit, the CPU and the command.
 """
 
@@ -53,7 +56,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-classical"))
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--learned", default="", help="scenes where the default model and --adapt run too (comma-separated)")
+    ap.add_argument("--learned-variants", default="toolbox-protocol", help="their degradations (comma-separated)")
     args = ap.parse_args()
+    learned = {s for s in args.learned.split(",") if s}
+    learned_variants = {v for v in args.learned_variants.split(",") if v}
     rows = []
     args.work.mkdir(parents=True, exist_ok=True)
     for scene in REAL:
@@ -68,11 +75,14 @@ def main() -> None:
                 run(["prepare", str(src / "ms.tif"), str(tiles), "--mode", "reduced", "--pan", str(src / "pan.tif"),
                      "--sensor", sensor, *how, "--test-fraction", "0", "--tile-size", "100000", "-q"])
             key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
-            for method in METHODS:
-                out = args.work / f"{scene}-{phase}-{method}.tif"
+            runs = [(m, ["--method", m]) for m in METHODS]
+            if scene in learned and phase in learned_variants:
+                runs += [("default model", []), ("--adapt", ["--adapt"])]
+            for method, margs in runs:
+                out = args.work / f"{scene}-{phase}-{method.strip('-').replace(' ', '-')}.tif"
                 t = time.perf_counter()
                 if not out.is_file():
-                    run(["infer", str(tiles / key), "-o", str(out), "--method", method, "-q", "--device", "cpu"])
+                    run(["infer", str(tiles / key), "-o", str(out), *margs, "-q", "--device", "cpu"])
                 secs = time.perf_counter() - t
                 rec = json.loads(run(["score", str(out), "--tiles", str(tiles), "--format", "json"]).splitlines()[0])
                 rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase, "method": method,
