@@ -33,8 +33,8 @@ from rasterio.transform import Affine
 from rasterio.windows import Window
 
 from .. import __version__
-from ..physics import operators as physics
-from ..choices import PREPARE_MODES as MODES, PROTOCOLS
+from ..physics import operators as physics, wald
+from ..choices import PREPARE_MODES as MODES
 from ..errors import PansharpError, UsageError
 from ..io.fsutil import check_not_an_input, public_message, sha256, staged_dir, write_json
 from ..io.ownership import check_prepare_folder
@@ -75,7 +75,7 @@ class PrepareOptions:
     lr_phase: str | None = None  # simulate/reduced: the LR tiles' grid (--lr-phase, tiling.grid); None: the protocol's
     estimate_mtf: bool = False  # full/reduced: the MTF estimated from the pair (--sigma auto), not mtf's kernels
     sensor_mtf: bool = False  # full/reduced, no MTF chosen: each pair's sensor MTF (mtf_estimate.sensor_mtf)
-    protocol: str = "tool"  # reduced: "tool" (the MTF on MS and pan) or "toolbox" (TOOLBOX_PROTOCOL)
+    protocol: str = "tool"  # reduced: "tool" or "toolbox" (physics.wald)
 
     def __post_init__(self) -> None:
         r = self.mtf.ratio
@@ -98,15 +98,7 @@ class PrepareOptions:
             raise UsageError(f"--gain {self.gain:g}: must be a finite number >= 0")
         if not 0 <= self.seed < 2**63:
             raise UsageError(f"--seed {self.seed}: must be from 0 to 2**63 - 1")
-        if self.protocol not in PROTOCOLS:
-            raise UsageError(f"--protocol {self.protocol!r}: choose from {', '.join(PROTOCOLS)}")
-        if self.protocol == "toolbox":
-            if self.mode != "reduced":
-                raise UsageError(f"--protocol toolbox degrades a real pair for Wald's protocol: it needs --mode "
-                                 f"reduced, not {self.mode}")
-            if self.lr_phase.strip().lower() != "toolbox":
-                raise UsageError(f"--protocol toolbox decimates the MS at pixel r/2 of each block (--lr-phase toolbox); "
-                                 f"drop --lr-phase {self.lr_phase} or use --protocol tool")
+        wald.check(self.protocol, self.mode, self.lr_phase)
         if self.lr_phase.strip().lower() != "center":
             if self.mode == "full":
                 raise UsageError(f"--lr-phase {self.lr_phase}: full-resolution tiles are cut from the pair, not "
@@ -137,36 +129,6 @@ class PrepareOptions:
         return PrepareOptions(mode=mode, mtf=mtf, estimate_mtf=settings.estimate,
                               sensor_mtf=mode != "simulate" and not settings.given,
                               infer_ratio=ratio is None and mode != "simulate", **options)
-
-
-TOOL_PROTOCOL = ("MS: each band's Gaussian MTF (taps to kernel_radius), sampled at the LR centres; pan: its own "
-                 "Gaussian MTF, sampled at the MS pixels' centres")
-TOOLBOX_PROTOCOL = ("the toolboxes' Wald protocol (Vivone et al., IEEE GRSM 2021, and its MATLAB toolbox): MS: each "
-                    "band's Gaussian matched to its Nyquist gain, 41 taps, sampled at pixel r/2 of each r x r block; "
-                    "pan: bicubic reduction with anti-aliasing (MATLAB imresize's stretched Keys cubic, a = -0.5), at "
-                    "the MS pixels' centres, no MTF")
-TOOLBOX_TAPS = 41
-
-
-def _reduce(ref, pan, mv, pv, ms_sigmas, mtf, lr_grid, pan_grid, protocol: str):
-    """Wald's degradation of one tile: ``ref (1, C, h, w)`` the MS, ``pan (1, 1, H, W)``; returns
-    ``(ms (C, h', w'), pan (1, h, w), bad_ms, bad_pan)`` numpy/torch, ``bad_*`` the invalid
-    pixels' reach (``(1, 1, ·, ·)``, > 0 where an invalid pixel enters) or None when all valid.
-    ``tool``: :data:`TOOL_PROTOCOL`; ``toolbox``: :data:`TOOLBOX_PROTOCOL`."""
-    radius = TOOLBOX_TAPS // 2 if protocol == "toolbox" else None
-    ms = physics.a_sr_on(ref, ms_sigmas, lr_grid, mtf.padding, radius)[0].numpy()
-
-    def reduce_pan(x):
-        if protocol == "toolbox":
-            return pan_grid.reduce_cubic(x)
-        return physics.a_sr_on(x, (mtf.pan_sigma(),), pan_grid, mtf.padding)
-
-    low = reduce_pan(pan)[0].numpy()
-    if pv.all() and mv.all():
-        return ms, low, None, None
-    bad_ms = physics.a_sr_on(torch.from_numpy(~mv).float()[None, None], ms_sigmas[:1], lr_grid, mtf.padding, radius)
-    bad_pan = reduce_pan(torch.from_numpy(~pv).float()[None, None]).abs()
-    return ms, low, bad_ms, bad_pan
 
 
 @dataclass
@@ -393,11 +355,8 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
                 if pan_t_hr.shape[-2:] != (th * r, tw * r):
                     skipped += 1  # the pan does not extend r× beyond this tile
                     continue
-                ms, pan, bad_ms, bad_pan = _reduce(ref_t, pan_t_hr, mv, pv, ms_sigmas, mtf, lr_grid, pan_grid,
-                                                   opts.protocol)
+                ms, pan = wald.degrade(ref_t, pan_t_hr, mv, pv, ms_sigmas, mtf, lr_grid, pan_grid, opts.protocol)
                 if not (pv.all() and mv.all()):
-                    ms[:, ~physics.valid_after_blur(bad_ms[0, 0]).numpy()] = np.nan
-                    pan[:, ~physics.valid_after_blur(bad_pan[0, 0]).numpy()] = np.nan
                     ref = ref.copy()
                     ref[:, ~mv] = np.nan
             key = f"{scene.key}_r{r0:05d}_c{c0:05d}"
@@ -520,7 +479,7 @@ def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = No
                            "decimation": "LR pixel i centred on pan pixel ratio*i + lr_phase (tiling.grid); the MTF "
                                          "shifted by lr_phase's fraction, sampled at its whole part",
                            "protocol": opts.protocol if opts.mode == "reduced" else None,
-                           "degradation": (TOOLBOX_PROTOCOL if opts.protocol == "toolbox" else TOOL_PROTOCOL)
+                           "degradation": wald.DESCRIPTION[opts.protocol]
                            if opts.mode == "reduced" else None,
                            "lr_phase": list(opts.phase_at(mtf.ratio) if opts.mode != "full" else folder_phase)},
             "split": {name: sorted(k for k, e in tiles.items() if e["split"] == name)
