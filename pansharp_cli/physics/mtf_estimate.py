@@ -17,9 +17,9 @@ differ in content. So each band is fitted alone on its finest scales only: both 
 high-passed at the MS scale (:data:`BAND_HIGHPASS`), the σ of the best correlation searched
 (within 8 % of every band's truth on synthetic pairs of known per-band blurs, ratios 2 and 4, 4
 and 8 bands, any phase; tests). On the real pairs of ``../shared/data`` the finest scales read
-every band 7–45 % blurrier than the full-scale fit, and the joint fit of all bands on those
-scales reads the same: the pair's relative MTF is not one Gaussian across scales (or its finest
-scales are less coherent), a property of the scale, not of the band. The bands' own σ are
+every band blurrier than the full-scale fit, and the joint fit of all bands on those scales
+reads the same, 8–45 % blurrier: the pair's relative MTF is not one Gaussian across scales, or
+its finest scales are less coherent; a property of the scale, not of the band. The bands' own σ are
 therefore taken relative to that joint fine-scale σ and brought to the full-scale level
 (``own_b · σ / σ_joint``): the level from the full-scale fit, the differences between bands from
 their finest scales. A band is given its own σ only when it is more than :data:`BAND_DIFFER` from
