@@ -348,14 +348,16 @@ def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: fl
     my = torch.zeros(2, bands, len(sigmas), dtype=torch.float64)
     yy = torch.zeros(2, len(sigmas), dtype=torch.float64)
     mm = torch.zeros(2, bands, bands, dtype=torch.float64)
-    n = 0
-    for win in ready:
+    keeps = [win.keep & ~_dilate(~win.keep, rad) for win in ready]  # the high-pass reads only counted pixels
+    n = int(sum(int(k.sum()) for k in keeps))
+    if n < BAND_MIN_SAMPLES:  # before any blur is computed
+        return [BandBlur(sigma0, None, None, None, False, f"{n} LR pixels to fit a band on, {BAND_MIN_SAMPLES} needed")
+                for _ in range(bands)], None
+    for win, keep in zip(ready, keeps):
         h, w = win.keep.shape
-        keep = win.keep & ~_dilate(~win.keep, rad)  # the high-pass reads only counted pixels
         ii, jj = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
         first = (((ii // BAND_BLOCK) + (jj // BAND_BLOCK)) % 2 == 0)[keep]
         m = _highpass(win.ms, BAND_HIGHPASS)[:, keep]
-        n += m.shape[1]
         parts = (first, ~first)
         for half, sel in enumerate(parts):
             mm[half] += m[:, sel] @ m[:, sel].T
@@ -375,9 +377,6 @@ def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: fl
                         for k in range(len(sigmas))])
         return _best(sigmas, res)
 
-    if n < BAND_MIN_SAMPLES:
-        return [BandBlur(sigma0, None, None, None, False, f"{n} LR pixels to fit a band on, {BAND_MIN_SAMPLES} needed")
-                for _ in range(bands)], None
     whole = fit(my.sum(0), yy.sum(0), mm.sum(0))
     halves = [fit(my[h], yy[h], mm[h]) for h in (0, 1)]
     _, level = joint(my.sum(0), yy.sum(0), mm.sum(0))
