@@ -118,17 +118,16 @@ class MTFEstimate:
                 f"{self.sigma:.3f} pan px, ratio {self.ratio}, which the pan takes); {fit}")
 
 
-def _degrade(pan: torch.Tensor, sigma: float, ratio: int, radius: int,
-             phase: tuple[float, float] = (0.0, 0.0)) -> torch.Tensor:
-    """``A_SR(pan; σ)`` at the LR centres ``r·i + p`` of a grid of ``phase``
-    (:func:`tiling.grid.gaussian_at_centres`): ``(1, 1, H, W)`` → ``(1, 1, ⌈H/r⌉, ⌈W/r⌉)``,
-    reflect padding by ``radius`` (≥ the kernel's) plus the phase's reach."""
-    from ..tiling.grid import gaussian_at_centres
+def _degrade(pan: torch.Tensor, sigmas, ratio: int, radius: int, phases) -> torch.Tensor:
+    """``A_SR(pan; σ_k)`` at the LR centres ``r·i + p_k`` of a grid of phase ``p_k``, for every
+    candidate ``k`` at once (:func:`tiling.grid.gaussians_at_centres`): ``(1, 1, H, W)`` →
+    ``(1, K, ⌈H/r⌉, ⌈W/r⌉)``, reflect padding by ``radius`` (≥ the kernel's) plus the phase's reach."""
+    from ..tiling.grid import gaussians_at_centres
 
     pad = radius + ratio + 1
     h, w = -(-pan.shape[-2] // ratio), -(-pan.shape[-1] // ratio)
     p = F.pad(pan, (pad, pad, pad, pad), mode="reflect")
-    return gaussian_at_centres(p, sigma, ratio, phase, radius, h, w)
+    return gaussians_at_centres(p, sigmas, phases, ratio, radius, h, w)
 
 
 class _Sums:
@@ -200,12 +199,11 @@ def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_va
 def _accumulate(sums: _Sums, win: _Window, ratio: int, radius: int) -> None:
     """Add one prepared window's normal equations at every candidate of ``sums``."""
     h, w = win.keep.shape
-    for k, (sigma, phase) in enumerate(zip(sums.sigmas, sums.phases)):
-        y = _degrade(win.pan, float(sigma), ratio, radius, phase)[0, 0, :h, :w][win.keep].double()
-        sums.xtx[k] += win.xtx
-        sums.xty[k] += win.x @ y
-        sums.yy[k] += y @ y
-        sums.y[k] += y.sum()
+    y = _degrade(win.pan, sums.sigmas, ratio, radius, sums.phases)[0, :, :h, :w][:, win.keep].double()  # (K, n)
+    sums.xtx += win.xtx
+    sums.xty += y @ win.x.T
+    sums.yy += (y * y).sum(1)
+    sums.y += y.sum(1)
     sums.n += win.x.shape[1]
 
 
@@ -361,12 +359,11 @@ def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: fl
         parts = (first, ~first)
         for half, sel in enumerate(parts):
             mm[half] += m[:, sel] @ m[:, sel].T
-        for k, sigma in enumerate(sigmas):
-            y = _degrade(win.pan, float(sigma), ratio, radius, phase)[0, :, :h, :w].double()
-            y = _highpass(y, BAND_HIGHPASS)[0][keep]
-            for half, sel in enumerate(parts):
-                my[half, :, k] += m[:, sel] @ y[sel]
-                yy[half, k] += y[sel] @ y[sel]
+        y = _degrade(win.pan, sigmas, ratio, radius, [phase] * len(sigmas))[0, :, :h, :w].double()
+        y = _highpass(y, BAND_HIGHPASS)[:, keep]  # (K, n)
+        for half, sel in enumerate(parts):
+            my[half] += m[:, sel] @ y[:, sel].T
+            yy[half] += (y[:, sel] ** 2).sum(1)
 
     def fit(a, b, c):  # per band: the grid index and σ of the smallest 1 − corr², the residual there
         res = (1 - a ** 2 / (b[None] * torch.diagonal(c)[:, None]).clamp_min(1e-300)).numpy()
@@ -482,7 +479,8 @@ def estimate_phase(pair) -> MTFEstimate:
     phase searched, on :func:`sample_windows` (a pair placed by its pixel grids read on the file's
     own grid, as :func:`io.pairing.pair_scene` makes it before placing it; a georeferenced one on
     the grid its georeferencing gives, for :func:`physics.registration.register`'s check); ``residual_at_center`` is the fit
-    at the phase the pair is read with (``pair.lr_phase``; (0, 0) for a pair not yet placed), for the note. Once per pair of files (cached as :func:`estimate_pair`)."""
+    at the phase the pair is read with (``pair.lr_phase``; (0, 0) for a pair not yet placed), for the note; that fit is
+    :func:`estimate_pair`'s, cached for it. Once per pair of files (cached as :func:`estimate_pair`)."""
     from dataclasses import replace
 
     key = (*_files_key(pair), pair.lr_phase)
@@ -490,7 +488,10 @@ def estimate_phase(pair) -> MTFEstimate:
         windows = sample_windows(pair)
         found = estimate(windows, pair.ratio, None)
         if found.fallback is None:
-            as_read = estimate(windows, pair.ratio, pair.lr_phase)
+            read_key = (*_files_key(pair), pair.ms_phase, pair.lr_phase)  # estimate_pair's: computed once
+            if read_key not in _CACHE:
+                _CACHE[read_key] = estimate(windows, pair.ratio, pair.lr_phase)
+            as_read = _CACHE[read_key]
             found = replace(found, residual_at_center=as_read.residual)
         _PHASES[key] = found
     return _PHASES[key]

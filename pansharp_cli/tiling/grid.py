@@ -158,21 +158,31 @@ def gaussian_at_centres(x, sigma: float, ratio: int, phase: tuple[float, float],
     fewer products than blurring then sampling): ``x (1, 1, A, A')`` already extended so that
     pixel ``(radius + e, radius + e)`` is pan pixel ``(0, 0)``, ``e = r + 1`` (reflect); returns
     ``(1, 1, n, m)``, LR pixel ``(i, j)`` the blurred value at pan ``(r·i + py, r·j + px)``."""
+    return gaussians_at_centres(x, [sigma], [phase], ratio, radius, n, m)
+
+
+def gaussians_at_centres(x, sigmas, phases, ratio: int, radius: int, n: int, m: int):
+    """:func:`gaussian_at_centres` for ``K`` candidates ``(σ_k, phase_k)`` at once: ``x`` as
+    there, returns ``(1, K, n, m)``. Two convolutions whatever ``K`` (one GEMM each instead of
+    ``K`` small ones: the MTF search's cost, issue 33): each candidate's taps sit at its whole-pixel
+    offset inside one kernel as wide as the taps plus the spread of the offsets (zeros elsewhere)."""
     import torch
     import torch.nn.functional as F
 
-    g = Grid(ratio, phase)
-    (my, mx), (fy, fx) = g.split()
-    e = ratio + 1
-
-    def taps(frac: float):
-        d = np.arange(-radius, radius + 1, dtype=np.float64) - frac
-        t = np.exp(-d * d / (2 * sigma * sigma))
-        return torch.from_numpy(t / t.sum()).to(x.dtype)
-
-    p = x[..., e + my:, e + mx:]  # the first tap of LR pixel (0, 0)
-    p = F.conv2d(p, taps(fx).view(1, 1, 1, -1), stride=(1, ratio))[..., :m]
-    return F.conv2d(p, taps(fy).view(1, 1, -1, 1), stride=(ratio, 1))[..., :n, :]
+    splits = [Grid(ratio, p).split() for p in phases]
+    e, taps = ratio + 1, 2 * radius + 1
+    oy, ox = min(s[0][0] for s in splits), min(s[0][1] for s in splits)
+    wy = np.zeros((len(splits), taps + max(s[0][0] for s in splits) - oy))
+    wx = np.zeros((len(splits), taps + max(s[0][1] for s in splits) - ox))
+    d = np.arange(-radius, radius + 1, dtype=np.float64)
+    for k, (sigma, ((my, mx), (fy, fx))) in enumerate(zip(sigmas, splits)):
+        for w, off, frac in ((wy, my - oy, fy), (wx, mx - ox, fx)):
+            t = np.exp(-(d - frac) ** 2 / (2 * float(sigma) ** 2))
+            w[k, off:off + taps] = t / t.sum()
+    k = len(splits)
+    p = x[..., e + oy:, e + ox:]  # the first tap of LR pixel (0, 0) of the leftmost / topmost candidate
+    p = F.conv2d(p, torch.from_numpy(wx).to(x.dtype).view(k, 1, 1, -1), stride=(1, ratio))[..., :m]
+    return F.conv2d(p, torch.from_numpy(wy).to(x.dtype).view(k, 1, -1, 1), stride=(ratio, 1), groups=k)[..., :n, :]
 
 
 def keys_cubic(s: np.ndarray, a: float = -0.5) -> np.ndarray:
