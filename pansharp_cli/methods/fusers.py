@@ -103,7 +103,8 @@ def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
     lrs, lcs = inner_lr
     grid, sigma = as_grid(grid), (mtf.pan_sigma(),)
     pan_lr = physics.a_sr_on(t.pan, sigma, grid, mtf.padding)
-    pan_bad_lr = physics.a_sr_on((~t.pan_valid).float()[None, None], sigma, grid, mtf.padding)[0, 0]
+    pan_bad_lr = (torch.zeros(pan_lr.shape[-2:]) if bool(t.pan_valid.all())  # a blurred zero mask is zero
+                  else physics.a_sr_on((~t.pan_valid).float()[None, None], sigma, grid, mtf.padding)[0, 0])
     valid_lr = t.ms_valid & physics.valid_after_blur(pan_bad_lr)
     if opts is not None and opts.method == "bdsd-pc":
         sig = mtf.ms_sigmas(t.ms_lr.shape[1])

@@ -213,10 +213,14 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         m = None
         if fuser.needs_stats:
             m = Moments(pair.bands)
-            for k, sw in enumerate(wins, 1):
-                accumulate(m, _read(reader, sw, pair, fuser), mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
-                if progress:
-                    progress("statistics", k, total)
+            with ThreadPoolExecutor(1) as io:  # reads the next window while this one is summed
+                ahead = io.submit(_read, reader, wins[0], pair, fuser) if wins else None
+                for k, sw in enumerate(wins, 1):
+                    t = ahead.result()
+                    ahead = io.submit(_read, reader, wins[k], pair, fuser) if k < len(wins) else None
+                    accumulate(m, t, mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
+                    if progress:
+                        progress("statistics", k, total)
             if m.n < 2:
                 raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
         try:
@@ -228,9 +232,10 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                               out_nodata, creation_options)
         invalid = 0
         tags = output_tags(pair, fuser, mtf, ref, output) | (tags or {})
-        with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, ThreadPoolExecutor(1) as io:
-            # One I/O thread reads the next group and writes the last one while this one is
-            # fused (GDAL releases the GIL); it alone touches the datasets, in order.
+        with (RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w,
+              ThreadPoolExecutor(1) as io, ThreadPoolExecutor(1) as out):
+            # One thread reads the next group and another writes the last one while this one is
+            # fused (GDAL releases the GIL); each alone touches its datasets, in order.
             def read_group(group):
                 return [_read(reader, sw, pair, fuser) for sw in group]
 
@@ -259,7 +264,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                     items.append((dn, sw.core))
                 if writing is not None:
                     writing.result()  # its error, if any, stops the run here
-                writing = io.submit(write_group, items)
+                writing = out.submit(write_group, items)
                 done += len(group)
                 if progress:
                     progress("fusing", done, total)
