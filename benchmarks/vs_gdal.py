@@ -1,0 +1,137 @@
+"""pansharp's classical methods beside GDAL's own pansharpening, on the same files, in one process tree (issue 33).
+
+    .venv/bin/python benchmarks/vs_gdal.py [--sizes 4096,8192] [--methods all] [--repeats 3]
+        [--work /tmp/pansharp-gdal] [--out benchmarks/results]
+
+The scenes are `benchmarks/infer_scale.py`'s: the real pair ../shared/data/osman-urban mirror-tiled
+to SIZE² pan pixels (4 bands, ratio 4, tiled uint16 DEFLATE GeoTIFFs, georeferenced). GDAL: a
+`VRTPansharpenedDataset` (weighted Brovey with equal weights, cubic resampling, NumThreads
+ALL_CPUS) read through rasterio in strips of 1,024 rows and written as a GeoTIFF with the
+creation options `pansharp infer` writes by default (`io/writing.py`: tiled 256², DEFLATE level
+1, horizontal predictor), in a fresh Python process. pansharp: `pansharp infer MS --pan PAN -o
+OUT --method M --json` in a fresh process, every classical method at its defaults (its MTF,
+per band, from the pair: the files name no sensor). Each command runs `--repeats` times, the
+median kept; time is the whole process (start-up, checks, the MTF estimate and the fusing),
+peak RSS that process's. Beside it: the fusing alone (the report's `seconds`: the statistics pass
+and the windows) and the start-up (`import` of the CLI and the classical fusers, torch among
+them), so that what remains is the checks and estimates of the pair. Results:
+OUT/vs_gdal.{jsonl,md}, with the commit, the CPU and the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from datetime import date
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from infer_scale import MEASURE, make_scene, source_arrays  # noqa: E402
+from mtf_estimates import commit, cpu  # noqa: E402
+
+from pansharp_cli.choices import METHODS  # noqa: E402
+from pansharp_cli.io.writing import output_profile  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PANSHARP = str(Path(sys.executable).with_name("pansharp"))
+GDAL_SCRIPT = r'''
+import sys, rasterio
+from rasterio.windows import Window
+ms, pan, out, profile = sys.argv[1], sys.argv[2], sys.argv[3], eval(sys.argv[4])
+with rasterio.open(ms) as m:
+    n = m.count
+weights = ",".join(["%.8f" % (1 / n)] * n)
+bands = "".join('<SpectralBand dstBand="%d"><SourceFilename relativeToVRT="0">%s</SourceFilename>'
+                '<SourceBand>%d</SourceBand></SpectralBand>' % (i + 1, ms, i + 1) for i in range(n))
+vrt = ('<VRTDataset subClass="VRTPansharpenedDataset"><PansharpeningOptions><Algorithm>WeightedBrovey</Algorithm>'
+       '<AlgorithmOptions><Weights>%s</Weights></AlgorithmOptions><Resampling>Cubic</Resampling>'
+       '<NumThreads>ALL_CPUS</NumThreads><PanchroBand><SourceFilename relativeToVRT="0">%s</SourceFilename>'
+       '<SourceBand>1</SourceBand></PanchroBand>%s</PansharpeningOptions></VRTDataset>' % (weights, pan, bands))
+with rasterio.open(vrt) as src:
+    profile.update(width=src.width, height=src.height, count=src.count, dtype=src.dtypes[0], crs=src.crs,
+                   transform=src.transform)
+    with rasterio.open(out, "w", **profile) as dst:
+        for r0 in range(0, src.height, 1024):
+            win = Window(0, r0, src.width, min(1024, src.height - r0))
+            dst.write(src.read(window=win), window=win)
+'''
+IMPORTS = "import pansharp_cli.cli, pansharp_cli.methods.fusers"
+
+
+def timed(cmd: list[str]) -> tuple[float, float, str]:
+    """Wall seconds, peak RSS (MB) and stdout of ``cmd`` in a fresh process (exits when it fails)."""
+    res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
+    body, _, last = res.stdout.rstrip("\n").rpartition("\n")
+    rss_kb, secs, rc = last.split()
+    if int(rc) != 0:
+        sys.exit(f"failed: {' '.join(cmd)}\n{res.stderr[-2000:]}")
+    return float(secs), int(rss_kb) / 1024, body
+
+
+def median_run(cmd: list[str], repeats: int) -> dict:
+    runs = sorted((timed(cmd) for _ in range(repeats)), key=lambda r: r[0])
+    secs, rss, body = runs[len(runs) // 2]
+    return {"seconds": round(secs, 2), "all_seconds": [round(r[0], 2) for r in runs], "peak_rss_mb": round(rss, 1),
+            "body": body}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="4096,8192")
+    ap.add_argument("--methods", default="all", help="comma-separated classical methods, or all")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-gdal"))
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    args = ap.parse_args()
+    methods = list(METHODS) if args.methods == "all" else args.methods.split(",")
+    base = source_arrays()
+    print(f"scenes: {base[4]}", flush=True)
+    startup = median_run([sys.executable, "-c", IMPORTS], args.repeats)["seconds"]
+    rows = []
+    for size in map(int, args.sizes.split(",")):
+        ms, pan = make_scene(args.work / f"scene{size}", size, base)
+        prof = output_profile(size, size, 4, "uint16", None, None, None)
+        for k in ("width", "height", "count", "dtype"):
+            prof.pop(k)
+        out = args.work / f"gdal{size}.tif"
+        cmd = [sys.executable, "-c", GDAL_SCRIPT, str(ms), str(pan), str(out), repr(prof)]
+        print(f"$ GDAL VRTPansharpenedDataset (WeightedBrovey, Cubic, ALL_CPUS) -> {out}", flush=True)
+        gdal = median_run(cmd, args.repeats)
+        print(f"  {gdal['seconds']} s", flush=True)
+        rows.append({"size": size, "method": "GDAL weighted Brovey", **{k: v for k, v in gdal.items() if k != "body"}})
+        for method in methods:
+            out = args.work / f"{method}{size}.tif"
+            cmd = [PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--overwrite", "--method", method,
+                   "--json", "-q"]
+            print("$ pansharp " + " ".join(cmd[1:]), flush=True)
+            run = median_run(cmd, args.repeats)
+            fusing = json.loads(run.pop("body"))["seconds"]
+            rows.append({"size": size, "method": method, **run, "fusing_seconds": round(fusing, 2),
+                         "of_gdal": round(run["seconds"] / gdal["seconds"], 2)})
+            print(f"  {run['seconds']} s ({rows[-1]['of_gdal']}x GDAL; fusing {fusing:.1f} s)", flush=True)
+    stamp = {"cpu": cpu(), "commit": commit(), "date": str(date.today()), "startup_seconds": startup,
+             "command": "python benchmarks/vs_gdal.py " + " ".join(sys.argv[1:])}
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "vs_gdal.jsonl", "w") as f:
+        for row in rows:
+            f.write(json.dumps(row | stamp) + "\n")
+    lines = [f"# pansharp's classical methods beside GDAL's pansharpening ({stamp['date']}, {stamp['cpu']}, "
+             f"commit {stamp['commit']})", "",
+             f"Command: `{stamp['command']}` (protocol in its docstring). Scenes: {base[4]}, 4 bands, ratio 4. "
+             f"Time: the whole process, median of {args.repeats}; fusing: the report's seconds (statistics pass and "
+             f"windows); start-up (importing the CLI and its fusers, torch among them): {startup:.2f} s. "
+             "The rest of a pansharp run is the pair's checks and its MTF estimate.", "",
+             "| pan pixels | method | time (s) | × GDAL | Mpx/s | fusing (s) | peak RSS (MB) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['size']}² | {r['method']} | {r['seconds']:.2f} | {r.get('of_gdal', 1.0):.2f} | "
+                     f"{r['size'] ** 2 / 1e6 / r['seconds']:.2f} | {r.get('fusing_seconds', '—')} | "
+                     f"{r['peak_rss_mb']:.0f} |")
+    (args.out / "vs_gdal.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
