@@ -154,3 +154,32 @@ def test_the_upsampled_mask_is_where_the_interpolation_reads_an_invalid_pixel(ra
     rows = np.floor((np.arange(size[0]) - phase[0]) / ratio + 1e-9).astype(int).clip(0, 13)
     cols = np.floor((np.arange(size[1]) - phase[1]) / ratio + 1e-9).astype(int).clip(0, 14)
     assert torch.equal(cover, bad[rows][:, cols])
+
+
+@pytest.mark.parametrize("ratio", [2, 4])
+def test_gaussians_at_centres_are_each_candidate_blurred_then_sampled(ratio):
+    """The MTF search's batched degradation (issue 33): every candidate ``(σ, phase)`` of one
+    batch, whatever the spread of their whole-pixel offsets, equals that candidate alone, and
+    alone it is the pan blurred by the candidate's Gaussian (its taps shifted by the fractional
+    phase) and sampled at ``r·i + ⌊p⌋``: what :func:`tiling.grid.gaussian_at_centres` promises."""
+    import torch.nn.functional as F
+
+    from pansharp_cli.tiling.grid import Grid, gaussian_at_centres, gaussians_at_centres
+
+    torch.manual_seed(3)
+    radius, e, n, m = 9, ratio + 1, 12, 10
+    x = torch.rand(1, 1, ratio * n + 2 * (radius + e), ratio * m + 2 * (radius + e), dtype=torch.float64)
+    sigmas = [0.6, 1.4, 2.2, 3.0]
+    phases = [(0.0, 0.0), (-1.0, ratio - 0.75), (1.5, 0.25), (ratio - 0.1, -0.5)]
+    batch = gaussians_at_centres(x, sigmas, phases, ratio, radius, n, m)
+    assert batch.shape == (1, 4, n, m)
+    d = np.arange(-radius, radius + 1, dtype=np.float64)
+    for k, (sigma, phase) in enumerate(zip(sigmas, phases)):
+        alone = gaussian_at_centres(x, sigma, ratio, phase, radius, n, m)
+        assert torch.allclose(batch[:, k:k + 1], alone, atol=1e-12)
+        (my, mx), (fy, fx) = Grid(ratio, phase).split()
+        ty, tx = (np.exp(-(d - f) ** 2 / (2 * sigma**2)) for f in (fy, fx))
+        kern = torch.from_numpy(np.outer(ty / ty.sum(), tx / tx.sum()))[None, None]
+        full = F.conv2d(x, kern)  # full[a, b] = the blur centred at x[a + radius, b + radius]
+        ref = full[..., e + my::ratio, e + mx::ratio][..., :n, :m]
+        assert torch.allclose(alone, ref, atol=1e-12)

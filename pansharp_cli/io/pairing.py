@@ -463,36 +463,6 @@ class SceneReader:
         return out, valid
 
 
-SAMPLE_SIDE, SAMPLE_COUNT = 512, 16  # the sample of a scene that checks and estimates read: windows, pan pixels
-
-
-def sample_windows(pair: ScenePair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> list[tuple]:
-    """A sample of the scene: the whole scene when it is no larger than ``count`` windows of
-    ``side`` pan pixels, else ``count`` windows of ``side`` (aligned to the ratio) on an even
-    grid over it; each ``(ms (C, h, w), ms_valid (h, w), pan (1, r·h, r·w), pan_valid)``, numpy,
-    read with :class:`SceneReader` ([0, 1] units). What the MTF estimate and the band checks read."""
-    r = pair.ratio
-    h, w = pair.lr_shape
-    if (r * h) * (r * w) <= count * side * side:
-        boxes = [(0, 0, w, h)]  # (x, y, width, height) in LR pixels
-    else:
-        n = max(1, side // r)
-        per_axis = max(1, int(math.sqrt(count)))
-
-        def starts(size: int) -> list[int]:
-            last = max(0, size - n)
-            return sorted({round(last * i / (per_axis - 1)) for i in range(per_axis)}) if per_axis > 1 else [0]
-
-        boxes = [(x, y, min(n, w), min(n, h)) for y in starts(h) for x in starts(w)]
-    out = []
-    with SceneReader(pair) as reader:
-        for x, y, bw, bh in boxes:
-            ms, mv = reader.read_ms(Window(x, y, bw, bh))
-            pan, pv = reader.read_pan(Window(x * r, y * r, bw * r, bh * r))
-            out.append((ms, mv, pan, pv))
-    return out
-
-
 def check_ms_has_data(reader: SceneReader, pair: ScenePair) -> None:
     """Refuse an MS without a single valid pixel over the pan extent (reads the LR grid only)."""
     h, w = pair.lr_shape

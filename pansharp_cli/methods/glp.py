@@ -51,10 +51,15 @@ def pan_lowpass(pan: torch.Tensor, sigmas: tuple[float, ...], grid: Grid, upsamp
     """``P_L,c = U(A_SR,c P)``: ``pan (B, 1, H, W)`` blurred by each band's Gaussian MTF
     (``sigmas``, pan pixels, one per band), sampled on the MS's LR ``grid`` (its phase's fraction
     in the kernel, :func:`operators.a_sr_on`) and interpolated back onto the pan grid with
-    ``upsample`` at that phase (:meth:`Grid.upsample`, as the MS is). Returns ``(B, C, H, W)``."""
+    ``upsample`` at that phase (:meth:`Grid.upsample`, as the MS is). Returns ``(B, C, H, W)``;
+    bands of one σ share one low-pass (all bands: an expanded view of it, the usual case)."""
     h, w = pan.shape[-2:]
-    lr = a_sr_on(pan.expand(-1, len(sigmas), -1, -1), tuple(sigmas), grid, padding)
-    return grid.upsample(lr, upsample, size=(h, w))
+    distinct = sorted(set(float(s) for s in sigmas))
+    lr = a_sr_on(pan.expand(-1, len(distinct), -1, -1), tuple(distinct), grid, padding)
+    low = grid.upsample(lr, upsample, size=(h, w))
+    if len(distinct) == 1:
+        return low.expand(-1, len(sigmas), -1, -1)
+    return low[:, [distinct.index(float(s)) for s in sigmas]]
 
 
 @dataclass(frozen=True)

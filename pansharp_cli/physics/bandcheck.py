@@ -4,7 +4,7 @@ An alpha or mask channel (255 everywhere) in a delivery passes every check of th
 a fusion then treats it as a colour: the pan's detail is injected into it, the metrics average
 it in. A band whose values fall where the pan's rise (a wrong band order, an index product)
 gets detail of the wrong sign. Both are found on a sample of the scene: the windows that the
-MTF estimate reads (:func:`io.pairing.sample_windows`, at most 16 of 512² pan pixels), with
+MTF estimate reads (:func:`io.sampling.sample_windows`, at most 16 of 512² pan pixels), with
 the pan averaged over each MS pixel's r×r footprint.
 
 Conventions: a band is constant when its valid sampled values span less than ``CONSTANT`` in
@@ -59,8 +59,8 @@ def band_stats(windows, ratio: int, phase: tuple[float, float] = (0.0, 0.0)) -> 
 def check_bands(pair, windows=None) -> list[str]:
     """Refuse a pair with a constant MS band, naming the ``-b`` that selects the others; return
     a note for each band against the pan. ``pair`` is a :class:`pairing.ScenePair`; ``windows``
-    default to :func:`io.pairing.sample_windows` of it."""
-    from ..io.pairing import sample_windows
+    default to :func:`io.sampling.sample_windows` of it."""
+    from ..io.sampling import sample_windows
 
     windows = sample_windows(pair) if windows is None else windows
     lo, hi, corr = band_stats(windows, pair.ratio, pair.lr_phase)

@@ -51,7 +51,7 @@ import torch.nn.functional as F
 
 from . import kernels
 from ..tiling.grid import sample_at
-from ..io.pairing import SAMPLE_COUNT, SAMPLE_SIDE
+from ..io.sampling import SAMPLE_COUNT, SAMPLE_SIDE, files_key
 
 GAIN_RANGE = (0.95, 0.002)  # the searched relative Nyquist gains (σ from 0.10·r to 1.12·r)
 COARSE, FINE = 20, 9  # grid points: the whole range, then between the neighbours of the best
@@ -240,10 +240,11 @@ def _phase_axis(evaluate, cur: list[float], axis: int, values: np.ndarray) -> No
     _, cur[axis] = _vertex(values, res)
 
 
-def estimate(windows, ratio: int, phase: tuple[float, float] | None = (0.0, 0.0)) -> MTFEstimate:
+def estimate(windows, ratio: int, phase: tuple[float, float] | None = (0.0, 0.0), per_band: bool = True) -> MTFEstimate:
     """Estimate the relative MTF from ``windows``: a list of ``(ms (C, h, w), ms_valid (h, w),
     pan (1, r·h, r·w), pan_valid (r·h, r·w))`` tensors (see the module docstring), the MS on a
-    grid of ``phase`` (:mod:`tiling.grid`); ``phase=None`` estimates the phase with the blur."""
+    grid of ``phase`` (:mod:`tiling.grid`); ``phase=None`` estimates the phase with the blur.
+    Without ``per_band`` no band's own blur is fitted (``bands`` empty: what a phase search needs)."""
     windows = list(windows)
     gains = np.exp(np.linspace(math.log(GAIN_RANGE[0]), math.log(GAIN_RANGE[1]), COARSE))
     coarse = np.array([kernels.sigma_from_gain(g, ratio) for g in gains])
@@ -291,7 +292,7 @@ def estimate(windows, ratio: int, phase: tuple[float, float] | None = (0.0, 0.0)
                                               f"(more than {RESIDUAL_MAX}): the pair looks misregistered or its "
                                               "bands do not make its pan", cur, searched)
     gain = math.exp(-(math.pi * sigma) ** 2 / (2 * ratio * ratio))
-    bands, fine = _band_blurs(ready, ratio, radius, tuple(cur), sigma, float(coarse.max()))
+    bands, fine = _band_blurs(ready, ratio, radius, tuple(cur), sigma, float(coarse.max())) if per_band else ([], None)
     return MTFEstimate(gain, gain, sigma, float(res[j]), sums.n, used, ratio, None, tuple(cur), searched, None,
                        tuple(bands), fine)
 
@@ -397,8 +398,8 @@ def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: fl
 
 
 def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
-    """The windows :func:`estimate` takes (:func:`io.pairing.sample_windows`), as tensors."""
-    from ..io.pairing import sample_windows as read_samples
+    """The windows :func:`estimate` takes (:func:`io.sampling.sample_windows`), as tensors."""
+    from ..io.sampling import sample_windows as read_samples
 
     return [tuple(torch.from_numpy(a) for a in w) for w in read_samples(pair, side, count)]
 
@@ -451,21 +452,11 @@ def _estimated(settings: kernels.MTFSettings, pair, why: str) -> kernels.MTF:
 _CACHE: dict[tuple, MTFEstimate] = {}
 
 
-def _files_key(pair) -> tuple:
-    """A pair of files as they are (paths, fingerprints) and how they are read: what an estimate
-    of the pair depends on, for the caches below."""
-    from ..io.fsutil import fingerprint
-
-    return (str(pair.ms_path.resolve()), fingerprint(pair.ms_path), str(pair.pan_path.resolve()),
-            fingerprint(pair.pan_path), pair.ratio, pair.ms_bands, pair.ms_block, pair.align, pair.ms_radiometry.scale,
-            pair.pan_radiometry.scale)
-
-
 def estimate_pair(pair) -> MTFEstimate:
     """:func:`estimate` on :func:`sample_windows` of a :class:`pairing.ScenePair`, at the phase
     of the grid its MS is read on (``pair.lr_phase``), once per pair of files as they are (cached
     by their fingerprints and how they are read)."""
-    key = (*_files_key(pair), pair.ms_phase, pair.lr_phase)
+    key = (*files_key(pair), pair.ms_phase, pair.lr_phase)
     if key not in _CACHE:
         _CACHE[key] = estimate(sample_windows(pair), pair.ratio, pair.lr_phase)
     return _CACHE[key]
@@ -474,24 +465,32 @@ def estimate_pair(pair) -> MTFEstimate:
 _PHASES: dict[tuple, MTFEstimate] = {}
 
 
-def estimate_phase(pair) -> MTFEstimate:
+def estimate_phase(pair, windows: int | None = None) -> MTFEstimate:
     """Where the MS grid of a pair sits on the pan as the pair is read: :func:`estimate` with the
     phase searched, on :func:`sample_windows` (a pair placed by its pixel grids read on the file's
     own grid, as :func:`io.pairing.pair_scene` makes it before placing it; a georeferenced one on
     the grid its georeferencing gives, for :func:`physics.registration.register`'s check); ``residual_at_center`` is the fit
-    at the phase the pair is read with (``pair.lr_phase``; (0, 0) for a pair not yet placed), for the note; that fit is
+    at the phase the pair is read with (``pair.lr_phase``; (0, 0) for a pair not yet placed), for the note. No band's
+    own blur is fitted at the phase found (``bands`` empty). ``windows``: search on that many of the sample's
+    windows, spread over it (the check of a georeferenced pair: a warning needs no tenth of a pixel, and the search
+    costs 4× less), the fit as read on the same ones; else on all of them, where the fit as read is
     :func:`estimate_pair`'s, cached for it. Once per pair of files (cached as :func:`estimate_pair`)."""
     from dataclasses import replace
 
-    key = (*_files_key(pair), pair.lr_phase)
+    key = (*files_key(pair), pair.lr_phase, windows)
     if key not in _PHASES:
-        windows = sample_windows(pair)
-        found = estimate(windows, pair.ratio, None)
+        sample = sample_windows(pair)
+        if windows is not None and len(sample) > windows:
+            sample = [sample[int(i)] for i in np.linspace(0, len(sample) - 1, windows).round()]
+        found = estimate(sample, pair.ratio, None, per_band=False)  # the phase; the blur is estimate_pair's
         if found.fallback is None:
-            read_key = (*_files_key(pair), pair.ms_phase, pair.lr_phase)  # estimate_pair's: computed once
-            if read_key not in _CACHE:
-                _CACHE[read_key] = estimate(windows, pair.ratio, pair.lr_phase)
-            as_read = _CACHE[read_key]
+            read_key = (*files_key(pair), pair.ms_phase, pair.lr_phase)  # estimate_pair's: computed once
+            if len(sample) < len(sample_windows(pair)):
+                as_read = estimate(sample, pair.ratio, pair.lr_phase, per_band=False)
+            elif read_key in _CACHE:
+                as_read = _CACHE[read_key]
+            else:
+                as_read = _CACHE[read_key] = estimate(sample, pair.ratio, pair.lr_phase)
             found = replace(found, residual_at_center=as_read.residual)
         _PHASES[key] = found
     return _PHASES[key]

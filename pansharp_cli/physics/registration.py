@@ -19,6 +19,7 @@ from ..tiling.grid import PHASE_NAMES, named_phase
 
 PHASE_SNAP = 0.1  # pan pixels: an estimated phase this close to a named one is taken as it
 GEOREF_DOUBT = 0.5  # pan pixels: a georeferenced pair whose content says its MS lies further off is noted
+CHECK_WINDOWS = 4  # of the sample's windows, the check of a georeferenced pair searches the phase on
 
 
 def register(pair: ScenePair, check: bool = True) -> ScenePair:
@@ -27,7 +28,8 @@ def register(pair: ScenePair, check: bool = True) -> ScenePair:
 
     With ``check``, a georeferenced pair is also checked against its content: where the phase
     lies more than :data:`GEOREF_DOUBT` pan pixels from the one its georeferencing gives
-    (``pair.lr_phase``) and fits at least twice as well, a note says so (the georeferencing is kept)."""
+    (``pair.lr_phase``) and fits at least twice as well, a note says so (the georeferencing is kept);
+    the check searches on :data:`CHECK_WINDOWS` of the sample's windows."""
     from dataclasses import replace
 
     if pair.ms_phase_known and not (check and pair.georeferenced and pair.align == "geo"):
@@ -35,7 +37,7 @@ def register(pair: ScenePair, check: bool = True) -> ScenePair:
     from .mtf_estimate import estimate_phase
 
     if pair.ms_phase_known:
-        est = estimate_phase(pair)
+        est = estimate_phase(pair, CHECK_WINDOWS)
         off = max(abs(p - q) for p, q in zip(est.phase, pair.lr_phase))
         if (est.fallback is None and est.residual_at_center is not None and off > GEOREF_DOUBT
                 and est.residual <= est.residual_at_center / 2):
