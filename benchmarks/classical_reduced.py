@@ -14,7 +14,8 @@ the pan reduced by an anti-aliased bicubic without its MTF; `pipelines/prepare.p
 method then fuses the reduced pair with its **own** MTF, never told the degradation (the reduced
 files name no sensor: the estimate from the pair), and `pansharp score --tiles` scores it against
 the original MS. `--learned SCENES` also runs, on those scenes and `--learned-variants`, the
-shipped default model (`infer` without `--method`, 4-band ratio-4 scenes) and `--adapt` at its
+shipped default model (`infer` without `--method`; it refuses scenes other than 4-band ratio 4, and the
+refusal is printed) and `--adapt` at its
 defaults (1,000 steps: about 15 minutes a scene on 2 cores). Every command is printed; outputs are reused (delete --work to start over).
 Results: OUT/classical_reduced.{jsonl,md}, with the commit, the CPU and the command.
 """
@@ -43,11 +44,15 @@ VARIANTS = {"center": ["--lr-phase", "center"], "toolbox": ["--lr-phase", "toolb
 PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
 
 
-def run(args: list[str]) -> str:
-    """One pansharp command, printed; its stdout (exits with its stderr when it fails)."""
+def run(args: list[str], refusal: str | None = None) -> str | None:
+    """One pansharp command, printed; its stdout (exits with its stderr when it fails, except
+    that a failure whose message holds ``refusal`` is printed and returns None)."""
     print("$ pansharp " + " ".join(args), flush=True)
     res = subprocess.run([*PANSHARP, *args], capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0:
+        if refusal is not None and refusal in res.stderr:
+            print(f"  refused: {res.stderr.strip().splitlines()[-1]}", flush=True)
+            return None
         sys.exit(f"failed: {res.stderr[-3000:]}")
     return res.stdout
 
@@ -80,24 +85,31 @@ def main() -> None:
                 runs += [("default model", []), ("--adapt", ["--adapt"])]
             for method, margs in runs:
                 out = args.work / f"{scene}-{phase}-{method.strip('-').replace(' ', '-')}.tif"
-                t = time.perf_counter()
+                secs = None
                 if not out.is_file():
-                    run(["infer", str(tiles / key), "-o", str(out), *margs, "-q", "--device", "cpu"])
-                secs = time.perf_counter() - t
+                    t = time.perf_counter()
+                    if run(["infer", str(tiles / key), "-o", str(out), *margs, "-q", "--device", "cpu"],
+                           "the shipped default model" if method == "default model" else None) is None:
+                        continue  # the shipped model takes 4-band ratio-4 pairs only
+                    secs = round(time.perf_counter() - t, 1)
                 rec = json.loads(run(["score", str(out), "--tiles", str(tiles), "--format", "json"]).splitlines()[0])
                 rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase, "method": method,
                              **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
-                             "seconds": round(secs, 1)})
+                             "seconds": secs})
     machine, at = cpu(), commit()
+    command = "python benchmarks/classical_reduced.py " + " ".join(sys.argv[1:])
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "classical_reduced.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps({**r, "cpu": machine, "commit": at, "date": date.today().isoformat()}) + "\n")
+            f.write(json.dumps({**r, "cpu": machine, "commit": at, "date": date.today().isoformat(),
+                                "command": command}) + "\n")
     lines = [f"# The classical methods at reduced resolution ({date.today().isoformat()}, {machine}, commit {at})", "",
-             "Command: `.venv/bin/python benchmarks/classical_reduced.py` (protocol in its docstring). Reference: the "
+             f"Command: `{command.strip()}` (protocol in its docstring). Reference: the "
              "original MS. PSNR in dB over [0, 1]; ERGAS with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q2n "
-             "on 32×32 blocks. Each method under its own MTF estimate; best of each scene and phase in bold.", "",
-             "| scene (degraded with) | degradation | method | PSNR | ERGAS | SAM (°) | Q2n |", "|---|---|---|---|---|---|---|"]
+             "on 32×32 blocks. Each method under its own MTF estimate; best of each scene and phase in bold; time: "
+             "the `infer` process (learning included), blank where an earlier run's output was reused.", "",
+             "| scene (degraded with) | degradation | method | PSNR | ERGAS | SAM (°) | Q2n | time (s) |",
+             "|---|---|---|---|---|---|---|---|"]
     for scene in REAL:
         for phase in VARIANTS:
             sel = [r for r in rows if r["scene"] == scene and r["degradation"] == phase]
@@ -107,7 +119,8 @@ def main() -> None:
             for r in sel:
                 cell = lambda k, f: (f"**{r[k]:{f}}**" if r[k] == best[k] else f"{r[k]:{f}}")  # noqa: E731
                 lines.append(f"| {scene} ({r['degraded_with']}) | {phase} | {r['method']} | {cell('psnr', '.2f')} | "
-                             f"{cell('ergas', '.3f')} | {cell('sam', '.3f')} | {cell('q2n', '.3f')} |")
+                             f"{cell('ergas', '.3f')} | {cell('sam', '.3f')} | {cell('q2n', '.3f')} | "
+                             f"{r['seconds'] if r['seconds'] is not None else ''} |")
     (args.out / "classical_reduced.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
