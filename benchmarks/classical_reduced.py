@@ -2,7 +2,7 @@
 at the center phase, pansharp's at the toolboxes' phase, and the toolboxes' Wald protocol (issue 33).
 
     .venv/bin/python benchmarks/classical_reduced.py [--work /tmp/pansharp-classical] [--out benchmarks/results]
-        [--learned osman-urban] [--learned-variants toolbox-protocol]
+        [--learned osman-urban] [--learned-variants toolbox-protocol] [--adapt-steps 1000]
 
 Wald's protocol as `benchmarks/physics_eval.py` runs it: each real pair of ../shared/data degraded
 whole by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, the
@@ -14,9 +14,9 @@ the pan reduced by an anti-aliased bicubic without its MTF; `pipelines/prepare.p
 method then fuses the reduced pair with its **own** MTF, never told the degradation (the reduced
 files name no sensor: the estimate from the pair), and `pansharp score --tiles` scores it against
 the original MS. `--learned SCENES` also runs, on those scenes and `--learned-variants`, the
-shipped default model (`infer` without `--method`; it refuses scenes other than 4-band ratio 4, and the
-refusal is printed) and `--adapt` at its
-defaults (1,000 steps: about 15 minutes a scene on 2 cores). Every command is printed; outputs are reused (delete --work to start over).
+shipped model (`infer --method model`; it refuses scenes other than 4-band ratio 4, and the
+refusal is printed) and `--adapt` at its defaults (1,000 steps: about 200 s a scene on 2 cores), and
+for each other count of `--adapt-steps` `--adapt --adapt-steps N` (300: about a minute of learning). Every command is printed; outputs are reused (delete --work to start over).
 Results: OUT/classical_reduced.{jsonl,md}, with the commit, the CPU and the command.
 """
 
@@ -63,6 +63,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--learned", default="", help="scenes where the default model and --adapt run too (comma-separated)")
     ap.add_argument("--learned-variants", default="toolbox-protocol", help="their degradations (comma-separated)")
+    ap.add_argument("--adapt-steps", default="1000", help="--adapt's step counts (comma-separated; 1000: its default)")
     args = ap.parse_args()
     learned = {s for s in args.learned.split(",") if s}
     learned_variants = {v for v in args.learned_variants.split(",") if v}
@@ -82,9 +83,12 @@ def main() -> None:
             key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
             runs = [(m, ["--method", m]) for m in METHODS]
             if scene in learned and phase in learned_variants:
-                runs += [("default model", []), ("--adapt", ["--adapt"])]
+                runs.append(("default model", ["--method", "model"]))  # the shipped model (its row's old name)
+                for n in map(int, args.adapt_steps.split(",")):
+                    runs.append(("--adapt", ["--adapt"]) if n == 1000 else
+                                (f"--adapt --adapt-steps {n}", ["--adapt", "--adapt-steps", str(n)]))
             for method, margs in runs:
-                out = args.work / f"{scene}-{phase}-{method.strip('-').replace(' ', '-')}.tif"
+                out = args.work / f"{scene}-{phase}-{method.replace('--', '').strip().replace(' ', '-')}.tif"
                 secs = None
                 if not out.is_file():
                     t = time.perf_counter()

@@ -117,7 +117,7 @@ def main() -> None:
     scene_dir.mkdir(exist_ok=True)
     for method in METHODS:
         sh("infer", ms, "--pan", pan, "-o", scene_dir / f"{method}.tif", "--method", method, "--overwrite", "-q")
-    # No method named: the shipped default model, with its quicklook (interpolated MS | fused | pan).
+    # No method named: infer's default on a real pair (MTF-GLP-HPM), with its quicklook (interpolated MS | fused | pan).
     preview = out / "scene_default.png"
     sh("infer", ms, "--pan", pan, "-o", scene_dir / "default.tif", "--preview", preview, "--overwrite", "-q")
     print("\nFull-resolution scene (no reference):")
@@ -128,7 +128,7 @@ def main() -> None:
               f"QNR(paper) {r['qnr_paper']:.3f}")
     png = out / "scene_interp_hcs.png"
     quicklook([scene_dir / "interp.tif", scene_dir / "hcs.tif"], png)
-    print(f"\nquicklook (interp | hcs): {png}\nquicklook (interpolated MS | default model | pan): {preview}")
+    print(f"\nquicklook (interp | hcs): {png}\nquicklook (interpolated MS | infer's default | pan): {preview}")
     print("reminder: QNR alone is weak evidence (SPEC §8); judge on the reference metrics above first.")
 
 

@@ -465,7 +465,7 @@ CASES = [
          1, ("ms.tif", "ratio 2.5"), setup=_ratio),
     Case("pan-with-three-bands", lambda w: [*infer, w.ms, "--pan", w.inp / "pan3.tif", "-o", w.out / "f.tif", *hcs],
          1, ("pan3.tif", "3 bands"), setup=_three_band_pan),
-    Case("model-expects-other-band-count", lambda w: [*infer, w.ms, "--pan", w.pan, "-b", "1,2,3", "-o",
+    Case("model-expects-other-band-count", lambda w: [*infer, w.ms, "--pan", w.pan, "-b", "1,2,3", "--method", "model", "-o",
                                                       w.out / "f.tif"],
          1, ("expects 4 MS bands",)),
     Case("all-nodata", lambda w: [*infer, w.inp / "empty" / "ms.tif", "--pan", w.inp / "empty" / "pan.tif", "-o",

@@ -102,29 +102,46 @@ def test_usage_errors_exit_2(pair, tmp_path):
     assert run("score", pair[0], "--format", "xml").exit_code == 2
 
 
-def test_without_a_method_infer_uses_the_default_model(pair, tmp_path, monkeypatch):
+def test_without_a_method_infer_runs_mtf_glp_hpm_on_a_real_pair_and_the_model_on_simulated_tiles(
+        pair, synthetic_root, tmp_path, monkeypatch):
+    """The default (issue 33): on a real pair, the best method measured within its budget
+    (``choices.REAL_DEFAULT``); on ``prepare --mode simulate`` tiles, the shipped model;
+    ``--method model`` runs the shipped model anywhere it fits, and refuses where it does not."""
     import torch
 
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
     from pansharp_cli.learn.weights import save_weights
 
+    r = run("infer", pair[0], "-o", tmp_path / "d.tif", "-q")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(tmp_path / "d.tif") as ds:
+        assert ds.tags()["PANSHARP_METHOD"] == "mtf-glp-hpm"
     monkeypatch.setenv("PANSHARP_DEFAULT_MODEL", str(tmp_path / "missing.safetensors"))
-    _one_line_error(run("infer", pair[0], "-o", tmp_path / "o.tif"), "default model is not installed", "--method")
+    _one_line_error(run("infer", pair[0], "-o", tmp_path / "o.tif", "--method", "model"), "default model is not installed",
+                    "--method")
     torch.manual_seed(0)
     w = tmp_path / "default.safetensors"
     save_weights(w, PanNet(PanNetConfig(bands=4, highpass=5)), {"physics": {"mtf": {"sigma": None}}})
     monkeypatch.setenv("PANSHARP_DEFAULT_MODEL", str(w))
-    for extra in ([], ["--method", "model"]):
-        out = tmp_path / f"o{len(extra)}.tif"
-        r = run("infer", pair[0], "-o", out, "-q", "--device", "cpu", *extra)
-        assert r.exit_code == 0, r.stderr
-        with rasterio.open(out) as ds:
-            assert ds.tags()["PANSHARP_METHOD"] == "model"
-            assert json.loads(ds.tags()["PANSHARP_MODEL"])["path"] == str(w.resolve())
-    # a scene the model does not fit is refused, unless a classical method is named
+    out = tmp_path / "o.tif"
+    r = run("infer", pair[0], "-o", out, "-q", "--device", "cpu", "--method", "model")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(out) as ds:
+        assert ds.tags()["PANSHARP_METHOD"] == "model"
+        assert json.loads(ds.tags()["PANSHARP_MODEL"])["path"] == str(w.resolve())
+    # simulated tiles: the shipped model without being named
+    tiles = tmp_path / "sim"
+    assert run("prepare", synthetic_root, tiles, "--size", 32, "--test-fraction", 0, "-q").exit_code == 0
+    tile = next(p for p in tiles.iterdir() if p.is_dir())
+    r = run("infer", tile, "-o", tmp_path / "sim.tif", "-q", "--device", "cpu")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(tmp_path / "sim.tif") as ds:
+        assert ds.tags()["PANSHARP_METHOD"] == "model"
+    # a scene the model does not fit is refused when it is named; the default fuses it
     ms5, pan5 = make_pair(tmp_path / "five", bands=5)
-    _one_line_error(run("infer", ms5, "-o", tmp_path / "f.tif", "--device", "cpu"), "expects 4 MS bands")
-    assert run("infer", ms5, "-o", tmp_path / "f.tif", "--method", "gs", "-q").exit_code == 0
+    _one_line_error(run("infer", ms5, "-o", tmp_path / "f.tif", "--device", "cpu", "--method", "model"),
+                    "expects 4 MS bands")
+    assert run("infer", ms5, "-o", tmp_path / "f.tif", "-q").exit_code == 0
 
 
 def test_many_scenes_skip_finished_and_survive_failures(tmp_path):

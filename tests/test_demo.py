@@ -19,5 +19,5 @@ def test_demo_runs_offline_on_a_synthetic_scene(tmp_path):
     assert "SYNTHETIC" in res.stdout
     assert (tmp_path / "out" / "scene" / "hcs.tif").is_file()
     assert (tmp_path / "out" / "scene_interp_hcs.png").is_file()
-    assert (tmp_path / "out" / "scene" / "default.tif").is_file()  # the shipped default model
+    assert (tmp_path / "out" / "scene" / "default.tif").is_file()  # infer's default (mtf-glp-hpm on a real pair)
     assert (tmp_path / "out" / "scene_default.png").is_file()

@@ -133,12 +133,17 @@ def test_a_base_model_start_is_invariant_to_the_radiometric_scale_too(tmp_path, 
         assert r.exit_code == 0, r.stderr
         assert json.loads(r.stdout)["adapted"]["init"].startswith("base-landsat8-4band-x2")
     f1, fa = (_read(tmp_path / f"{n}.tif")[0].astype(np.float64) for n in ("f1", "fa"))
-    assert np.abs(fa - a * f1).max() <= 1e-5 * np.abs(a * f1).max()
+    # Bound 5e-4 relative: from this start the six Adam steps amplify float32 rounding (Adam's
+    # first steps are ±lr wherever a gradient is nearly zero, whatever its size): measured 2.2e-6
+    # with the MTF estimated as of 169c68b, 1.9e-4 with it batched (issue 33; the estimates agree
+    # to 3e-8) and 1.9e-4 at both commits with --sigma 1.9997511 given. A scale not undone gives
+    # errors of the order of the values themselves.
+    assert np.abs(fa - a * f1).max() <= 5e-4 * np.abs(a * f1).max()
 
 
 def test_a_scene_no_shipped_model_fits_is_refused_naming_both_ways_out(tmp_path):
     ms, pan = _scene(tmp_path / "s", bands=8, ratio=2, size=48)
-    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif")])
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--method", "model"])
     assert r.exit_code == 1 and "--adapt" in r.stderr and "--method" in r.stderr
     assert not (tmp_path / "f.tif").exists()
 

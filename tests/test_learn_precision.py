@@ -44,7 +44,7 @@ def test_infer_refuses_tf32_on_cpu_in_one_line(tmp_path):
     ms, pan = make_pair(tmp_path / "s", size=64)
     out = tmp_path / "o.tif"
     r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--precision", "tf32",
-                                 "--device", "cpu"])
+                                 "--device", "cpu", "--method", "model"])
     assert r.exit_code != 0 and "tf32 is a GPU format" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
 
@@ -90,7 +90,7 @@ def test_infer_bf16_on_a_cpu_without_bf16_says_so(tmp_path, monkeypatch):
     monkeypatch.setattr(precision, "cpu_bf16_fast", lambda: False)
     ms, pan = make_pair(tmp_path / "s")
     r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"),
-                                 "--precision", "bf16", "--device", "cpu"])
+                                 "--precision", "bf16", "--device", "cpu", "--method", "model"])
     assert r.exit_code == 0, r.stderr
     assert any(ln.startswith("note: --precision bf16") and "emulated" in ln for ln in r.stderr.splitlines())
 
@@ -121,7 +121,7 @@ def test_infer_precision_auto_names_its_choice_and_records_it(tmp_path, monkeypa
     ms, pan = make_pair(tmp_path / "s")
     out = tmp_path / "f.tif"
     r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(out), "--precision", "auto",
-                                 "--device", "cpu"])
+                                 "--device", "cpu", "--method", "model"])
     assert r.exit_code == 0, r.stderr
     assert any(ln.startswith("note: --precision auto: fp32") for ln in r.stderr.splitlines()), r.stderr
     with rasterio.open(out) as ds:

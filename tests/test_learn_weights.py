@@ -62,11 +62,11 @@ def test_default_model_is_found_where_a_wheel_installs_it(monkeypatch, tmp_path)
 
 
 @pytest.mark.realdata
-def test_infer_with_no_model_option_on_the_real_pair(shared_data, tmp_path):
+def test_the_shipped_model_on_the_real_pair(shared_data, tmp_path):
     d = shared_data / "osman-urban"
     out = tmp_path / "out.tif"
     r = CliRunner().invoke(app, ["infer", str(d / "ms.tif"), "--pan", str(d / "pan.tif"), "-o", str(out), "-q",
-                                 "--device", "cpu"])
+                                 "--device", "cpu", "--method", "model"])
     assert r.exit_code == 0, r.stderr
     with rasterio.open(out) as ds, rasterio.open(d / "pan.tif") as pan:
         assert (ds.count, ds.height, ds.width, ds.dtypes[0]) == (4, 800, 800, "uint16")

@@ -273,7 +273,7 @@ def test_bf16_precision_stays_close_to_fp32_and_is_recorded(tmp_path):
     for p in ("fp32", "bf16"):
         outs[p] = tmp_path / f"{p}.tif"
         r = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(outs[p]), "--precision", p,
-                                     "--device", "cpu", "-q"])
+                                     "--device", "cpu", "-q", "--method", "model"])
         assert r.exit_code == 0, r.stderr
     with rasterio.open(outs["fp32"]) as a, rasterio.open(outs["bf16"]) as b:
         x, y = a.read().astype(float), b.read().astype(float)

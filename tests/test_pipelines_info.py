@@ -34,9 +34,10 @@ def test_info_reports_pairing_radiometry_bands_and_what_applies(tmp_path):
     assert rep["pairing"]["ratio"] == 4 and rep["pairing"]["ms_on_grid"] and rep["pairing"]["georeferenced"]
     assert rep["ms"]["bands"] == 4 and rep["pan"]["dtype"] == "uint16" and rep["radiometry"]["ms"]["scale"] > 0
     assert rep["sample"]["pan_valid"] == 1 and len(rep["bands"]) == 4 and rep["footprint"]["wgs84"][0] < 180
-    assert set(rep["methods"]) == {"interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "default model",
+    assert set(rep["methods"]) == {"interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "model",
                                    "--adapt"}
-    assert rep["methods"]["default model"].startswith("applies") and any(m["fits"] for m in rep["models"])
+    assert rep["methods"]["model"].startswith("applies (the shipped") and any(m["fits"] for m in rep["models"])
+    assert rep["methods"]["mtf-glp-hpm"] == "applies (the default: no --method)"  # infer's default on a real pair
     alpha = write_tif(tmp_path / "a.tif", np.concatenate([np.full((1, 16, 16), 255, "uint16"),
                                                           np.arange(256, dtype="uint16").reshape(1, 16, 16)]),
                       transform=None, crs=None)
@@ -50,7 +51,7 @@ def test_info_reports_pairing_radiometry_bands_and_what_applies(tmp_path):
     two = write_tif(tmp_path / "b.tif", np.stack([np.arange(256, dtype="uint16").reshape(16, 16) + 7 * k
                                                   for k in range(2)]), transform=None, crs=None)
     rep = info.scene_info(two, flat)
-    assert rep["methods"]["default model"].startswith("no: ") and "from scratch" in rep["methods"]["--adapt"]
+    assert rep["methods"]["model"].startswith("no: the shipped") and "from scratch" in rep["methods"]["--adapt"]
     assert rep["methods"]["hcs"] == "applies"
 
 

@@ -15,7 +15,7 @@ from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, SRF_MODES
+from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, REAL_DEFAULT, SRF_MODES
 from ...errors import PansharpError, UsageError
 from ...physics.kernels import MTFSettings
 from .batch import SceneOutcome, fuse_many, list_scenes
@@ -42,7 +42,9 @@ class Reporter:
 @dataclass(frozen=True)
 class InferRequest:
     """Everything ``pansharp infer`` takes, in the library's own types (see ``pansharp infer
-    --help`` for each option). ``method`` None is the shipped model; ``srf`` None is ``regress``
+    --help`` for each option). ``method`` None is the default (:func:`default_method`: the shipped
+    model on ``prepare --mode simulate`` tiles, :data:`choices.REAL_DEFAULT` on a real pair; with
+    ``model`` or ``adapt``, the network); ``srf`` None is ``regress``
     with ``adapt``, else ``average``; ``sigma`` is a number (pan pixels) or ``"auto"``;
     ``shard`` is ``"K/N"`` or ``(K, N)``; ``creation_options`` are GDAL's ``KEY=VALUE``;
     ``scene`` may be a STAC Item (``.json``: :mod:`io.stac_in`, ``ms_asset``/``pan_asset`` choose
@@ -101,6 +103,8 @@ class InferRequest:
             object.__setattr__(self, "shard_kn", parse_shard(self.shard))
         else:
             object.__setattr__(self, "shard_kn", None if self.shard is None else tuple(self.shard))
+        if self.method is None and self.model is None and not self.adapt:
+            object.__setattr__(self, "method", default_method(Path(self.scene)))
         if self.bidx is not None and len(set(self.bidx)) != len(self.bidx):
             raise UsageError(f"--bidx {','.join(map(str, self.bidx))!r} repeats a band")
         if self.method is not None and self.method not in METHODS + ("model",):
@@ -124,7 +128,8 @@ class InferRequest:
             raise UsageError("give --adapt-steps or --adapt-minutes, not both")
         if self.precision != "fp32" and not self.use_model:
             raise UsageError(f"--precision {self.precision} runs a trained network: it applies to --model, "
-                             "the default model or --adapt (not to a classical --method)")
+                             f"--method model or --adapt (not to a classical method: this one runs {self.method}"
+                             + (", the default on a real pair)" if self.method == REAL_DEFAULT else ")"))
         if self.precision == "tf32" and self.adapt:
             raise UsageError("--precision tf32 is for fusing with a trained model; --adapt learns in fp32 or bf16 "
                              "(the network alone in bfloat16, the losses in float32)")
@@ -166,6 +171,20 @@ class InferRequest:
     @property
     def srf_mode(self) -> str:
         return self.srf or ("regress" if self.adapt else "average")
+
+
+def default_method(scene: Path) -> str:
+    """What ``infer`` runs when no ``--method``, ``--model`` or ``--adapt`` is given: ``"model"``
+    (the shipped model) on tiles of ``prepare --mode simulate`` (a tile folder in such a prepare
+    folder, or the folder itself: what the model was trained on), else :data:`choices.REAL_DEFAULT`
+    (a real pair: a scene, a STAC Item, real or reduced tiles, a folder or list of scenes). Why
+    MTF-GLP-HPM: the README's evaluation (issue 33)."""
+    from ...io.layouts import MANIFEST, read_manifest
+
+    for folder in (scene, scene.parent) if scene.is_dir() else ():
+        if (folder / MANIFEST).is_file():
+            return "model" if read_manifest(folder).get("mode") == "simulate" else REAL_DEFAULT
+    return REAL_DEFAULT
 
 
 @dataclass
