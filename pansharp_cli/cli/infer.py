@@ -27,7 +27,7 @@ def infer(
     ms_block: MsBlock = 1,
     align: AlignOpt = Align.geo,
     ms_phase: MsPhase = "auto",
-    method: Annotated[Method | None, typer.Option("--method", help="Fusion method (default: mtf-glp-hpm on a real pair, the best measured within a minute on 2 cores (README); the shipped model on prepare --mode simulate tiles; model: a trained network, --model or the shipped one).")] = None,
+    method: Annotated[Method | None, typer.Option("--method", help="Fusion method (default: mtf-glp-hpm on a real pair, the strongest classical method measured (README: The default); the shipped model on prepare --mode simulate tiles; model: a trained network, --model or the shipped one).")] = None,
     model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file (default: the shipped one).")] = None,
     device: DeviceOpt = Device.auto,
     ratio: Ratio = None,
