@@ -2,7 +2,7 @@
 at the center phase, pansharp's at the toolboxes' phase, and the toolboxes' Wald protocol (issue 33).
 
     .venv/bin/python benchmarks/classical_reduced.py [--work /tmp/pansharp-classical] [--out benchmarks/results]
-        [--learned osman-urban] [--learned-variants toolbox-protocol] [--adapt-steps 1000]
+        [--learned osman-urban] [--learned-variants toolbox-protocol] [--adapt-steps 1000] [--spacenet]
 
 Wald's protocol as `benchmarks/physics_eval.py` runs it: each real pair of ../shared/data degraded
 whole by `pansharp prepare --mode reduced --sensor S` (S = WV2 for the WorldView-2 pair, the
@@ -17,6 +17,7 @@ the original MS. `--learned SCENES` also runs, on those scenes and `--learned-va
 shipped model (`infer --method model`; it refuses scenes other than 4-band ratio 4, and the
 refusal is printed) and `--adapt` at its defaults (1,000 steps: about 200 s a scene on 2 cores), and
 for each other count of `--adapt-steps` `--adapt --adapt-steps N` (300: about a minute of learning). Every command is printed; outputs are reused (delete --work to start over).
+`--spacenet` adds the SpaceNet-4 test tiles of the paper's split, simulated (`spacenet_rows`).
 Results: OUT/classical_reduced.{jsonl,md}, with the commit, the CPU and the command.
 """
 
@@ -57,6 +58,50 @@ def run(args: list[str], refusal: str | None = None) -> str | None:
     return res.stdout
 
 
+def spacenet_rows(args) -> list[dict]:
+    """The SpaceNet-4 test tiles of the paper's split, simulated at 256 pan pixels with WV2's MTF
+    (`prepare --sensor WV2`; the reference: the pan-sharpened product): every classical method on
+    each tile, the shipped model (`infer`'s default on simulated tiles) and `--adapt --adapt-shared`
+    (one adaptation on the test tiles, each `--adapt-steps`); metrics: the mean over the tiles."""
+    src = SHARED / "spacenet4-subset"
+    if not (src / "split.json").is_file():
+        print(f"skipped spacenet4: {src} not found")
+        return []
+    tiles = args.work / "spacenet4-simulated"
+    if not (tiles / "manifest.json").is_file():
+        run(["prepare", str(src), str(tiles), "--split", str(src / "split.json"), "--size", "256", "--sensor", "WV2",
+             "-q"])
+    keys = json.loads((tiles / "manifest.json").read_text())["split"]["test"]
+    scene = f"spacenet4 ({len(keys)} test tiles, 256 px, simulated)"
+    runs = [(m, ["--method", m]) for m in METHODS] + [("default model", [])]
+    runs += [("--adapt" if n == 1000 else f"--adapt --adapt-steps {n}",
+              ["--adapt", "--adapt-shared"] + ([] if n == 1000 else ["--adapt-steps", str(n)]))
+             for n in map(int, args.adapt_steps.split(","))]
+    rows = []
+    for method, margs in runs:
+        folder = args.work / f"spacenet4-{method.replace('--', '').strip().replace(' ', '-')}"
+        secs = None
+        if not (folder / "done").is_file():
+            folder.mkdir(parents=True, exist_ok=True)
+            t = time.perf_counter()
+            if "--adapt-shared" in margs:  # one learning on every test tile, then each fused
+                listing = args.work / f"{folder.name}.txt"
+                listing.write_text("".join(f"{tiles / k}\n" for k in keys))
+                run(["infer", str(listing), "-o", str(folder), *margs, "--overwrite", "-q", "--device", "cpu"])
+            else:
+                for k in keys:
+                    run(["infer", str(tiles / k), "-o", str(folder / f"{k}.tif"), *margs, "--overwrite", "-q",
+                         "--device", "cpu"])
+            secs = round(time.perf_counter() - t, 1)
+            (folder / "done").write_text(str(secs))
+        recs = [json.loads(x) for x in run(["score", *(str(folder / f"{k}.tif") for k in keys), "--tiles", str(tiles),
+                                            "--format", "json"]).splitlines()]
+        rows.append({"scene": scene, "degraded_with": "WV2", "degradation": "simulated", "method": method,
+                     **{m: round(sum(r[m] for r in recs) / len(recs), 4) for m in ("psnr", "ergas", "sam", "q2n")},
+                     "seconds": secs})
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-classical"))
@@ -64,6 +109,7 @@ def main() -> None:
     ap.add_argument("--learned", default="", help="scenes where the default model and --adapt run too (comma-separated)")
     ap.add_argument("--learned-variants", default="toolbox-protocol", help="their degradations (comma-separated)")
     ap.add_argument("--adapt-steps", default="1000", help="--adapt's step counts (comma-separated; 1000: its default)")
+    ap.add_argument("--spacenet", action="store_true", help="also the SpaceNet-4 test tiles, simulated (docstring)")
     args = ap.parse_args()
     learned = {s for s in args.learned.split(",") if s}
     learned_variants = {v for v in args.learned_variants.split(",") if v}
@@ -100,6 +146,8 @@ def main() -> None:
                 rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase, "method": method,
                              **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
                              "seconds": secs})
+    if args.spacenet:
+        rows += spacenet_rows(args)
     machine, at = cpu(), commit()
     command = "python benchmarks/classical_reduced.py " + " ".join(sys.argv[1:])
     args.out.mkdir(parents=True, exist_ok=True)
@@ -114,17 +162,14 @@ def main() -> None:
              "the `infer` process (learning included), blank where an earlier run's output was reused.", "",
              "| scene (degraded with) | degradation | method | PSNR | ERGAS | SAM (°) | Q2n | time (s) |",
              "|---|---|---|---|---|---|---|---|"]
-    for scene in REAL:
-        for phase in VARIANTS:
-            sel = [r for r in rows if r["scene"] == scene and r["degradation"] == phase]
-            if not sel:
-                continue
-            best = {k: (max if k in ("psnr", "q2n") else min)(r[k] for r in sel) for k in ("psnr", "ergas", "sam", "q2n")}
-            for r in sel:
-                cell = lambda k, f: (f"**{r[k]:{f}}**" if r[k] == best[k] else f"{r[k]:{f}}")  # noqa: E731
-                lines.append(f"| {scene} ({r['degraded_with']}) | {phase} | {r['method']} | {cell('psnr', '.2f')} | "
-                             f"{cell('ergas', '.3f')} | {cell('sam', '.3f')} | {cell('q2n', '.3f')} | "
-                             f"{r['seconds'] if r['seconds'] is not None else ''} |")
+    for scene, phase in dict.fromkeys((r["scene"], r["degradation"]) for r in rows):
+        sel = [r for r in rows if r["scene"] == scene and r["degradation"] == phase]
+        best = {k: (max if k in ("psnr", "q2n") else min)(r[k] for r in sel) for k in ("psnr", "ergas", "sam", "q2n")}
+        for r in sel:
+            cell = lambda k, f: (f"**{r[k]:{f}}**" if r[k] == best[k] else f"{r[k]:{f}}")  # noqa: E731
+            lines.append(f"| {scene} ({r['degraded_with']}) | {phase} | {r['method']} | {cell('psnr', '.2f')} | "
+                         f"{cell('ergas', '.3f')} | {cell('sam', '.3f')} | {cell('q2n', '.3f')} | "
+                         f"{r['seconds'] if r['seconds'] is not None else ''} |")
     (args.out / "classical_reduced.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
