@@ -58,6 +58,20 @@ def run(args: list[str], refusal: str | None = None) -> str | None:
     return res.stdout
 
 
+def timed(out: Path, seconds: float) -> None:
+    """Record beside ``out`` how long making it took, and at which commit (a rerun reuses both)."""
+    Path(f"{out}.timing.json").write_text(json.dumps({"seconds": round(seconds, 1), "commit": commit()}))
+
+
+def timing(out: Path) -> tuple[float | None, str | None]:
+    """What :func:`timed` recorded beside ``out`` (None, None: nothing recorded)."""
+    f = Path(f"{out}.timing.json")
+    if not f.is_file():
+        return None, None
+    d = json.loads(f.read_text())
+    return d["seconds"], d["commit"]
+
+
 def spacenet_rows(args) -> list[dict]:
     """The SpaceNet-4 test tiles of the paper's split, simulated at 256 pan pixels with WV2's MTF
     (`prepare --sensor WV2`; the reference: the pan-sharpened product): every classical method on
@@ -80,7 +94,6 @@ def spacenet_rows(args) -> list[dict]:
     rows = []
     for method, margs in runs:
         folder = args.work / f"spacenet4-{method.replace('--', '').strip().replace(' ', '-')}"
-        secs = None
         if not (folder / "done").is_file():
             folder.mkdir(parents=True, exist_ok=True)
             t = time.perf_counter()
@@ -92,13 +105,13 @@ def spacenet_rows(args) -> list[dict]:
                 for k in keys:
                     run(["infer", str(tiles / k), "-o", str(folder / f"{k}.tif"), *margs, "--overwrite", "-q",
                          "--device", "cpu"])
-            secs = round(time.perf_counter() - t, 1)
-            (folder / "done").write_text(str(secs))
+            timed(folder / "done", time.perf_counter() - t)
+        secs, at = timing(folder / "done")
         recs = [json.loads(x) for x in run(["score", *(str(folder / f"{k}.tif") for k in keys), "--tiles", str(tiles),
                                             "--format", "json"]).splitlines()]
         rows.append({"scene": scene, "degraded_with": "WV2", "degradation": "simulated", "method": method,
                      **{m: round(sum(r[m] for r in recs) / len(recs), 4) for m in ("psnr", "ergas", "sam", "q2n")},
-                     "seconds": secs})
+                     "seconds": secs, "timed_at": at})
     return rows
 
 
@@ -135,17 +148,17 @@ def main() -> None:
                                 (f"--adapt --adapt-steps {n}", ["--adapt", "--adapt-steps", str(n)]))
             for method, margs in runs:
                 out = args.work / f"{scene}-{phase}-{method.replace('--', '').strip().replace(' ', '-')}.tif"
-                secs = None
                 if not out.is_file():
                     t = time.perf_counter()
                     if run(["infer", str(tiles / key), "-o", str(out), *margs, "-q", "--device", "cpu"],
                            "the shipped default model" if method == "default model" else None) is None:
                         continue  # the shipped model takes 4-band ratio-4 pairs only
-                    secs = round(time.perf_counter() - t, 1)
+                    timed(out, time.perf_counter() - t)
+                secs, at = timing(out)
                 rec = json.loads(run(["score", str(out), "--tiles", str(tiles), "--format", "json"]).splitlines()[0])
                 rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase, "method": method,
                              **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
-                             "seconds": secs})
+                             "seconds": secs, "timed_at": at})
     if args.spacenet:
         rows += spacenet_rows(args)
     machine, at = cpu(), commit()
@@ -159,7 +172,8 @@ def main() -> None:
              f"Command: `{command.strip()}` (protocol in its docstring). Reference: the "
              "original MS. PSNR in dB over [0, 1]; ERGAS with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q2n "
              "on 32×32 blocks. Each method under its own MTF estimate; best of each scene and phase in bold; time: "
-             "the `infer` process (learning included), blank where an earlier run's output was reused.", "",
+             "the `infer` process (learning included), as recorded when its output was made (the jsonl's `timed_at`: "
+             "the commit it ran at; blank: not recorded).", "",
              "| scene (degraded with) | degradation | method | PSNR | ERGAS | SAM (°) | Q2n | time (s) |",
              "|---|---|---|---|---|---|---|---|"]
     for scene, phase in dict.fromkeys((r["scene"], r["degradation"]) for r in rows):
