@@ -402,3 +402,40 @@ def test_shard_auto_reads_the_job_arrays_variables_and_refuses_what_it_cannot_nu
     for env, needle in bad:
         with pytest.raises(UsageError, match=needle):
             shard_from_env(env)
+
+
+def test_reads_and_writes_never_overlap(tmp_path, monkeypatch):
+    # GDAL's block cache is shared by every dataset: a window read on one thread while another
+    # thread wrote the output lost the last band of one window core about once in 40 fusions
+    # (2026-12-24, two I/O threads). Every read of the inputs and every write of the output must
+    # happen one at a time, whichever thread makes it.
+    import threading
+    import time
+
+    from pansharp_cli.io.writing import RasterWriter
+
+    calls, lock, active = [], threading.Lock(), []
+
+    def timed(fn, kind):
+        def wrapper(*a, **k):
+            with lock:
+                active.append(kind)
+                calls.append(tuple(active))
+            try:
+                time.sleep(0.002)  # long enough for a call on another thread to start meanwhile
+                return fn(*a, **k)
+            finally:
+                with lock:
+                    active.remove(kind)
+        return wrapper
+
+    monkeypatch.setattr(SceneReader, "read_pan", timed(SceneReader.read_pan, "read"))
+    monkeypatch.setattr(SceneReader, "read_ms", timed(SceneReader.read_ms, "read"))
+    monkeypatch.setattr(RasterWriter, "write", timed(RasterWriter.write, "write"))
+    files = write_synthetic_scene(tmp_path / "sn", size=192, seed=4, key="s")
+    pair = pair_scene(files["ms"], files["pan"])
+    for opts in (ClassicalOptions(method="brovey"), ClassicalOptions(method="mtf-glp-hpm")):
+        calls.clear()
+        rep = fuse_scene(pair, tmp_path / f"{opts.method}.tif", opts, MTF(ratio=4), window=32)
+        assert rep.windows > 20 and "write" in {k for c in calls for k in c}
+        assert max(map(len, calls)) == 1, [c for c in calls if len(c) > 1][:3]

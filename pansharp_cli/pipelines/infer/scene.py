@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from ... import __version__
-from ...methods.classical import ClassicalOptions, Moments
+from ...methods.classical import ClassicalOptions
 from ...errors import PansharpError, UsageError
 from ...physics.bandcheck import check_bands
 from ...physics.kernels import MTF
@@ -32,7 +32,8 @@ from ...io.writing import RasterWriter, check_creation_options, check_nodata, ou
 from ...io.pairing import SceneReader, ScenePair, check_ms_has_data
 from ...physics.registration import pair_registered
 from ...tiling.windows import SceneWindow, count_windows, iter_scene_windows, round_up
-from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, accumulate, prepare_tensors)
+from ...methods.fusers import ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors
+from ...methods.statistics import read_window, scene_halo, scene_moments
 
 Progress = Callable[[str, int, int], None]  # (stage, windows done, windows total)
 DEFAULT_WINDOW = 1024
@@ -53,20 +54,6 @@ class FuseReport:
     notes: list[str] = field(default_factory=list)
     adapted: dict | None = None  # what an adaptation did (steps, time, losses, seed, init)
     item: Path | None = None  # the STAC Item written beside the output (--stac)
-
-
-def _read(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
-    pan, pan_valid = reader.read_pan(sw.read)
-    ms, ms_valid = reader.read_ms(sw.read_lr)
-    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
-                           getattr(fuser, "mtf", None))
-
-
-def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
-    """The halo of pan pixels read around each window: the fuser's, and one LR pixel more when
-    the MS grid is off the center phase (its taps and footprints then reach up to ``r`` pan
-    pixels further on one side)."""
-    return fuser.halo(pair.ratio) + (pair.ratio if any(pair.lr_phase) else 0)
 
 
 def input_tags(role: str, path: Path, output: Path) -> dict[str, str]:
@@ -212,17 +199,8 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         check_ms_has_data(reader, pair)
         m = None
         if fuser.needs_stats:
-            m = Moments(pair.bands)
-            with ThreadPoolExecutor(1) as io:  # reads the next window while this one is summed
-                ahead = io.submit(_read, reader, wins[0], pair, fuser) if wins else None
-                for k, sw in enumerate(wins, 1):
-                    t = ahead.result()
-                    ahead = io.submit(_read, reader, wins[k], pair, fuser) if k < len(wins) else None
-                    accumulate(m, t, mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
-                    if progress:
-                        progress("statistics", k, total)
-            if m.n < 2:
-                raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
+            m = scene_moments(reader, pair, fuser, mtf, wins,
+                              (lambda k, n: progress("statistics", k, total)) if progress else None)
         try:
             fuser.fit(m, pair.bands)
         except PansharpError as e:  # the method's own words, with the scene they are about
@@ -232,12 +210,14 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                               out_nodata, creation_options)
         invalid = 0
         tags = output_tags(pair, fuser, mtf, ref, output) | (tags or {})
-        with (RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w,
-              ThreadPoolExecutor(1) as io, ThreadPoolExecutor(1) as out):
-            # One thread reads the next group and another writes the last one while this one is
-            # fused (GDAL releases the GIL); each alone touches its datasets, in order.
+        with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, ThreadPoolExecutor(1) as io:
+            # One I/O thread reads the next group and writes the last one while this one is fused
+            # (GDAL releases the GIL); it alone touches the datasets, one call at a time. Not two
+            # threads: GDAL's block cache is shared, and a read on one thread while another wrote
+            # lost a window's last band about once in 40 fusions (2026-12-24: tests/
+            # test_pipelines_infer.py::test_reads_and_writes_never_overlap).
             def read_group(group):
-                return [_read(reader, sw, pair, fuser) for sw in group]
+                return [read_window(reader, sw, pair, fuser) for sw in group]
 
             def write_group(items):
                 for dn, core in items:
@@ -264,7 +244,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                     items.append((dn, sw.core))
                 if writing is not None:
                     writing.result()  # its error, if any, stops the run here
-                writing = out.submit(write_group, items)
+                writing = io.submit(write_group, items)
                 done += len(group)
                 if progress:
                     progress("fusing", done, total)
