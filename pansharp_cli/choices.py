@@ -8,6 +8,7 @@ The CLI builds its choice types from these tuples, so that ``pansharp --version`
 from __future__ import annotations
 
 METHODS = ("interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc")  # methods/: classical, glp, bdsd
+BASES = ("interp", "mtf-glp-hpm")  # what a network adds its detail to (methods/glp.py: HPMBase)
 REAL_DEFAULT = "mtf-glp-hpm"  # infer's default on a real pair (README: "The default", the strongest classical method measured)
 HCS_MODES = ("smart", "naive")  # methods/classical.py
 GROUPS = ("shift", "rotation", "scale", "similarity", "affine", "pan-tilt", "perspective", "homography")  # transforms/groups.py

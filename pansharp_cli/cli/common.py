@@ -24,7 +24,7 @@ from typer import _click  # the Click Typer vendors (its exception types)
 from typer.core import TyperCommand, TyperGroup
 
 from .. import __version__, signals
-from ..choices import (ALIGN_MODES, GROUPS, HCS_MODES, LOSSES, METHODS, NOISE, PADDINGS, PRECISIONS,
+from ..choices import (ALIGN_MODES, BASES, GROUPS, HCS_MODES, LOSSES, METHODS, NOISE, PADDINGS, PRECISIONS,
                        PREPARE_MODES, SENSOR_NAMES, SRF_MODES, TRAIN_SRF)
 from ..errors import PansharpError, UsageError
 
@@ -245,6 +245,7 @@ def _choices(name: str, values) -> type[Enum]:
 
 
 Method = _choices("Method", METHODS + ("model",))
+Base = _choices("Base", BASES)
 GroupName = _choices("GroupName", ("none",) + GROUPS)
 LossName = _choices("LossName", LOSSES)
 Noise = _choices("Noise", NOISE)

@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..errors import UsageError
-from .common import (Align, AlignOpt, MsPhase, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
+from .common import (Align, AlignOpt, Base, MsPhase, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
                      Overwrite, Padding, PaddingOpt, PanAsset, PanOpt, Precision, Quiet, Ratio, SEED_MAX,
                      Scale, SensorOpt, Sigma, Srf, SrfWeights, _bidx, _errors, _finite,
                      _positive, _progress, _srf_weights, _warn, command, err, out)
@@ -43,6 +43,7 @@ def infer(
     adapt_tile: Annotated[int | None, typer.Option("--adapt-tile", min=16, help="Side of the tiles --adapt learns on, pan pixels (default 128; a window may hold up to 5 % nodata, masked in the losses).", rich_help_panel="Adapting to the scene")] = None,
     adapt_balance: Annotated[float | None, typer.Option("--adapt-balance", min=0.0, callback=_finite, help="Weight of the band-balance prior of --adapt (default 0, off: the paper's GDD + EI only; losses.BALANCE_WEIGHT; 0.02, the default until 2026-12-17: see the README).", rich_help_panel="Adapting to the scene")] = None,
     adapt_shared: Annotated[bool, typer.Option("--adapt-shared", help="Many scenes: learn once on tiles of all of them, instead of once per scene.", rich_help_panel="Adapting to the scene")] = False,
+    adapt_base: Annotated[Base | None, typer.Option("--adapt-base", help="What --adapt's network adds its detail to: interp (the bicubic MS, PanNet's; the default) or mtf-glp-hpm (that method's fusion of the scene: the learning starts from it and corrects it; README).", rich_help_panel="Adapting to the scene")] = None,
     seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of --adapt (tiles, initialisation, order, transforms).", rich_help_panel="Adapting to the scene")] = 0,
     gain: Annotated[float, typer.Option("--gain", min=0.0, callback=_finite, help="Poisson gain of the data in [0, 1] units: --adapt trains with SURE when above 0.", rich_help_panel="Adapting to the scene")] = 0.0,
     hcs_mode: Annotated[HcsMode, typer.Option("--hcs-mode", help="HCS variant (Padwick 2010).")] = HcsMode.smart,
@@ -74,7 +75,7 @@ def infer(
                 sensor=sensor.value if sensor else None, padding=padding.value, srf=srf.value if srf else None,
                 srf_weights=_srf_weights(srf_weights), adapt=adapt, adapt_steps=adapt_steps, adapt_minutes=adapt_minutes,
                 adapt_save=adapt_save, adapt_tile=adapt_tile, adapt_balance=adapt_balance, adapt_shared=adapt_shared,
-                seed=seed, gain=gain, hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth, window=window,
+                adapt_base=adapt_base.value if adapt_base else None, seed=seed, gain=gain, hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth, window=window,
                 batch_windows=batch_windows, creation_options=tuple(co) if co else None, nodata=nodata, scale=scale,
                 cog=cog, preview=preview, precision=precision.value, shard=shard, stac=stac, ms_asset=ms_asset,
                 pan_asset=pan_asset, overwrite=overwrite)

@@ -55,7 +55,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -64,7 +64,9 @@ from .. import __version__, signals
 from ..physics import spectral
 from ..errors import PansharpError, UsageError
 from .losses import BALANCE_WEIGHT, BandBalanceLoss, TrainPhysics
-from .nets import PanNet, PanNetConfig, highpass_size
+from ..choices import BASES
+from .nets import PanNet
+from .starts import DEFAULT_LEVEL, initial_model as _initial_model, shipped_init, starting_weights  # noqa: F401
 from .objectives import build_loss
 from .precision import LEARN_PRECISIONS, learning_network
 from .schedule import SCHEDULES, learning_rate
@@ -77,7 +79,6 @@ from .tiles import MAX_INVALID, crop_tile, sample_tiles, split_holdout, tile_sid
 DEFAULT_STEPS = 1000
 DEFAULT_TILE = 128
 DEFAULT_TILES = 48
-DEFAULT_LEVEL = 0.25  # the input level of a model trained from scratch
 DEFAULT_BALANCE = BALANCE_WEIGHT  # weight of the band-balance prior: one constant, in learn/losses.py
 SRF_CHOICES = ("regress", "average", "fixed")
 CHECKPOINT_EVERY = 50  # steps between the checkpoints of a resumable adaptation
@@ -111,6 +112,7 @@ class AdaptOptions:
     patience: int = 2  # held-out losses in a row without a better one (HOLDOUT_GAIN) that stop the learning
     early_tile: int = 0  # pan pixels of the crops the first early_steps steps learn on (0: whole tiles); no CLI option
     early_steps: int = 0
+    base: str = "interp"  # what the network adds its detail to (methods/glp.py: HPMBase): "mtf-glp-hpm" starts from that method
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -139,6 +141,8 @@ class AdaptOptions:
                              "(a decaying one needs a number of steps, not minutes)")
         if self.precision not in LEARN_PRECISIONS:
             raise UsageError(f"learning precision {self.precision!r}: choose from {', '.join(LEARN_PRECISIONS)}")
+        if self.base not in BASES:
+            raise UsageError(f"--adapt-base {self.base}: choose from {', '.join(BASES)}")
         if self.srf not in SRF_CHOICES:
             raise UsageError(f"--srf {self.srf}: adaptation takes {', '.join(SRF_CHOICES)}")
         if self.srf == "fixed" and not self.srf_weights:
@@ -183,61 +187,6 @@ def loss_curve(losses: list[float], points: int = 100) -> tuple[list[float], int
     that at most ``points`` values describe a run of any length (the last block may be shorter)."""
     every = max(1, math.ceil(len(losses) / points))
     return [sum(b) / len(b) for b in (losses[i:i + every] for i in range(0, len(losses), every))], every
-
-
-def shipped_init(bands: int, ratio: int) -> Path | None:
-    """The shipped model with this band count and ratio (the default model first), if any."""
-    from .weights import default_model, load_model, model_dirs
-
-    candidates = []
-    try:
-        candidates.append(default_model())
-    except PansharpError:
-        pass
-    for d in model_dirs():
-        if d.is_dir():
-            candidates += sorted(d.glob("*.safetensors"))
-    for path in candidates:
-        try:
-            net, _ = load_model(path)
-        except PansharpError:
-            continue
-        if (net.config.bands, net.config.ratio) == (bands, ratio):
-            return path
-    return None
-
-
-def starting_weights(opts: AdaptOptions) -> list[Path]:
-    """The weights files an adaptation with ``opts`` may start from (inputs: never an output):
-    ``init`` when given, else the installed default model (the shipped ones live in the models
-    folders, which no output may enter)."""
-    from .weights import default_model
-
-    if opts.init == "scratch":
-        return []
-    if opts.init:
-        return [Path(opts.init)]
-    try:
-        return [default_model()]
-    except PansharpError:
-        return []
-
-
-def _initial_model(opts: AdaptOptions, bands: int, ratio: int, side: int) -> tuple[PanNet, str, float, Path | None]:
-    """``(model, what it started from, its input level, its weights file or None)``."""
-    from .weights import load_model
-
-    path = None if opts.init == "scratch" else Path(opts.init) if opts.init else shipped_init(bands, ratio)
-    if path is None:
-        torch.manual_seed(opts.seed)
-        net = PanNet(PanNetConfig(bands=bands, ratio=ratio, highpass=highpass_size(side), detail=opts.detail))
-        return net, f"scratch (seed {opts.seed})", DEFAULT_LEVEL, None
-    net, info = load_model(path)
-    if (net.config.bands, net.config.ratio) != (bands, ratio):
-        raise PansharpError(f"{path}: the initial model has {net.config.bands} bands at ratio {net.config.ratio}; "
-                            f"the scene has {bands} at ratio {ratio}")
-    return (net, f"{info.get('id', path.stem)} ({info['path']})", float(info.get("input_level") or DEFAULT_LEVEL),
-            Path(info["path"]))
 
 
 def checkpoint_path(output: Path) -> Path:
@@ -309,14 +258,16 @@ def _load_state(path: Path, key: str, st: _State) -> bool:
 
 def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: str = "cpu",
           progress: Progress | None = None, checkpoint: Path | None = None,
-          before_training: Callable[[str], None] | None = None) -> tuple[PanNet, dict, AdaptReport]:
+          before_training: Callable[[str], None] | None = None, bases: list | None = None
+          ) -> tuple[PanNet, dict, AdaptReport]:
     """Train PanNet on tiles of ``pairs`` (one scene, or the scenes of a delivery that share a
     band count and ratio). Returns ``(model, info, report)``; ``info`` is the metadata saved
     with the weights (physics, input level, what the adaptation did). With ``checkpoint`` the
     training is resumable (module docstring); a stop signal then raises
     :class:`signals.Interrupted` once the checkpoint is written. ``before_training(key)`` is
     called with the :func:`adaptation_key` before the first step (to check an output that
-    depends on it, e.g. :func:`check_save`)."""
+    depends on it, e.g. :func:`check_save`). ``bases``: on a classical base (``opts.base``), each
+    pair's :class:`bases.HPMBase` at gain 1 (:func:`methods.fusers.hpm_base` makes them)."""
     from .device import resolve_device
 
     first = pairs[0]
@@ -356,8 +307,13 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
             for k, mk in enumerate(mtfs)]
     srf = srfs[0]
     gains = [opts.gain * input_level / level for level in levels]  # the Poisson gain at the network's level
-    phys = [TrainPhysics.on_grid(mk, bands, sk.float(), p.grid, g, g > 0).to(dev)  # each MS on its own grid
-            for p, mk, sk, g in zip(pairs, mtfs, srfs, gains, strict=True)]
+    if (opts.base != "interp") != (bases is not None and len(bases) == len(pairs)):
+        raise PansharpError(f"an adaptation on the {opts.base} base needs one base per scene (methods.fusers.hpm_base)"
+                            if opts.base != "interp" else "bases were given to an adaptation on the interp base")
+    bases = ([b.at_gain(input_level / level) for b, level in zip(bases, levels, strict=True)]  # at the network's level
+             if opts.base != "interp" else [None] * len(pairs))
+    phys = [replace(TrainPhysics.on_grid(mk, bands, sk.float(), p.grid, g, g > 0).to(dev), base=b)  # each MS on its grid
+            for p, mk, sk, g, b in zip(pairs, mtfs, srfs, gains, bases, strict=True)]
     gain = gains[0]
     loss = build_loss("gdd", opts.group, opts.range_fraction, bands=bands)
     if opts.balance > 0 and bands > 1:
@@ -433,6 +389,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
                          *loss_curve(losses), [float(f"{v:.6g}") for v in st.held], len(held))
     info = {"id": "adapted", "input_level": input_level,
             "physics": {"ratio": ratio, "mtf": m.describe(bands), "gain": opts.gain, "noisy": gain > 0,
+                        **({"base": bases[0].describe()} if bases[0] is not None else {}),
                         "srf_mode": opts.srf, "srf": report.srf,
                         **({"per_scene": [{"scene": str(p.ms_path), "mtf": d, "srf": [float(v) for v in sk]}
                                           for p, d, sk in zip(pairs, described, srfs, strict=True)]}

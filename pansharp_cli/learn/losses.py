@@ -23,6 +23,7 @@ Competitor losses live in :mod:`learn.competitors` (which imports this module, n
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -45,6 +46,8 @@ class TrainPhysics:
     (``joint``, learned with the network). ``grid`` is the MS's LR grid (:mod:`tiling.grid`;
     None: the center grid); off it, the kernels are the Gaussians shifted by the phase's
     fraction (:meth:`on_grid` builds them) and ``A`` samples at the grid's whole-pixel centres.
+    ``base``: the scene's base for a network on a classical base (:class:`methods.glp.HPMBase`; None: the
+    interpolated MS, no argument), passed to the network at every call (:class:`LossContext`).
     """
 
     ratio: int
@@ -55,6 +58,7 @@ class TrainPhysics:
     gain: float = 0.0
     noisy: bool = False
     grid: Grid | None = None
+    base: Callable[..., torch.Tensor] | None = None
 
     @staticmethod
     def on_grid(mtf, bands: int, srf: torch.Tensor, grid: Grid, gain: float = 0.0, noisy: bool = False) -> TrainPhysics:
@@ -67,7 +71,7 @@ class TrainPhysics:
     def to(self, device: torch.device | str, dtype: torch.dtype = torch.float32) -> TrainPhysics:
         srf = self.srf if isinstance(self.srf, nn.Parameter) else self.srf.to(device, dtype)
         return TrainPhysics(self.ratio, self.ms_kernel.to(device, dtype), self.pan_kernel.to(device, dtype),
-                            srf, self.padding, self.gain, self.noisy, self.grid)
+                            srf, self.padding, self.gain, self.noisy, self.grid, self.base)
 
     @property
     def phase(self) -> tuple[float, float]:
@@ -112,7 +116,8 @@ class LossContext:
     whose ``ms`` is the masked image); the network is called as ``net(*y)``. ``gen`` (CPU)
     draws transform parameters; ``dev_gen`` (on the data's device) draws noise and SURE
     probes. ``x_hat`` is computed on first use. Physics on a grid off the center phase
-    (:attr:`TrainPhysics.grid`) has the network called with that phase. ``ms_valid`` ``(B, 1, h, w)`` and ``pan_valid``
+    (:attr:`TrainPhysics.grid`) has the network called with that phase, and physics with a ``base``
+    with that base. ``ms_valid`` ``(B, 1, h, w)`` and ``pan_valid``
     ``(B, 1, H, W)`` (float, 1 valid / 0 not; None: all valid) mask the measurement-consistency
     terms where the inputs had nodata (their values there are fillers).
     """
@@ -121,11 +126,13 @@ class LossContext:
                  gen: torch.Generator, dev_gen: torch.Generator | None = None, ref: torch.Tensor | None = None,
                  ms_valid: torch.Tensor | None = None, pan_valid: torch.Tensor | None = None):
         phase = getattr(phys, "phase", (0.0, 0.0))
-        if any(phase):  # an MS grid off the center phase: the network is told it (its upsampler sits there)
+        base = getattr(phys, "base", None)
+        told = ({"phase": phase} if any(phase) else {}) | ({"base": base} if base is not None else {})
+        if told:  # an MS grid off the center phase (the upsampler sits there) and/or the scene's base
             inner = net
 
-            def net(*args, **kw):  # noqa: F811 (the same network, called with the grid's phase)
-                return inner(*args, phase=phase, **kw)
+            def net(*args, **kw):  # noqa: F811 (the same network, told the grid's phase and the base)
+                return inner(*args, **told, **kw)
         self.net, self.ms, self.pan, self.physics, self.ref = net, ms, pan, phys, ref
         self.ms_valid, self.pan_valid = ms_valid, pan_valid
         self.y: tuple[torch.Tensor, ...] = (ms,) if pan is None else (ms, pan)

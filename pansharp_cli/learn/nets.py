@@ -3,6 +3,8 @@
 ``x̂ = up(y_ms) + g([hp(pan), up(hp(y_ms))])`` where ``g`` is conv3×3 → ReLU → residual blocks
 (conv-ReLU-conv + skip) → conv3×3 to C bands, ``hp(z) = z − box_k(z)`` and ``up`` is
 :meth:`tiling.grid.Grid.upsample` at the MS grid's phase (bicubic, intensities kept; not the adjoint of decimation).
+With ``base = "mtf-glp-hpm"`` the detail is added to (or multiplies) the MTF-GLP-HPM fusion of the
+same measurements instead of ``up(y_ms)``: a scene's :class:`methods.glp.HPMBase`, passed to the forward.
 
 Shapes: ``ms`` ``(B, C, h, w)``, ``pan`` ``(B, 1, H, W)`` with ``H ≤ r·h``; output ``(B, C, H, W)``.
 Fully convolutional: any tile size works. The high-pass box is ``k`` pan pixels (the paper's
@@ -11,6 +13,7 @@ Fully convolutional: any tile size works. The high-pass box is ``k`` pan pixels 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import torch
@@ -20,6 +23,7 @@ import torch.nn.functional as F
 from ..errors import PansharpError, check_shape
 from ..tiling.grid import Grid
 from ..tiling.windows import spans, with_halo
+from ..choices import BASES
 from .precision import memory_format
 
 
@@ -51,12 +55,15 @@ class PanNetConfig:
     highpass: int = 51  # box side at pan scale, odd
     upsample: str = "bicubic"
     detail: str = "add"  # "add": up(ms) + g(...) (PanNet); "mul": up(ms) · exp(g(...))
+    base: str = "interp"  # what the detail is added to: up(ms) ("interp") or "mtf-glp-hpm" (methods/glp.py: HPMBase)
 
     def __post_init__(self) -> None:
         if self.highpass < 1 or self.highpass % 2 == 0:
             raise PansharpError(f"high-pass box size must be odd, got {self.highpass}")
         if self.detail not in DETAIL_MODES:
             raise PansharpError(f"unknown detail mode {self.detail!r}; choose from {', '.join(DETAIL_MODES)}")
+        if self.base not in BASES:
+            raise PansharpError(f"unknown base {self.base!r}; choose from {', '.join(BASES)}")
 
     @property
     def highpass_lr(self) -> int:
@@ -107,8 +114,12 @@ class PanNet(nn.Module):
         self.tail = nn.Conv2d(n, c, 3, padding=1)
 
     def forward(self, ms: torch.Tensor, pan: torch.Tensor,
-                core: tuple[slice, slice] | None = None, phase: tuple[float, float] | None = None) -> torch.Tensor:
-        """``phase``: the phase of the LR grid ``ms`` is on (pan pixels, :mod:`tiling.grid`; None:
+                core: tuple[slice, slice] | None = None, phase: tuple[float, float] | None = None,
+                base: Callable[[torch.Tensor, torch.Tensor, Grid], torch.Tensor] | None = None) -> torch.Tensor:
+        """``base``: the scene's base ``(ms, pan, grid) → (B, C, H, W)`` for a network whose
+        ``config.base`` is not ``interp`` (:class:`methods.glp.HPMBase`; required there, refused elsewhere);
+        its support must lie within the caller's halo (:class:`methods.fusers.ModelFuser` sees
+        to it). ``phase``: the phase of the LR grid ``ms`` is on (pan pixels, :mod:`tiling.grid`; None:
         the center grid), where the interpolation puts its pixels: a property of the data, not of
         the weights. ``core``: (row, col) slices of the pan grid whose output is wanted (e.g. a window's
         core inside its halo); the output is then ``(B, C, rows, cols)``. The high-pass boxes and
@@ -121,7 +132,10 @@ class PanNet(nn.Module):
         check_shape(pan, [ms.shape[0], 1, "H", "W"], "pan")
         size = tuple(pan.shape[-2:])
         grid = Grid(cfg.ratio, (0.0, 0.0) if phase is None else tuple(phase))
-        up = grid.upsample(ms, cfg.upsample, size=size)
+        if (base is None) != (cfg.base == "interp"):
+            raise PansharpError(f"a network on the {cfg.base!r} base needs that base's scene statistics" if base is None
+                                else "a base was given to a network that adds its detail to the interpolated MS")
+        up = grid.upsample(ms, cfg.upsample, size=size) if base is None else base(ms, pan, grid)
         hp_ms = grid.upsample(box_highpass(ms, cfg.highpass_lr), cfg.upsample, size=size)
         z = torch.cat([box_highpass(pan, cfg.highpass), hp_ms], 1)
         if core is not None:

@@ -1,6 +1,7 @@
 """The fusers: what turns an MS/pan window into a fused one, the same interface for a classical
 method (:class:`ClassicalFuser`) and a network (:class:`ModelFuser`, learnt beforehand or on the
-scene by ``--adapt``), and the factories that make one for a scene (:data:`MakeFuser`).
+scene by ``--adapt``), the statistics pass of those that fit on the scene (:func:`scene_moments`),
+and the factories that make one for a scene (:data:`MakeFuser`).
 
 Shapes: a window's tensors are ``(B, C, h, w)`` MS on its LR grid and ``(B, 1, H, W)`` pan,
 ``H = ratio·h``; a fuser returns ``(B, C, H, W)`` in [0, 1] units. The LR grid is a
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,13 +22,16 @@ import torch
 import torch.nn.functional as F
 
 from . import classical, glp
+from .glp import HPMBase
 from ..physics import operators as physics, kernels
 from .classical import ClassicalOptions, Moments
 from ..errors import PansharpError
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTF, MTFSettings
 from ..learn.precision import arithmetic, check as check_precision
-from ..io.pairing import ScenePair
+from ..io.pairing import SceneReader, ScenePair
+
+from ..tiling.windows import SceneWindow, iter_scene_windows
 from ..tiling.grid import Grid
 
 
@@ -159,47 +164,66 @@ class ClassicalFuser:
 
 
 class ModelFuser:
-    """A trained PanNet as a fuser (no scene statistics); runs on ``device``.
+    """A trained PanNet as a fuser; runs on ``device``. A network on a classical base
+    (:class:`methods.glp.HPMBase`) fits that base on the scene's statistics (``needs_stats``), at ``gain``.
 
     ``gain`` multiplies the inputs and divides the output: ``f(g·ms, g·pan)/g``, with
     ``g = input_level / scene level`` for models that record the level they were trained at
     (:mod:`learn.adapt`), so that the network sees every scene at that level; 1 for the others.
     """
 
-    needs_stats = False
-    opts = ClassicalOptions(method="interp")  # window tensors need no smoothed pan
-
     def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
                  scene_level: float | None = None, precision: str = "fp32", adapted: dict | None = None,
-                 checkpoint: Path | None = None):
+                 checkpoint: Path | None = None, mtf: MTF | None = None):
         check_precision(precision, device)
         self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
         self.gain, self.scene_level, self.precision = float(gain), scene_level, precision
         self.name = "model"
         self.adapted = adapted  # what adapting on this scene did; None for a model loaded as it is
         self.checkpoint = checkpoint  # the adaptation's checkpoint, removed once the output is written
+        self.on_base = model.config.base != "interp"
+        if self.on_base and mtf is None:
+            raise PansharpError(f"a model on the {model.config.base} base needs the pair's MTF")
+        self.mtf, self.base = mtf, None
+        # The inputs a window needs: the MS and pan alone, or (on the HPM base) those of MTF-GLP-HPM,
+        # whose statistics pass and fit give the scene's base (methods/glp.py: HPMBase).
+        self.opts = ClassicalOptions(method=model.config.base if self.on_base else "interp",
+                                     upsample=model.config.upsample)
+
+    @property
+    def needs_stats(self) -> bool:
+        return self.on_base
 
     def halo(self, ratio: int) -> int:
-        return self.model.halo()
+        """The network's receptive field, and on a base that base's support too."""
+        own = self.model.halo()
+        return max(own, ClassicalFuser(self.opts, self.mtf).halo(ratio)) if self.on_base else own
 
     def support(self, ratio: int) -> tuple[int, int]:
         """The network's receptive field (its halo), on the MS and the pan alike."""
-        return self.model.halo(), self.model.halo()
+        return self.halo(ratio), self.halo(ratio)
 
     def fit(self, m: Moments | None, bands: int) -> None:
-        return None
+        """On a base: the scene's base from its statistics (:class:`bases.HPMBase`, at ``gain``)."""
+        if self.on_base:
+            self.base = HPMBase(glp.fit_hpm(m), tuple(float(s) for s in self.mtf.ms_sigmas(bands)),
+                                self.opts.upsample, self.mtf.padding, self.gain)
 
     def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
         """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it: the convolutions
         then skip the rest of the halo (:meth:`nets.PanNet.forward`'s ``core``)."""
         g = self.gain
+        told = {"base": self.base} if self.on_base else {}
         with torch.no_grad(), arithmetic(self.precision, self.device):
             phase = t.grid.phase if t.grid is not None else None
-            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g, inner, phase=phase).float().cpu()
+            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g, inner, phase=phase,
+                             **told).float().cpu()
         return out if g == 1.0 else out / g
 
     def tags(self) -> dict[str, str]:
         tags = {"METHOD": "model", "MODEL": json.dumps(self.info), "PRECISION": self.precision}
+        if self.base is not None:
+            tags["BASE"] = json.dumps(self.base.describe())
         if self.scene_level is not None:
             tags["NORMALISATION"] = json.dumps({"input_level": self.info.get("input_level"),
                                                 "scene_level": round(self.scene_level, 6), "gain": round(self.gain, 6),
@@ -242,6 +266,62 @@ def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_val
     return fuser.apply(t), t.valid
 
 
+# ---------------------------------------------------------------- the statistics pass
+# A scene's Moments, summed window by window over the cores of its windows (so that they do not
+# depend on the window size), for the fusers that fit on the scene (needs_stats) and for an
+# adaptation on a classical base (hpm_base); the next window is read on a second thread while
+# this one is summed (GDAL releases the GIL; that thread alone touches the datasets).
+
+
+def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
+    """The halo of pan pixels read around each window: the fuser's, and one LR pixel more when
+    the MS grid is off the center phase (its taps and footprints then reach up to ``r`` pan
+    pixels further on one side)."""
+    return fuser.halo(pair.ratio) + (pair.ratio if any(pair.lr_phase) else 0)
+
+
+def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
+    """One window of the scene (its halo included) as ``fuser``'s inputs."""
+    pan, pan_valid = reader.read_pan(sw.read)
+    ms, ms_valid = reader.read_ms(sw.read_lr)
+    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
+                           getattr(fuser, "mtf", None))
+
+
+def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, wins: list[SceneWindow],
+                  progress: Callable[[int, int], None] | None = None) -> Moments:
+    """The moments ``fuser`` fits on, over the cores of ``wins`` (``progress(done, total)``
+    after each window). Raises :class:`PansharpError` when no pixel of the pan over the MS is
+    valid."""
+    m = Moments(pair.bands)
+    with ThreadPoolExecutor(1) as io:  # reads the next window while this one is summed
+        ahead = io.submit(read_window, reader, wins[0], pair, fuser) if wins else None
+        for k, sw in enumerate(wins, 1):
+            t = ahead.result()
+            ahead = io.submit(read_window, reader, wins[k], pair, fuser) if k < len(wins) else None
+            accumulate(m, t, mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
+            if progress:
+                progress(k, len(wins))
+    if m.n < 2:
+        raise PansharpError(f"{pair.pan_path}: no valid pixel in the pan over the MS (all nodata or NaN)")
+    return m
+
+
+def hpm_base(pair: ScenePair, mtf: MTF, upsample: str = "bicubic", window: int = 1024) -> HPMBase:
+    """The :class:`methods.glp.HPMBase` of ``pair`` under ``mtf`` (at gain 1): the statistics
+    ``--method mtf-glp-hpm`` fits, from the same pass over the scene (windows of ``window`` pan
+    pixels; the sums do not depend on it beyond float64 rounding)."""
+    fuser = ClassicalFuser(ClassicalOptions(method="mtf-glp-hpm", upsample=upsample), mtf)
+    wins = list(iter_scene_windows(pair.pan_shape, pair.ratio, window, scene_halo(fuser, pair)))
+    with SceneReader(pair) as reader:
+        m = scene_moments(reader, pair, fuser, mtf, wins)
+    try:
+        params = glp.fit_hpm(m)
+    except PansharpError as e:  # the method's own words, with the scene they are about
+        raise type(e)(f"{pair.ms_path}: {e}") from None
+    return HPMBase(params, tuple(float(s) for s in mtf.ms_sigmas(pair.bands)), upsample, mtf.padding)
+
+
 MakeFuser = Callable[[ScenePair, Path | None], tuple["Fuser", MTF]]  # (pair, the output it is for)
 
 
@@ -280,7 +360,7 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
                                 f"{cfg.ratio}, the scene's ratio is {pair.ratio}: {ways}")
         m = mtf_for_pair(mtf, pair)  # chosen, else the sensor's (not the model's training blur)
         gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level, precision), m
+        return ModelFuser(net, info, dev, gain, level, precision, mtf=m), m
     return make, Path(info["path"])
 
 
@@ -299,9 +379,9 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         ckpt = adapt_mod.checkpoint_path(output) if resumable and output is not None else None
         net, info, report = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
-        level = report.levels[0]
+        level, m = report.levels[0], mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, report.input_level / level, level, precision=opts.precision,
-                           adapted=_adapted(info), checkpoint=ckpt), mtf_for_pair(mtf, pair))
+                           adapted=_adapted(info), checkpoint=ckpt, mtf=m), m)
     return make
 
 
@@ -318,7 +398,10 @@ def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.d
         if save is not None:
             adapt_mod.check_save(save, overwrite, inputs, key)
 
-    net, info, report = adapt_mod.adapt(pairs, mtf, opts, str(dev), progress, checkpoint, check)
+    bases = None
+    if opts.base != "interp":  # each scene's MTF-GLP-HPM statistics, as --method mtf-glp-hpm fits them
+        bases = [hpm_base(p, mtf_for_pair(mtf, p)) for p in pairs]
+    net, info, report = adapt_mod.adapt(pairs, mtf, opts, str(dev), progress, checkpoint, check, bases)
     if save is not None:
         info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
         adapt_mod.save(save, net, info, overwrite, inputs=inputs)
@@ -338,8 +421,8 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
-        return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info)),
-                mtf_for_pair(mtf, pair))
+        m = mtf_for_pair(mtf, pair)
+        return ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info), mtf=m), m
     return make
 
 

@@ -119,3 +119,42 @@ def describe(params) -> dict:
     return {k: ([round(float(t), 8) for t in v] if isinstance(v, torch.Tensor) else
                 (round(v, 8) if isinstance(v, float) and math.isfinite(v) else v))
             for k, v in params.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class HPMBase:
+    """MTF-GLP-HPM of a scene as a network's base: ``(ms (B, C, h, w), pan (B, 1, H, W), grid)``
+    → ``(B, C, H, W)``, the same values as ``--method mtf-glp-hpm`` at ``gain`` 1 (tested).
+
+    A network on this base (``PanNetConfig.base``, :mod:`learn.nets`) predicts
+    ``x̂ = HPM(y) ⊕ g(y)`` (``⊕``: ``+`` or ``· exp``) instead of ``up(y_ms) ⊕ g(y)``: it learns a
+    correction of MTF-GLP-HPM, and a zero correction is that method exactly. An adaptation on
+    it starts there (the detail head zeroed, :func:`learn.starts.on_base`). The base depends on
+    the scene, not on the weights: the pan's matching to each band over the whole scene
+    (:func:`fit_hpm`, from :func:`methods.fusers.hpm_base` or a fuser's statistics pass) and
+    each band's MTF; it is recomputed on every input the network sees (the EI loss's transformed
+    measurements too) with those statistics held fixed. Units: the network sees the scene at
+    ``gain ×`` its [0, 1] units (:mod:`learn.adapt`'s level); HPM is scale-covariant
+    (``HPM(g·ms, g·pan)`` with its means scaled by ``g`` is ``g·HPM(ms, pan)``), so the
+    statistics stay in [0, 1] units and their means are scaled at the call."""
+
+    params: HPMParams  # fitted on the scene, [0, 1] units
+    sigmas: tuple[float, ...]  # each band's MTF, pan pixels
+    upsample: str = "bicubic"
+    padding: str = "reflect"
+    gain: float = 1.0  # the network's inputs are gain × the scene's [0, 1] units
+
+    def __call__(self, ms: torch.Tensor, pan: torch.Tensor, grid: Grid) -> torch.Tensor:
+        p, g = self.params, self.gain
+        scaled = HPMParams(p.gains.to(ms.device), p.pan_mean * g, p.ms_mean.to(ms.device) * g)
+        ms_up = grid.upsample(ms, self.upsample, size=tuple(pan.shape[-2:]))
+        low = pan_lowpass(pan, self.sigmas, grid, self.upsample, self.padding)
+        return hpm(ms_up, pan, low, scaled)
+
+    def at_gain(self, gain: float) -> HPMBase:
+        return HPMBase(self.params, self.sigmas, self.upsample, self.padding, float(gain))
+
+    def describe(self) -> dict:
+        return {"base": "mtf-glp-hpm", "params": describe(self.params),
+                "ms_sigmas": [round(float(s), 6) for s in self.sigmas], "upsample": self.upsample,
+                "padding": self.padding}

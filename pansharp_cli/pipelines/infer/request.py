@@ -77,6 +77,7 @@ class InferRequest:
     adapt_tile: int | None = None
     adapt_balance: float | None = None
     adapt_shared: bool = False
+    adapt_base: str | None = None  # what --adapt's network adds its detail to (methods/glp.py: HPMBase); None: its default
     seed: int = 0
     gain: float = 0.0
     hcs_mode: str = "smart"
@@ -121,6 +122,7 @@ class InferRequest:
         adapting_only = [n for n, v in (("--adapt-steps", self.adapt_steps), ("--adapt-minutes", self.adapt_minutes),
                                         ("--adapt-balance", self.adapt_balance), ("--adapt-tile", self.adapt_tile),
                                         ("--adapt-save", self.adapt_save), ("--adapt-shared", self.adapt_shared or None),
+                                        ("--adapt-base", self.adapt_base),
                                         ("--gain", self.gain or None)) if v is not None]
         if adapting_only and not self.adapt:
             raise UsageError(f"{', '.join(adapting_only)}: only with --adapt")
@@ -233,7 +235,8 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
                             srf=req.srf_mode, srf_weights=req.srf_weights, gain=req.gain,
                             init=str(req.model) if req.model is not None else None,
                             balance=DEFAULT_BALANCE if req.adapt_balance is None else req.adapt_balance,
-                            tile=req.adapt_tile or DEFAULT_TILE, precision=precision)
+                            tile=req.adapt_tile or DEFAULT_TILE, precision=precision,
+                            **({"base": req.adapt_base} if req.adapt_base is not None else {}))
 
         def adapt_progress(step: int, total: int, loss: float) -> None:
             if progress_to.get("cb"):

@@ -32,8 +32,8 @@ from ...io.writing import RasterWriter, check_creation_options, check_nodata, ou
 from ...io.pairing import SceneReader, ScenePair, check_ms_has_data
 from ...physics.registration import pair_registered
 from ...tiling.windows import SceneWindow, count_windows, iter_scene_windows, round_up
-from ...methods.fusers import ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors
-from ...methods.statistics import read_window, scene_halo, scene_moments
+from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, read_window, scene_halo,
+                               scene_moments)
 
 Progress = Callable[[str, int, int], None]  # (stage, windows done, windows total)
 DEFAULT_WINDOW = 1024
