@@ -15,7 +15,8 @@ method then fuses the reduced pair with its **own** MTF, never told the degradat
 files name no sensor: the estimate from the pair), and `pansharp score --tiles` scores it against
 the original MS. `--learned SCENES` also runs, on those scenes and `--learned-variants`, the
 shipped model (`infer --method model`; it refuses scenes other than 4-band ratio 4, and the
-refusal is printed) and `--adapt` at its defaults (1,000 steps: about 200 s a scene on 2 cores), and
+refusal is printed) infer's default there (no method: 300 steps of learning on the mtf-glp-hpm base), `--adapt` at its
+defaults (1,000 steps: about 200 s a scene on 2 cores), and
 for each other count of `--adapt-steps` `--adapt --adapt-steps N` (300: about a minute of learning). Every command is printed; outputs are reused (delete --work to start over).
 `--spacenet` adds the SpaceNet-4 test tiles of the paper's split, simulated (`spacenet_rows`).
 Results: OUT/classical_reduced.{jsonl,md}, with the commit, the CPU and the command.
@@ -43,6 +44,14 @@ DEGRADE = {"grip-wv2-8band": "WV2"}  # else generic
 VARIANTS = {"center": ["--lr-phase", "center"], "toolbox": ["--lr-phase", "toolbox"],
             "toolbox-protocol": ["--protocol", "toolbox"]}  # the degradations (docstring)
 PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
+SHIPPED = "shipped model"  # `--method model`: the shipped model (the default on simulated tiles)
+DEFAULT = "default (learns on mtf-glp-hpm, 300 steps)"  # `infer` without a method on a real pair
+SLUGS = {SHIPPED: "default-model", DEFAULT: "default-hpm-300"}  # output names (the shipped model's: its old row name)
+
+
+def slug(method: str) -> str:
+    """The name of a method's outputs in --work."""
+    return SLUGS.get(method) or method.replace("--", "").strip().replace(" ", "-")
 
 
 def run(args: list[str], refusal: str | None = None) -> str | None:
@@ -87,13 +96,13 @@ def spacenet_rows(args) -> list[dict]:
              "-q"])
     keys = json.loads((tiles / "manifest.json").read_text())["split"]["test"]
     scene = f"spacenet4 ({len(keys)} test tiles, 256 px, simulated)"
-    runs = [(m, ["--method", m]) for m in METHODS] + [("default model", [])]
+    runs = [(m, ["--method", m]) for m in METHODS] + [(SHIPPED + " (the default here)", [])]
     runs += [("--adapt" if n == 1000 else f"--adapt --adapt-steps {n}",
               ["--adapt", "--adapt-shared"] + ([] if n == 1000 else ["--adapt-steps", str(n)]))
              for n in map(int, args.adapt_steps.split(","))]
     rows = []
     for method, margs in runs:
-        folder = args.work / f"spacenet4-{method.replace('--', '').strip().replace(' ', '-')}"
+        folder = args.work / f"spacenet4-{slug(method.replace(' (the default here)', ''))}"
         if not (folder / "done").is_file():
             folder.mkdir(parents=True, exist_ok=True)
             t = time.perf_counter()
@@ -142,16 +151,17 @@ def main() -> None:
             key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
             runs = [(m, ["--method", m]) for m in METHODS]
             if scene in learned and phase in learned_variants:
-                runs.append(("default model", ["--method", "model"]))  # the shipped model (its row's old name)
+                runs.append((SHIPPED, ["--method", "model"]))
+                runs.append((DEFAULT, []))  # infer's default on a real pair: 300 steps on the mtf-glp-hpm base
                 for n in map(int, args.adapt_steps.split(",")):
                     runs.append(("--adapt", ["--adapt"]) if n == 1000 else
                                 (f"--adapt --adapt-steps {n}", ["--adapt", "--adapt-steps", str(n)]))
             for method, margs in runs:
-                out = args.work / f"{scene}-{phase}-{method.replace('--', '').strip().replace(' ', '-')}.tif"
+                out = args.work / f"{scene}-{phase}-{slug(method)}.tif"
                 if not out.is_file():
                     t = time.perf_counter()
                     if run(["infer", str(tiles / key), "-o", str(out), *margs, "-q", "--device", "cpu"],
-                           "the shipped default model" if method == "default model" else None) is None:
+                           "the shipped default model" if method == SHIPPED else None) is None:
                         continue  # the shipped model takes 4-band ratio-4 pairs only
                     timed(out, time.perf_counter() - t)
                 secs, at = timing(out)

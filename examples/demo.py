@@ -117,7 +117,8 @@ def main() -> None:
     scene_dir.mkdir(exist_ok=True)
     for method in METHODS:
         sh("infer", ms, "--pan", pan, "-o", scene_dir / f"{method}.tif", "--method", method, "--overwrite", "-q")
-    # No method named: infer's default on a real pair (MTF-GLP-HPM), with its quicklook (interpolated MS | fused | pan).
+    # No method named: infer's default on a real pair (300 steps of learning on the scene, from MTF-GLP-HPM:
+    # about a minute), with its quicklook (interpolated MS | fused | pan).
     preview = out / "scene_default.png"
     sh("infer", ms, "--pan", pan, "-o", scene_dir / "default.tif", "--preview", preview, "--overwrite", "-q")
     print("\nFull-resolution scene (no reference):")

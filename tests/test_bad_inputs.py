@@ -950,7 +950,8 @@ def _slow_infer(w: World, out: Path) -> subprocess.Popen:
     """A fusion that takes a few seconds: the shipped model on a 768² scene in small windows."""
     ms, pan = make_pair(w.inp / "large", size=768)
     return subprocess.Popen([*PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--window", "128",
-                             "-q", "--device", "cpu"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                             "--method", "model", "-q", "--device", "cpu"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
 
 
 def _temporaries(folder: Path) -> list[Path]:

@@ -102,20 +102,35 @@ def test_usage_errors_exit_2(pair, tmp_path):
     assert run("score", pair[0], "--format", "xml").exit_code == 2
 
 
-def test_without_a_method_infer_runs_mtf_glp_hpm_on_a_real_pair_and_the_model_on_simulated_tiles(
+def test_without_a_method_infer_learns_on_mtf_glp_hpm_on_a_real_pair_and_runs_the_model_on_simulated_tiles(
         pair, synthetic_root, tmp_path, monkeypatch):
-    """The default (issue 33): on a real pair, the best method measured within its budget
-    (``choices.REAL_DEFAULT``); on ``prepare --mode simulate`` tiles, the shipped model;
-    ``--method model`` runs the shipped model anywhere it fits, and refuses where it does not."""
+    """The default (issue 33): on a real pair, a short adaptation that starts from MTF-GLP-HPM
+    (``--adapt --adapt-base mtf-glp-hpm``, ``choices.QUICK_STEPS`` steps; 3 here), and ``--fast``
+    that method alone; on ``prepare --mode simulate`` tiles, the shipped model; ``--method model``
+    runs the shipped model anywhere it fits, and refuses where it does not."""
     import torch
 
     from pansharp_cli.learn.nets import PanNet, PanNetConfig
     from pansharp_cli.learn.weights import save_weights
+    from pansharp_cli.pipelines.infer import request
 
-    r = run("infer", pair[0], "-o", tmp_path / "d.tif", "-q")
+    monkeypatch.setattr(request, "QUICK_STEPS", 3)
+    r = run("infer", pair[0], "-o", tmp_path / "d.tif", "--device", "cpu", "--json")
     assert r.exit_code == 0, r.stderr
+    assert "adapted on the scene: 3 steps" in r.stderr and "on the mtf-glp-hpm base" in json.loads(r.stdout)["adapted"]["init"]
     with rasterio.open(tmp_path / "d.tif") as ds:
+        model = json.loads(ds.tags()["PANSHARP_MODEL"])
+        assert ds.tags()["PANSHARP_METHOD"] == "model" and json.loads(ds.tags()["PANSHARP_BASE"])["base"] == "mtf-glp-hpm"
+        assert model["adapt"]["options"]["steps"] == 3 and model["adapt"]["options"]["base"] == "mtf-glp-hpm"
+    r = run("infer", pair[0], "-o", tmp_path / "d.tif", "--device", "cpu", "--adapt-steps", 2, "--overwrite", "--json")
+    assert r.exit_code == 0 and json.loads(r.stdout)["adapted"]["steps"] == 2  # the default's steps, without --adapt
+    r = run("infer", pair[0], "-o", tmp_path / "f.tif", "--fast", "-q")
+    assert r.exit_code == 0, r.stderr
+    with rasterio.open(tmp_path / "f.tif") as ds:
         assert ds.tags()["PANSHARP_METHOD"] == "mtf-glp-hpm"
+    for other in (["--adapt"], ["--method", "gs"], ["--model", "scratch"], ["--adapt-steps", 5]):
+        r = run("infer", pair[0], "-o", tmp_path / "x.tif", "--fast", *other)
+        assert r.exit_code == 2 and other[0] in r.stderr and not (tmp_path / "x.tif").exists(), r.stderr
     monkeypatch.setenv("PANSHARP_DEFAULT_MODEL", str(tmp_path / "missing.safetensors"))
     _one_line_error(run("infer", pair[0], "-o", tmp_path / "o.tif", "--method", "model"), "default model is not installed",
                     "--method")
@@ -129,19 +144,20 @@ def test_without_a_method_infer_runs_mtf_glp_hpm_on_a_real_pair_and_the_model_on
     with rasterio.open(out) as ds:
         assert ds.tags()["PANSHARP_METHOD"] == "model"
         assert json.loads(ds.tags()["PANSHARP_MODEL"])["path"] == str(w.resolve())
-    # simulated tiles: the shipped model without being named
+    # simulated tiles: the shipped model without being named, with --fast too
     tiles = tmp_path / "sim"
     assert run("prepare", synthetic_root, tiles, "--size", 32, "--test-fraction", 0, "-q").exit_code == 0
     tile = next(p for p in tiles.iterdir() if p.is_dir())
-    r = run("infer", tile, "-o", tmp_path / "sim.tif", "-q", "--device", "cpu")
-    assert r.exit_code == 0, r.stderr
-    with rasterio.open(tmp_path / "sim.tif") as ds:
-        assert ds.tags()["PANSHARP_METHOD"] == "model"
+    for extra in ([], ["--fast"]):
+        r = run("infer", tile, "-o", tmp_path / "sim.tif", "-q", "--device", "cpu", "--overwrite", *extra)
+        assert r.exit_code == 0, r.stderr
+        with rasterio.open(tmp_path / "sim.tif") as ds:
+            assert ds.tags()["PANSHARP_METHOD"] == "model" and "PANSHARP_BASE" not in ds.tags()
     # a scene the model does not fit is refused when it is named; the default fuses it
     ms5, pan5 = make_pair(tmp_path / "five", bands=5)
-    _one_line_error(run("infer", ms5, "-o", tmp_path / "f.tif", "--device", "cpu", "--method", "model"),
+    _one_line_error(run("infer", ms5, "-o", tmp_path / "f5.tif", "--device", "cpu", "--method", "model"),
                     "expects 4 MS bands")
-    assert run("infer", ms5, "-o", tmp_path / "f.tif", "-q").exit_code == 0
+    assert run("infer", ms5, "-o", tmp_path / "f5.tif", "-q", "--device", "cpu").exit_code == 0
 
 
 def test_many_scenes_skip_finished_and_survive_failures(tmp_path):

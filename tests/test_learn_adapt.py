@@ -150,7 +150,9 @@ def test_a_scene_no_shipped_model_fits_is_refused_naming_both_ways_out(tmp_path)
 
 def test_adapt_options_need_adapt_and_save_is_checked(tmp_path):
     ms, pan = _scene(tmp_path / "s", bands=3, ratio=2, size=48)
-    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--adapt-steps", "3"])
+    # without --adapt, a real pair's default learns (its steps may be set); --fast does not
+    r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), "--fast",
+                            "--adapt-steps", "3"])
     assert r.exit_code == 2 and "only with --adapt" in r.stderr
     r = runner.invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "f.tif"), *FAST,
                             "--adapt-save", str(ms)])
@@ -286,7 +288,7 @@ def test_a_small_scene_with_a_nodata_border_adapts_with_a_tile_option(tmp_path):
     assert r.exit_code == 0, r.stderr
     assert json.loads(r.stdout)["adapted"]["tile"] == 64
     bad = CliRunner().invoke(app, ["infer", str(ms), "--pan", str(pan), "-o", str(tmp_path / "g.tif"),
-                                   "--adapt-tile", "64"])
+                                   "--adapt-tile", "64", "--fast"])
     assert bad.exit_code == 2 and "--adapt-tile: only with --adapt" in bad.stderr
 
 

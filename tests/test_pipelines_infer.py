@@ -317,7 +317,10 @@ def test_a_float_output_marks_pixels_without_input_as_nan_nodata(tmp_path):
 BAD_REQUESTS = [
     (dict(method="gs", model="m.safetensors"), [], "--model runs the network; it cannot be combined with --method gs"),
     (dict(method="brovey", adapt=True), [], "--adapt trains the network; it cannot be combined with --method brovey"),
-    (dict(adapt_steps=5, gain=0.1), [], "--adapt-steps, --gain: only with --adapt"),
+    (dict(fast=True, adapt_steps=5, gain=0.1), [], "--adapt-steps, --gain: only with --adapt"),
+    (dict(fast=True, adapt=True), [], "--fast chooses the default's method without learning; it cannot be combined "
+                                      "with --adapt"),
+    (dict(fast=True, method="gs"), [], "it cannot be combined with --method gs"),
     (dict(adapt=True, adapt_steps=5, adapt_minutes=1.0), [], "give --adapt-steps or --adapt-minutes, not both"),
     (dict(method="gs", precision="bf16"), [], "--precision bf16 runs a trained network"),
     (dict(adapt=True, precision="tf32"), [], "--precision tf32 is for fusing with a trained model"),

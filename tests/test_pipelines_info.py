@@ -37,7 +37,8 @@ def test_info_reports_pairing_radiometry_bands_and_what_applies(tmp_path):
     assert set(rep["methods"]) == {"interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "model",
                                    "--adapt"}
     assert rep["methods"]["model"].startswith("applies (the shipped") and any(m["fits"] for m in rep["models"])
-    assert rep["methods"]["mtf-glp-hpm"] == "applies (the default: no --method)"  # infer's default on a real pair
+    assert rep["methods"]["mtf-glp-hpm"] == ("applies (--fast; the default, no --method, learns a correction of it: "
+                                             "--adapt --adapt-base mtf-glp-hpm --adapt-steps 300)")
     alpha = write_tif(tmp_path / "a.tif", np.concatenate([np.full((1, 16, 16), 255, "uint16"),
                                                           np.arange(256, dtype="uint16").reshape(1, 16, 16)]),
                       transform=None, crs=None)

@@ -311,6 +311,7 @@ def hpm_base(pair: ScenePair, mtf: MTF, upsample: str = "bicubic", window: int =
     """The :class:`methods.glp.HPMBase` of ``pair`` under ``mtf`` (at gain 1): the statistics
     ``--method mtf-glp-hpm`` fits, from the same pass over the scene (windows of ``window`` pan
     pixels; the sums do not depend on it beyond float64 rounding)."""
+    mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)  # a kernel the scene cannot hold: refused, not allocated
     fuser = ClassicalFuser(ClassicalOptions(method="mtf-glp-hpm", upsample=upsample), mtf)
     wins = list(iter_scene_windows(pair.pan_shape, pair.ratio, window, scene_halo(fuser, pair)))
     with SceneReader(pair) as reader:

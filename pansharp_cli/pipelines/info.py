@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from rasterio.windows import Window
 
-from ..choices import METHODS, REAL_DEFAULT
+from ..choices import METHODS, QUICK_STEPS, REAL_DEFAULT
 from ..installed import DEFAULT_MODEL_NAME, model_dirs
 from ..io.layouts import resolve_scene
 from ..io.pairing import SceneReader, ScenePair
@@ -131,7 +131,8 @@ def applicable(pair: ScenePair, models: list[dict], refused: str | None = None) 
     default = next((m for m in models if m["id"] == DEFAULT_MODEL_NAME), None)
     start = next((m for m in fits if m["id"].startswith("base-")), None) or (
         default if default in fits else None)
-    rows = {m: "applies" + (" (the default: no --method)" if m == REAL_DEFAULT else "") for m in METHODS}
+    rows = {m: "applies" + (" (--fast; the default, no --method, learns a correction of it: --adapt --adapt-base "
+                            f"{REAL_DEFAULT} --adapt-steps {QUICK_STEPS})" if m == REAL_DEFAULT else "") for m in METHODS}
     rows["model"] = (f"applies (the shipped {DEFAULT_MODEL_NAME})" if default in fits else
                      f"no: the shipped {DEFAULT_MODEL_NAME} takes {default['bands']} bands at ratio {default['ratio']}, "
                      f"the scene has {pair.bands} at ratio {pair.ratio}" if default else "not installed")

@@ -15,7 +15,7 @@ from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, REAL_DEFAULT, SRF_MODES
+from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, QUICK_STEPS, REAL_DEFAULT, SRF_MODES
 from ...errors import PansharpError, UsageError
 from ...physics.kernels import MTFSettings
 from .batch import SceneOutcome, fuse_many, list_scenes
@@ -43,8 +43,9 @@ class Reporter:
 class InferRequest:
     """Everything ``pansharp infer`` takes, in the library's own types (see ``pansharp infer
     --help`` for each option). ``method`` None is the default (:func:`default_method`: the shipped
-    model on ``prepare --mode simulate`` tiles, :data:`choices.REAL_DEFAULT` on a real pair; with
-    ``model`` or ``adapt``, the network); ``srf`` None is ``regress``
+    model on ``prepare --mode simulate`` tiles; on a real pair a short adaptation on the
+    :data:`choices.REAL_DEFAULT` base, :data:`choices.QUICK_STEPS` steps, which sets ``adapt``,
+    or with ``fast`` that method alone; with ``model`` or ``adapt``, the network); ``srf`` None is ``regress``
     with ``adapt``, else ``average``; ``sigma`` is a number (pan pixels) or ``"auto"``;
     ``shard`` is ``"K/N"`` or ``(K, N)``; ``creation_options`` are GDAL's ``KEY=VALUE``;
     ``scene`` may be a STAC Item (``.json``: :mod:`io.stac_in`, ``ms_asset``/``pan_asset`` choose
@@ -78,6 +79,7 @@ class InferRequest:
     adapt_balance: float | None = None
     adapt_shared: bool = False
     adapt_base: str | None = None  # what --adapt's network adds its detail to (methods/glp.py: HPMBase); None: its default
+    fast: bool = False  # no learning: the default's base alone on a real pair (README: "The default")
     seed: int = 0
     gain: float = 0.0
     hcs_mode: str = "smart"
@@ -98,14 +100,27 @@ class InferRequest:
     mtf: MTFSettings = field(init=False)
     shard_kn: tuple[int, int] | None = field(init=False)
     many: bool = field(init=False)  # a folder of scenes or a .txt/.lst list of them
+    learns_by_default: bool = field(init=False)  # no method chosen on a real pair: the default adaptation
 
     def __post_init__(self) -> None:
         if isinstance(self.shard, str):
             object.__setattr__(self, "shard_kn", parse_shard(self.shard))
         else:
             object.__setattr__(self, "shard_kn", None if self.shard is None else tuple(self.shard))
+        if self.fast and (self.adapt or self.model is not None or self.method is not None):
+            given = "--adapt" if self.adapt else "--model" if self.model is not None else f"--method {self.method}"
+            raise UsageError(f"--fast chooses the default's method without learning; it cannot be combined with {given}")
+        learns = False  # the default on a real pair: a short adaptation on the REAL_DEFAULT base
         if self.method is None and self.model is None and not self.adapt:
-            object.__setattr__(self, "method", default_method(Path(self.scene)))
+            chosen = default_method(Path(self.scene))
+            learns = chosen == REAL_DEFAULT and not self.fast
+            object.__setattr__(self, "method", None if learns else chosen)
+            if learns:
+                object.__setattr__(self, "adapt", True)
+                object.__setattr__(self, "adapt_base", self.adapt_base or REAL_DEFAULT)
+                if self.adapt_minutes is None:
+                    object.__setattr__(self, "adapt_steps", self.adapt_steps or QUICK_STEPS)
+        object.__setattr__(self, "learns_by_default", learns)
         if self.bidx is not None and len(set(self.bidx)) != len(self.bidx):
             raise UsageError(f"--bidx {','.join(map(str, self.bidx))!r} repeats a band")
         if self.method is not None and self.method not in METHODS + ("model",):
@@ -131,7 +146,7 @@ class InferRequest:
         if self.precision != "fp32" and not self.use_model:
             raise UsageError(f"--precision {self.precision} runs a trained network: it applies to --model, "
                              f"--method model or --adapt (not to a classical method: this one runs {self.method}"
-                             + (", the default on a real pair)" if self.method == REAL_DEFAULT else ")"))
+                             + (", --fast on a real pair)" if self.fast else ")"))
         if self.precision == "tf32" and self.adapt:
             raise UsageError("--precision tf32 is for fusing with a trained model; --adapt learns in fp32 or bf16 "
                              "(the network alone in bfloat16, the losses in float32)")
@@ -176,11 +191,12 @@ class InferRequest:
 
 
 def default_method(scene: Path) -> str:
-    """What ``infer`` runs when no ``--method``, ``--model`` or ``--adapt`` is given: ``"model"``
-    (the shipped model) on tiles of ``prepare --mode simulate`` (a tile folder in such a prepare
-    folder, or the folder itself: what the model was trained on), else :data:`choices.REAL_DEFAULT`
-    (a real pair: a scene, a STAC Item, real or reduced tiles, a folder or list of scenes). Why
-    MTF-GLP-HPM: the README's evaluation (issue 33)."""
+    """What ``infer`` starts from when no ``--method``, ``--model`` or ``--adapt`` is given:
+    ``"model"`` (the shipped model) on tiles of ``prepare --mode simulate`` (a tile folder in
+    such a prepare folder, or the folder itself: what the model was trained on), else
+    :data:`choices.REAL_DEFAULT` (a real pair: a scene, a STAC Item, real or reduced tiles, a
+    folder or list of scenes), which the default learns a correction of (``--fast``: that method
+    alone). Why: the README's evaluation (issue 33)."""
     from ...io.layouts import MANIFEST, read_manifest
 
     for folder in (scene, scene.parent) if scene.is_dir() else ():
