@@ -103,7 +103,7 @@ def spacenet_rows(args) -> list[dict]:
     rows = []
     for method, margs in runs:
         folder = args.work / f"spacenet4-{slug(method.replace(' (the default here)', ''))}"
-        if not (folder / "done").is_file():
+        if timing(folder / "done")[0] is None:  # not made yet (timed() records it as done.timing.json)
             folder.mkdir(parents=True, exist_ok=True)
             t = time.perf_counter()
             if "--adapt-shared" in margs:  # one learning on every test tile, then each fused

@@ -59,14 +59,16 @@ def cpu() -> str:
 
 
 def commit() -> str:
-    """The checkout's commit, with ``-dirty`` when its tracked files differ from it ("unknown"
-    outside git)."""
+    """The checkout's commit, with ``-dirty`` when its tracked files other than
+    ``benchmarks/results/`` differ from it ("unknown" outside git)."""
     import subprocess
 
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                               check=True).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=ROOT).returncode != 0
+        # result files are what benchmarks write, not code: a run after another in one checkout is clean
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ".", ":(exclude)benchmarks/results"],
+                               cwd=ROOT).returncode != 0
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("-dirty" if dirty else "")

@@ -217,7 +217,8 @@ def main() -> None:
     start = ("learnt from scratch" if scratch else f"`{Path(args.start).stem}` adapted")
     lines = [f"# Model card: `{NAME}`", "",
              f"The shipped model of `pansharp infer` (`--method model`, and the default on `prepare --mode simulate` tiles; "
-             f"a real pair's default is MTF-GLP-HPM): a PanNet {start} without any reference, under a real "
+             f"a real pair's default is 300 steps of learning on the scene from MTF-GLP-HPM): a PanNet {start} without "
+             "any reference, under a real "
              "pair's own physics, on a real 11-bit WorldView-class pair and on the SpaceNet-4 training tiles.", "",
              f"Weights: `models/{NAME}.safetensors` (safetensors; the metadata holds the model, the physics "
              "it learnt under and the adaptation's options and report; loading never unpickles).", "",
