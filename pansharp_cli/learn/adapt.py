@@ -12,13 +12,17 @@ The method needs no ground truth, so it can learn on the very scene a user wants
    model's level.
 2. **Tiles.** Up to ``tiles`` windows of ``tile`` pan pixels, on a grid aligned to the ratio,
    are read from the scene at full resolution (pan and the LR-MS under it) and kept in memory:
-   memory is bounded by ``tiles × tile²`` whatever the scene size. Windows holding any nodata
-   are skipped; which windows are used is drawn from ``seed``.
-3. **Physics.** The MTF from ``--sensor``/``--sigma`` (default σ = ratio), the SRF by least
+   memory is bounded by ``tiles × tile²`` whatever the scene size. Windows with more than
+   :data:`tiles.MAX_INVALID` nodata are skipped (the rest masked in the losses); which windows
+   are used is drawn from ``seed``.
+3. **Physics.** The MTF from ``--sensor``/``--sigma``, else the pair's own (its metadata or
+   the estimate from the pair: :func:`mtf_estimate.mtf_for_pair`), the SRF by least
    squares of the degraded pan on the LR-MS (``regress``, the default here: Landsat's pan does
    not cover its NIR band), ``average`` or ``fixed``.
 4. **Training.** PanNet from the shipped model of the same band count and ratio when there is
-   one (or the ``init`` weights), else from scratch with multiplicative detail; Adam, one tile
+   one (or the ``init`` weights), else from scratch with multiplicative detail (:mod:`learn.starts`);
+   on the ``mtf-glp-hpm`` base (``base``) its detail goes on that method's fusion of the scene and
+   starts at zero, so the learning starts from MTF-GLP-HPM (:class:`methods.glp.HPMBase`); Adam, one tile
    per step in a seeded order, ``steps`` steps or until ``minutes`` have passed. The same seed
    gives the same weights on the same machine (a time budget does not). The loss is the paper's
    GDD + pan-tilt EI plus, with weight ``balance``, :class:`losses.BandBalanceLoss`: GDD fixes
@@ -267,7 +271,7 @@ def adapt(pairs: list[ScenePair], mtf: MTFSettings, opts: AdaptOptions, device: 
     :class:`signals.Interrupted` once the checkpoint is written. ``before_training(key)`` is
     called with the :func:`adaptation_key` before the first step (to check an output that
     depends on it, e.g. :func:`check_save`). ``bases``: on a classical base (``opts.base``), each
-    pair's :class:`bases.HPMBase` at gain 1 (:func:`methods.fusers.hpm_base` makes them)."""
+    pair's :class:`methods.glp.HPMBase` at gain 1 (:func:`methods.fusers.hpm_base` makes them)."""
     from .device import resolve_device
 
     first = pairs[0]

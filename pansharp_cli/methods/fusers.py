@@ -204,7 +204,7 @@ class ModelFuser:
         return self.halo(ratio), self.halo(ratio)
 
     def fit(self, m: Moments | None, bands: int) -> None:
-        """On a base: the scene's base from its statistics (:class:`bases.HPMBase`, at ``gain``)."""
+        """On a base: the scene's base from its statistics (:class:`glp.HPMBase`, at ``gain``)."""
         if self.on_base:
             self.base = HPMBase(glp.fit_hpm(m), tuple(float(s) for s in self.mtf.ms_sigmas(bands)),
                                 self.opts.upsample, self.mtf.padding, self.gain)

@@ -4,7 +4,8 @@ Inputs are found, in order: explicit ``--ms/--pan/--ref``; the ``PANSHARP_*`` ta
 wrote; a ``prepare`` folder given by ``--tiles``, matched by key (the fused file's name),
 which also gives the reference and the MTF of the simulation. The MTF used to degrade the pan
 for ``D_s`` comes from ``--sigma/--sensor`` if given, else the tags, else the manifest, else
-the paper's Gaussian with σ = ratio.
+the pair's own (its sensor's preset or metadata, else the estimate from the pair:
+:func:`mtf_estimate.mtf_for_pair`).
 
 Convention: the scene is scored window by window (:mod:`metrics.tiled`, bounded memory), in float64
 on [0, 1] data: the MS and pan by their pair's scale (:mod:`io.rasters`), the fused and reference
