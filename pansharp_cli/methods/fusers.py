@@ -174,7 +174,7 @@ class ModelFuser:
 
     def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
                  scene_level: float | None = None, precision: str = "fp32", adapted: dict | None = None,
-                 checkpoint: Path | None = None, mtf: MTF | None = None):
+                 checkpoint: Path | None = None, mtf: MTF | None = None, base: HPMBase | None = None):
         check_precision(precision, device)
         self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
         self.gain, self.scene_level, self.precision = float(gain), scene_level, precision
@@ -184,30 +184,35 @@ class ModelFuser:
         self.on_base = model.config.base != "interp"
         if self.on_base and mtf is None:
             raise PansharpError(f"a model on the {model.config.base} base needs the pair's MTF")
-        self.mtf, self.base = mtf, None
-        # The inputs a window needs: the MS and pan alone, or (on the HPM base) those of MTF-GLP-HPM,
-        # whose statistics pass and fit give the scene's base (methods/glp.py: HPMBase).
-        self.opts = ClassicalOptions(method=model.config.base if self.on_base else "interp",
-                                     upsample=model.config.upsample)
+        # ``base``: the scene's base fitted already (an adaptation's, at gain 1), else fitted on the
+        # statistics pass, whose windows need MTF-GLP-HPM's inputs; the fusing's windows need the
+        # MS and pan only (the network computes its base itself).
+        self.mtf, self.base = mtf, (base.at_gain(self.gain) if base is not None else None)
+        self._base_opts = (ClassicalOptions(method=model.config.base, upsample=model.config.upsample)
+                           if self.on_base else None)
+        self._fuse_opts = ClassicalOptions(method="interp", upsample=model.config.upsample)
+        self.opts = self._base_opts if self.needs_stats else self._fuse_opts
 
     @property
     def needs_stats(self) -> bool:
-        return self.on_base
+        return self.on_base and self.base is None
 
     def halo(self, ratio: int) -> int:
         """The network's receptive field, and on a base that base's support too."""
         own = self.model.halo()
-        return max(own, ClassicalFuser(self.opts, self.mtf).halo(ratio)) if self.on_base else own
+        return max(own, ClassicalFuser(self._base_opts, self.mtf).halo(ratio)) if self.on_base else own
 
     def support(self, ratio: int) -> tuple[int, int]:
         """The network's receptive field (its halo), on the MS and the pan alike."""
         return self.halo(ratio), self.halo(ratio)
 
     def fit(self, m: Moments | None, bands: int) -> None:
-        """On a base: the scene's base from its statistics (:class:`glp.HPMBase`, at ``gain``)."""
-        if self.on_base:
+        """On a base not fitted yet: the scene's base from its statistics (:class:`glp.HPMBase`, at
+        ``gain``); the windows then need the MS and pan only."""
+        if self.needs_stats:
             self.base = HPMBase(glp.fit_hpm(m), tuple(float(s) for s in self.mtf.ms_sigmas(bands)),
-                                self.opts.upsample, self.mtf.padding, self.gain)
+                                self._base_opts.upsample, self.mtf.padding, self.gain)
+            self.opts = self._fuse_opts
 
     def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
         """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it: the convolutions
@@ -379,10 +384,10 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         ckpt = adapt_mod.checkpoint_path(output) if resumable and output is not None else None
-        net, info, report = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
+        net, info, report, bases = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
         level, m = report.levels[0], mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, report.input_level / level, level, precision=opts.precision,
-                           adapted=_adapted(info), checkpoint=ckpt, mtf=m), m)
+                           adapted=_adapted(info), checkpoint=ckpt, mtf=m, base=bases[0]), m)
     return make
 
 
@@ -390,7 +395,8 @@ def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.d
                     checkpoint: Path | None, save: Path | None, overwrite: bool):
     """:func:`adapt.adapt` on ``pairs``, then ``save`` the weights (``--adapt-save``), checked
     before the first step against the adaptation's key; never over the scenes or the weights
-    the adaptation starts from. Returns ``(net, info, report)``."""
+    the adaptation starts from. Returns ``(net, info, report, bases)``: each pair's base at gain 1
+    (None on the interp base), for its fusing to reuse rather than refit."""
     from ..learn import adapt as adapt_mod
 
     inputs = [f for p in pairs for f in (p.ms_path, p.pan_path)] + adapt_mod.starting_weights(opts)
@@ -406,7 +412,7 @@ def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.d
     if save is not None:
         info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
         adapt_mod.save(save, net, info, overwrite, inputs=inputs)
-    return net, info, report
+    return net, info, report, bases or [None] * len(pairs)
 
 
 def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None,
@@ -418,12 +424,14 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
     from ..learn.device import resolve_device
 
     dev = resolve_device(device)
-    net, info, report = _adapt_and_save(pairs, mtf, opts, dev, progress, checkpoint, save, overwrite)
+    net, info, report, bases = _adapt_and_save(pairs, mtf, opts, dev, progress, checkpoint, save, overwrite)
+    learnt = list(zip(pairs, bases, strict=True))  # the scenes learnt on, with their bases as learnt
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
         m = mtf_for_pair(mtf, pair)
-        return ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info), mtf=m), m
+        return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info), mtf=m,
+                           base=next((b for p, b in learnt if p is pair), None)), m)
     return make
 
 
