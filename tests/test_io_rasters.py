@@ -45,8 +45,11 @@ def test_radiometry_honours_our_scale_tag(tmp_path):
 
 def test_to_dn_clips_rounds_and_keeps_dtype():
     rad = rasters.Radiometry(2047.0, "uint16", None, "test")
-    dn = rad.to_dn(np.array([[-0.1, 0.5, 1.2, np.nan]], np.float32))
+    x = np.array([[-0.1, 0.5, 1.2, np.nan]], np.float32)
+    dn = rad.to_dn(x)
     assert dn.dtype == np.uint16 and dn.tolist() == [[0, 1024, 2047, 0]]
+    assert np.array_equal(x, np.array([[-0.1, 0.5, 1.2, np.nan]], np.float32), equal_nan=True)  # left as it was
+    assert rad.to_dn(x, "float32").tolist()[0][:3] == pytest.approx([0.0, 1023.5, 2047.0])
 
 
 def test_open_raster_names_the_file_and_the_problem(tmp_path):

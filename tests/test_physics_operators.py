@@ -177,3 +177,26 @@ def test_a_sr_at_a_fractional_phase_samples_between_pixels(ratio, phase):
     assert np.abs(y - truth)[m:-m, m:-m].max() < 2e-3
 
 
+
+
+@pytest.mark.parametrize("phase", [(0.0, 0.0), (1.5, 1.5), (0.75, -0.25), (-1.5, 2.0), (3.5, 3.5)])
+@pytest.mark.parametrize("padding", ["reflect", "circular"])
+def test_a_sr_on_at_the_centres_only_equals_blurring_then_sampling(phase, padding):
+    # The strided path (issue 33's speed) against the definition, per-band sigmas, odd sizes;
+    # phases with a centre outside the image take the definition itself (and must still agree).
+    from pansharp_cli.physics.kernels import shifted_gaussian
+
+    torch.manual_seed(1)
+    x = torch.rand(2, 3, 63, 70, requires_grad=True)
+    g = Grid(4, phase)
+    sig = (1.2, 2.0, 2.7)
+    kernel = shifted_gaussian(sig, g.split()[1], None)
+    expected = g.sample_centres(physics.blur(x, kernel, padding))
+    got = operators.a_sr_on(x, sig, g, padding)
+    assert got.shape == expected.shape == (2, 3, *g.lr_shape((63, 70)))
+    assert torch.allclose(got, expected, atol=1e-6, rtol=0)
+    w = torch.rand_like(got)
+    (ge,) = torch.autograd.grad((expected * w).sum(), x)
+    (gg,) = torch.autograd.grad((got * w).sum(), x)
+    assert torch.allclose(gg, ge, atol=1e-6, rtol=0)
+    assert g.centres_inside((63, 70)) == (phase in [(0.0, 0.0), (1.5, 1.5)])  # both paths are tested

@@ -29,8 +29,9 @@ from rasterio.transform import Affine
 from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
-from .rasters import (DN_MIN_BITS, Radiometry, check_dtype, is_georeferenced, open_raster, pair_radiometry,
-                      read_window)
+from .blockcache import BlockCache
+from .rasters import (DN_MIN_BITS, READ_CACHE_MB, Radiometry, check_dtype, is_georeferenced, open_raster,
+                      pair_radiometry, read_window)
 from ..choices import ALIGN_MODES
 from ..errors import PansharpError, UsageError, first_line
 from ..tiling.grid import Grid
@@ -412,6 +413,12 @@ class SceneReader:
         self._pan = open_raster(pair.pan_path)
         self._ms = open_ms(pair)
         self._vrt = None
+        bands = list(pair.ms_bands) if pair.ms_bands else None
+        pan_bytes = self._pan.width * self._pan.height * np.dtype(self._pan.dtypes[0]).itemsize
+        ms_bytes = self._ms.width * self._ms.height * len(bands or self._ms.indexes) * np.dtype(self._ms.dtypes[0]).itemsize
+        share = pan_bytes / max(1, pan_bytes + ms_bytes)  # the read cache split by the files' decoded sizes
+        self._pan_blocks = BlockCache(self._pan, pair.pan_path, None, int(READ_CACHE_MB * 2**20 * share))
+        self._ms_blocks = BlockCache(self._ms, pair.ms_path, bands, int(READ_CACHE_MB * 2**20 * (1 - share)))
         if pair.ms_offset is None:
             h, w = pair.lr_shape
             placed = {}  # an MS placed by its phase: its grid and the LR grid on the pan's (or on pixel units)
@@ -444,9 +451,12 @@ class SceneReader:
         return ~bad
 
     def read_pan(self, win: Window) -> tuple[np.ndarray, np.ndarray]:
-        a = read_window(self._pan, win, self.pair.pan_path)
+        a = self._pan_blocks.read(win)
         valid = self._valid(a, self._pan.nodata)
-        return np.where(valid, self.pair.pan_radiometry.to_unit(a), 0).astype(np.float32), valid
+        out = self.pair.pan_radiometry.to_unit(a)
+        if not valid.all():
+            out[:, ~valid] = 0
+        return out, valid
 
     def read_ms(self, win: Window) -> tuple[np.ndarray, np.ndarray]:
         bands = list(self.pair.ms_bands) if self.pair.ms_bands else None
@@ -455,11 +465,11 @@ class SceneReader:
             valid = self._valid(a, None)
         else:
             r0, c0 = self.pair.ms_offset
-            a = read_window(self._ms, Window(win.col_off + c0, win.row_off + r0, win.width, win.height),
-                            self.pair.ms_path, bands)
+            a = self._ms_blocks.read(Window(win.col_off + c0, win.row_off + r0, win.width, win.height))
             valid = self._valid(a, self._ms.nodata)
         out = self.pair.ms_radiometry.to_unit(a)
-        out[:, ~valid] = 0
+        if not valid.all():
+            out[:, ~valid] = 0
         return out, valid
 
 

@@ -37,6 +37,7 @@ from ..errors import PansharpError, UsageError, first_line
 
 TAG_PREFIX = "PANSHARP_"
 GDAL_CACHE_MB = 128  # GDAL's block cache while fusing (its default, 5 % of RAM, grows with the scene)
+READ_CACHE_MB = 256  # a scene reader's own cache of decoded blocks (io/blockcache.py), pan and MS together
 
 
 def bounded_gdal_cache() -> rasterio.Env:
@@ -98,15 +99,22 @@ class Radiometry:
     lowest: float | None = None
 
     def to_unit(self, a: np.ndarray) -> np.ndarray:
-        return a.astype(np.float32) / np.float32(self.scale)
+        """File values → float32 ``value / scale`` (a new array)."""
+        out = a.astype(np.float32)  # always a copy, so dividing in place leaves ``a`` alone
+        out /= np.float32(self.scale)
+        return out
 
     def to_dn(self, x: np.ndarray, dtype: str | None = None) -> np.ndarray:
-        """[0, 1] float → file values in ``dtype`` (default this file's), clipped and rounded."""
+        """[0, 1] float → file values in ``dtype`` (default this file's), clipped and rounded
+        (NaN → 0; ``x`` is left as it was)."""
         dtype = dtype or self.dtype
-        v = np.clip(np.nan_to_num(x, nan=0.0), 0.0, 1.0) * self.scale
+        v = np.nan_to_num(x, nan=0.0)  # a copy: every step after it works in place
+        np.clip(v, 0.0, 1.0, out=v)
+        v *= v.dtype.type(self.scale)
         if np.issubdtype(np.dtype(dtype), np.integer):
             info = np.iinfo(dtype)
-            return np.clip(np.rint(v), info.min, info.max).astype(dtype)
+            np.rint(v, out=v)
+            np.clip(v, info.min, info.max, out=v)
         return v.astype(dtype)
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import re
 import warnings
 from pathlib import Path
@@ -28,6 +29,14 @@ DEFAULT_CREATION_OPTIONS = {"TILED": "YES", "BLOCKXSIZE": "256", "BLOCKYSIZE": "
 # scene with the horizontal predictor, level 1 wrote 66.5 MB in 1.0 s and level 6 64.9 MB in 4.6 s
 # (one thread, 2026-12-20, AMD EPYC AVX2): a tenth of `infer`'s time on 2 cores for 2.4 % more bytes.
 DEFLATE_LEVEL = "1"
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one, else all)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows
+        return max(1, os.cpu_count() or 1)
 
 
 def parse_creation_options(items: list[str] | None) -> dict[str, str]:
@@ -110,7 +119,9 @@ def check_creation_options(options: dict[str, str], driver: str = "GTiff", dtype
 def output_profile(width: int, height: int, count: int, dtype: str, crs, transform: Affine | None,
                    nodata: float | None, creation_options: dict[str, str] | None = None) -> dict:
     """A fresh GTiff profile (no input block sizes carried over) plus defaults and ``--co``;
-    DEFLATE at level :data:`DEFLATE_LEVEL` unless ``--co ZLEVEL=…`` names one; several bands are
+    DEFLATE at level :data:`DEFLATE_LEVEL` unless ``--co ZLEVEL=…`` names one; a compressed
+    output is compressed on :func:`usable_cpus` threads unless ``--co NUM_THREADS=…`` says
+    otherwise (the written bytes do not depend on it); several bands are
     ``PHOTOMETRIC=MINISBLACK`` (bands, not colours: GDAL would tag 4 Byte bands RGBA)."""
     prof: dict = {"driver": "GTiff", "width": width, "height": height, "count": count, "dtype": dtype}
     if transform is not None:
@@ -128,6 +139,8 @@ def output_profile(width: int, height: int, count: int, dtype: str, crs, transfo
     co.update(creation_options or {})
     if co.get("COMPRESS", "").upper() == "DEFLATE":
         co.setdefault("ZLEVEL", DEFLATE_LEVEL)
+    if co.get("COMPRESS", "NONE").upper() != "NONE":  # GDAL compresses blocks on this many threads
+        co.setdefault("NUM_THREADS", str(usable_cpus()))  # (the bytes do not depend on it)
     prof.update({k.lower(): v for k, v in co.items()})
     return prof
 

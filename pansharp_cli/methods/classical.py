@@ -147,10 +147,16 @@ class Moments:
             ms_lr: torch.Tensor | None = None, pan_lr: torch.Tensor | None = None,
             valid_lr: torch.Tensor | None = None, pan_smooth: torch.Tensor | None = None,
             pan_low: torch.Tensor | None = None) -> None:
-        """Add one window's core pixels. HR tensors ``(C|1, H, W)``, LR ``(C|1, h, w)``, masks ``(H, W)``."""
+        """Add one window's core pixels. HR tensors ``(C|1, H, W)``, LR ``(C|1, h, w)``, masks ``(H, W)``.
+        A ``pan_low`` whose bands are one low-pass (an expanded view, stride 0) is summed once."""
         m = valid.reshape(-1)
-        x = ms_up.reshape(self.bands, -1)[:, m].double()
-        p = pan.reshape(-1)[m].double()
+        full = bool(m.all())
+
+        def pick(t: torch.Tensor) -> torch.Tensor:  # (rows, N) float64 of the valid pixels, one copy when all are
+            return t.double().reshape(t.shape[0], -1) if full else t.reshape(t.shape[0], -1)[:, m].double()
+
+        x = pick(ms_up)
+        p = pick(pan)[0]
         self.n += float(m.sum())
         self.s_ms += x.sum(1)
         self.s_msms += x @ x.T
@@ -161,13 +167,14 @@ class Moments:
         self.s_i4 += float((i2 * i2).sum())
         self.s_p4 += float((p**4).sum())
         if pan_smooth is not None:
-            ps2 = pan_smooth.reshape(-1)[m].double() ** 2
+            ps2 = pick(pan_smooth)[0] ** 2
             self.s_ps2 += float(ps2.sum())
             self.s_ps4 += float((ps2 * ps2).sum())
         if pan_low is not None:
-            lo = pan_low.reshape(self.bands, -1)[:, m].double()
+            shared = pan_low.shape[0] > 1 and pan_low.stride(0) == 0
+            lo = pick(pan_low[:1] if shared else pan_low)
             self.n_low += float(m.sum())
-            self.s_l += lo.sum(1)
+            self.s_l += lo.sum(1)  # a shared low-pass's (1,) sums broadcast to every band
             self.s_ll += (lo * lo).sum(1)
             self.s_lp += lo @ p
             self.s_mp += x @ p

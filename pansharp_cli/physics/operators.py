@@ -19,7 +19,7 @@ import torch.nn.functional as F
 
 from ..choices import PADDINGS
 from ..errors import PansharpError, check_shape
-from ..tiling.grid import Grid
+from ..tiling.grid import Grid, separable_at_centres
 
 
 def _pad(x: torch.Tensor, p: int, padding: str) -> torch.Tensor:
@@ -225,7 +225,26 @@ def a_sr_on(x: torch.Tensor, sigmas: tuple[float, ...], grid: Grid, padding: str
     if len(sigmas) not in (1, c):
         raise PansharpError(f"{len(sigmas)} MTF sigmas for {c} bands")
     _, frac = grid.split()
-    return grid.sample_centres(blur(x, shifted_gaussian(tuple(sigmas), frac, radius), padding))
+    kernel = shifted_gaussian(tuple(sigmas), frac, radius)
+    fast = _blur_at_centres(x, kernel, grid, padding)
+    return fast if fast is not None else grid.sample_centres(blur(x, kernel, padding))
+
+
+def _blur_at_centres(x: torch.Tensor, kernel: torch.Tensor, grid: Grid, padding: str) -> torch.Tensor | None:
+    """``grid.sample_centres(blur(x, kernel, padding))`` computed at the LR centres only: two
+    strided 1-D passes, ``r²/2`` fewer products (a 1080² window at ratio 4: 115 ms → 3 ms, equal
+    to the last bit on this machine, 2026-12-24). None where it does not apply (a kernel that is
+    not rank one, float64 without gradients, which :func:`_correlate` sums otherwise, or a centre
+    outside the image, which :meth:`Grid.sample_centres` reflects)."""
+    c = x.shape[1]
+    weight = _expand_kernel(kernel, c, x)
+    sep = _separable(weight)
+    if sep is None or (x.dtype == torch.float64 and not (x.requires_grad or weight.requires_grad)):
+        return None
+    if not grid.centres_inside(x.shape[-2:]):
+        return None
+    col, row = sep
+    return separable_at_centres(_pad(x, weight.shape[-1] // 2, padding), row, col, grid, x.shape[-2:])
 
 
 def poisson_noise(y: torch.Tensor, gain: float, generator: torch.Generator | None = None) -> torch.Tensor:

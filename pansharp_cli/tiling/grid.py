@@ -185,6 +185,23 @@ def gaussians_at_centres(x, sigmas, phases, ratio: int, radius: int, n: int, m: 
     return F.conv2d(p, torch.from_numpy(wy).to(x.dtype).view(k, 1, -1, 1), stride=(ratio, 1), groups=k)[..., :n, :]
 
 
+def separable_at_centres(xp, row, col, grid: Grid, size: tuple[int, int]):
+    """A per-band separable correlation sampled at ``grid``'s centres, computed there only (two
+    strided 1-D passes): ``xp (B, C, H + k − 1, W + k − 1)``, an ``(H, W)`` image padded by
+    ``k // 2`` on every side; ``row (C, 1, 1, k)``, ``col (C, 1, k, 1)``. Returns ``(B, C, h, w)``,
+    LR pixel ``(i, j)`` the correlation at pixel ``(r·i + ⌊py⌋, r·j + ⌊px⌋)``
+    (:meth:`Grid.sample_centres` of it, for a grid whose centres lie inside the image:
+    :meth:`Grid.centres_inside`)."""
+    import torch.nn.functional as F
+
+    (my, mx), _ = grid.split()
+    (h, w), r, k, c = grid.lr_shape(size), grid.ratio, row.shape[-1], xp.shape[1]
+    if not grid.centres_inside(size):
+        raise PansharpError(f"{grid}: a centre lies outside a {tuple(size)} image")
+    p = F.conv2d(xp[..., mx: mx + r * (w - 1) + k], row, groups=c, stride=(1, r))  # padded row y: pixel row y − k//2
+    return F.conv2d(p[..., my: my + r * (h - 1) + k, :], col, groups=c, stride=(r, 1))
+
+
 def keys_cubic(s: np.ndarray, a: float = -0.5) -> np.ndarray:
     """Keys' cubic convolution kernel at ``s`` (in units of its own grid; ``a = −0.5``, the
     kernel of MATLAB's ``imresize`` and of :meth:`Grid.upsample`'s bicubic), 0 beyond ``|s| = 2``."""
@@ -271,6 +288,12 @@ class Grid:
         if not self.integer:
             raise PansharpError(f"grid phase {self.phase} is fractional: sample it through a_sr_on's shifted kernel")
         return self.sample_centres(x)
+
+    def centres_inside(self, size: tuple[int, int]) -> bool:
+        """Whether the whole part ``r·i + ⌊p⌋`` of every LR centre of an ``(H, W)`` image lies in it."""
+        (my, mx), _ = self.split()
+        (h, w), (H, W) = self.lr_shape(size), size
+        return my >= 0 and mx >= 0 and my + self.ratio * (h - 1) < H and mx + self.ratio * (w - 1) < W
 
     def sample_centres(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, C, H, W)`` → ``(B, C, ceil(H/r), ceil(W/r))``: the pixels at the whole part of

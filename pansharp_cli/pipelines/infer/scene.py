@@ -32,8 +32,8 @@ from ...io.writing import RasterWriter, check_creation_options, check_nodata, ou
 from ...io.pairing import SceneReader, ScenePair, check_ms_has_data
 from ...physics.registration import pair_registered
 from ...tiling.windows import SceneWindow, count_windows, iter_scene_windows, round_up
-from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, read_window, scene_halo,
-                               scene_moments)
+from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, prepare_window, read_raw,
+                               scene_halo, scene_moments)
 
 Progress = Callable[[str, int, int], None]  # (stage, windows done, windows total)
 DEFAULT_WINDOW = 1024
@@ -211,13 +211,15 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         invalid = 0
         tags = output_tags(pair, fuser, mtf, ref, output) | (tags or {})
         with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, ThreadPoolExecutor(1) as io:
-            # One I/O thread reads the next group and writes the last one while this one is fused
-            # (GDAL releases the GIL); it alone touches the datasets, one call at a time. Not two
+            # One I/O thread reads the next group and writes the last one while this one is prepared
+            # and fused here (GDAL releases the GIL); it alone touches the datasets, one call at a
+            # time, and only reads and writes (the reader's block cache spares a second decoding of
+            # the halos and, within its size, of a statistics pass's windows: io/blockcache.py). Not two
             # threads: GDAL's block cache is shared, and a read on one thread while another wrote
             # lost a window's last band about once in 40 fusions (2026-12-24: tests/
             # test_pipelines_infer.py::test_reads_and_writes_never_overlap).
             def read_group(group):
-                return [read_window(reader, sw, pair, fuser) for sw in group]
+                return [read_raw(reader, sw) for sw in group]
 
             def write_group(items):
                 for dn, core in items:
@@ -228,8 +230,9 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
             writing = None
             done = 0
             for k, group in enumerate(groups):
-                ts = ahead.result()
+                raws = ahead.result()
                 ahead = io.submit(read_group, groups[k + 1]) if k + 1 < len(groups) else None
+                ts = [prepare_window(raw, pair, fuser) for raw in raws]  # computing: here, not on the I/O thread
                 fused = fuser.apply(_stack(ts), group[0].inner).numpy()  # the windows' cores
                 items = []
                 for i, (sw, t) in enumerate(zip(group, ts, strict=True)):

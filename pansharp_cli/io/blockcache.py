@@ -1,0 +1,91 @@
+"""A cache of decoded raster blocks, so that overlapping windows decode each block once.
+
+Why: a window with a halo is never aligned to the file's blocks, and GDAL (3.10) decodes a read
+that covers whole blocks straight into the caller's buffer without keeping them: the halo's
+neighbouring blocks are decoded again by the next window, and a second pass over the scene (the
+statistics of the GLP and BDSD methods, then the fusing) decodes the whole scene twice. On a 4096²
+DEFLATE pan read in 1,024-pixel windows with a 28-pixel halo, that is 1.45 s against 0.8 s for the
+file once (benchmarks/vs_gdal.py's scene, 2026-12-24, issue 33).
+
+Convention: the cache's unit is a *chunk*, a whole number of the file's blocks at least
+:data:`MIN_CHUNK` pixels on each side (a striped file's one-row blocks would otherwise make a
+read per row), clipped at the raster's edge; chunks are indexed by ``(row, col)`` of that chunk
+grid. Values are returned as a fresh array, exactly as ``ds.read(indexes, window=...)`` would
+(the same dtype); the cache holds at most ``limit_bytes``, evicting the least recently used chunk.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+from rasterio.windows import Window
+
+from .rasters import read_window
+
+MIN_CHUNK = 256  # pixels: a chunk spans whole blocks and at least this much on each side
+
+
+def chunk_shape(block: tuple[int, int], shape: tuple[int, int]) -> tuple[int, int]:
+    """The chunk ``(h, w)`` for a file of ``block = (bh, bw)`` blocks and raster ``shape``:
+    the least multiple of each block side that is ≥ :data:`MIN_CHUNK`, at most the raster's side."""
+    return tuple(min(max(1, -(-MIN_CHUNK // b)) * b, n) for b, n in zip(block, shape))
+
+
+class BlockCache:
+    """Windowed reads of ``indexes`` of ``ds`` through a least-recently-used cache of chunks.
+
+    ``read(window)`` equals ``ds.read(indexes, window=window)`` for a window inside the raster
+    (others are read directly). Safe to call from several threads (one lock around the cache;
+    the dataset is read under it too, one call at a time).
+    """
+
+    def __init__(self, ds, path: Path, indexes: list[int] | None, limit_bytes: int):
+        self._ds, self._path, self._indexes = ds, path, indexes
+        self._shape = (ds.height, ds.width)
+        self._chunk = chunk_shape(ds.block_shapes[0], self._shape)
+        self._limit = limit_bytes
+        self._chunks: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.decoded = 0  # chunks read from the file (a measure for tests and benchmarks)
+
+    def _get(self, key: tuple[int, int]) -> np.ndarray:
+        a = self._chunks.get(key)
+        if a is not None:
+            self._chunks.move_to_end(key)
+            return a
+        (ch, cw), (h, w) = self._chunk, self._shape
+        r0, c0 = key[0] * ch, key[1] * cw
+        a = read_window(self._ds, Window(c0, r0, min(cw, w - c0), min(ch, h - r0)), self._path, self._indexes)
+        self.decoded += 1
+        if a.nbytes <= self._limit:
+            self._chunks[key] = a
+            self._bytes += a.nbytes
+            while self._bytes > self._limit:
+                _, old = self._chunks.popitem(last=False)
+                self._bytes -= old.nbytes
+        return a
+
+    def read(self, window: Window) -> np.ndarray:
+        """``(bands, h, w)`` values of ``window`` (integer offsets and sizes), as the file holds them."""
+        r0, c0 = int(window.row_off), int(window.col_off)
+        h, w = int(window.height), int(window.width)
+        H, W = self._shape
+        if r0 < 0 or c0 < 0 or r0 + h > H or c0 + w > W or h <= 0 or w <= 0:
+            with self._lock:
+                return read_window(self._ds, window, self._path, self._indexes)
+        ch, cw = self._chunk
+        out = None
+        with self._lock:
+            for i in range(r0 // ch, (r0 + h - 1) // ch + 1):
+                for j in range(c0 // cw, (c0 + w - 1) // cw + 1):
+                    a = self._get((i, j))
+                    if out is None:
+                        out = np.empty((a.shape[0], h, w), a.dtype)
+                    y0, x0 = max(r0, i * ch), max(c0, j * cw)
+                    y1, x1 = min(r0 + h, (i + 1) * ch), min(c0 + w, (j + 1) * cw)
+                    out[:, y0 - r0:y1 - r0, x0 - c0:x1 - c0] = a[:, y0 - i * ch:y1 - i * ch, x0 - j * cw:x1 - j * cw]
+        return out

@@ -1,0 +1,79 @@
+"""Tests of pansharp_cli.io.blockcache: cached windowed reads equal the file's own reads."""
+
+import numpy as np
+import pytest
+import rasterio
+from rasterio.windows import Window
+
+from pansharp_cli.errors import PansharpError
+from pansharp_cli.io.blockcache import MIN_CHUNK, BlockCache, chunk_shape
+
+from conftest import write_tif
+
+
+def _random_windows(rng, h, w, n):
+    for _ in range(n):
+        r0, c0 = int(rng.integers(0, h - 1)), int(rng.integers(0, w - 1))
+        yield Window(c0, r0, int(rng.integers(1, w - c0 + 1)), int(rng.integers(1, h - r0 + 1)))
+
+
+@pytest.mark.parametrize("layout", [dict(tiled=True, blockxsize=64, blockysize=32, compress="deflate"),
+                                    dict(compress="lzw"),  # striped: one-row blocks or a few rows
+                                    dict()])
+def test_reads_equal_the_files_reads_for_any_window_and_bands(tmp_path, layout):
+    rng = np.random.default_rng(3)
+    arr = rng.integers(0, 4096, (3, 300, 517)).astype(np.uint16)
+    path = write_tif(tmp_path / "a.tif", arr, **layout)
+    with rasterio.open(path) as ds:
+        for indexes in (None, [3, 1]):
+            cache = BlockCache(ds, path, indexes, limit_bytes=2**20)
+            for win in _random_windows(rng, 300, 517, 40):
+                got = cache.read(win)
+                assert got.dtype == arr.dtype and np.array_equal(got, ds.read(indexes, window=win)), win
+            got[...] = 0  # a caller's change to what it got never reaches the cache
+            assert np.array_equal(cache.read(Window(0, 0, 517, 300)), ds.read(indexes))
+
+
+def test_overlapping_windows_decode_each_chunk_once_and_the_limit_holds(tmp_path):
+    arr = np.arange(2 * 512 * 512, dtype=np.float32).reshape(2, 512, 512)
+    path = write_tif(tmp_path / "a.tif", arr, tiled=True, blockxsize=128, blockysize=128, compress="deflate")
+    assert chunk_shape((128, 128), (512, 512)) == (MIN_CHUNK, MIN_CHUNK)
+    assert chunk_shape((1, 517), (300, 517)) == (MIN_CHUNK, 517)  # a striped file's chunk spans rows
+    def core_with_halo(r, c):  # a 256² core with a 20-pixel halo, clipped at the raster's edge
+        r0, c0 = max(0, r - 20), max(0, c - 20)
+        return Window(c0, r0, min(512, c + 276) - c0, min(512, r + 276) - r0)
+    halo = [core_with_halo(r, c) for r in (0, 256) for c in (0, 256)]
+    with rasterio.open(path) as ds:
+        chunk_bytes = 2 * MIN_CHUNK * MIN_CHUNK * 4
+        cache = BlockCache(ds, path, None, limit_bytes=4 * chunk_bytes)  # the whole file
+        for _ in range(2):  # two passes, as a statistics pass then the fusing
+            for win in halo:
+                assert np.array_equal(cache.read(win), ds.read(window=win))
+        assert cache.decoded == 4
+        small = BlockCache(ds, path, None, limit_bytes=chunk_bytes)  # one chunk at a time
+        for win in halo:
+            assert np.array_equal(small.read(win), ds.read(window=win))
+        assert small.decoded > 4 and small._bytes <= chunk_bytes
+        none = BlockCache(ds, path, None, limit_bytes=0)  # nothing kept, still right
+        assert np.array_equal(none.read(halo[3]), ds.read(window=halo[3])) and none._bytes == 0
+
+
+def test_a_window_outside_the_raster_is_read_by_the_file_itself(tmp_path):
+    arr = np.ones((1, 64, 64), np.uint16)
+    path = write_tif(tmp_path / "a.tif", arr)
+    with rasterio.open(path) as ds:
+        cache = BlockCache(ds, path, None, limit_bytes=2**20)
+        outside = Window(40, 40, 40, 40)
+        assert np.array_equal(cache.read(outside), ds.read(window=outside))
+        assert cache.decoded == 0
+
+
+def test_a_failed_read_names_the_file(tmp_path):
+    arr = np.random.default_rng(0).integers(0, 4096, (1, 512, 512)).astype(np.uint16)
+    path = write_tif(tmp_path / "a.tif", arr, tiled=True, blockxsize=256, blockysize=256, compress="deflate")
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2: len(data) // 2 + 4096] = b"\xff" * 4096  # a corrupt tile in the middle
+    path.write_bytes(bytes(data))
+    with rasterio.open(path) as ds:
+        with pytest.raises(PansharpError, match=r"a.tif: read failed"):
+            BlockCache(ds, path, None, limit_bytes=2**20).read(Window(0, 0, 512, 512))
