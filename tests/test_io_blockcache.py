@@ -53,9 +53,9 @@ def test_overlapping_windows_decode_each_chunk_once_and_the_limit_holds(tmp_path
         small = BlockCache(ds, path, None, limit_bytes=chunk_bytes)  # one chunk at a time
         for win in halo:
             assert np.array_equal(small.read(win), ds.read(window=win))
-        assert small.decoded > 4 and small._bytes <= chunk_bytes
+        assert small.decoded > 4 and small.cached_bytes <= chunk_bytes
         none = BlockCache(ds, path, None, limit_bytes=0)  # nothing kept, still right
-        assert np.array_equal(none.read(halo[3]), ds.read(window=halo[3])) and none._bytes == 0
+        assert np.array_equal(none.read(halo[3]), ds.read(window=halo[3])) and none.cached_bytes == 0
 
 
 def test_a_window_outside_the_raster_is_read_by_the_file_itself(tmp_path):
@@ -77,3 +77,27 @@ def test_a_failed_read_names_the_file(tmp_path):
     with rasterio.open(path) as ds:
         with pytest.raises(PansharpError, match=r"a.tif: read failed"):
             BlockCache(ds, path, None, limit_bytes=2**20).read(Window(0, 0, 512, 512))
+
+
+def test_a_scene_reader_keeps_only_what_a_scans_halos_read_again(tmp_path):
+    # For windows of `scan_rows` pan rows: a window's rows and two chunks' more per file, at most
+    # READ_CACHE_MB together; the reads are the file's either way.
+    from pansharp_cli.io.pairing import SceneReader, pair_scene
+    from pansharp_cli.io.rasters import READ_CACHE_MB
+
+    from conftest import write_synthetic_scene
+
+    files = write_synthetic_scene(tmp_path / "sn", size=192, seed=4, key="s")
+    pair = pair_scene(files["ms"], files["pan"])
+    with SceneReader(pair, 64) as scan, SceneReader(pair, 10**9) as capped:
+        pan, ms = scan._pan_blocks, scan._ms_blocks
+        assert pan.limit == pan.row_bytes * (64 + 2 * pan.chunk[0])
+        assert ms.limit == ms.row_bytes * (16 + 2 * ms.chunk[0])
+        assert capped._pan_blocks.limit + capped._ms_blocks.limit <= READ_CACHE_MB * 2**20
+        with rasterio.open(files["pan"]) as ds:
+            raw = ds.read()
+        for reader in (scan, capped):
+            a, _ = reader.read_pan(Window(0, 0, 192, 192))
+            b, _ = reader.read_pan(Window(10, 10, 100, 100))
+            assert np.array_equal(a[:, 10:110, 10:110], b)
+            assert np.array_equal(a, pair.pan_radiometry.to_unit(raw))

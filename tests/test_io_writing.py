@@ -61,19 +61,16 @@ def test_deflate_is_written_at_the_fast_level_unless_a_level_is_named(tmp_path):
     assert "zlevel" not in writing.output_profile(512, 512, 1, "uint16", UTM, PAN_T, None, {"COMPRESS": "LZW"})
 
 
-def test_compression_runs_on_the_usable_cpus_and_the_bytes_do_not_depend_on_it(tmp_path):
-    # GDAL compresses a compressed output's blocks on NUM_THREADS threads (issue 33's speed):
-    # the usable CPUs unless named; nothing to do for an uncompressed one.
-    prof = writing.output_profile(512, 512, 2, "uint16", UTM, PAN_T, None)
-    assert prof["num_threads"] == str(writing.usable_cpus()) and writing.usable_cpus() >= 1
-    assert writing.output_profile(512, 512, 2, "uint16", UTM, PAN_T, None, {"NUM_THREADS": "1"})["num_threads"] == "1"
-    assert "num_threads" not in writing.output_profile(512, 512, 2, "uint16", UTM, PAN_T, None, {"COMPRESS": "NONE"})
+def test_threaded_compression_is_asked_for_only_and_the_bytes_do_not_depend_on_it(tmp_path):
+    # No NUM_THREADS by default (it grew the peak RSS with the scene, io/writing.py); named, it
+    # reaches GDAL and the file is the same.
+    assert "num_threads" not in writing.output_profile(512, 512, 2, "uint16", UTM, PAN_T, None)
+    assert writing.output_profile(512, 512, 2, "uint16", UTM, PAN_T, None, {"NUM_THREADS": "4"})["num_threads"] == "4"
     rng = np.random.default_rng(1)
     arr = (rng.random((2, 512, 512)) * 300 + np.arange(512)[None, None, :] * 3).astype(np.uint16)
     for n in ("1", "4"):
         writing.write_array(tmp_path / f"{n}.tif", arr, UTM, PAN_T, creation_options={"NUM_THREADS": n})
-    with rasterio.open(tmp_path / "1.tif") as a, rasterio.open(tmp_path / "4.tif") as b:
-        np.testing.assert_array_equal(a.read(), arr)
+    with rasterio.open(tmp_path / "4.tif") as b:
         np.testing.assert_array_equal(b.read(), arr)
     assert (tmp_path / "1.tif").read_bytes() == (tmp_path / "4.tif").read_bytes()
 

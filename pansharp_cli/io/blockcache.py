@@ -2,16 +2,21 @@
 
 Why: a window with a halo is never aligned to the file's blocks, and GDAL (3.10) decodes a read
 that covers whole blocks straight into the caller's buffer without keeping them: the halo's
-neighbouring blocks are decoded again by the next window, and a second pass over the scene (the
-statistics of the GLP and BDSD methods, then the fusing) decodes the whole scene twice. On a 4096²
-DEFLATE pan read in 1,024-pixel windows with a 28-pixel halo, that is 1.45 s against 0.8 s for the
-file once (benchmarks/vs_gdal.py's scene, 2026-12-24, issue 33).
+neighbouring blocks are decoded again by the next window. On a 4096² DEFLATE pan read in 1,024-pixel
+windows with a 28-pixel halo, that is 1.45 s against 0.8 s for the file once (benchmarks/vs_gdal.py's
+scene, 2026-12-24, issue 33). A scene reader (:class:`io.pairing.SceneReader`) sizes the cache to
+what a row-by-row scan reads again; a statistics pass and the fusing still decode the scene twice.
 
 Convention: the cache's unit is a *chunk*, a whole number of the file's blocks at least
 :data:`MIN_CHUNK` pixels on each side (a striped file's one-row blocks would otherwise make a
 read per row), clipped at the raster's edge; chunks are indexed by ``(row, col)`` of that chunk
 grid. Values are returned as a fresh array, exactly as ``ds.read(indexes, window=...)`` would
-(the same dtype); the cache holds at most ``limit_bytes``, evicting the least recently used chunk.
+(the same dtype); the cache holds at most ``limit`` bytes, evicting the least recently used chunk.
+
+Memory: the chunks live in one pool allocated at the first read (``limit`` bytes, its pages
+touched as they fill), never one array each: chunks kept for long among the windows' short-lived
+arrays fragmented the heap, and the peak RSS of a 1,024-window scan grew with the scene (690 MB at
+4096², 902 at 8192², 1,479 at 16384² with ~80 MB cached; 2026-12-24).
 """
 
 from __future__ import annotations
@@ -39,34 +44,74 @@ class BlockCache:
 
     ``read(window)`` equals ``ds.read(indexes, window=window)`` for a window inside the raster
     (others are read directly). Safe to call from several threads (one lock around the cache;
-    the dataset is read under it too, one call at a time).
+    the dataset is read under it too, one call at a time). ``limit`` (bytes) may be changed
+    before the first read.
     """
 
     def __init__(self, ds, path: Path, indexes: list[int] | None, limit_bytes: int):
         self._ds, self._path, self._indexes = ds, path, indexes
         self._shape = (ds.height, ds.width)
         self._chunk = chunk_shape(ds.block_shapes[0], self._shape)
-        self._limit = limit_bytes
-        self._chunks: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
-        self._bytes = 0
+        self._dtype = np.dtype(ds.dtypes[0])
+        self._bands = len(indexes) if indexes else ds.count
+        self.limit = limit_bytes
+        self._pool: np.ndarray | None = None  # (slots, bands·h·w) of the file's dtype
+        self._free: list[int] = []
+        self._chunks: OrderedDict[tuple[int, int], tuple[int, np.ndarray]] = OrderedDict()
         self._lock = threading.Lock()
         self.decoded = 0  # chunks read from the file (a measure for tests and benchmarks)
 
+    @property
+    def shape(self) -> tuple[int, int]:
+        """The raster's ``(height, width)``."""
+        return self._shape
+
+    @property
+    def chunk(self) -> tuple[int, int]:
+        """The chunk's ``(h, w)`` (:func:`chunk_shape`)."""
+        return self._chunk
+
+    @property
+    def row_bytes(self) -> int:
+        """Decoded bytes of one raster row, every band read."""
+        return self._shape[1] * self._bands * self._dtype.itemsize
+
+    @property
+    def cached_bytes(self) -> int:
+        """Bytes of the chunks held now (at most ``limit``)."""
+        return sum(a.nbytes for _, a in self._chunks.values())
+
+    def _slot_elems(self) -> int:
+        return self._bands * self._chunk[0] * self._chunk[1]
+
     def _get(self, key: tuple[int, int]) -> np.ndarray:
-        a = self._chunks.get(key)
-        if a is not None:
+        hit = self._chunks.get(key)
+        if hit is not None:
             self._chunks.move_to_end(key)
-            return a
+            return hit[1]
         (ch, cw), (h, w) = self._chunk, self._shape
         r0, c0 = key[0] * ch, key[1] * cw
-        a = read_window(self._ds, Window(c0, r0, min(cw, w - c0), min(ch, h - r0)), self._path, self._indexes)
+        win = Window(c0, r0, min(cw, w - c0), min(ch, h - r0))
+        if self._pool is None:
+            slots = self.limit // (self._slot_elems() * self._dtype.itemsize)
+            self._pool = np.empty((slots, self._slot_elems()), self._dtype)
+            self._free = list(range(slots))
+        if not len(self._pool):  # nothing may be kept
+            self.decoded += 1
+            return read_window(self._ds, win, self._path, self._indexes)
+        if not self._free:
+            _, (slot, _) = self._chunks.popitem(last=False)
+            self._free.append(slot)
+        slot = self._free.pop()
+        n = self._bands * int(win.height) * int(win.width)
+        a = self._pool[slot, :n].reshape(self._bands, int(win.height), int(win.width))
+        try:
+            read_window(self._ds, win, self._path, self._indexes, out=a)
+        except BaseException:
+            self._free.append(slot)
+            raise
         self.decoded += 1
-        if a.nbytes <= self._limit:
-            self._chunks[key] = a
-            self._bytes += a.nbytes
-            while self._bytes > self._limit:
-                _, old = self._chunks.popitem(last=False)
-                self._bytes -= old.nbytes
+        self._chunks[key] = (slot, a)
         return a
 
     def read(self, window: Window) -> np.ndarray:

@@ -39,6 +39,7 @@ from ..tiling.windows import iter_blocks
 
 
 RATIO_TOLERANCE = 0.02  # relative deviation of the inferred ratio from an integer
+SCAN_ROWS = 1024 + 2 * 64  # a reader's default scan: windows of 1,024 pan rows and a 64-row halo
 ALIGN_TOLERANCE = 1e-3  # in MS pixels, for "already on the LR grid"
 
 
@@ -408,17 +409,14 @@ class SceneReader:
     LR-grid window; both return ``(array (bands, h, w) float32, valid (h, w) bool)``.
     """
 
-    def __init__(self, pair: ScenePair):
+    def __init__(self, pair: ScenePair, scan_rows: int = SCAN_ROWS):
         self.pair = pair
         self._pan = open_raster(pair.pan_path)
         self._ms = open_ms(pair)
         self._vrt = None
         bands = list(pair.ms_bands) if pair.ms_bands else None
-        pan_bytes = self._pan.width * self._pan.height * np.dtype(self._pan.dtypes[0]).itemsize
-        ms_bytes = self._ms.width * self._ms.height * len(bands or self._ms.indexes) * np.dtype(self._ms.dtypes[0]).itemsize
-        share = pan_bytes / max(1, pan_bytes + ms_bytes)  # the read cache split by the files' decoded sizes
-        self._pan_blocks = BlockCache(self._pan, pair.pan_path, None, int(READ_CACHE_MB * 2**20 * share))
-        self._ms_blocks = BlockCache(self._ms, pair.ms_path, bands, int(READ_CACHE_MB * 2**20 * (1 - share)))
+        self._pan_blocks = BlockCache(self._pan, pair.pan_path, None, 0)
+        self._ms_blocks = BlockCache(self._ms, pair.ms_path, bands, 0)
         if pair.ms_offset is None:
             h, w = pair.lr_shape
             placed = {}  # an MS placed by its phase: its grid and the LR grid on the pan's (or on pixel units)
@@ -431,6 +429,18 @@ class SceneReader:
             self._vrt = WarpedVRT(self._ms, crs=pair.crs, transform=lr_t, width=w, height=h,
                                   resampling=Resampling.cubic, dtype="float32",
                                   src_nodata=self._ms.nodata, nodata=np.nan, **placed)
+        self._size_caches(scan_rows)
+
+    def _size_caches(self, scan_rows: int) -> None:
+        """The read caches' limits: what a row-by-row scan of windows of ``scan_rows`` pan rows
+        (their halo included) reads again, the rows of one window and two chunks' more in each
+        file (the next row's halos then find theirs), at most :data:`READ_CACHE_MB` together
+        (split by the files' decoded sizes)."""
+        sizes = [c.row_bytes * c.shape[0] for c in (self._pan_blocks, self._ms_blocks)]
+        budget = READ_CACHE_MB * 2**20
+        for cache, size, rows in zip((self._pan_blocks, self._ms_blocks), sizes,
+                                     (scan_rows, -(-scan_rows // self.pair.ratio))):
+            cache.limit = min(int(budget * size / max(1, sum(sizes))), cache.row_bytes * (rows + 2 * cache.chunk[0]))
 
     def __enter__(self) -> SceneReader:
         return self

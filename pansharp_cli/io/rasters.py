@@ -37,7 +37,7 @@ from ..errors import PansharpError, UsageError, first_line
 
 TAG_PREFIX = "PANSHARP_"
 GDAL_CACHE_MB = 128  # GDAL's block cache while fusing (its default, 5 % of RAM, grows with the scene)
-READ_CACHE_MB = 256  # a scene reader's own cache of decoded blocks (io/blockcache.py), pan and MS together
+READ_CACHE_MB = 256  # at most, a scene reader's own cache of decoded blocks (io/blockcache.py), pan and MS
 
 
 def bounded_gdal_cache() -> rasterio.Env:
@@ -70,10 +70,11 @@ def open_raster(path: Path | str) -> rasterio.io.DatasetReader:
 
 
 def read_window(ds, window: Window | None = None, path: Path | None = None,
-                indexes: list[int] | None = None) -> np.ndarray:
-    """``ds.read(indexes, window=...)`` with read failures (truncated files...) as :class:`PansharpError`."""
+                indexes: list[int] | None = None, out: np.ndarray | None = None) -> np.ndarray:
+    """``ds.read(indexes, window=..., out=...)`` with read failures (truncated files...) as
+    :class:`PansharpError` (``out``: an array of the window's shape and the file's dtype to read into)."""
     try:
-        return ds.read(indexes, window=window)
+        return ds.read(indexes, window=window, out=out)
     except (RasterioError, RasterioIOError) as e:
         raise PansharpError(f"{path or ds.name}: read failed ({first_line(e)})") from None
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import os
 import re
 import warnings
 from pathlib import Path
@@ -30,13 +29,9 @@ DEFAULT_CREATION_OPTIONS = {"TILED": "YES", "BLOCKXSIZE": "256", "BLOCKYSIZE": "
 # (one thread, 2026-12-20, AMD EPYC AVX2): a tenth of `infer`'s time on 2 cores for 2.4 % more bytes.
 DEFLATE_LEVEL = "1"
 
-
-def usable_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask where the OS has one, else all)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # macOS, Windows
-        return max(1, os.cpu_count() or 1)
+# No NUM_THREADS by default: GDAL's threaded compression gained nothing on 2 cores already busy
+# fusing (8192² interp 13.8 s with it, 13.9 s without) and grew the peak RSS with the scene
+# (1.79 GB against 1.01 GB; 2026-12-24, AMD EPYC); `--co NUM_THREADS=N` still asks for it.
 
 
 def parse_creation_options(items: list[str] | None) -> dict[str, str]:
@@ -119,9 +114,7 @@ def check_creation_options(options: dict[str, str], driver: str = "GTiff", dtype
 def output_profile(width: int, height: int, count: int, dtype: str, crs, transform: Affine | None,
                    nodata: float | None, creation_options: dict[str, str] | None = None) -> dict:
     """A fresh GTiff profile (no input block sizes carried over) plus defaults and ``--co``;
-    DEFLATE at level :data:`DEFLATE_LEVEL` unless ``--co ZLEVEL=…`` names one; a compressed
-    output is compressed on :func:`usable_cpus` threads unless ``--co NUM_THREADS=…`` says
-    otherwise (the written bytes do not depend on it); several bands are
+    DEFLATE at level :data:`DEFLATE_LEVEL` unless ``--co ZLEVEL=…`` names one; several bands are
     ``PHOTOMETRIC=MINISBLACK`` (bands, not colours: GDAL would tag 4 Byte bands RGBA)."""
     prof: dict = {"driver": "GTiff", "width": width, "height": height, "count": count, "dtype": dtype}
     if transform is not None:
@@ -139,8 +132,6 @@ def output_profile(width: int, height: int, count: int, dtype: str, crs, transfo
     co.update(creation_options or {})
     if co.get("COMPRESS", "").upper() == "DEFLATE":
         co.setdefault("ZLEVEL", DEFLATE_LEVEL)
-    if co.get("COMPRESS", "NONE").upper() != "NONE":  # GDAL compresses blocks on this many threads
-        co.setdefault("NUM_THREADS", str(usable_cpus()))  # (the bytes do not depend on it)
     prof.update({k.lower(): v for k, v in co.items()})
     return prof
 

@@ -288,25 +288,12 @@ def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
     return fuser.halo(pair.ratio) + (pair.ratio if any(pair.lr_phase) else 0)
 
 
-RawWindow = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # (ms, ms_valid, pan, pan_valid) as read
-
-
-def read_raw(reader: SceneReader, sw: SceneWindow) -> RawWindow:
-    """One window of the scene (its halo included) as read: :func:`prepare_window`'s input. The
-    reading half, for an I/O thread (the preparing half computes, and belongs beside the method)."""
-    pan, pan_valid = reader.read_pan(sw.read)
-    ms, ms_valid = reader.read_ms(sw.read_lr)
-    return ms, ms_valid, pan, pan_valid
-
-
-def prepare_window(raw: RawWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
-    """A window :func:`read_raw` read, as ``fuser``'s inputs (:func:`prepare_tensors`)."""
-    return prepare_tensors(*raw, pair.grid, fuser.opts, fuser.support(pair.ratio), getattr(fuser, "mtf", None))
-
-
 def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
     """One window of the scene (its halo included) as ``fuser``'s inputs."""
-    return prepare_window(read_raw(reader, sw), pair, fuser)
+    pan, pan_valid = reader.read_pan(sw.read)
+    ms, ms_valid = reader.read_ms(sw.read_lr)
+    return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
+                           getattr(fuser, "mtf", None))
 
 
 def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, wins: list[SceneWindow],
@@ -315,12 +302,12 @@ def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, 
     after each window). Raises :class:`PansharpError` when no pixel of the pan over the MS is
     valid."""
     m = Moments(pair.bands)
-    with ThreadPoolExecutor(1) as io:  # reads the next window while this one is prepared and summed
-        ahead = io.submit(read_raw, reader, wins[0]) if wins else None
+    with ThreadPoolExecutor(1) as io:  # reads the next window while this one is summed
+        ahead = io.submit(read_window, reader, wins[0], pair, fuser) if wins else None
         for k, sw in enumerate(wins, 1):
-            raw = ahead.result()
-            ahead = io.submit(read_raw, reader, wins[k]) if k < len(wins) else None
-            accumulate(m, prepare_window(raw, pair, fuser), mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
+            t = ahead.result()
+            ahead = io.submit(read_window, reader, wins[k], pair, fuser) if k < len(wins) else None
+            accumulate(m, t, mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
             if progress:
                 progress(k, len(wins))
     if m.n < 2:

@@ -4,7 +4,8 @@ Memory is bounded by the window size, not the scene: each window is read from di
 halo wide enough for every operator (a fuser's :meth:`halo`), fused, cropped to its core and
 written. Methods that need scene statistics make a first streaming pass
 (:class:`classical.Moments`) before the writing pass, so the result does not depend on the
-window size (tested). A fuser (:mod:`methods.fusers`) is a classical method or a trained
+window size (tested); the reader keeps the decoded rows that the next row of windows' halos
+reads again (:mod:`io.blockcache`), not the scene. A fuser (:mod:`methods.fusers`) is a classical method or a trained
 network; both take the same path.
 """
 
@@ -32,8 +33,8 @@ from ...io.writing import RasterWriter, check_creation_options, check_nodata, ou
 from ...io.pairing import SceneReader, ScenePair, check_ms_has_data
 from ...physics.registration import pair_registered
 from ...tiling.windows import SceneWindow, count_windows, iter_scene_windows, round_up
-from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, prepare_window, read_raw,
-                               scene_halo, scene_moments)
+from ...methods.fusers import (ClassicalFuser, Fuser, MakeFuser, ModelFuser, WindowTensors, read_window, scene_halo,
+                               scene_moments)
 
 Progress = Callable[[str, int, int], None]  # (stage, windows done, windows total)
 DEFAULT_WINDOW = 1024
@@ -195,7 +196,11 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     out_nodata, nodata_note = output_nodata(nodata, ms_rad, pair.pan_radiometry, pair.pan_path)
     if out_nodata is None and np.issubdtype(np.dtype(ms_rad.dtype), np.floating):
         out_nodata = float("nan")  # a float output marks pixels without valid input as NaN, tagged nodata
-    with bounded_gdal_cache(), SceneReader(pair) as reader:
+    # The reader keeps what the halos of a row-by-row scan read again, not the scene for the
+    # statistics pass's second reading: keeping all of an 8192² scene (167 MB) saved 1.7 s of
+    # mtf-glp-hpm's 19.1 but raised its peak RSS from 1.17 to 1.89 GB, and past the cache's limit
+    # (16384²) an LRU keeps nothing a second pass reuses (2026-12-24).
+    with bounded_gdal_cache(), SceneReader(pair, window + 2 * scene_halo(fuser, pair)) as reader:
         check_ms_has_data(reader, pair)
         m = None
         if fuser.needs_stats:
@@ -211,15 +216,17 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         invalid = 0
         tags = output_tags(pair, fuser, mtf, ref, output) | (tags or {})
         with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, ThreadPoolExecutor(1) as io:
-            # One I/O thread reads the next group and writes the last one while this one is prepared
-            # and fused here (GDAL releases the GIL); it alone touches the datasets, one call at a
-            # time, and only reads and writes (the reader's block cache spares a second decoding of
-            # the halos and, within its size, of a statistics pass's windows: io/blockcache.py). Not two
+            # One I/O thread reads (and prepares) the next group and writes the last one while this
+            # one is fused (GDAL releases the GIL); it alone touches the datasets, one call at a time
+            # (the reader's block cache spares a second decoding of the halos and, within its size,
+            # of a statistics pass's windows: io/blockcache.py). Preparing here instead grew the peak
+            # RSS with the scene (16384² interp: 0.97 → 1.94 GB over the run, against a flat 0.85–0.92
+            # GB; the allocator's, not Python's: tracemalloc stayed at 0.2 GB; 2026-12-24). Not two
             # threads: GDAL's block cache is shared, and a read on one thread while another wrote
             # lost a window's last band about once in 40 fusions (2026-12-24: tests/
             # test_pipelines_infer.py::test_reads_and_writes_never_overlap).
             def read_group(group):
-                return [read_raw(reader, sw) for sw in group]
+                return [read_window(reader, sw, pair, fuser) for sw in group]
 
             def write_group(items):
                 for dn, core in items:
@@ -230,9 +237,8 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
             writing = None
             done = 0
             for k, group in enumerate(groups):
-                raws = ahead.result()
+                ts = ahead.result()
                 ahead = io.submit(read_group, groups[k + 1]) if k + 1 < len(groups) else None
-                ts = [prepare_window(raw, pair, fuser) for raw in raws]  # computing: here, not on the I/O thread
                 fused = fuser.apply(_stack(ts), group[0].inner).numpy()  # the windows' cores
                 items = []
                 for i, (sw, t) in enumerate(zip(group, ts, strict=True)):
