@@ -13,10 +13,10 @@ read per row), clipped at the raster's edge; chunks are indexed by ``(row, col)`
 grid. Values are returned as a fresh array, exactly as ``ds.read(indexes, window=...)`` would
 (the same dtype); the cache holds at most ``limit`` bytes, evicting the least recently used chunk.
 
-Memory: the chunks live in one pool allocated at the first read (``limit`` bytes, its pages
-touched as they fill), never one array each: chunks kept for long among the windows' short-lived
-arrays fragmented the heap, and the peak RSS of a 1,024-window scan grew with the scene (690 MB at
-4096², 902 at 8192², 1,479 at 16384² with ~80 MB cached; 2026-12-24).
+Memory: the cache holds the rows a scan's halos read again, not the scene (its reader sizes it);
+the peak RSS of a scan then stays about flat with the scene (interp 0.71–0.73 GB at 8192²,
+0.76–0.88 GB at 16384²; 2026-12-24). A pool of preallocated chunks measured the same, within the
+run-to-run spread, and was dropped as needless.
 """
 
 from __future__ import annotations
@@ -54,10 +54,9 @@ class BlockCache:
         self._chunk = chunk_shape(ds.block_shapes[0], self._shape)
         self._dtype = np.dtype(ds.dtypes[0])
         self._bands = len(indexes) if indexes else ds.count
-        self.limit = limit_bytes
-        self._pool: np.ndarray | None = None  # (slots, bands·h·w) of the file's dtype
-        self._free: list[int] = []
-        self._chunks: OrderedDict[tuple[int, int], tuple[int, np.ndarray]] = OrderedDict()
+        self.limit = limit_bytes  # may be changed before the first read
+        self._chunks: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._bytes = 0
         self._lock = threading.Lock()
         self.decoded = 0  # chunks read from the file (a measure for tests and benchmarks)
 
@@ -79,39 +78,23 @@ class BlockCache:
     @property
     def cached_bytes(self) -> int:
         """Bytes of the chunks held now (at most ``limit``)."""
-        return sum(a.nbytes for _, a in self._chunks.values())
-
-    def _slot_elems(self) -> int:
-        return self._bands * self._chunk[0] * self._chunk[1]
+        return self._bytes
 
     def _get(self, key: tuple[int, int]) -> np.ndarray:
-        hit = self._chunks.get(key)
-        if hit is not None:
+        a = self._chunks.get(key)
+        if a is not None:
             self._chunks.move_to_end(key)
-            return hit[1]
+            return a
         (ch, cw), (h, w) = self._chunk, self._shape
         r0, c0 = key[0] * ch, key[1] * cw
-        win = Window(c0, r0, min(cw, w - c0), min(ch, h - r0))
-        if self._pool is None:
-            slots = self.limit // (self._slot_elems() * self._dtype.itemsize)
-            self._pool = np.empty((slots, self._slot_elems()), self._dtype)
-            self._free = list(range(slots))
-        if not len(self._pool):  # nothing may be kept
-            self.decoded += 1
-            return read_window(self._ds, win, self._path, self._indexes)
-        if not self._free:
-            _, (slot, _) = self._chunks.popitem(last=False)
-            self._free.append(slot)
-        slot = self._free.pop()
-        n = self._bands * int(win.height) * int(win.width)
-        a = self._pool[slot, :n].reshape(self._bands, int(win.height), int(win.width))
-        try:
-            read_window(self._ds, win, self._path, self._indexes, out=a)
-        except BaseException:
-            self._free.append(slot)
-            raise
+        a = read_window(self._ds, Window(c0, r0, min(cw, w - c0), min(ch, h - r0)), self._path, self._indexes)
         self.decoded += 1
-        self._chunks[key] = (slot, a)
+        if a.nbytes <= self.limit:
+            self._chunks[key] = a
+            self._bytes += a.nbytes
+            while self._bytes > self.limit:
+                _, old = self._chunks.popitem(last=False)
+                self._bytes -= old.nbytes
         return a
 
     def read(self, window: Window) -> np.ndarray:

@@ -70,11 +70,10 @@ def open_raster(path: Path | str) -> rasterio.io.DatasetReader:
 
 
 def read_window(ds, window: Window | None = None, path: Path | None = None,
-                indexes: list[int] | None = None, out: np.ndarray | None = None) -> np.ndarray:
-    """``ds.read(indexes, window=..., out=...)`` with read failures (truncated files...) as
-    :class:`PansharpError` (``out``: an array of the window's shape and the file's dtype to read into)."""
+                indexes: list[int] | None = None) -> np.ndarray:
+    """``ds.read(indexes, window=...)`` with read failures (truncated files...) as :class:`PansharpError`."""
     try:
-        return ds.read(indexes, window=window, out=out)
+        return ds.read(indexes, window=window)
     except (RasterioError, RasterioIOError) as e:
         raise PansharpError(f"{path or ds.name}: read failed ({first_line(e)})") from None
 

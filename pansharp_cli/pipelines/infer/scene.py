@@ -5,8 +5,8 @@ halo wide enough for every operator (a fuser's :meth:`halo`), fused, cropped to 
 written. Methods that need scene statistics make a first streaming pass
 (:class:`classical.Moments`) before the writing pass, so the result does not depend on the
 window size (tested); the reader keeps the decoded rows that the next row of windows' halos
-reads again (:mod:`io.blockcache`), not the scene. A fuser (:mod:`methods.fusers`) is a classical method or a trained
-network; both take the same path.
+reads again (:mod:`io.blockcache`), not the scene. A fuser (:mod:`methods.fusers`) is a
+classical method or a trained network; both take the same path.
 """
 
 from __future__ import annotations
@@ -218,11 +218,10 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
         with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, ThreadPoolExecutor(1) as io:
             # One I/O thread reads (and prepares) the next group and writes the last one while this
             # one is fused (GDAL releases the GIL); it alone touches the datasets, one call at a time
-            # (the reader's block cache spares a second decoding of the halos and, within its size,
-            # of a statistics pass's windows: io/blockcache.py). Preparing here instead grew the peak
-            # RSS with the scene (16384² interp: 0.97 → 1.94 GB over the run, against a flat 0.85–0.92
-            # GB; the allocator's, not Python's: tracemalloc stayed at 0.2 GB; 2026-12-24). Not two
-            # threads: GDAL's block cache is shared, and a read on one thread while another wrote
+            # (the reader's block cache spares a second decoding of the halos: io/blockcache.py).
+            # Preparing on the main thread instead grew the peak RSS with the scene (16384² interp:
+            # 0.97 → 1.94 GB over the run, against a flat 0.85–0.92 GB; the allocator's, not
+            # Python's: tracemalloc stayed at 0.2 GB; 2026-12-24). Not two threads: GDAL's block cache is shared, and a read on one thread while another wrote
             # lost a window's last band about once in 40 fusions (2026-12-24: tests/
             # test_pipelines_infer.py::test_reads_and_writes_never_overlap).
             def read_group(group):
