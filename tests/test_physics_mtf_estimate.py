@@ -57,6 +57,19 @@ def test_invalid_pixels_and_several_windows_give_the_same_blur():
     assert est.windows == 2 and abs(est.sigma / sigma - 1) < 0.10, (est.sigma, sigma)
 
 
+def test_a_flat_scene_with_rounding_left_in_its_blur_falls_back_every_time():
+    # A constant's blur in float32 is not exactly constant (its rounding depends on the buffer's
+    # alignment): the fit once took that noise for detail and failed ("All-NaN slice") about half
+    # the time. A pan of 0.4 and the next float32 up, in a checkerboard: the same, on purpose.
+    up = float(np.nextafter(np.float32(0.4), np.float32(1)))
+    pan = torch.full((1, 128, 128), 0.4)
+    pan[:, ::2, ::2] = up
+    pan[:, 1::2, 1::2] = up
+    for _ in range(5):
+        est = mtf_estimate.estimate([_window(torch.full((4, 32, 32), 0.3), pan.clone())], 4)
+        assert est.fallback is not None and "no spatial detail" in est.fallback, est
+
+
 def test_a_scene_without_detail_or_too_small_falls_back_to_the_generic_gains():
     flat = mtf_estimate.estimate([_window(torch.full((4, 32, 32), 0.3), torch.full((1, 128, 128), 0.4))], 4)
     assert flat.fallback is not None and (flat.ms_gain, flat.pan_gain) == (0.3, 0.15)

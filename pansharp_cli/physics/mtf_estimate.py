@@ -59,6 +59,11 @@ WINDOW, MAX_WINDOWS = SAMPLE_SIDE, SAMPLE_COUNT  # pan pixels; windows read
 MIN_SAMPLES = 256  # valid LR pixels needed
 PHASE_STEP = 0.25  # pan pixels: the phases searched first, in [−1, r); then a sixteenth around the best
 RESIDUAL_MAX = 0.2  # above it the pair is not this model (misregistered, or a pan its bands do not make)
+# A degraded pan whose variance about its mean is below this fraction of its mean square has no
+# detail to fit: what is left is float32 rounding of a constant's blur (~1e-14 of it), and a residual
+# over it is noise (a flat scene then failed the fit half the time instead of falling back; real
+# scenes' variance is above 1e-8 of it: one DN in 4,095).
+FLAT_VARIANCE = 1e-12
 GENERIC_MS_GAIN, GENERIC_PAN_GAIN = 0.3, 0.15  # the toolboxes' defaults for an unknown sensor
 BAND_HIGHPASS = 0.5  # LR px²: variance of the Gaussian low-pass removed from both sides of a band's fit
 BAND_RANGE, BAND_COARSE = (0.5, 2.0), 25  # a band's σ searched: × the common σ; grid points
@@ -144,13 +149,14 @@ class _Sums:
         self.n = 0
 
     def residuals(self) -> np.ndarray:
-        """Relative residual per candidate: RSS / total sum of squares about the mean."""
+        """Relative residual per candidate: RSS / total sum of squares about the mean (NaN where
+        that sum is not above :data:`FLAT_VARIANCE` of the sum of squares: no detail)."""
         out = []
         for k in range(len(self.sigmas)):
             beta = torch.linalg.lstsq(self.xtx[k], self.xty[k].unsqueeze(-1)).solution.squeeze(-1)
             rss = float(self.yy[k] - self.xty[k] @ beta)
             tss = float(self.yy[k] - self.y[k] ** 2 / self.n)
-            out.append(max(rss, 0.0) / tss if tss > 0 else math.nan)
+            out.append(max(rss, 0.0) / tss if tss > FLAT_VARIANCE * float(self.yy[k]) else math.nan)
         return np.array(out)
 
 
