@@ -80,3 +80,47 @@ def test_detail_injecting_methods_beat_interpolation_on_a_simulated_scene():
             base, base_psnr = e, p
         else:
             assert e < 0.9 * base and p > base_psnr + 1.0, (method, e, base, p, base_psnr)
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_close(u, v) for u, v in zip(a, b))
+    if isinstance(a, float):
+        return abs(a - b) <= 1e-9 * max(abs(a), abs(b), 1e-12)
+    return a == b
+
+
+def test_each_method_fits_the_same_on_only_its_own_moments_and_a_statistic_never_summed_raises():
+    # A method's moment groups (ClassicalOptions.moments) must hold every statistic its fit reads:
+    # fitted on those alone it gives what it gives on all of them; reading another group raises.
+    import numpy as np
+    import pytest
+
+    from pansharp_cli.errors import PansharpError
+    from pansharp_cli.methods import fusers
+
+    x, ms, pan, mtf = _scene(96)
+    ms_np, pan_np = ms[0].float().numpy(), pan[0].float().numpy()
+    ok_lr, ok = np.ones(ms_np.shape[1:], bool), np.ones(pan_np.shape[1:], bool)
+    every = [ClassicalOptions(method=m) for m in ("gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc")]
+    every += [ClassicalOptions(method="hcs", hcs_mode="naive"), ClassicalOptions(method="brovey", srf="regress")]
+    whole = (slice(None), slice(None))
+    for opts in every:
+        t = fusers.prepare_tensors(ms_np, ok_lr, pan_np, ok, 4, opts, mtf=mtf)
+        fits = []
+        for needs in (classical.MOMENT_GROUPS, opts.moments):
+            m = Moments(ms_np.shape[0], needs)
+            fusers.accumulate(m, t, mtf, 4, whole, whole, opts)
+            fits.append(classical.describe_params(classical.fit(opts, m, ms_np.shape[0])))
+        assert _close(fits[0], fits[1]), (opts.method, fits)  # float64 sums: equal but for their last bits
+        assert opts.moments < classical.MOMENT_GROUPS, opts.method  # each sums less than all
+    m = Moments(4, frozenset({"lr"}))
+    fusers.accumulate(m, fusers.prepare_tensors(ms_np, ok_lr, pan_np, ok, 4, every[0], mtf=mtf, upsample_ms=False),
+                      mtf, 4, whole, whole, every[0])
+    with pytest.raises(PansharpError, match="without ms"):
+        m.ms_mean()
+    assert m.n == pan_np.shape[1] * pan_np.shape[2]  # the valid count is kept in every case
+    with pytest.raises(ValueError, match="unknown moment groups"):
+        Moments(4, frozenset({"lr", "colour"}))

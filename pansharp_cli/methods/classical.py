@@ -35,6 +35,14 @@ from ..errors import PansharpError, UsageError, check_shape
 
 EPS = 1e-6
 GLP_METHODS = ("mtf-glp-hpm", "mtf-glp-fs")
+# The groups of scene sums :class:`Moments` can hold, and those each method fits on: "ms" the mean
+# and Gram of ``ms_up``, "pan" the pan's first two moments, "i2" those of ``I² = Σ ms_up²``, "p4"
+# ``Σ P⁴``, "ps2" those of the smoothed pan's square, "low" the low-pass pan's first two moments,
+# "fs" its and the MS's products with the pan, "lr" the LR normal equations, "bdsd" BDSD-PC's.
+MOMENT_GROUPS = frozenset({"ms", "pan", "i2", "p4", "ps2", "low", "fs", "lr", "bdsd"})
+METHOD_MOMENTS = {"brovey": frozenset({"lr"}), "gs": frozenset({"lr", "ms", "pan"}),
+                  "mtf-glp-hpm": frozenset({"ms", "pan", "low"}), "mtf-glp-fs": frozenset({"ms", "pan", "low", "fs"}),
+                  "bdsd-pc": frozenset({"bdsd"})}
 
 
 @dataclass(frozen=True)
@@ -74,6 +82,15 @@ class ClassicalOptions:
         return self.method in ("gs", "hcs", "bdsd-pc", *GLP_METHODS) or (self.method == "brovey" and self.srf == "regress")
 
     @property
+    def moments(self) -> frozenset:
+        """The :data:`MOMENT_GROUPS` this method fits on (empty for the local ones)."""
+        if not self.needs_stats:
+            return frozenset()
+        if self.method == "hcs":
+            return frozenset({"i2", "ps2"} if self.hcs_mode == "smart" else {"i2", "pan", "p4"})
+        return METHOD_MOMENTS[self.method]
+
+    @property
     def needs_pan_low(self) -> bool:
         """True for the GLP methods: each band's low-pass pan (:func:`glp.pan_lowpass`)."""
         return self.method in GLP_METHODS
@@ -104,10 +121,14 @@ class Moments:
     """Float64 sums over valid pixels of one scene, accumulated window by window.
 
     HR (pan grid): moments of ``ms_up`` and ``pan``, of ``I² = Σ ms_up²`` and of ``P²`` and
-    ``PS²`` (HCS). LR: the normal equations of ``pan_lr ≈ [ms_lr, 1] · β``.
+    ``PS²`` (HCS). LR: the normal equations of ``pan_lr ≈ [ms_lr, 1] · β``. Only the groups in
+    ``needs`` (:data:`MOMENT_GROUPS`; a method's are :attr:`ClassicalOptions.moments`) are summed:
+    a statistic of another group raises :class:`PansharpError` rather than read zeros. The count
+    ``n`` of valid HR pixels is always kept.
     """
 
     bands: int
+    needs: frozenset = MOMENT_GROUPS
     n: float = 0.0
     s_ms: torch.Tensor = field(default=None)
     s_msms: torch.Tensor = field(default=None)
@@ -142,43 +163,59 @@ class Moments:
         for name in ("s_l", "s_ll", "s_lp", "s_mp"):
             if getattr(self, name) is None:
                 setattr(self, name, z(c))
+        unknown = set(self.needs) - MOMENT_GROUPS
+        if unknown:
+            raise ValueError(f"unknown moment groups {sorted(unknown)}")
 
-    def add(self, ms_up: torch.Tensor, pan: torch.Tensor, valid: torch.Tensor,
+    @property
+    def needs_ms_up(self) -> bool:
+        """Whether :meth:`add` reads ``ms_up`` (a statistics pass may skip interpolating the MS otherwise)."""
+        return bool(self.needs & {"ms", "i2", "fs"})
+
+    def add(self, ms_up: torch.Tensor | None, pan: torch.Tensor, valid: torch.Tensor,
             ms_lr: torch.Tensor | None = None, pan_lr: torch.Tensor | None = None,
             valid_lr: torch.Tensor | None = None, pan_smooth: torch.Tensor | None = None,
             pan_low: torch.Tensor | None = None) -> None:
-        """Add one window's core pixels. HR tensors ``(C|1, H, W)``, LR ``(C|1, h, w)``, masks ``(H, W)``.
+        """Add one window's core pixels to the groups in ``needs``. HR tensors ``(C|1, H, W)``, LR
+        ``(C|1, h, w)``, masks ``(H, W)``; ``ms_up`` may be None when :attr:`needs_ms_up` is False.
         A ``pan_low`` whose bands are one low-pass (an expanded view, stride 0) is summed once."""
+        need = self.needs
         m = valid.reshape(-1)
         full = bool(m.all())
+        count = float(m.numel()) if full else float(m.sum())
 
         def pick(t: torch.Tensor) -> torch.Tensor:  # (rows, N) float64 of the valid pixels, one copy when all are
             return t.double().reshape(t.shape[0], -1) if full else t.reshape(t.shape[0], -1)[:, m].double()
 
-        x = pick(ms_up)
-        p = pick(pan)[0]
-        self.n += float(m.sum())
-        self.s_ms += x.sum(1)
-        self.s_msms += x @ x.T
-        self.s_p += float(p.sum())
-        self.s_pp += float((p * p).sum())
-        i2 = (x * x).sum(0)
-        self.s_i2 += float(i2.sum())
-        self.s_i4 += float((i2 * i2).sum())
-        self.s_p4 += float((p**4).sum())
-        if pan_smooth is not None:
+        self.n += count
+        x = pick(ms_up) if self.needs_ms_up else None
+        p = pick(pan)[0] if need & {"pan", "p4", "fs"} else None
+        if "ms" in need:
+            self.s_ms += x.sum(1)
+            self.s_msms += x @ x.T
+        if "pan" in need:
+            self.s_p += float(p.sum())
+            self.s_pp += float((p * p).sum())
+        if "i2" in need:
+            i2 = (x * x).sum(0)
+            self.s_i2 += float(i2.sum())
+            self.s_i4 += float((i2 * i2).sum())
+        if "p4" in need:
+            self.s_p4 += float((p**4).sum())
+        if "ps2" in need and pan_smooth is not None:
             ps2 = pick(pan_smooth)[0] ** 2
             self.s_ps2 += float(ps2.sum())
             self.s_ps4 += float((ps2 * ps2).sum())
-        if pan_low is not None:
+        if need & {"low", "fs"} and pan_low is not None:
             shared = pan_low.shape[0] > 1 and pan_low.stride(0) == 0
             lo = pick(pan_low[:1] if shared else pan_low)
-            self.n_low += float(m.sum())
+            self.n_low += count
             self.s_l += lo.sum(1)  # a shared low-pass's (1,) sums broadcast to every band
             self.s_ll += (lo * lo).sum(1)
-            self.s_lp += lo @ p
-            self.s_mp += x @ p
-        if ms_lr is not None:
+            if "fs" in need:
+                self.s_lp += lo @ p
+                self.s_mp += x @ p
+        if "lr" in need and ms_lr is not None:
             ml = valid_lr.reshape(-1)
             xtx, xty = spectral.srf_sums(ms_lr.reshape(self.bands, -1)[:, ml], pan_lr.reshape(-1)[ml])
             self.n_lr += float(ml.sum())
@@ -186,12 +223,15 @@ class Moments:
             self.xty += xty
 
     # derived statistics ---------------------------------------------------------------
-    def _need(self) -> None:
+    def _need(self, *groups: str) -> None:
+        missing = [g for g in groups if g not in self.needs]
+        if missing:
+            raise PansharpError(f"the scene moments were summed without {', '.join(missing)} (needs={sorted(self.needs)})")
         if self.n < 2:
             raise PansharpError("too few valid pixels to estimate the scene statistics")
 
     def ms_mean(self) -> torch.Tensor:
-        self._need()
+        self._need("ms")
         return self.s_ms / self.n
 
     def ms_cov(self) -> torch.Tensor:
@@ -199,7 +239,7 @@ class Moments:
         return self.s_msms / self.n - torch.outer(mu, mu)
 
     def pan_mean_std(self) -> tuple[float, float]:
-        self._need()
+        self._need("pan")
         mu = self.s_p / self.n
         return mu, math.sqrt(max(self.s_pp / self.n - mu * mu, 0.0))
 
@@ -209,15 +249,15 @@ class Moments:
         return mu, math.sqrt(max(s2 / n - mu * mu, 0.0))
 
     def i2_mean_std(self) -> tuple[float, float]:
-        self._need()
+        self._need("i2")
         return self._mean_std(self.s_i2, self.s_i4, self.n)
 
     def p2_mean_std(self) -> tuple[float, float]:
-        self._need()
+        self._need("pan", "p4")
         return self._mean_std(self.s_pp, self.s_p4, self.n)
 
     def ps2_mean_std(self) -> tuple[float, float]:
-        self._need()
+        self._need("ps2")
         return self._mean_std(self.s_ps2, self.s_ps4, self.n)
 
     def add_bdsd(self, design: torch.Tensor, target: torch.Tensor) -> None:
@@ -230,6 +270,7 @@ class Moments:
 
     def pan_low_mean_var(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and variance of each band's low-pass pan ``P_L,c`` (``(C,)`` each)."""
+        self._need("low")
         if self.n_low < 2:
             raise PansharpError("too few valid pixels to estimate the scene statistics")
         mu = self.s_l / self.n_low
@@ -237,6 +278,7 @@ class Moments:
 
     def pan_covariances(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(cov(M̃_c, P), cov(P_L,c, P))`` per band, ``(C,)`` each."""
+        self._need("fs", "pan")
         mu_l, _ = self.pan_low_mean_var()
         mu_p = self.s_p / self.n
         return self.s_mp / self.n - self.ms_mean() * mu_p, self.s_lp / self.n_low - mu_l * mu_p
@@ -245,6 +287,7 @@ class Moments:
         """Least squares of ``pan_lr`` on the LR-MS and a constant: ``(C+1,)`` with the intercept
         last; without ``intercept``, the non-negative SRF ``(C,)`` of the same fit, its constant
         dropped (:func:`spectral.srf_from_sums`)."""
+        self._need("lr")
         if self.n_lr < self.bands + 1:
             raise PansharpError("too few valid LR pixels to regress the pan on the MS")
         if intercept:

@@ -40,7 +40,7 @@ class WindowTensors:
     """One window's inputs as ``(1, ·, ·, ·)`` float32 tensors plus validity masks."""
 
     ms_lr: torch.Tensor  # (1, C, h, w)
-    ms_up: torch.Tensor  # (1, C, H, W)
+    ms_up: torch.Tensor | None  # (1, C, H, W); None in a statistics pass whose moments do not read it
     pan: torch.Tensor  # (1, 1, H, W)
     valid: torch.Tensor  # (H, W) bool: pan valid and MS valid under the interpolation
     ms_valid: torch.Tensor  # (h, w) bool
@@ -64,7 +64,7 @@ def as_grid(grid: Grid | int) -> Grid:
 
 def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
                     grid: Grid | int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0),
-                    mtf: MTF | None = None) -> WindowTensors:
+                    mtf: MTF | None = None, upsample_ms: bool = True) -> WindowTensors:
     """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs.
 
     The ``valid`` mask covers every pixel the method reads, ``support = (ms, pan)``: on the MS,
@@ -74,13 +74,14 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     pixels; on the pan, that no invalid pan pixel lies within ``pan``
     pixels. A fuser's support stays within its halo, so windowed masks equal whole-image ones.
     The GLP methods also get each band's low-pass pan (:func:`glp.pan_lowpass` with ``mtf``'s
-    kernels).
+    kernels). Without ``upsample_ms`` the MS is not interpolated (``ms_up`` None: a statistics
+    pass whose moments do not read it, :attr:`classical.Moments.needs_ms_up`).
     """
     ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
     pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
     H, W = pan_t.shape[-2:]
     grid = as_grid(grid)
-    ms_up = grid.upsample(ms_t, opts.upsample, size=(H, W))
+    ms_up = grid.upsample(ms_t, opts.upsample, size=(H, W)) if upsample_ms else None
     if ms_valid.all():  # no invalid LR pixel reaches any pan pixel (the taps beyond the edge count as valid)
         bad_up = torch.zeros((H, W), dtype=torch.bool)
     else:
@@ -121,7 +122,7 @@ def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
         design = torch.cat([pan_lr[0][:, lrs, lcs], ms_low[0][:, lrs, lcs]]).reshape(m.bands + 1, -1)[:, ok]
         target = (t.ms_lr[0] - ms_low[0])[:, lrs, lcs].reshape(m.bands, -1)[:, ok]
         m.add_bdsd(design, target)
-    m.add(t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
+    m.add(None if t.ms_up is None else t.ms_up[0][:, rs, cs], t.pan[0][:, rs, cs], t.valid[rs, cs],
           t.ms_lr[0][:, lrs, lcs], pan_lr[0][:, lrs, lcs], valid_lr[lrs, lcs],
           None if t.pan_smooth is None else t.pan_smooth[0][:, rs, cs],
           None if t.pan_low is None else t.pan_low[0][:, rs, cs])
@@ -268,7 +269,7 @@ def fuse_whole(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_val
                         getattr(fuser, "mtf", mtf))
     m = None
     if fuser.needs_stats:
-        m = Moments(ms_lr.shape[0])
+        m = Moments(ms_lr.shape[0], fuser.opts.moments)
         accumulate(m, t, mtf, grid, (slice(None), slice(None)), (slice(None), slice(None)), fuser.opts)
     fuser.fit(m, ms_lr.shape[0])
     return fuser.apply(t), t.valid
@@ -288,12 +289,14 @@ def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
     return fuser.halo(pair.ratio) + (pair.ratio if any(pair.lr_phase) else 0)
 
 
-def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
-    """One window of the scene (its halo included) as ``fuser``'s inputs."""
+def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser,
+                moments: Moments | None = None) -> WindowTensors:
+    """One window of the scene (its halo included) as ``fuser``'s inputs; for a statistics pass
+    into ``moments``, the MS interpolated only when those moments read it."""
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
     return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
-                           getattr(fuser, "mtf", None))
+                           getattr(fuser, "mtf", None), upsample_ms=moments is None or moments.needs_ms_up)
 
 
 def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, wins: list[SceneWindow],
@@ -301,12 +304,12 @@ def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, 
     """The moments ``fuser`` fits on, over the cores of ``wins`` (``progress(done, total)``
     after each window). Raises :class:`PansharpError` when no pixel of the pan over the MS is
     valid."""
-    m = Moments(pair.bands)
+    m = Moments(pair.bands, fuser.opts.moments)
     with ThreadPoolExecutor(1) as io:  # reads the next window while this one is summed
-        ahead = io.submit(read_window, reader, wins[0], pair, fuser) if wins else None
+        ahead = io.submit(read_window, reader, wins[0], pair, fuser, m) if wins else None
         for k, sw in enumerate(wins, 1):
             t = ahead.result()
-            ahead = io.submit(read_window, reader, wins[k], pair, fuser) if k < len(wins) else None
+            ahead = io.submit(read_window, reader, wins[k], pair, fuser, m) if k < len(wins) else None
             accumulate(m, t, mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
             if progress:
                 progress(k, len(wins))
