@@ -101,3 +101,45 @@ def test_a_scene_reader_keeps_only_what_a_scans_halos_read_again(tmp_path):
             b, _ = reader.read_pan(Window(10, 10, 100, 100))
             assert np.array_equal(a[:, 10:110, 10:110], b)
             assert np.array_equal(a, pair.pan_radiometry.to_unit(raw))
+
+
+def test_a_spilled_scene_is_decoded_once_over_two_passes_and_reads_back_the_same(tmp_path, monkeypatch):
+    rng = np.random.default_rng(5)
+    arr = rng.integers(0, 4096, (3, 600, 700)).astype(np.uint16)
+    path = write_tif(tmp_path / "a.tif", arr, tiled=True, blockxsize=128, blockysize=128, compress="deflate")
+    spill_dir = tmp_path / "spill"
+    spill_dir.mkdir()
+    with rasterio.open(path) as ds:
+        chunks = 3 * 3  # 256² chunks over 600 × 700 (the last row and column clipped)
+        for indexes in (None, [3, 1]):
+            cache = BlockCache(ds, path, indexes, limit_bytes=0)  # nothing kept in memory
+            assert cache.spill(spill_dir)
+            assert list(spill_dir.iterdir()) == []  # anonymous: nothing a killed run leaves behind
+            wins = list(_random_windows(rng, 600, 700, 30))
+            for _ in range(2):  # a statistics pass, then the fusing
+                for win in wins:
+                    assert np.array_equal(cache.read(win), ds.read(indexes, window=win)), win
+            assert cache.decoded <= chunks
+            full = cache.read(Window(0, 0, 700, 600))
+            assert np.array_equal(full, ds.read(indexes)) and cache.decoded == chunks
+            cache.close()
+            assert np.array_equal(cache.read(Window(0, 0, 700, 600)), ds.read(indexes))  # decoded again, unspilled
+            assert cache.decoded == 2 * chunks
+        # Too little free space: no spill file, and reads decode as before.
+        import shutil
+        from collections import namedtuple
+        usage = namedtuple("usage", "total used free")
+        monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(1, 0, 4 * 3 * 600 * 700 * 2 - 1))
+        assert not BlockCache(ds, path, None, 0).spill(spill_dir)
+        # A write to the spill file that fails (a disk filled since): spilling stops, values stay right.
+        cache = BlockCache(ds, path, None, 0)
+        monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(1, 0, 2**40))
+        assert cache.spill(spill_dir)
+        import os
+        def full_disk(*a):
+            raise OSError(28, "No space left on device")
+        monkeypatch.setattr(os, "pwrite", full_disk)
+        assert np.array_equal(cache.read(Window(0, 0, 700, 600)), ds.read())
+        monkeypatch.undo()
+        assert np.array_equal(cache.read(Window(0, 0, 700, 600)), ds.read())  # decoded again: nothing spilled
+        assert cache.decoded == 2 * chunks

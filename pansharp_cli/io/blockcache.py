@@ -13,6 +13,13 @@ read per row), clipped at the raster's edge; chunks are indexed by ``(row, col)`
 grid. Values are returned as a fresh array, exactly as ``ds.read(indexes, window=...)`` would
 (the same dtype); the cache holds at most ``limit`` bytes, evicting the least recently used chunk.
 
+Spilling (:meth:`BlockCache.spill`, for a scene read twice: a statistics pass, then the fusing):
+every chunk decoded is also written, as it is in memory, to an anonymous temporary file (unlinked
+when made, so nothing is left behind even by a killed run), and a chunk evicted then asked for
+again is read back from it instead of decoded: a copy from the page cache instead of inflating
+DEFLATE (an 8192² uint16 pan: 2.8 s to decode). The file holds the decoded scene (2 bytes a pixel
+a band for uint16); it is made only where the temporary folder has four times that free.
+
 Memory: the cache holds the rows a scan's halos read again, not the scene (its reader sizes it);
 the peak RSS of a scan then stays about flat with the scene (interp 0.71–0.73 GB at 8192²,
 0.76–0.88 GB at 16384²; 2026-12-24). A pool of preallocated chunks measured the same, within the
@@ -21,6 +28,9 @@ run-to-run spread, and was dropped as needless.
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 import threading
 from collections import OrderedDict
 from pathlib import Path
@@ -59,6 +69,56 @@ class BlockCache:
         self._bytes = 0
         self._lock = threading.Lock()
         self.decoded = 0  # chunks read from the file (a measure for tests and benchmarks)
+        self._spill = None  # the spill file (spill()), and the chunks written to it
+        self._spilled: set[tuple[int, int]] = set()
+
+    def spill(self, folder: str | Path | None = None) -> bool:
+        """Keep every chunk decoded from now on in an anonymous file in ``folder`` (default: the
+        system's temporary folder, ``TMPDIR``), read back instead of decoded again (module
+        docstring). Returns whether it does: False where the folder has less than four times the
+        decoded scene free."""
+        folder = Path(folder) if folder is not None else Path(tempfile.gettempdir())
+        if self._spill is None and shutil.disk_usage(folder).free >= 4 * self.row_bytes * self._shape[0]:
+            self._spill = tempfile.TemporaryFile(dir=folder)
+        return self._spill is not None
+
+    def close(self) -> None:
+        """Drop the cached chunks and the spill file."""
+        with self._lock:
+            self._chunks.clear()
+            self._bytes = 0
+            if self._spill is not None:
+                self._spill.close()
+                self._spill, self._spilled = None, set()
+
+    def _slot(self, key: tuple[int, int]) -> int:  # the spill file's byte offset of chunk ``key``
+        (ch, cw), cols = self._chunk, -(-self._shape[1] // self._chunk[1])
+        return (key[0] * cols + key[1]) * ch * cw * self._bands * self._dtype.itemsize
+
+    def _keep(self, key: tuple[int, int], a: np.ndarray) -> None:
+        """Write chunk ``key`` to the spill file. Where that fails (a disk filled since
+        :meth:`spill` looked), spilling stops and later reads decode the file again: the values
+        are the same either way."""
+        try:
+            view, at = memoryview(a).cast("B"), self._slot(key)
+            while view:
+                n = os.pwrite(self._spill.fileno(), view, at)
+                view, at = view[n:], at + n
+        except OSError:
+            self._spill.close()
+            self._spill, self._spilled = None, set()
+            return
+        self._spilled.add(key)
+
+    def _unspill(self, key: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+        a = np.empty((self._bands, *shape), self._dtype)
+        view, at, fd = memoryview(a).cast("B"), self._slot(key), self._spill.fileno()
+        while view:
+            n = os.preadv(fd, [view], at)
+            if n <= 0:
+                raise OSError(f"spill file of {self._path}: short read")
+            view, at = view[n:], at + n
+        return a
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -87,8 +147,14 @@ class BlockCache:
             return a
         (ch, cw), (h, w) = self._chunk, self._shape
         r0, c0 = key[0] * ch, key[1] * cw
-        a = read_window(self._ds, Window(c0, r0, min(cw, w - c0), min(ch, h - r0)), self._path, self._indexes)
-        self.decoded += 1
+        shape = (min(ch, h - r0), min(cw, w - c0))
+        if key in self._spilled:
+            a = self._unspill(key, shape)
+        else:
+            a = read_window(self._ds, Window(c0, r0, shape[1], shape[0]), self._path, self._indexes)
+            self.decoded += 1
+            if self._spill is not None:
+                self._keep(key, np.ascontiguousarray(a))
         if a.nbytes <= self.limit:
             self._chunks[key] = a
             self._bytes += a.nbytes

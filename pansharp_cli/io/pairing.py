@@ -406,10 +406,12 @@ class SceneReader:
     """Windowed reads of an aligned pair, in [0, 1] units, with validity masks.
 
     Use as a context manager. ``read_pan(win)`` takes a pan-grid window, ``read_ms(win)`` an
-    LR-grid window; both return ``(array (bands, h, w) float32, valid (h, w) bool)``.
+    LR-grid window; both return ``(array (bands, h, w) float32, valid (h, w) bool)``. With
+    ``spill`` (a scene read twice) the files' decoded blocks are kept on disk for the second
+    reading (:meth:`io.blockcache.BlockCache.spill`).
     """
 
-    def __init__(self, pair: ScenePair, scan_rows: int = SCAN_ROWS):
+    def __init__(self, pair: ScenePair, scan_rows: int = SCAN_ROWS, spill: bool = False):
         self.pair = pair
         self._pan = open_raster(pair.pan_path)
         self._ms = open_ms(pair)
@@ -430,6 +432,8 @@ class SceneReader:
                                   resampling=Resampling.cubic, dtype="float32",
                                   src_nodata=self._ms.nodata, nodata=np.nan, **placed)
         self._size_caches(scan_rows)
+        if spill:
+            self._pan_blocks.spill(), self._ms_blocks.spill()
 
     def _size_caches(self, scan_rows: int) -> None:
         """The read caches' limits: what a row-by-row scan of windows of ``scan_rows`` pan rows
@@ -449,6 +453,7 @@ class SceneReader:
         self.close()
 
     def close(self) -> None:
+        self._pan_blocks.close(), self._ms_blocks.close()
         for ds in (self._vrt, self._ms, self._pan):
             if ds is not None:
                 ds.close()

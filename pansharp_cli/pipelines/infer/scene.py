@@ -196,11 +196,12 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
     out_nodata, nodata_note = output_nodata(nodata, ms_rad, pair.pan_radiometry, pair.pan_path)
     if out_nodata is None and np.issubdtype(np.dtype(ms_rad.dtype), np.floating):
         out_nodata = float("nan")  # a float output marks pixels without valid input as NaN, tagged nodata
-    # The reader keeps what the halos of a row-by-row scan read again, not the scene for the
-    # statistics pass's second reading: keeping all of an 8192² scene (167 MB) saved 1.7 s of
-    # mtf-glp-hpm's 19.1 but raised its peak RSS from 1.17 to 1.89 GB, and past the cache's limit
-    # (16384²) an LRU keeps nothing a second pass reuses (2026-12-24).
-    with bounded_gdal_cache(), SceneReader(pair, window + 2 * scene_halo(fuser, pair)) as reader:
+    # The reader keeps in memory what the halos of a row-by-row scan read again, not the scene:
+    # keeping all of an 8192² scene (167 MB) for the statistics pass's second reading raised
+    # mtf-glp-hpm's peak RSS from 1.17 to 1.89 GB (2026-12-24). A scene read twice spills its
+    # decoded blocks to a temporary file instead, read back rather than decoded again.
+    rows = window + 2 * scene_halo(fuser, pair)
+    with bounded_gdal_cache(), SceneReader(pair, rows, spill=fuser.needs_stats) as reader:
         check_ms_has_data(reader, pair)
         m = None
         if fuser.needs_stats:
