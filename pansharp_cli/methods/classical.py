@@ -109,19 +109,28 @@ class ClassicalOptions:
 
 
 def box_smooth(x: torch.Tensor, size: int) -> torch.Tensor:
-    """Mean over a ``size``×``size`` box, reflect padding, same size out. ``(B, 1, H, W)``."""
+    """Mean over a ``size``×``size`` box, reflect padding, same size out. ``(B, 1, H, W)``.
+    Summed as shifted whole rows, then shifted columns (``2·size`` additions a pixel; 6 ms on a
+    1100² window against 35 for ``avg_pool2d``, equal but for float rounding)."""
     if size == 1:
         return x
-    p = size // 2
-    return F.avg_pool2d(F.pad(x, (p, p, p, p), mode="reflect"), size, stride=1)
+    p, (H, W) = size // 2, x.shape[-2:]
+    y = F.pad(x, (p, p, p, p), mode="reflect")
+    rows = y[..., :H, :].clone()
+    for t in range(1, size):
+        rows += y[..., t:t + H, :]
+    out = rows[..., :W].clone()
+    for t in range(1, size):
+        out += rows[..., t:t + W]
+    return out.div_(size * size)
 
 
 @dataclass
 class Moments:
     """Float64 sums over valid pixels of one scene, accumulated window by window.
 
-    HR (pan grid): moments of ``ms_up`` and ``pan``, of ``I² = Σ ms_up²`` and of ``P²`` and
-    ``PS²`` (HCS). LR: the normal equations of ``pan_lr ≈ [ms_lr, 1] · β``. Only the groups in
+    HR (pan grid): moments of ``ms_up`` and ``pan``, of ``I² = Σ ms_up²`` (per pixel in the
+    window's dtype) and of ``P²`` and ``PS²`` (HCS). LR: the normal equations of ``pan_lr ≈ [ms_lr, 1] · β``. Only the groups in
     ``needs`` (:data:`MOMENT_GROUPS`; a method's are :attr:`ClassicalOptions.moments`) are summed:
     a statistic of another group raises :class:`PansharpError` rather than read zeros. The count
     ``n`` of valid HR pixels is always kept.
@@ -172,6 +181,10 @@ class Moments:
         """Whether :meth:`add` reads ``ms_up`` (a statistics pass may skip interpolating the MS otherwise)."""
         return bool(self.needs & {"ms", "i2", "fs"})
 
+    @property
+    def _needs_ms64(self) -> bool:  # the MS's float64 copy, for the groups that sum its bands
+        return bool(self.needs & {"ms", "fs"})
+
     def add(self, ms_up: torch.Tensor | None, pan: torch.Tensor, valid: torch.Tensor,
             ms_lr: torch.Tensor | None = None, pan_lr: torch.Tensor | None = None,
             valid_lr: torch.Tensor | None = None, pan_smooth: torch.Tensor | None = None,
@@ -188,7 +201,7 @@ class Moments:
             return t.double().reshape(t.shape[0], -1) if full else t.reshape(t.shape[0], -1)[:, m].double()
 
         self.n += count
-        x = pick(ms_up) if self.needs_ms_up else None
+        x = pick(ms_up) if self._needs_ms64 else None
         p = pick(pan)[0] if need & {"pan", "p4", "fs"} else None
         if "ms" in need:
             self.s_ms += x.sum(1)
@@ -196,8 +209,8 @@ class Moments:
         if "pan" in need:
             self.s_p += float(p.sum())
             self.s_pp += float((p * p).sum())
-        if "i2" in need:
-            i2 = (x * x).sum(0)
+        if "i2" in need:  # I² per pixel in the window's float32, its sums in float64
+            i2 = pick((ms_up * ms_up).sum(0, keepdim=True))[0]
             self.s_i2 += float(i2.sum())
             self.s_i4 += float((i2 * i2).sum())
         if "p4" in need:
