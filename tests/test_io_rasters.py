@@ -50,6 +50,13 @@ def test_to_dn_clips_rounds_and_keeps_dtype():
     assert dn.dtype == np.uint16 and dn.tolist() == [[0, 1024, 2047, 0]]
     assert np.array_equal(x, np.array([[-0.1, 0.5, 1.2, np.nan]], np.float32), equal_nan=True)  # left as it was
     assert rad.to_dn(x, "float32").tolist()[0][:3] == pytest.approx([0.0, 1023.5, 2047.0])
+    # Infinities and negative zero; a scale that rounds past the type's range (clipped there) or not.
+    y = np.array([np.inf, -np.inf, -0.0, 1.0, 0.999], np.float32)
+    assert rad.to_dn(y).tolist() == [2047, 0, 0, 2047, 2045]
+    assert not np.signbit(rad.to_dn(y, "float32")).any()  # a float output holds no -0
+    assert rasters.Radiometry(255.6, "uint8", None, "test").to_dn(y).tolist() == [255, 0, 0, 255, 255]
+    assert rasters.Radiometry(255.0, "uint8", None, "test").to_dn(y).tolist() == [255, 0, 0, 255, 255]
+    assert rasters.Radiometry(100.0, "int8", None, "test").to_dn(y).tolist() == [100, 0, 0, 100, 100]
 
 
 def test_open_raster_names_the_file_and_the_problem(tmp_path):

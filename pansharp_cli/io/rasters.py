@@ -108,13 +108,15 @@ class Radiometry:
         """[0, 1] float → file values in ``dtype`` (default this file's), clipped and rounded
         (NaN → 0; ``x`` is left as it was)."""
         dtype = dtype or self.dtype
-        v = np.nan_to_num(x, nan=0.0)  # a copy: every step after it works in place
-        np.clip(v, 0.0, 1.0, out=v)
-        v *= v.dtype.type(self.scale)
+        v = np.fmax(x, x.dtype.type(0))  # a copy, NaN → 0 (fmax drops a NaN), +inf kept for fmin: every step after it in place
+        np.fmin(v, v.dtype.type(1), out=v)
+        scale = v.dtype.type(self.scale)
+        v *= scale
         if np.issubdtype(np.dtype(dtype), np.integer):
             info = np.iinfo(dtype)
             np.rint(v, out=v)
-            np.clip(v, info.min, info.max, out=v)
+            if np.rint(scale) > info.max:  # values lie in [0, scale]: clipped only when the type cannot hold it
+                np.clip(v, info.min, info.max, out=v)
         return v.astype(dtype)
 
 
