@@ -64,7 +64,7 @@ def as_grid(grid: Grid | int) -> Grid:
 
 def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray,
                     grid: Grid | int, opts: ClassicalOptions, support: tuple[int | None, int] = (None, 0),
-                    mtf: MTF | None = None, upsample_ms: bool = True) -> WindowTensors:
+                    mtf: MTF | None = None, upsample_ms: bool = True, lowpass: bool = True) -> WindowTensors:
     """From arrays read off disk (``(C, h, w)``, ``(1, H, W)`` and masks) to method inputs.
 
     The ``valid`` mask covers every pixel the method reads, ``support = (ms, pan)``: on the MS,
@@ -74,8 +74,9 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     pixels; on the pan, that no invalid pan pixel lies within ``pan``
     pixels. A fuser's support stays within its halo, so windowed masks equal whole-image ones.
     The GLP methods also get each band's low-pass pan (:func:`glp.pan_lowpass` with ``mtf``'s
-    kernels). Without ``upsample_ms`` the MS is not interpolated (``ms_up`` None: a statistics
-    pass whose moments do not read it, :attr:`classical.Moments.needs_ms_up`).
+    kernels); without ``lowpass`` it is left to :func:`with_pan_low` (the fusing thread's work,
+    not the I/O thread's). Without ``upsample_ms`` the MS is not interpolated (``ms_up`` None: a
+    statistics pass whose moments do not read it, :attr:`classical.Moments.needs_ms_up`).
     """
     ms_t = torch.from_numpy(np.ascontiguousarray(ms_lr))[None]
     pan_t = torch.from_numpy(np.ascontiguousarray(pan))[None]
@@ -91,12 +92,19 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     pan_ok = torch.from_numpy(pan_valid)
     valid = ~(bad_up | _dilate(~pan_ok, support[1]))
     ps = classical.box_smooth(pan_t, opts.hcs_smooth) if opts.needs_smooth_pan else None
-    low = None
-    if opts.needs_pan_low:
+    t = WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps, grid)
+    return with_pan_low(t, opts, mtf) if lowpass else t
+
+
+def with_pan_low(t: WindowTensors, opts: ClassicalOptions, mtf: MTF | None) -> WindowTensors:
+    """``t`` with the GLP methods' low-pass pan of each band (:func:`glp.pan_lowpass` with
+    ``mtf``'s kernels) where ``opts`` needs it and ``t`` has none yet; ``t`` itself, changed."""
+    if opts.needs_pan_low and t.pan_low is None:
         if mtf is None:
             raise PansharpError(f"{opts.method} needs the pair's MTF for its low-pass pan")
-        low = glp.pan_lowpass(pan_t, mtf.ms_sigmas(ms_t.shape[1]), grid, opts.upsample, mtf.padding)
-    return WindowTensors(ms_t, ms_up, pan_t, valid, torch.from_numpy(ms_valid), pan_ok, ps, grid, low)
+        t.pan_low = glp.pan_lowpass(t.pan, mtf.ms_sigmas(t.ms_lr.shape[1]), t.grid,
+                                    opts.upsample, mtf.padding)
+    return t
 
 
 def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
@@ -111,6 +119,8 @@ def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
     rs, cs = inner
     lrs, lcs = inner_lr
     grid, sigma = as_grid(grid), (mtf.pan_sigma(),)
+    if opts is not None:
+        with_pan_low(t, opts, mtf)
     pan_lr = physics.a_sr_on(t.pan, sigma, grid, mtf.padding)
     pan_bad_lr = (torch.zeros(pan_lr.shape[-2:]) if bool(t.pan_valid.all())  # a blurred zero mask is zero
                   else physics.a_sr_on((~t.pan_valid).float()[None, None], sigma, grid, mtf.padding)[0, 0])
@@ -159,6 +169,7 @@ class ClassicalFuser:
 
     def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
         """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it."""
+        with_pan_low(t, self.opts, self.mtf)
         out = classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth, t.pan_low)
         return out if inner is None else out[..., inner[0], inner[1]]
 
@@ -291,12 +302,15 @@ def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
 
 def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser,
                 moments: Moments | None = None) -> WindowTensors:
-    """One window of the scene (its halo included) as ``fuser``'s inputs; for a statistics pass
-    into ``moments``, the MS interpolated only when those moments read it."""
+    """One window of the scene (its halo included) as ``fuser``'s inputs, but for the GLP
+    methods' low-pass pan (:func:`with_pan_low`, added by :func:`accumulate` and
+    :meth:`ClassicalFuser.apply`); for a statistics pass into ``moments``, the MS interpolated
+    only when those moments read it."""
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
     return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
-                           getattr(fuser, "mtf", None), upsample_ms=moments is None or moments.needs_ms_up)
+                           getattr(fuser, "mtf", None), upsample_ms=moments is None or moments.needs_ms_up,
+                           lowpass=False)  # the GLP low-pass on the fusing thread (with_pan_low), which has time to spare
 
 
 def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, wins: list[SceneWindow],
