@@ -10,9 +10,11 @@ ALL_CPUS) read through rasterio in strips of 1,024 rows and written as a GeoTIFF
 creation options `pansharp infer` writes by default (`io/writing.py`: tiled 256², DEFLATE level
 1, horizontal predictor), in a fresh Python process. pansharp: `pansharp infer MS --pan PAN -o
 OUT --method M --json` in a fresh process, every classical method at its defaults (its MTF,
-per band, from the pair: the files name no sensor). Each command runs `--repeats` times, the
-median kept; time is the whole process (start-up, checks, the MTF estimate and the fusing),
-peak RSS that process's. Beside it: the fusing alone (the report's `seconds`: the statistics pass
+per band, from the pair: the files name no sensor). The commands run in `--repeats` rounds
+(GDAL, then every method), the median kept, and each method's ratio to GDAL taken per round
+(the machine's speed drifts over a run: GDAL's 8192² took 9.8 s in one run and 12.4 s in the
+next, 2026-12-24); time is the whole process (start-up, checks, the MTF estimate and the
+fusing), peak RSS that process's. Beside it: the fusing alone (the report's `seconds`: the statistics pass
 and the windows) and the start-up (`import` of the CLI and the classical fusers, torch among
 them), so that what remains is the checks and estimates of the pair. Results:
 OUT/vs_gdal.{jsonl,md}, with the commit, the CPU and the command.
@@ -26,6 +28,8 @@ import subprocess
 import sys
 from datetime import date
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from infer_scale import MEASURE, make_scene, source_arrays  # noqa: E402
@@ -70,11 +74,16 @@ def timed(cmd: list[str]) -> tuple[float, float, str]:
     return float(secs), int(rss_kb) / 1024, body
 
 
-def median_run(cmd: list[str], repeats: int) -> dict:
-    runs = sorted((timed(cmd) for _ in range(repeats)), key=lambda r: r[0])
-    secs, rss, body = runs[len(runs) // 2]
+def summary(runs: list[tuple[float, float, str]]) -> dict:
+    """The median run of ``timed`` results (its seconds, peak RSS and stdout), with every run's seconds."""
+    ordered = sorted(runs, key=lambda r: r[0])
+    secs, rss, body = ordered[len(ordered) // 2]
     return {"seconds": round(secs, 2), "all_seconds": [round(r[0], 2) for r in runs], "peak_rss_mb": round(rss, 1),
             "body": body}
+
+
+def median_run(cmd: list[str], repeats: int) -> dict:
+    return summary([timed(cmd) for _ in range(repeats)])
 
 
 def main() -> None:
@@ -96,21 +105,27 @@ def main() -> None:
         for k in ("width", "height", "count", "dtype"):
             prof.pop(k)
         out = args.work / f"gdal{size}.tif"
-        cmd = [sys.executable, "-c", GDAL_SCRIPT, str(ms), str(pan), str(out), repr(prof)]
-        print(f"$ GDAL VRTPansharpenedDataset (WeightedBrovey, Cubic, ALL_CPUS) -> {out}", flush=True)
-        gdal = median_run(cmd, args.repeats)
-        print(f"  {gdal['seconds']} s", flush=True)
-        rows.append({"size": size, "method": "GDAL weighted Brovey", **{k: v for k, v in gdal.items() if k != "body"}})
-        for method in methods:
-            out = args.work / f"{method}{size}.tif"
-            cmd = [PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(out), "--overwrite", "--method", method,
-                   "--json", "-q"]
-            print("$ pansharp " + " ".join(cmd[1:]), flush=True)
-            run = median_run(cmd, args.repeats)
-            fusing = json.loads(run.pop("body"))["seconds"]
-            rows.append({"size": size, "method": method, **run, "fusing_seconds": round(fusing, 2),
-                         "of_gdal": round(run["seconds"] / gdal["seconds"], 2)})
-            print(f"  {run['seconds']} s ({rows[-1]['of_gdal']}x GDAL; fusing {fusing:.1f} s)", flush=True)
+        gdal_cmd = [sys.executable, "-c", GDAL_SCRIPT, str(ms), str(pan), str(out), repr(prof)]
+        cmds = {m: [PANSHARP, "infer", str(ms), "--pan", str(pan), "-o", str(args.work / f"{m}{size}.tif"),
+                    "--overwrite", "--method", m, "--json", "-q"] for m in methods}
+        runs: dict[str, list] = {m: [] for m in ["GDAL", *methods]}
+        for k in range(args.repeats):  # rounds: GDAL, then every method; each ratio is to the GDAL run beside it
+            print(f"round {k + 1}/{args.repeats} at {size}²: GDAL VRTPansharpenedDataset (WeightedBrovey, Cubic, "
+                  f"ALL_CPUS) -> {out}, then pansharp infer ... --method M", flush=True)
+            runs["GDAL"].append(timed(gdal_cmd))
+            for m in methods:
+                runs[m].append(timed(cmds[m]))
+            print("  " + ", ".join(f"{m} {r[-1][0]:.2f} s" for m, r in runs.items()), flush=True)
+        g = [r[0] for r in runs["GDAL"]]
+        gdal = summary(runs["GDAL"])
+        gdal.pop("body")
+        rows.append({"size": size, "method": "GDAL weighted Brovey", **gdal, "ratios": [1.0] * len(g)})
+        for m in methods:
+            ratios = [r[0] / gk for r, gk in zip(runs[m], g)]
+            row = summary(runs[m])
+            fusing = json.loads(row.pop("body"))["seconds"]
+            rows.append({"size": size, "method": m, **row, "fusing_seconds": round(fusing, 2),
+                         "ratios": [round(x, 2) for x in ratios], "of_gdal": round(float(np.median(ratios)), 2)})
     stamp = {"cpu": cpu(), "commit": commit(), "date": str(date.today()), "startup_seconds": startup,
              "command": "python benchmarks/vs_gdal.py " + " ".join(sys.argv[1:])}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -120,13 +135,17 @@ def main() -> None:
     lines = [f"# pansharp's classical methods beside GDAL's pansharpening ({stamp['date']}, {stamp['cpu']}, "
              f"commit {stamp['commit']})", "",
              f"Command: `{stamp['command']}` (protocol in its docstring). Scenes: {base[4]}, 4 bands, ratio 4. "
-             f"Time: the whole process, median of {args.repeats}; fusing: the report's seconds (statistics pass and "
-             f"windows); start-up (importing the CLI and its fusers, torch among them): {startup:.2f} s. "
+             f"Time: the whole process, median of {args.repeats} rounds (each round GDAL, then every method); × GDAL: "
+             "the median over the rounds of the method's time over that round's GDAL time (the machine's speed "
+             "drifts between rounds), with each round's in brackets; fusing: the report's seconds (statistics "
+             f"pass and windows); start-up (importing the CLI and its fusers, torch among them): {startup:.2f} s. "
              "The rest of a pansharp run is the pair's checks and its MTF estimate.", "",
-             "| pan pixels | method | time (s) | × GDAL | Mpx/s | fusing (s) | peak RSS (MB) |",
+             "| pan pixels | method | time (s) | × GDAL (rounds) | Mpx/s | fusing (s) | peak RSS (MB) |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['size']}² | {r['method']} | {r['seconds']:.2f} | {r.get('of_gdal', 1.0):.2f} | "
+        each = ", ".join(f"{x:.2f}" for x in r["ratios"]) if r["method"] != "GDAL weighted Brovey" else \
+            "runs " + ", ".join(f"{x:.2f} s" for x in r["all_seconds"])
+        lines.append(f"| {r['size']}² | {r['method']} | {r['seconds']:.2f} | {r.get('of_gdal', 1.0):.2f} ({each}) | "
                      f"{r['size'] ** 2 / 1e6 / r['seconds']:.2f} | {r.get('fusing_seconds', '—')} | "
                      f"{r['peak_rss_mb']:.0f} |")
     (args.out / "vs_gdal.md").write_text("\n".join(lines) + "\n")

@@ -108,7 +108,7 @@ class Radiometry:
         """[0, 1] float → file values in ``dtype`` (default this file's), clipped and rounded
         (NaN → 0; ``x`` is left as it was)."""
         dtype = dtype or self.dtype
-        v = np.fmax(x, x.dtype.type(0))  # a copy, NaN → 0 (fmax drops a NaN), +inf kept for fmin: every step after it in place
+        v = np.fmax(x, x.dtype.type(0))  # a copy (every step after it in place); NaN → 0, as fmax drops a NaN
         np.fmin(v, v.dtype.type(1), out=v)
         scale = v.dtype.type(self.scale)
         v *= scale

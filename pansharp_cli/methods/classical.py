@@ -130,7 +130,8 @@ class Moments:
     """Float64 sums over valid pixels of one scene, accumulated window by window.
 
     HR (pan grid): moments of ``ms_up`` and ``pan``, of ``I² = Σ ms_up²`` (per pixel in the
-    window's dtype) and of ``P²`` and ``PS²`` (HCS). LR: the normal equations of ``pan_lr ≈ [ms_lr, 1] · β``. Only the groups in
+    window's dtype) and of ``P²`` and ``PS²`` (HCS). LR: the normal equations of
+    ``pan_lr ≈ [ms_lr, 1] · β``. Only the groups in
     ``needs`` (:data:`MOMENT_GROUPS`; a method's are :attr:`ClassicalOptions.moments`) are summed:
     a statistic of another group raises :class:`PansharpError` rather than read zeros. The count
     ``n`` of valid HR pixels is always kept.
@@ -239,7 +240,8 @@ class Moments:
     def _need(self, *groups: str) -> None:
         missing = [g for g in groups if g not in self.needs]
         if missing:
-            raise PansharpError(f"the scene moments were summed without {', '.join(missing)} (needs={sorted(self.needs)})")
+            raise PansharpError(f"the scene moments were summed without {', '.join(missing)} "
+                                f"(needs={sorted(self.needs)})")
         if self.n < 2:
             raise PansharpError("too few valid pixels to estimate the scene statistics")
 

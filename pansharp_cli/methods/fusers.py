@@ -310,7 +310,7 @@ def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fu
     ms, ms_valid = reader.read_ms(sw.read_lr)
     return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
                            getattr(fuser, "mtf", None), upsample_ms=moments is None or moments.needs_ms_up,
-                           lowpass=False)  # the GLP low-pass on the fusing thread (with_pan_low), which has time to spare
+                           lowpass=False)  # the GLP low-pass on the fusing thread (with_pan_low): it has time to spare
 
 
 def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, wins: list[SceneWindow],
