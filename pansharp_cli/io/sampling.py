@@ -11,6 +11,7 @@ the arrays they get.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 from rasterio.windows import Window
 
@@ -23,8 +24,8 @@ def sample_windows(pair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> 
     """A sample of the scene: the whole scene when it is no larger than ``count`` windows of
     ``side`` pan pixels, else ``count`` windows of ``side`` (aligned to the ratio) on an even
     grid over it; each ``(ms (C, h, w), ms_valid (h, w), pan (1, r·h, r·w), pan_valid)``, numpy,
-    read with :class:`SceneReader` ([0, 1] units). What the MTF estimate and the band checks read;
-    the last one read is kept (module docstring)."""
+    read with :class:`SceneReader` ([0, 1] units; two readers, one on a thread: at 4096² 0.6 s on
+    one). What the MTF estimate and the band checks read; the last one read is kept (module docstring)."""
     key = (*files_key(pair), pair.ms_phase, pair.lr_phase, side, count)
     if _LAST and _LAST[0] == key:
         return _LAST[1]
@@ -41,12 +42,24 @@ def sample_windows(pair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> 
             return sorted({round(last * i / (per_axis - 1)) for i in range(per_axis)}) if per_axis > 1 else [0]
 
         boxes = [(x, y, min(n, w), min(n, h)) for y in starts(h) for x in starts(w)]
-    out = []
-    with SceneReader(pair) as reader:
-        for x, y, bw, bh in boxes:
-            ms, mv = reader.read_ms(Window(x, y, bw, bh))
-            pan, pv = reader.read_pan(Window(x * r, y * r, bw * r, bh * r))
-            out.append((ms, mv, pan, pv))
+    def read(part: list[tuple[int, int, int, int]]) -> list[tuple]:
+        got = []
+        with SceneReader(pair) as reader:
+            for x, y, bw, bh in part:
+                ms, mv = reader.read_ms(Window(x, y, bw, bh))
+                pan, pv = reader.read_pan(Window(x * r, y * r, bw * r, bh * r))
+                got.append((ms, mv, pan, pv))
+        return got
+
+    if len(boxes) < 2:
+        out = read(boxes)
+    else:  # two readers, one a thread, each its own datasets: GDAL decodes without the GIL, on both cores
+        with ThreadPoolExecutor(1) as pool:
+            odd = pool.submit(read, boxes[1::2])
+            even = read(boxes[0::2])
+            odd = odd.result()
+        out = [None] * len(boxes)
+        out[0::2], out[1::2] = even, odd
     _LAST[:] = [key, out]
     return out
 
