@@ -5,7 +5,8 @@ that covers whole blocks straight into the caller's buffer without keeping them:
 neighbouring blocks are decoded again by the next window. On a 4096² DEFLATE pan read in 1,024-pixel
 windows with a 28-pixel halo, that is 1.45 s against 0.8 s for the file once (benchmarks/vs_gdal.py's
 scene, 2026-12-24, issue 33). A scene reader (:class:`io.pairing.SceneReader`) sizes the cache to
-what a row-by-row scan reads again; a statistics pass and the fusing still decode the scene twice.
+what a row-by-row scan reads again; a scene read twice (a statistics pass, then the fusing) spills
+(below) rather than decode it twice.
 
 Convention: the cache's unit is a *chunk*, a whole number of the file's blocks at least
 :data:`MIN_CHUNK` pixels on each side (a striped file's one-row blocks would otherwise make a

@@ -24,8 +24,8 @@ def sample_windows(pair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> 
     """A sample of the scene: the whole scene when it is no larger than ``count`` windows of
     ``side`` pan pixels, else ``count`` windows of ``side`` (aligned to the ratio) on an even
     grid over it; each ``(ms (C, h, w), ms_valid (h, w), pan (1, r·h, r·w), pan_valid)``, numpy,
-    read with :class:`SceneReader` ([0, 1] units; two readers, one on a thread: at 4096² 0.6 s on
-    one). What the MTF estimate and the band checks read; the last one read is kept (module docstring)."""
+    read with :class:`SceneReader` ([0, 1] units; two readers, one on a thread: at 4096² 0.3 s
+    against 0.5 on one). What the MTF estimate and the band checks read; the last one read is kept (module docstring)."""
     key = (*files_key(pair), pair.ms_phase, pair.lr_phase, side, count)
     if _LAST and _LAST[0] == key:
         return _LAST[1]

@@ -79,16 +79,18 @@ class ClassicalOptions:
 
     @property
     def needs_stats(self) -> bool:
-        return self.method in ("gs", "hcs", "bdsd-pc", *GLP_METHODS) or (self.method == "brovey" and self.srf == "regress")
+        """Whether the method fits on scene statistics (a statistics pass before the fusing)."""
+        return bool(self.moments)
 
     @property
     def moments(self) -> frozenset:
-        """The :data:`MOMENT_GROUPS` this method fits on (empty for the local ones)."""
-        if not self.needs_stats:
-            return frozenset()
+        """The :data:`MOMENT_GROUPS` this method fits on (empty for the local ones: interp, and
+        Brovey with given weights)."""
         if self.method == "hcs":
             return frozenset({"i2", "ps2"} if self.hcs_mode == "smart" else {"i2", "pan", "p4"})
-        return METHOD_MOMENTS[self.method]
+        if self.method == "brovey" and self.srf != "regress":
+            return frozenset()
+        return METHOD_MOMENTS.get(self.method, frozenset())
 
     @property
     def needs_pan_low(self) -> bool:
@@ -131,10 +133,9 @@ class Moments:
 
     HR (pan grid): moments of ``ms_up`` and ``pan``, of ``I² = Σ ms_up²`` (per pixel in the
     window's dtype) and of ``P²`` and ``PS²`` (HCS). LR: the normal equations of
-    ``pan_lr ≈ [ms_lr, 1] · β``. Only the groups in
-    ``needs`` (:data:`MOMENT_GROUPS`; a method's are :attr:`ClassicalOptions.moments`) are summed:
-    a statistic of another group raises :class:`PansharpError` rather than read zeros. The count
-    ``n`` of valid HR pixels is always kept.
+    ``pan_lr ≈ [ms_lr, 1] · β``. Only the groups in ``needs`` (:data:`MOMENT_GROUPS`; a method's
+    are :attr:`ClassicalOptions.moments`) are summed: a statistic of another group raises
+    :class:`PansharpError` rather than read zeros. The count ``n`` of valid HR pixels is always kept.
     """
 
     bands: int
