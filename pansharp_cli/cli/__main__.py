@@ -1,5 +1,5 @@
-"""``python -m pansharp_cli.cli``: the same app as the ``pansharp`` script (torchrun runs it so)."""
+"""``python -m pansharp_cli.cli``: the same as the ``pansharp`` script (torchrun runs it so)."""
 
-from . import app
+from . import main
 
-app()
+main()
