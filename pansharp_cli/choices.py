@@ -9,8 +9,8 @@ from __future__ import annotations
 
 METHODS = ("interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc")  # methods/: classical, glp, bdsd
 BASES = ("interp", "mtf-glp-hpm")  # what a network adds its detail to (methods/glp.py: HPMBase)
-REAL_DEFAULT = "mtf-glp-hpm"  # infer's default on a real pair learns on this base; --fast gives it alone (README: "The default")
-QUICK_STEPS = 300  # the steps of that default adaptation (README: "The default": about a minute on 2 CPU cores)
+REAL_DEFAULT = "mtf-glp-hpm"  # infer's default on a real pair learns on this base; --fast gives it alone (docs/guide/infer.md: "The default")
+QUICK_STEPS = 300  # the steps of that default adaptation (docs/guide/infer.md, "The default": about a minute on 2 CPU cores)
 HCS_MODES = ("smart", "naive")  # methods/classical.py
 GROUPS = ("shift", "rotation", "scale", "similarity", "affine", "pan-tilt", "perspective", "homography")  # transforms/groups.py
 LOSSES = ("gdd", "zpnn", "ssq", "pangan", "wald", "supervised", "mc", "spectral")  # learn/objectives.py

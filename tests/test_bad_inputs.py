@@ -866,8 +866,8 @@ def test_bad_input_matrix(case, tmp_path, monkeypatch):
 
 
 def test_the_matrix_covers_the_issue():
-    """The README states this count; keep them in step."""
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    """The reliability page states this count; keep them in step."""
+    readme = (Path(__file__).parents[1] / "docs" / "reliability.md").read_text()
     assert f"{len(CASES)} bad-input and fault cases" in readme
 
 

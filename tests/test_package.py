@@ -77,7 +77,7 @@ ORDER = ("experiments", "cli", "pipelines", "methods", "learn", "metrics", "phys
 
 
 def test_each_folder_imports_only_the_folders_below_it():
-    """The README's Layout lists the folders in this order."""
+    """The docs' layout page (docs/reference/layout.md) lists the folders in this order."""
     graph = _imports()
     assert {_room(m) for m in graph if m and not (PACKAGE / f"{m}.py").is_file()} == set(ORDER)
     bad = {m: sorted(d for d in deps if _room(d) in ORDER and ORDER.index(_room(d)) < ORDER.index(_room(m)))

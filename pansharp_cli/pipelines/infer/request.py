@@ -79,7 +79,7 @@ class InferRequest:
     adapt_balance: float | None = None
     adapt_shared: bool = False
     adapt_base: str | None = None  # what --adapt's network adds its detail to (methods/glp.py: HPMBase); None: its default
-    fast: bool = False  # no learning: the default's base alone on a real pair (README: "The default")
+    fast: bool = False  # no learning: the default's base alone on a real pair (docs/guide/infer.md: "The default")
     seed: int = 0
     gain: float = 0.0
     hcs_mode: str = "smart"
@@ -196,7 +196,7 @@ def default_method(scene: Path) -> str:
     such a prepare folder, or the folder itself: what the model was trained on), else
     :data:`choices.REAL_DEFAULT` (a real pair: a scene, a STAC Item, real or reduced tiles, a
     folder or list of scenes), which the default learns a correction of (``--fast``: that method
-    alone). Why: the README's evaluation (issue 33)."""
+    alone). Why: the evaluation of issue 33 (README, Results; docs/measurements/classical.md)."""
     from ...io.layouts import MANIFEST, read_manifest
 
     for folder in (scene, scene.parent) if scene.is_dir() else ():
