@@ -14,7 +14,7 @@ def test_the_docs_site_builds_strictly(tmp_path):
                           env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
     assert proc.returncode == 0, proc.stderr[-3000:]
     api = (tmp_path / "site" / "reference" / "api" / "index.html").read_text()
-    for name in ("InferRequest", "run_infer", "TrainRequest", "run_training"):
+    for name in ("InferRequest", "ScoreRequest", "PrepareRequest", "TrainRequest", "fuse", "score", "prepare", "train"):
         assert name in api
     assert (tmp_path / "site" / "guide" / "infer" / "index.html").exists()
 

@@ -107,11 +107,19 @@ def test_no_pipeline_uses_another_and_nothing_imports_the_cli():
     assert sorted(m for m, deps in graph.items() if _room(m) != "cli" and any(_room(d) == "cli" for d in deps)) == []
 
 
+FACADE = "api"  # the public Python API: the one top-level module over the pipelines (issue 34)
+
+
 def test_the_top_level_modules_import_only_each_other():
     graph = _imports()
     top = {m for m in graph if "." not in m and (PACKAGE / f"{m}.py").is_file()}
-    assert {"errors", "choices", "installed", "signals"} <= top
-    assert {m: sorted(graph[m] - top - {""}) for m in top if graph[m] - top - {""}} == {}
+    assert {"errors", "choices", "installed", "signals", FACADE} <= top
+    assert {m: sorted(graph[m] - top - {""}) for m in top - {FACADE} if graph[m] - top - {""}} == {}
+
+
+def test_the_api_is_a_facade_over_the_pipelines():
+    graph = _imports()
+    assert sorted(d for d in graph[FACADE] if _room(d) != "pipelines" and d not in ("errors", "")) == []
 
 
 def test_no_module_past_about_500_lines_without_a_reason():
@@ -121,10 +129,11 @@ def test_no_module_past_about_500_lines_without_a_reason():
 
 
 def test_the_cli_imports_the_pipelines_only():
-    """A command parses, builds one request, calls one pipeline and maps errors: it needs nothing
-    else of the library but its errors, option names and signals (issue 19)."""
+    """A command parses, builds one request, calls one pipeline (through the public API, the same
+    functions a script calls) and maps errors: it needs nothing else of the library but its errors,
+    option names and signals (issue 19)."""
     graph = _imports()
-    allowed = {"", "errors", "choices", "signals"}
+    allowed = {"", "errors", "choices", "signals", FACADE}
     bad = {m: sorted(d for d in deps if _room(d) not in ("cli", "pipelines") and d not in allowed)
            for m, deps in graph.items() if _room(m) == "cli"}
     assert {m: d for m, d in bad.items() if d} == {}

@@ -66,7 +66,8 @@ def infer(
     as_json: JsonOpt = False,
 ) -> None:
     """Pansharpen scenes into GeoTIFFs on the pan grid (window by window, bounded memory)."""
-    from ..pipelines.infer import InferRequest, run_infer
+    from ..api import fuse
+    from ..pipelines.infer import InferRequest
 
     with _errors():  # a contradiction between options: a usage error naming them
         try:
@@ -83,7 +84,7 @@ def infer(
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None
     with _errors():
-        result = run_infer(req, _Shown(quiet))
+        result = fuse(req, _Shown(quiet))
     if result.outcomes is not None:
         _show_many(req, result, quiet, as_json)
         if not result.ok:

@@ -40,8 +40,8 @@ def prepare(
     quiet: Quiet = False,
 ) -> None:
     """Make training/evaluation tiles: simulate LR-MS from pan-sharpened products, or cut real pairs."""
+    from ..api import PrepareRequest, prepare as run
     from ..pipelines.prepare import PrepareOptions
-    from ..pipelines.prepare import prepare as run
 
     with _errors():
         opts = PrepareOptions.from_choices(mode=mode.value, ratio=ratio, sigma=sigma, sensor=sensor.value if sensor else None,
@@ -49,7 +49,7 @@ def prepare(
                                            test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                                            scale=scale)
         with _progress(quiet, "tiles") as cb:
-            report = run(src, out_dir, opts, pan=pan, overwrite=overwrite, progress=cb)
+            report = run(PrepareRequest(src, out_dir, opts, pan=pan, overwrite=overwrite), progress=cb)
         _warn(report.warnings, quiet)
         if not quiet:
             _prepare_summary(report)

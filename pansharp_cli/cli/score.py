@@ -72,7 +72,8 @@ def score(
 ) -> None:
     """Score fused images: HQNR, Khan's D_λ, D_S^R, RQNR, reprojection metrics, D_ρ, the classic and the
     paper's QNR (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q/Q2n/SCC. Memory stays bounded."""
-    from ..pipelines.score import METRIC_ORDER, check_plot, plot_scores, score_many, score_options
+    from ..api import ScoreRequest, score as score_files
+    from ..pipelines.score import METRIC_ORDER, check_plot, plot_scores
 
     paths = []
     for p in fused:
@@ -82,9 +83,11 @@ def score(
         raise typer.BadParameter("no fused files given")
     with _errors():  # a contradiction between options: a usage error naming them
         try:
-            kwargs = score_options(sigma, sensor.value if sensor else None, padding.value if padding else None, ms=ms,
-                                   pan=pan, ref=ref, tiles=tiles, scale=scale, ms_block=ms_block, bidx=_bidx(bidx),
-                                   align=align.value if align else None, ms_phase=ms_phase)
+            req = ScoreRequest(tuple(paths), ms=ms, pan=pan, ref=ref, tiles=tiles, scale=scale, ms_block=ms_block,
+                               bidx=_bidx(bidx), align=align.value if align else None, ms_phase=ms_phase, sigma=sigma,
+                               sensor=sensor.value if sensor else None, padding=padding.value if padding else None,
+                               jobs=jobs)
+            kwargs = req.options()
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None
     if plot is not None:
@@ -96,7 +99,8 @@ def score(
         writer.writerow(["path", *METRIC_ORDER])
     with _progress(quiet or jobs > 1 or len(paths) > 1, "scoring") as cb:
         progress = (lambda done, total: cb("scoring", done, total)) if cb else None
-        for p, result in zip(paths, score_many(paths, kwargs, jobs, progress)):
+        for outcome in score_files(req, progress):
+            result = outcome.error if outcome.error is not None else outcome.record
             try:
                 with _errors():
                     if isinstance(result, BaseException):

@@ -45,7 +45,8 @@ def train(
     as_json: JsonOpt = False,
 ) -> None:
     """Train PanNet without ground truth: MC loss + perspective-equivariance (SURE in noise)."""
-    from ..pipelines.train import RUN_SETTINGS, RunComplete, TrainingInterrupted, TrainRequest, run_training
+    from ..api import train as run_training
+    from ..pipelines.train import RUN_SETTINGS, RunComplete, TrainingInterrupted, TrainRequest
 
     values = dict(group=group, loss=loss, noise=noise, batch_size=batch_size, lr=lr, seed=seed,
                   eval_every=eval_every, checkpoint_every=checkpoint_every, range_fraction=range_fraction,
