@@ -32,31 +32,13 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import MEASURE, PANSHARP, cpus, run  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
-PANSHARP = str(Path(sys.executable).with_name("pansharp"))
-MEASURE = ("import resource, subprocess, sys, time; t = time.perf_counter(); "
-           "r = subprocess.run(sys.argv[1:]); "
-           "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, time.perf_counter() - t, r.returncode)")
 CLASSICAL = ("interp", "brovey", "gs", "hcs")
 REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
-
-
-def run(cmd: list[str], measure: bool = False) -> tuple[str, float | None, float | None]:
-    """Run a pansharp command (printed); returns ``(stdout, peak RSS MB, seconds)``."""
-    print("$ pansharp " + " ".join(cmd), flush=True)
-    full = [PANSHARP, *cmd]
-    if measure:
-        res = subprocess.run([sys.executable, "-c", MEASURE, *full], capture_output=True, text=True)
-        *lines, last = res.stdout.strip().splitlines()
-        rss_kb, secs, rc = last.split()
-        if int(rc) != 0:
-            sys.exit(f"failed: {res.stderr[-3000:]}")
-        return "\n".join(lines), int(rss_kb) / 1024, float(secs)
-    res = subprocess.run(full, capture_output=True, text=True)
-    if res.returncode != 0:
-        sys.exit(f"failed: {res.stderr[-3000:]}")
-    return res.stdout, None, None
 
 
 def methods_for(bands: int, ratio: int) -> list[str]:
@@ -217,7 +199,7 @@ def main() -> None:
     rows = []
     for name in args.scenes.split(","):
         rows += spacenet(args.work, args) if name == "spacenet4" else real_scene(name, args.work, args)
-    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {cpus()} CPUs",
             "adapt_steps": args.adapt_steps or "default", "seed": args.seed,
             "adapt_balance": "default" if args.adapt_balance is None else args.adapt_balance}
     with open(args.out / f"{args.name}.jsonl", "w") as f:
@@ -233,11 +215,6 @@ def main() -> None:
     lines += ["", f"Loss curves of the adaptations: `{args.name}_curves.png`."]
     (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-
-
-def _cpus() -> int:
-    import os
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
 if __name__ == "__main__":

@@ -36,30 +36,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from adapt_quality import run  # noqa: E402  (prints and runs one pansharp command)
-from mtf_estimates import cpu  # noqa: E402
-from physics_eval import DEGRADE, SHARED, scores  # noqa: E402
+from harness import DEGRADE, SHARED, adapt_library, cpu, reduced_pair, run, score_files  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
 BASELINE = ROOT / "benchmarks" / "results" / "physics_eval.jsonl"
 BASELINE_METHOD = "--adapt (its own estimate)"
 DEFAULT_CONFIGS = ("default=",)
-
-
-def reduced(name: str, work: Path) -> tuple[Path, int]:
-    """The reduced pair of a real scene (one tile: the whole scene), made once; its folder and bands."""
-    import rasterio
-
-    src = SHARED / name
-    with rasterio.open(src / "ms.tif") as a:
-        bands = a.count
-    red = work / name / "reduced"
-    red.parent.mkdir(parents=True, exist_ok=True)
-    if not (red / "manifest.json").is_file():
-        run(["prepare", str(src / "ms.tif"), str(red), "--mode", "reduced", "--pan", str(src / "pan.tif"),
-             "--sensor", DEGRADE.get(name, "generic"), "--test-fraction", "0", "--tile-size", "100000", "-q"])
-    return red, bands
 
 
 def baseline() -> dict[str, dict]:
@@ -85,30 +68,6 @@ def adapt_once(tile: Path, out: Path, margs: list[str]) -> dict:
     return info
 
 
-def adapt_library(tile: Path, out: Path, fields: dict) -> dict:
-    """Adapt in this process with ``AdaptOptions(**fields)``, save the weights, fuse with them by
-    ``infer --model``; what it did (learning seconds, the whole time), unless done."""
-    meta = out.with_suffix(".json")
-    if out.is_file() and meta.is_file():
-        return json.loads(meta.read_text())
-    from pansharp_cli.physics.registration import pair_registered
-    from pansharp_cli.learn import adapt
-    from pansharp_cli.physics.kernels import MTFSettings
-
-    t0 = time.perf_counter()
-    pair = pair_registered(tile / "lrms.tif", tile / "pan.tif")
-    net, info, report = adapt.adapt([pair], MTFSettings(estimate=True), adapt.AdaptOptions(**fields))
-    weights = out.with_suffix(".safetensors")
-    adapt.save(weights, net, info, overwrite=True)
-    print(f"$ (in process) adapt {tile} {json.dumps(fields)} -> {weights}", flush=True)
-    _, _, secs = run(["infer", str(tile), "-o", str(out), "--overwrite", "-q", "--device", "cpu", "--model",
-                      str(weights)], measure=True)
-    info = {"seconds": round(time.perf_counter() - t0, 1), "adapt_seconds": round(report.seconds, 1),
-            "steps": report.steps, "tiles": report.tiles, "tile": report.tile}
-    meta.write_text(json.dumps(info))
-    return info
-
-
 def full_scene(name: str, work: Path) -> dict:
     """The default ``infer --adapt`` on a whole real scene: learning and total seconds."""
     src = SHARED / name
@@ -129,7 +88,7 @@ def measure(args) -> list[dict]:
     base = baseline()
     rows = []
     for name in args.scenes.split(","):
-        red, bands = reduced(name, Path(args.work))
+        red, bands = reduced_pair(name, Path(args.work))
         key = next(iter(json.loads((red / "manifest.json").read_text())["tiles"]))
         for config in args.configs:
             library = ":" in config and ("=" not in config or config.index(":") < config.index("="))
@@ -138,7 +97,7 @@ def measure(args) -> list[dict]:
             safe = "".join(c if c.isalnum() else "_" for c in label)
             out = Path(args.work) / name / f"{safe}.tif"
             info = adapt_library(red / key, out, margs) if library else adapt_once(red / key, out, margs)
-            rec = scores([out], red)[0]
+            rec = score_files([out], red)[0]
             b = base.get(name, {})
             row = {"scene": name, "bands": bands, "config": label, "args": margs, **info,
                    "ergas": rec["ergas"], "sam": rec["sam"], "psnr": rec["psnr"],
@@ -164,7 +123,7 @@ def profile(args) -> None:
     from pansharp_cli.physics.kernels import MTFSettings
 
     name = args.scenes.split(",")[0]
-    red, _ = reduced(name, Path(args.work))
+    red, _ = reduced_pair(name, Path(args.work))
     key = next(iter(json.loads((red / "manifest.json").read_text())["tiles"]))
     pair = pair_registered(red / key / "lrms.tif", red / key / "pan.tif")
     opts = adapt.AdaptOptions(steps=5)

@@ -39,10 +39,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from adapt_quality import run  # noqa: E402  (prints and runs one pansharp command)
-from adapt_speed import adapt_library  # noqa: E402
-from mtf_estimates import cpu  # noqa: E402
-from physics_eval import DEGRADE, SHARED, scores  # noqa: E402
+from harness import DEGRADE, SHARED, adapt_library, cpu, run, score_files  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -250,7 +247,7 @@ def main() -> None:
             tag = "_".join(f"{k}{v}" for k, v in extra.items() if k != "steps")
             out = args.work / name / f"{start}_{steps}{'_' + tag if tag else ''}.tif"
             info = adapt_library(red / key, out, fields)
-            rec = scores([out], red)[0]
+            rec = score_files([out], red)[0]
             if ref is None:
                 ref = rec
             row = {"scene": name, "start": start + (f" ({tag})" if tag else ""), "options": extra, **info, "ergas": rec["ergas"], "sam": rec["sam"],

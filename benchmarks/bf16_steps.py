@@ -25,8 +25,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from adapt_speed import reduced  # noqa: E402
-from mtf_estimates import cpu  # noqa: E402
+from harness import cpu, reduced_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,7 +43,7 @@ def main() -> None:
     from pansharp_cli.learn import adapt, precision
     from pansharp_cli.physics.kernels import MTFSettings
 
-    red, _ = reduced(args.scene, Path(args.work))
+    red, _ = reduced_pair(args.scene, Path(args.work))
     key = next(iter(json.loads((red / "manifest.json").read_text())["tiles"]))
     pair = pair_registered(red / key / "lrms.tif", red / key / "pan.tif")
     n32, n16 = map(int, args.steps.split(","))

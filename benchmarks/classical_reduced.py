@@ -26,14 +26,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import commit, cpu  # noqa: E402
+from harness import commit, cpu, run  # noqa: E402
 
 from pansharp_cli.choices import METHODS  # noqa: E402
 
@@ -43,7 +42,6 @@ REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
 DEGRADE = {"grip-wv2-8band": "WV2"}  # else generic
 VARIANTS = {"center": ["--lr-phase", "center"], "toolbox": ["--lr-phase", "toolbox"],
             "toolbox-protocol": ["--protocol", "toolbox"]}  # the degradations (docstring)
-PANSHARP = [sys.executable, "-m", "pansharp_cli.cli"]
 SHIPPED = "shipped model"  # `--method model`: the shipped model (the default on simulated tiles)
 DEFAULT = "default (learns on mtf-glp-hpm, 300 steps)"  # `infer` without a method on a real pair
 SLUGS = {SHIPPED: "default-model", DEFAULT: "default-hpm-300"}  # output names (the shipped model's: its old row name)
@@ -52,19 +50,6 @@ SLUGS = {SHIPPED: "default-model", DEFAULT: "default-hpm-300"}  # output names (
 def slug(method: str) -> str:
     """The name of a method's outputs in --work."""
     return SLUGS.get(method) or method.replace("--", "").strip().replace(" ", "-")
-
-
-def run(args: list[str], refusal: str | None = None) -> str | None:
-    """One pansharp command, printed; its stdout (exits with its stderr when it fails, except
-    that a failure whose message holds ``refusal`` is printed and returns None)."""
-    print("$ pansharp " + " ".join(args), flush=True)
-    res = subprocess.run([*PANSHARP, *args], capture_output=True, text=True, cwd=ROOT)
-    if res.returncode != 0:
-        if refusal is not None and refusal in res.stderr:
-            print(f"  refused: {res.stderr.strip().splitlines()[-1]}", flush=True)
-            return None
-        sys.exit(f"failed: {res.stderr[-3000:]}")
-    return res.stdout
 
 
 def timed(out: Path, seconds: float) -> None:
@@ -117,7 +102,7 @@ def spacenet_rows(args) -> list[dict]:
             timed(folder / "done", time.perf_counter() - t)
         secs, at = timing(folder / "done")
         recs = [json.loads(x) for x in run(["score", *(str(folder / f"{k}.tif") for k in keys), "--tiles", str(tiles),
-                                            "--format", "json"]).splitlines()]
+                                            "--format", "json"])[0].splitlines()]
         rows.append({"scene": scene, "degraded_with": "WV2", "degradation": "simulated", "method": method,
                      **{m: round(sum(r[m] for r in recs) / len(recs), 4) for m in ("psnr", "ergas", "sam", "q2n")},
                      "seconds": secs, "timed_at": at})
@@ -161,11 +146,11 @@ def main() -> None:
                 if not out.is_file():
                     t = time.perf_counter()
                     if run(["infer", str(tiles / key), "-o", str(out), *margs, "-q", "--device", "cpu"],
-                           "the shipped default model" if method == SHIPPED else None) is None:
+                           refusal="the shipped default model" if method == SHIPPED else None)[0] is None:
                         continue  # the shipped model takes 4-band ratio-4 pairs only
                     timed(out, time.perf_counter() - t)
                 secs, at = timing(out)
-                rec = json.loads(run(["score", str(out), "--tiles", str(tiles), "--format", "json"]).splitlines()[0])
+                rec = json.loads(run(["score", str(out), "--tiles", str(tiles), "--format", "json"])[0].splitlines()[0])
                 rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase, "method": method,
                              **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
                              "seconds": secs, "timed_at": at})

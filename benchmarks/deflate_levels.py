@@ -24,7 +24,7 @@ import rasterio
 from rasterio.windows import Window
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import cpu  # noqa: E402
+from harness import cpu  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = (("DEFLATE level 1", {"compress": "DEFLATE", "zlevel": 1}),

@@ -34,9 +34,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from adapt_speed import adapt_library  # noqa: E402
-from mtf_estimates import cpu  # noqa: E402
-from physics_eval import SHARED, scores, spacenet_tiles  # noqa: E402
+from harness import SHARED, adapt_library, cpu, score_files, spacenet_tiles  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,7 +67,7 @@ def main() -> None:
                 out = args.work / key / f"{start}_{tag}.tif"
                 out.parent.mkdir(parents=True, exist_ok=True)
                 info = adapt_library(folder / key, out, fields)
-                rec = scores([out], folder)[0]
+                rec = score_files([out], folder)[0]
                 report = read_metadata(out.with_suffix(".safetensors"))["adapt"]["report"]  # the weights' metadata
                 ref = ref or rec
                 row = {**info, "key": key, "start": start, "config": label, "options": fields,

@@ -22,7 +22,7 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import commit, cpu  # noqa: E402
+from harness import commit, cpu  # noqa: E402
 
 from pansharp_cli.errors import PansharpError  # noqa: E402
 from pansharp_cli.io.pairing import pair_scene  # noqa: E402

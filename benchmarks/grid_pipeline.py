@@ -37,8 +37,7 @@ import torch
 from rasterio.transform import Affine
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from grid_placement import MARGIN, MS_GAIN, SCENES, reference  # noqa: E402
-from mtf_estimates import cpu  # noqa: E402
+from harness import MARGIN, MS_GAIN, REAL_PAIRS, cpu, reference  # noqa: E402
 
 from pansharp_cli.metrics import indices  # noqa: E402
 from pansharp_cli.physics import kernels  # noqa: E402
@@ -85,9 +84,9 @@ def _score(out: Path, ref: torch.Tensor, ratio: int) -> dict:
             "sam": round(float(indices.sam(f[core], ref[core])[0]), 4)}
 
 
-def run(checkout: Path, label: str, steps: int, work: Path, mtf: str = "own") -> list[dict]:
+def measure_checkout(checkout: Path, label: str, steps: int, work: Path, mtf: str = "own") -> list[dict]:
     rows = []
-    for name in SCENES:
+    for name in REAL_PAIRS:
         x, pan_lr, r = reference(name)
         for phase_name, phase in (("corner", ((r - 1) / 2,) * 2), ("toolbox", (float(r // 2),) * 2)):
             y = a_sr_on(x, (kernels.sigma_from_gain(MS_GAIN, r),), Grid(r, phase))[0].numpy()
@@ -141,7 +140,7 @@ def main() -> None:
     args = ap.parse_args()
     if not args.table:
         with tempfile.TemporaryDirectory() as work:
-            rows = run(args.checkout.resolve(), args.label, args.steps, Path(work), args.mtf)
+            rows = measure_checkout(args.checkout.resolve(), args.label, args.steps, Path(work), args.mtf)
         args.out.mkdir(parents=True, exist_ok=True)
         stamp = {"cpu": cpu(), "commit": _commit(args.checkout), "date": date.today().isoformat()}
         with open(args.out / "grid_pipeline.jsonl", "a") as f:

@@ -46,7 +46,7 @@ from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import commit, cpu  # noqa: E402
+from harness import MARGIN, MS_GAIN, REAL_PAIRS, commit, cpu, reference  # noqa: E402
 
 from pansharp_cli.io.pairing import SceneReader  # noqa: E402
 from pansharp_cli.metrics import indices  # noqa: E402
@@ -56,24 +56,6 @@ from pansharp_cli.physics.registration import pair_registered  # noqa: E402
 from pansharp_cli.tiling.grid import Grid  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
-SCENES = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
-MS_GAIN, PAN_GAIN = 0.3, 0.15  # the toolboxes' generic Nyquist gains
-MARGIN = 8  # pan pixels left out at each edge when scoring
-
-
-def reference(name: str) -> tuple[torch.Tensor, torch.Tensor, int]:
-    """The scene's MS on its pan's center grid (the reference, ``(1, C, h, w)``) and its pan
-    degraded to that grid (``(1, 1, h, w)``), [0, 1] units, and the ratio."""
-    pair = pair_registered(DATA / name / "ms.tif", DATA / name / "pan.tif")
-    r = pair.ratio
-    h, w = pair.lr_shape
-    with SceneReader(pair) as rd:
-        ms, _ = rd.read_ms(Window(0, 0, w, h))
-        pan, _ = rd.read_pan(Window(0, 0, *pair.pan_shape[::-1]))
-    pan_t = torch.from_numpy(pan)[None].double()
-    pan_lr = a_sr_on(pan_t, (kernels.sigma_from_gain(PAN_GAIN, r),), Grid(r))
-    return torch.from_numpy(ms)[None].double(), pan_lr[..., :h, :w], r
 
 
 def gdal_to_center(y: np.ndarray, ratio: int, phase: tuple[float, float], how=Resampling.cubic) -> np.ndarray:
@@ -142,7 +124,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args()
-    rows = [row for name in SCENES for row in run_scene(name)]
+    rows = [row for name in REAL_PAIRS for row in run_scene(name)]
     machine, at = cpu(), commit()
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "grid_placement.jsonl", "w") as f:
@@ -154,7 +136,7 @@ def main() -> None:
              "| scene | phase | method | own grid | resampled (GDAL cubic) | resampled (GDAL lanczos) | assumed center |",
              "|---|---|---|---|---|---|---|"]
     key = {(r["scene"], r["phase"], r["method"], r["reading"]): r for r in rows}
-    for name in SCENES:
+    for name in REAL_PAIRS:
         for phase in ("corner", "toolbox", "arbitrary"):
             for method in ("interp", "gsa"):
                 cells = [key[(name, phase, method, rd)] for rd in ("own grid", "resampled", "lanczos", "assumed center")]

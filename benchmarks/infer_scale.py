@@ -42,60 +42,9 @@ from pansharp_cli.physics.registration import pair_registered
 
 from pansharp_cli.io.writing import output_profile
 
-from mtf_estimates import cpu  # benchmarks/ is this script's folder, first on sys.path
+from harness import MEASURE, PANSHARP, cpu, cpus, make_scene, source_arrays  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data" / "osman-urban"
-PANSHARP = str(Path(sys.executable).with_name("pansharp"))
-MEASURE = ("import resource, subprocess, sys, time; t = time.perf_counter(); "
-           "r = subprocess.run(sys.argv[1:]); "
-           "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, time.perf_counter() - t, r.returncode)")
-
-
-def source_arrays() -> tuple[np.ndarray, np.ndarray, object, Affine, str]:
-    """The base pan (1, H, W) and LR-grid MS (C, H/4, W/4) as uint16, with CRS and pan transform."""
-    if (SHARED / "ms.tif").is_file():
-        pair = pair_registered(SHARED / "ms.tif", SHARED / "pan.tif")
-        h, w = pair.lr_shape
-        with SceneReader(pair) as r:
-            ms, _ = r.read_ms(Window(0, 0, w, h))
-            pan, _ = r.read_pan(Window(0, 0, *pair.pan_shape[::-1]))
-        to_dn = lambda a: np.round(a * 2047).astype(np.uint16)  # noqa: E731
-        return to_dn(pan), to_dn(ms), pair.crs, pair.pan_transform, "osman-urban (real), mirror-tiled"
-    from pansharp_cli.experiments.synthetic import CRS_UTM, synthetic_hrms
-    import torch
-    from pansharp_cli.physics import operators as physics, kernels
-    print("../shared/data/osman-urban not found: using a SYNTHETIC scene")
-    x = torch.from_numpy(synthetic_hrms(800, 0))[None]
-    ms = physics.a_sr(x, kernels.MTF().ms_kernel(4), 4)[0].numpy()
-    pan = x.mean(1).numpy()
-    return (np.round(pan * 2047).astype(np.uint16), np.round(ms * 2047).astype(np.uint16), CRS_UTM,
-            Affine(0.5, 0, 500000.0, 0, -0.5, 4000000.0), "synthetic, mirror-tiled")
-
-
-def mirror_tile(a: np.ndarray, rows: int, cols: int, r0: int, c0: int) -> np.ndarray:
-    """Rows [r0, r0+rows) and cols [c0, c0+cols) of the infinite mirror tiling of ``a`` (C, h, w)."""
-    h, w = a.shape[-2:]
-    ri = np.arange(r0, r0 + rows) % (2 * h)
-    ci = np.arange(c0, c0 + cols) % (2 * w)
-    ri = np.where(ri < h, ri, 2 * h - 1 - ri)
-    ci = np.where(ci < w, ci, 2 * w - 1 - ci)
-    return a[:, ri][:, :, ci]
-
-
-def make_scene(folder: Path, size: int, base) -> tuple[Path, Path]:
-    pan, ms, crs, pan_t, _ = base
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = folder / "ms.tif", folder / "pan.tif"
-    if all(p.is_file() for p in paths):
-        return paths
-    for path, arr, n, t in ((paths[0], ms, size // 4, lr_grid_transform(pan_t, 4)), (paths[1], pan, size, pan_t)):
-        prof = output_profile(n, n, arr.shape[0], "uint16", crs, t, None, {"NBITS": "11", "PREDICTOR": "1"})
-        with rasterio.open(path, "w", **prof) as ds:
-            for r0 in range(0, n, 1024):
-                rows = min(1024, n - r0)
-                ds.write(mirror_tile(arr, rows, n, r0, 0), window=Window(0, r0, n, rows))
-    return paths
 
 
 def forward_rate(model: str | None, size: int = 256, repeats: int = 15) -> float:
@@ -217,7 +166,7 @@ def main() -> None:
             rows.append(row)
     import torch
 
-    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {cpus()} CPUs",
             "cpu": cpu(), "threads": torch.get_num_threads(), "torch": torch.__version__,
             "source": base[4], "python": platform.python_version()}
     with open(args.out / f"{args.label}.jsonl", "w") as f:
@@ -246,11 +195,6 @@ def main() -> None:
     lines += ["", "Command: " + " ".join([Path(sys.executable).name, "benchmarks/infer_scale.py", *sys.argv[1:]])]
     (args.out / f"{args.label}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-
-
-def _cpus() -> int:
-    import os
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import cpu  # noqa: E402
+from harness import cpu  # noqa: E402
 
 from pansharp_cli.learn import nets  # noqa: E402
 from pansharp_cli.learn.nets import PanNet, PanNetConfig  # noqa: E402

@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -38,40 +38,12 @@ from pansharp_cli.physics import kernels, mtf_estimate
 from pansharp_cli.io.pairing import lr_grid_transform
 from pansharp_cli.physics.registration import pair_registered
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import commit, cpu  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 PAIRS = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
-
-
-def cpu() -> str:
-    """The CPU model and the vector/matrix flags that matter for speed."""
-    model, flags = platform.processor() or platform.machine(), set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-            elif line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    isa = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
-    return f"{model} ({', '.join(isa) or 'flags unknown'})"
-
-
-def commit() -> str:
-    """The checkout's commit, with ``-dirty`` when its tracked files other than
-    ``benchmarks/results/`` differ from it ("unknown" outside git)."""
-    import subprocess
-
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-        # result files are what benchmarks write, not code: a run after another in one checkout is clean
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ".", ":(exclude)benchmarks/results"],
-                               cwd=ROOT).returncode != 0
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("-dirty" if dirty else "")
 
 
 def wv2_expected(ratio: int = 4) -> tuple[float, float]:

@@ -36,7 +36,7 @@ import rasterio
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mtf_estimates import commit, cpu  # noqa: E402
+from harness import commit, cpu  # noqa: E402
 
 from pansharp_cli.experiments.synthetic import synthetic_hrms, turned  # noqa: E402
 from pansharp_cli.physics import kernels, mtf_estimate  # noqa: E402

@@ -37,8 +37,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from adapt_quality import run  # noqa: E402  (prints and runs one pansharp command)
-from mtf_estimates import cpu  # noqa: E402
+from harness import DEGRADE, cpu, run, score_files, spacenet_tiles  # noqa: E402
 
 from pansharp_cli.learn.losses import BALANCE_WEIGHT  # noqa: E402  (the --adapt default)
 
@@ -46,7 +45,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 CLASSICAL = ("interp", "brovey", "gs", "hcs")
 REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
-DEGRADE = {"grip-wv2-8band": "WV2", "spacenet4": "WV2"}  # else generic
 MODELS = {"default model": None, "paper model": ROOT / "models" / "spacenet4-gdd-pan-tilt.safetensors"}
 FORMER = ROOT / "models" / "spacenet4-osman-gdd-pan-tilt.safetensors"  # the default until 2026-12-17
 METRICS = ("psnr", "ergas", "sam", "q2n")
@@ -111,11 +109,6 @@ def fuse(tile: Path, out: Path, margs: list[str]) -> dict:
     return info
 
 
-def scores(paths: list[Path], tiles: Path) -> list[dict]:
-    stdout, _, _ = run(["score", *map(str, paths), "--tiles", str(tiles), "--format", "json"])
-    return [json.loads(x) for x in stdout.splitlines()]
-
-
 def degradation(manifest: dict) -> tuple[float, list[float]]:
     """Mean MS σ (pan pixels) of the degradation a prepare folder records, and its MS gains."""
     mtf = manifest["parameters"]["mtf"]
@@ -156,7 +149,7 @@ def evaluate(scene: str, tiles: Path, keys: list[str], bands: int, ratio: int, s
                 out = work / f"{key}_{tag}.tif"
                 infos.append(fuse(tiles / key, out, margs))
                 outs.append(out)
-        recs = scores(outs, tiles)
+        recs = score_files(outs, tiles)
         row = {"scene": scene, "bands": bands, "ratio": ratio, "method": label,
                "degradation": {"sensor": sensor, "ms_gains": gains, "ms_sigma_mean": round(sigma, 4)},
                **{k: sum(r[k] for r in recs) / len(recs) for k in METRICS},
@@ -183,17 +176,6 @@ def real_scene(name: str, work: Path, args) -> list[dict]:
              "--test-fraction", "0", "--tile-size", "100000", "-q"])
     manifest = json.loads((red / "manifest.json").read_text())
     return evaluate(name, red, list(manifest["tiles"]), bands, manifest["parameters"]["ratio"], sensor, d, args)
-
-
-def spacenet_tiles(tiles: Path, size: int) -> list[str]:
-    """The SpaceNet-4 tiles of the paper's split simulated with WV2's MTF at ``size`` pan pixels
-    (0: whole, 900) into ``tiles``, made once; their test keys."""
-    src = SHARED / "spacenet4-subset"
-    tiles.parent.mkdir(parents=True, exist_ok=True)
-    if not (tiles / "manifest.json").is_file():
-        run(["prepare", str(src), str(tiles), "--split", str(src / "split.json"), "--size", str(size),
-             "--sensor", DEGRADE["spacenet4"], "-q"])
-    return json.loads((tiles / "manifest.json").read_text())["split"]["test"]
 
 
 def spacenet(work: Path, args) -> list[dict]:

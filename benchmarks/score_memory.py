@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from infer_scale import MEASURE, PANSHARP, ROOT, _cpus, make_scene, source_arrays  # noqa: E402
+from harness import MEASURE, PANSHARP, ROOT, cpus, make_scene, source_arrays  # noqa: E402
 
 
 def main() -> None:
@@ -52,7 +52,7 @@ def main() -> None:
                "d_lambda_k": round(rec["d_lambda_k"], 4), "d_s": round(rec["d_s"], 4)}
         print(row, flush=True)
         rows.append(row)
-    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs",
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {cpus()} CPUs",
             "source": base[4], "python": platform.python_version()}
     with open(args.out / "score_memory.jsonl", "w") as f:
         for r in rows:

@@ -34,6 +34,9 @@ from pathlib import Path
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import cpu, cpus, make_scene, source_arrays  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- vs_deepinv:begin -->", "<!-- vs_deepinv:end -->"
 
@@ -205,8 +208,6 @@ def main() -> None:
     if args.scene4k:
         ms, pan = args.scene4k
     else:
-        sys.path.insert(0, str(ROOT / "benchmarks"))
-        from infer_scale import make_scene, source_arrays
         ms, pan = make_scene(Path("/tmp/pansharp-bench/scene4096"), 4096, source_arrays())
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "f.tif"
@@ -217,18 +218,14 @@ def main() -> None:
         rows.append({"measure": "infer end to end, default model", "size": 4096, "deepinv": None, "pansharp": rate,
                      "unit": "Mpx/s", "ratio": None, "of_forward_256": rate / fwd256 if fwd256 else None})
         small = Path(tmp) / "s.tif"
-        sys.path.insert(0, str(ROOT / "benchmarks"))
-        from infer_scale import make_scene, source_arrays
         ms1, pan1 = make_scene(Path("/tmp/pansharp-bench/scene1024"), 1024, source_arrays())
         subprocess.run([pansharp, "infer", str(ms1), "--pan", str(pan1), "-o", str(small), "-q", "--method", "hcs"],
                        check=True)
         secs = statistics.median(_end_to_end([pansharp, "score", str(small), "--format", "json"]) for _ in range(3))
         rows.append({"measure": "score, every metric", "size": 1024, "deepinv": None, "pansharp": secs,
                      "unit": "s", "ratio": None})
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from mtf_estimates import cpu
 
-    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {_cpus()} CPUs", "cpu": cpu(),
+    meta = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {cpus()} CPUs", "cpu": cpu(),
             "threads": args.threads, "torch": torch.__version__, "deepinv": _version("deepinv") if have else None,
             "conv_gflops_256": round(ceiling[256], 1), "conv_gflops_1024": round(ceiling[1024], 1),
             "pannet_kflop_per_px": round(flop / 1e3, 1)}
@@ -280,11 +277,6 @@ def _table(rows: list[dict], meta: dict, args) -> str:
 def _version(name: str) -> str:
     from importlib.metadata import version
     return version(name)
-
-
-def _cpus() -> int:
-    import os
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
 if __name__ == "__main__":

@@ -26,14 +26,12 @@ import argparse
 import json
 import subprocess
 import sys
-from datetime import date
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from infer_scale import MEASURE, make_scene, source_arrays  # noqa: E402
-from mtf_estimates import commit, cpu  # noqa: E402
+from harness import MEASURE, make_scene, record, source_arrays, write  # noqa: E402
 
 from pansharp_cli.choices import METHODS  # noqa: E402
 from pansharp_cli.io.writing import output_profile  # noqa: E402
@@ -126,14 +124,9 @@ def main() -> None:
             fusing = json.loads(row.pop("body"))["seconds"]
             rows.append({"size": size, "method": m, **row, "fusing_seconds": round(fusing, 2),
                          "ratios": [round(x, 2) for x in ratios], "of_gdal": round(float(np.median(ratios)), 2)})
-    stamp = {"cpu": cpu(), "commit": commit(), "date": str(date.today()), "startup_seconds": startup,
-             "command": "python benchmarks/vs_gdal.py " + " ".join(sys.argv[1:])}
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "vs_gdal.jsonl", "w") as f:
-        for row in rows:
-            f.write(json.dumps(row | stamp) + "\n")
+    stamp = record(startup_seconds=startup)
     lines = [f"# pansharp's classical methods beside GDAL's pansharpening ({stamp['date']}, {stamp['cpu']}, "
-             f"commit {stamp['commit']})", "",
+             f"commit {stamp['commit']}{' (dirty)' if stamp['dirty'] else ''})", "",
              f"Command: `{stamp['command']}` (protocol in its docstring). Scenes: {base[4]}, 4 bands, ratio 4. "
              f"Time: the whole process, median of {args.repeats} rounds (each round GDAL, then every method); × GDAL: "
              "the median over the rounds of the method's time over that round's GDAL time (the machine's speed "
@@ -148,7 +141,7 @@ def main() -> None:
         lines.append(f"| {r['size']}² | {r['method']} | {r['seconds']:.2f} | {r.get('of_gdal', 1.0):.2f} ({each}) | "
                      f"{r['size'] ** 2 / 1e6 / r['seconds']:.2f} | {r.get('fusing_seconds', '—')} | "
                      f"{r['peak_rss_mb']:.0f} |")
-    (args.out / "vs_gdal.md").write_text("\n".join(lines) + "\n")
+    write(args.out, "vs_gdal", [{**row, "startup_seconds": startup} for row in rows], lines)
     print("\n".join(lines))
 
 

@@ -50,7 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from make_default_model import COMMANDS, crop_pair, sh  # noqa: E402  (sh prints and records each command)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from mtf_estimates import cpu  # noqa: E402  (the CPU model and ISA)
+from harness import cpu  # noqa: E402  (the CPU model and ISA)
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"

@@ -208,7 +208,7 @@ def differences(old: dict, new: dict, where: str = "") -> list[str]:
 
 def cpu() -> str:
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from mtf_estimates import cpu as name
+    from harness import cpu as name
 
     return name()
 
