@@ -3,6 +3,8 @@ site_description: Unsupervised pansharpening of satellite tiles, from the comman
 docs_dir: docs
 site_dir: site
 strict: true
+not_in_nav: |
+  /results/benchmarks/*.md
 theme:
   name: material
   features:
@@ -49,5 +51,6 @@ nav:
       - score on large scenes: measurements/score-scale.md
       - The current assessment set: measurements/assessment.md
       - The paper's experiments: measurements/paper.md
+      - Benchmark results (generated): results/benchmarks/index.md
       - "Reproduction: pansharpening": results/pansharpening.md
       - "Reproduction: inpainting": results/inpainting.md
