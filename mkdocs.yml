@@ -5,6 +5,7 @@ site_dir: site
 strict: true
 not_in_nav: |
   /results/benchmarks/*.md
+  /models/*.md
 theme:
   name: material
   features:
@@ -38,6 +39,7 @@ nav:
       - Conventions: reference/conventions.md
       - Python API: reference/api.md
       - Layout: reference/layout.md
+  - Model cards: models/index.md
   - Reliability: reliability.md
   - Measurements:
       - measurements/index.md

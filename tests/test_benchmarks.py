@@ -72,14 +72,15 @@ def test_the_writer_puts_the_record_on_every_line(tmp_path):
 def test_the_docs_results_pages_are_the_result_files_regenerated(tmp_path):
     """`benchmarks/pages.py` on the committed result files writes exactly the committed pages."""
     out = tmp_path / "pages"
-    proc = subprocess.run([sys.executable, str(BENCH / "pages.py"), "--out", str(out)], capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run([sys.executable, str(BENCH / "pages.py"), "--out", str(out), "--cards", str(tmp_path / "cards")],
+                          capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    committed = BENCH.parent / "docs" / "results" / "benchmarks"
-    made = {p.name: p.read_text() for p in out.glob("*.md")}
-    assert made == {p.name: p.read_text() for p in committed.glob("*.md")}
-    results = {p.stem for p in (BENCH / "results").glob("*.md")}
-    assert set(made) == {f"{s}.md" for s in results} | {"index.md"}
+    docs = BENCH.parent / "docs"
+    for made_in, committed, source in ((out, docs / "results" / "benchmarks", BENCH / "results"),
+                                       (tmp_path / "cards", docs / "models", BENCH.parent / "models")):
+        made = {p.name: p.read_text() for p in made_in.glob("*.md")}
+        assert made == {p.name: p.read_text() for p in committed.glob("*.md")}
+        assert set(made) == {p.name for p in source.glob("*.md")} | {"index.md"}
 
 
 def test_a_results_page_keeps_its_file_and_says_where_it_came_from(tmp_path):

@@ -36,7 +36,9 @@ def test_every_page_is_in_the_nav():
 
     listed = set(pages(nav))
     on_disk = {str(p.relative_to(ROOT / "docs")) for p in (ROOT / "docs").rglob("*.md")}
-    generated = {p for p in on_disk if p.startswith("results/benchmarks/") and p != "results/benchmarks/index.md"}
-    assert on_disk - generated == listed  # the generated results pages: through their index
-    index = (ROOT / "docs" / "results" / "benchmarks" / "index.md").read_text()
-    assert generated and all(f"]({Path(p).name})" in index for p in generated)
+    for folder in ("results/benchmarks", "models"):  # generated pages: reached through their index
+        generated = {p for p in on_disk if p.startswith(folder + "/") and p != f"{folder}/index.md"}
+        index = (ROOT / "docs" / folder / "index.md").read_text()
+        assert generated and all(f"]({Path(p).name})" in index for p in generated)
+        on_disk -= generated
+    assert on_disk == listed
