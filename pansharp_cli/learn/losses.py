@@ -249,7 +249,7 @@ class MCLoss(Loss):
 
 BALANCE_WEIGHT = 0.0  # --adapt-balance's default: off. The sweep 0 / 0.005 / 0.02 / 0.1 under the sensor's
 # physics (benchmarks/results/physics_eval.md) found 0 best or tied on ERGAS on every real scene and best on SAM on 3 of 4;
-# the prior was added (at 0.02) against halos when the learning blur was sigma = r (benchmarks/adapt_quality.py).
+# the prior was added (at 0.02) against halos when the learning blur was sigma = r (CHANGELOG.md, 2026-12-14).
 
 
 class BandBalanceLoss(Loss):
