@@ -25,6 +25,9 @@ from pathlib import Path
 import numpy as np
 import rasterio
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import stamped  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 PANSHARP = str(Path(sys.executable).with_name("pansharp"))
@@ -81,7 +84,7 @@ def main() -> None:
             "steps": args.steps}
     with open(args.out / "adapt_detail.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps(r | meta) + "\n")
+            f.write(json.dumps(stamped(r | meta)) + "\n")
     lines = [f"`--adapt` from scratch on the full-resolution `{args.scene}` pair, {args.steps} steps, seed 0, "
              f"{meta['date']}: share of valid values clipped to 0 (smallest and largest over the bands) and "
              "full-resolution QNR (standard).", "",

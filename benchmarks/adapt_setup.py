@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import cpu  # noqa: E402
+from harness import cpu, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -102,7 +102,7 @@ def main() -> None:
     rec = {"scene": str(args.scene), "cpu": cpu(), "repeats": args.repeats, "date": time.strftime("%Y-%m-%d"),
            "median_seconds": median, "runs": runs}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "adapt_setup.jsonl").write_text(json.dumps(rec) + "\n")
+    (args.out / "adapt_setup.jsonl").write_text(json.dumps(stamped(rec)) + "\n")
     lines = [f"# `--adapt` before its first step ({rec['date']}, {rec['cpu']})", "",
              f"Made by `python benchmarks/adapt_setup.py --scene {args.scene} --repeats {args.repeats}` (its "
              "docstring: what is timed); medians of fresh processes, seconds.", "", "| part | s |", "|---|---|"]

@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DEGRADE, SHARED, adapt_library, cpu, reduced_pair, run, score_files  # noqa: E402
+from harness import DEGRADE, SHARED, adapt_library, cpu, reduced_pair, run, score_files, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflectance")
@@ -139,7 +139,7 @@ def profile(args) -> None:
 
 def write(rows: list[dict], out: Path, name: str, full: list[dict]) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows + full))
+    (out / f"{name}.jsonl").write_text("".join(json.dumps(stamped(r)) + "\n" for r in rows + full))
     lines = [f"# `--adapt` speed and quality ({rows[0]['date']}, {rows[0]['cpu']}, {rows[0]['threads']} threads)", "",
              "Made by `python benchmarks/adapt_speed.py` (its docstring: the protocol). Learning: the adaptation's "
              "own time; total: the whole `infer --adapt` command (reading, MTF estimate, learning, fusing). "

@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DEGRADE, SHARED, adapt_library, cpu, run, score_files  # noqa: E402
+from harness import DEGRADE, SHARED, adapt_library, cpu, run, score_files, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -258,7 +258,7 @@ def main() -> None:
             print(json.dumps({k: row[k] for k in ("scene", "start", "steps", "adapt_seconds", "ergas", "sam",
                                                   "ergas_vs_1000", "sam_vs_1000")}), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "base_start.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (args.out / "base_start.jsonl").write_text("".join(json.dumps(stamped(r)) + "\n" for r in rows))
     lines = [f"# A base model's start for `--adapt` ({rows[0]['date']}, {rows[0]['cpu']}, {rows[0]['threads']} threads)", "",
              "Made by `" + shlex.join(["python", "benchmarks/base_start.py", *sys.argv[1:]]) + "` (its docstring: the "
              "protocol). Base: learnt on the top (left) half at full resolution; test: the other half at reduced "

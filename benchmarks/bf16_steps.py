@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import cpu, reduced_pair  # noqa: E402
+from harness import cpu, reduced_pair, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,7 +66,7 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "bf16_steps.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (args.out / "bf16_steps.jsonl").write_text("".join(json.dumps(stamped(r)) + "\n" for r in rows))
     r0 = rows[0]
     lines = [f"`--adapt` learning steps on {r0['scene']} (reduced, 128-px tiles), {r0['cpu']}, {r0['threads']} threads, "
              f"torch {r0['torch']}, {r0['date']}.", "", "| arithmetic | layout | steps | s / step | vs fp32 |",

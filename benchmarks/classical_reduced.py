@@ -32,7 +32,7 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import commit, cpu, run  # noqa: E402
+from harness import commit, cpu, run, stamped  # noqa: E402
 
 from pansharp_cli.choices import METHODS  # noqa: E402
 
@@ -161,8 +161,8 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "classical_reduced.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps({**r, "cpu": machine, "commit": at, "date": date.today().isoformat(),
-                                "command": command}) + "\n")
+            f.write(json.dumps(stamped({**r, "cpu": machine, "commit": at, "date": date.today().isoformat(),
+                                        "command": command})) + "\n")
     lines = [f"# The classical methods at reduced resolution ({date.today().isoformat()}, {machine}, commit {at})", "",
              f"Command: `{command.strip()}` (protocol in its docstring). Reference: the "
              "original MS. PSNR in dB over [0, 1]; ERGAS with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q2n "

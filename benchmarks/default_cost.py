@@ -21,7 +21,7 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import commit, cpu  # noqa: E402
+from harness import commit, cpu, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
@@ -62,8 +62,8 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "default_cost.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps({**r, "cpu": machine, "commit": at, "date": date.today().isoformat(),
-                                "command": command}) + "\n")
+            f.write(json.dumps(stamped({**r, "cpu": machine, "commit": at, "date": date.today().isoformat(),
+                                        "command": command})) + "\n")
     lines = [f"# What infer's default costs on the real pairs ({date.today().isoformat()}, {machine}, commit {at})", "",
              f"Command: `{command.strip()}`. Time: the whole `infer` process, CPU only; learning: the adaptation "
              "alone (300 steps on the mtf-glp-hpm base); `--fast`: MTF-GLP-HPM alone.", "",

@@ -24,7 +24,7 @@ import rasterio
 from rasterio.windows import Window
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import cpu  # noqa: E402
+from harness import cpu, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = (("DEFLATE level 1", {"compress": "DEFLATE", "zlevel": 1}),
@@ -69,7 +69,7 @@ def main() -> None:
     meta = {"file": str(args.fused), "shape": list(arr.shape), "dtype": arr.dtype.name, "cpu": cpu(),
             "date": time.strftime("%Y-%m-%d")}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "deflate_levels.jsonl").write_text("".join(json.dumps(r | meta) + "\n" for r in rows))
+    (args.out / "deflate_levels.jsonl").write_text("".join(json.dumps(stamped(r | meta)) + "\n" for r in rows))
     lines = [f"Writing a fused {'×'.join(map(str, arr.shape))} {arr.dtype.name} scene in 1024² windows, tiled 256², "
              f"{meta['cpu']}, {meta['date']}; best of {args.repeats}.", "",
              "| compression | seconds | MB |", "|---|---|---|"]

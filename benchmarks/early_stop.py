@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import SHARED, adapt_library, cpu, score_files, spacenet_tiles  # noqa: E402
+from harness import SHARED, adapt_library, cpu, score_files, spacenet_tiles, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,7 +79,7 @@ def main() -> None:
                 print(json.dumps({k: row[k] for k in ("key", "start", "config", "steps", "adapt_seconds", "stopped_by",
                                                       "ergas", "sam", "ergas_vs_1000", "sam_vs_1000")}), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "early_stop.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (args.out / "early_stop.jsonl").write_text("".join(json.dumps(stamped(r)) + "\n" for r in rows))
     lines = [f"# Early stopping on held-out tiles ({rows[0]['date']}, {rows[0]['cpu']}, {rows[0]['threads']} threads)", "",
              "Made by `" + shlex.join(["python", "benchmarks/early_stop.py", *sys.argv[1:]]) + "` (its docstring: the "
              "protocol). SpaceNet-4 test tiles whole (900² pan), degraded with WV2's MTF; vs 1,000: relative to "

@@ -22,7 +22,7 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import commit, cpu  # noqa: E402
+from harness import commit, cpu, stamped  # noqa: E402
 
 from pansharp_cli.errors import PansharpError  # noqa: E402
 from pansharp_cli.io.pairing import pair_scene  # noqa: E402
@@ -71,7 +71,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "grid_phase.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps({**r, "cpu": machine, "commit": at, "date": date.today().isoformat()}) + "\n")
+            f.write(json.dumps(stamped({**r, "cpu": machine, "commit": at, "date": date.today().isoformat()})) + "\n")
     lines = [f"# Where the MS grid sits: the phase estimated with the blur ({date.today().isoformat()})", "",
              f"CPU: {machine}, commit {at}. Command: `python benchmarks/grid_phase.py`. Phase: where MS pixel (0, 0) is centred, "
              "pan pixels (row, column); `geo`: the MS read by its georeferencing, resampled onto the pan's center "

@@ -37,7 +37,7 @@ import torch
 from rasterio.transform import Affine
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import MARGIN, MS_GAIN, REAL_PAIRS, cpu, reference  # noqa: E402
+from harness import MARGIN, MS_GAIN, REAL_PAIRS, cpu, reference, stamped  # noqa: E402
 
 from pansharp_cli.metrics import indices  # noqa: E402
 from pansharp_cli.physics import kernels  # noqa: E402
@@ -145,7 +145,7 @@ def main() -> None:
         stamp = {"cpu": cpu(), "commit": _commit(args.checkout), "date": date.today().isoformat()}
         with open(args.out / "grid_pipeline.jsonl", "a") as f:
             for row in rows:
-                f.write(json.dumps({**row, **stamp}) + "\n")
+                f.write(json.dumps(stamped({**row, **stamp})) + "\n")
     table(args.out)
 
 

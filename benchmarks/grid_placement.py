@@ -46,7 +46,7 @@ from rasterio.vrt import WarpedVRT
 from rasterio.windows import Window
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import MARGIN, MS_GAIN, REAL_PAIRS, commit, cpu, reference  # noqa: E402
+from harness import MARGIN, MS_GAIN, REAL_PAIRS, commit, cpu, reference, stamped  # noqa: E402
 
 from pansharp_cli.io.pairing import SceneReader  # noqa: E402
 from pansharp_cli.metrics import indices  # noqa: E402
@@ -129,7 +129,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "grid_placement.jsonl", "w") as f:
         for row in rows:
-            f.write(json.dumps({**row, "cpu": machine, "commit": at, "date": date.today().isoformat()}) + "\n")
+            f.write(json.dumps(stamped({**row, "cpu": machine, "commit": at, "date": date.today().isoformat()})) + "\n")
     lines = [f"# An MS off the center grid: its own grid, resampled, or assumed centred ({date.today().isoformat()})",
              "", f"CPU: {machine}, commit {at}. Command: `python benchmarks/grid_placement.py` (protocol: its docstring). "
              "ERGAS / SAM (°) against the reference; lower is better.", "",

@@ -9,6 +9,7 @@ from it), the CPU model and ISA, the threads, the torch version, the command lin
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import subprocess
@@ -77,6 +78,16 @@ def commit() -> str:
 
 def record(**fields) -> dict:
     """What every result line carries (module docstring), then ``fields``."""
+    return {**_base(), **fields}
+
+
+def stamped(row: dict) -> dict:
+    """``row`` after :func:`record` (its own fields win: a row made at another commit keeps it)."""
+    return {**_base(), **row}
+
+
+@functools.lru_cache(maxsize=1)
+def _base() -> dict:
     try:
         import torch
 
@@ -88,16 +99,15 @@ def record(**fields) -> dict:
     shown = script.relative_to(ROOT) if ROOT in script.parents else script
     return {"commit": here.removesuffix("-dirty"), "dirty": here.endswith("-dirty"), "cpu": cpu(),
             "threads": threads, "cpus": cpus(), "torch": version, "command": " ".join(["python", str(shown), *sys.argv[1:]]),
-            "date": time.strftime("%Y-%m-%d"), **fields}
+            "date": time.strftime("%Y-%m-%d")}
 
 
 def write(out: Path, name: str, rows: list[dict], lines: list[str]) -> None:
     """``out/name.jsonl`` (a line per row, each with :func:`record`) and ``out/name.md`` (``lines``)."""
     out.mkdir(parents=True, exist_ok=True)
-    base = record()
     with open(out / f"{name}.jsonl", "w") as f:
         for row in rows:
-            f.write(json.dumps({**base, **row}) + "\n")
+            f.write(json.dumps(stamped(row)) + "\n")
     (out / f"{name}.md").write_text("\n".join(lines) + "\n")
 
 

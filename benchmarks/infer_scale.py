@@ -42,7 +42,7 @@ from pansharp_cli.physics.registration import pair_registered
 
 from pansharp_cli.io.writing import output_profile
 
-from harness import MEASURE, PANSHARP, cpu, cpus, make_scene, source_arrays  # noqa: E402
+from harness import MEASURE, PANSHARP, cpu, cpus, make_scene, source_arrays, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -171,7 +171,7 @@ def main() -> None:
             "source": base[4], "python": platform.python_version()}
     with open(args.out / f"{args.label}.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps(r | meta) + "\n")
+            f.write(json.dumps(stamped(r | meta)) + "\n")
     co = f", creation options {' '.join(args.co)}" if args.co else ""
     lines = [f"`pansharp infer` on {meta['source']} scenes, {meta['cpu']}, {meta['machine']}, torch "
              f"{meta['torch']} ({meta['threads']} threads), {meta['date']}, window {args.window}, device "

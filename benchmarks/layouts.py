@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import cpu  # noqa: E402
+from harness import cpu, stamped  # noqa: E402
 
 from pansharp_cli.learn import nets  # noqa: E402
 from pansharp_cli.learn.nets import PanNet, PanNetConfig  # noqa: E402
@@ -98,7 +98,7 @@ def main() -> None:
     meta = {"cpu": cpu(), "capability": torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads(),
             "torch": torch.__version__, "date": time.strftime("%Y-%m-%d")}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "layouts.jsonl").write_text("".join(json.dumps(r | meta) + "\n" for r in rows))
+    (args.out / "layouts.jsonl").write_text("".join(json.dumps(stamped(r | meta)) + "\n" for r in rows))
     lines = [f"Memory layouts on {meta['cpu']} (torch's CPU capability {meta['capability']}), {meta['threads']} threads, "
              f"torch {meta['torch']}, {meta['date']}.", "", "| measure | size | NCHW | channels-last |", "|---|---|---|---|"]
     keys = sorted({(r["measure"], r["size"]) for r in rows}, key=lambda k: ([r["measure"] for r in rows].index(k[0]), k[1]))

@@ -39,7 +39,7 @@ from pansharp_cli.io.pairing import lr_grid_transform
 from pansharp_cli.physics.registration import pair_registered
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import commit, cpu  # noqa: E402
+from harness import commit, cpu, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -132,7 +132,7 @@ def main() -> None:
     with open(args.out / "mtf_estimates.jsonl", "w") as f:
         f.write(json.dumps({"meta": meta}) + "\n")
         for r in rows:
-            f.write(json.dumps(r) + "\n")
+            f.write(json.dumps(stamped(r)) + "\n")
     s, g = meta["wv2_relative_expected"]
     lines = [f"# `--sigma auto` on the real pairs ({meta['date']}, {meta['cpu']}, commit {meta['commit']})", "",
              "Command: `.venv/bin/python benchmarks/mtf_estimates.py`. Phase: where the MS grid is read (pan pixels, "

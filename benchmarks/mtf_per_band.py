@@ -36,7 +36,7 @@ import rasterio
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import commit, cpu  # noqa: E402
+from harness import commit, cpu, stamped  # noqa: E402
 
 from pansharp_cli.experiments.synthetic import synthetic_hrms, turned  # noqa: E402
 from pansharp_cli.physics import kernels, mtf_estimate  # noqa: E402
@@ -187,7 +187,7 @@ def main() -> None:
     (args.out / "mtf_per_band.md").write_text("\n".join(lines) + "\n")
     with open(args.out / "mtf_per_band.jsonl", "w") as f:
         for r in rows + real:
-            f.write(json.dumps({**r, "cpu": machine, "commit": at}) + "\n")
+            f.write(json.dumps(stamped({**r, "cpu": machine, "commit": at})) + "\n")
     print("\n".join(lines))
 
 

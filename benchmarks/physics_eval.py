@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DEGRADE, cpu, run, score_files, spacenet_tiles  # noqa: E402
+from harness import DEGRADE, cpu, run, score_files, spacenet_tiles, stamped  # noqa: E402
 
 from pansharp_cli.learn.losses import BALANCE_WEIGHT  # noqa: E402  (the --adapt default)
 
@@ -237,7 +237,7 @@ def main() -> None:
     meta = {"date": time.strftime("%Y-%m-%d"), "cpu": cpu(), "seed": args.seed}
     with open(args.out / f"{args.name}.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps(r | meta) + "\n")
+            f.write(json.dumps(stamped(r | meta)) + "\n")
     lines = [f"# Reduced resolution, degradation blur ≠ learning blur ({meta['date']}, {meta['cpu']}, seed {args.seed})",
              "", "Reference: the original MS (SpaceNet: the pan-sharpened product). PSNR in dB over [0, 1]; ERGAS "
              "with 100/ratio; SAM in degrees, zero-norm pixels skipped; Q2n on 32×32 blocks of [0, 1] values. "

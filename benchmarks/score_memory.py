@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import MEASURE, PANSHARP, ROOT, cpus, make_scene, source_arrays  # noqa: E402
+from harness import MEASURE, PANSHARP, ROOT, cpus, make_scene, source_arrays, stamped  # noqa: E402
 
 
 def main() -> None:
@@ -56,7 +56,7 @@ def main() -> None:
             "source": base[4], "python": platform.python_version()}
     with open(args.out / "score_memory.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps(r | meta) + "\n")
+            f.write(json.dumps(stamped(r | meta)) + "\n")
     lines = [f"`pansharp score` (every metric, tile by tile) on {meta['source']} scenes fused by hcs, "
              f"{meta['machine']}, {meta['date']}; peak RSS of the score process (Python and torch "
              "included).", "",

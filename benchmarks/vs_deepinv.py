@@ -35,7 +35,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import cpu, cpus, make_scene, source_arrays  # noqa: E402
+from harness import cpu, cpus, make_scene, source_arrays, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- vs_deepinv:begin -->", "<!-- vs_deepinv:end -->"
@@ -233,7 +233,7 @@ def main() -> None:
     (args.out / "results").mkdir(exist_ok=True)
     with open(args.out / "results" / "vs_deepinv.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps(r | meta) + "\n")
+            f.write(json.dumps(stamped(r | meta)) + "\n")
     table = _table(rows, meta, args)
     print(table)
     readme = args.out / "README.md"
