@@ -33,6 +33,7 @@ nav:
       - prepare: guide/prepare.md
       - train: guide/train.md
       - infer: guide/infer.md
+      - Many scenes and scale-out: guide/scale-out.md
       - info: guide/info.md
       - score: guide/score.md
   - Reference:
