@@ -38,6 +38,7 @@ nav:
       - score: guide/score.md
   - Reference:
       - Conventions: reference/conventions.md
+      - The physics: reference/physics.md
       - Python API: reference/api.md
       - Layout: reference/layout.md
   - Model cards: models/index.md
