@@ -71,7 +71,7 @@ def score(
     quiet: Quiet = False,
 ) -> None:
     """Score fused images: HQNR, Khan's D_λ, D_S^R, RQNR, reprojection metrics, D_ρ, the classic and the
-    paper's QNR (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q/Q2n/SCC. Memory stays bounded."""
+    paper's QNR (no reference) and, with a reference, PSNR/SSIM/ERGAS/SAM/Q/Q2n/SCC, tile by tile."""
     from ..api import ScoreRequest, score as score_files
     from ..pipelines.score import METRIC_ORDER, check_plot, plot_scores
 
