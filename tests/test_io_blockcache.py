@@ -58,6 +58,27 @@ def test_overlapping_windows_decode_each_chunk_once_and_the_limit_holds(tmp_path
         assert np.array_equal(none.read(halo[3]), ds.read(window=halo[3])) and none.cached_bytes == 0
 
 
+def test_held_chunks_live_in_one_buffer_of_at_most_the_limit_made_once(tmp_path):
+    # chunks kept one array each, evicted and made again row after row, left the C heap fragmented
+    # between a scan's large transient buffers: score's peak RSS grew with the scene (0.85 GB at
+    # 4096², 1.33 GB at 8192²; 0.65 / 0.70 GB with the pool, 2026-12-24)
+    arr = np.arange(3 * 700 * 600, dtype=np.uint16).reshape(3, 700, 600)
+    path = write_tif(tmp_path / "a.tif", arr, tiled=True, blockxsize=128, blockysize=128, compress="deflate")
+    with rasterio.open(path) as ds:
+        limit = 5 * 3 * MIN_CHUNK * MIN_CHUNK * 2 + 1000  # five whole chunks (and not a sixth)
+        cache = BlockCache(ds, path, None, limit_bytes=limit)
+        rng = np.random.default_rng(1)
+        cache.read(Window(0, 0, 10, 10))
+        pool = cache._pool
+        assert pool is not None and pool.nbytes <= limit and pool.shape[0] == 5
+        for win in _random_windows(rng, 700, 600, 30):
+            assert np.array_equal(cache.read(win), ds.read(window=win))
+            assert cache._pool is pool and len(cache._chunks) <= 5 and cache.cached_bytes <= limit
+        assert cache.decoded > 9  # the file has 9 chunks: some were evicted and decoded again
+        slots = [slot for slot, _ in cache._chunks.values()]
+        assert len(set(slots)) == len(slots)  # no two held chunks share a slot
+
+
 def test_a_window_outside_the_raster_is_read_by_the_file_itself(tmp_path):
     arr = np.ones((1, 64, 64), np.uint16)
     path = write_tif(tmp_path / "a.tif", arr)

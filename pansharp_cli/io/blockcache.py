@@ -21,10 +21,13 @@ again is read back from it instead of decoded: a copy from the page cache instea
 DEFLATE (an 8192² uint16 pan: 2.8 s to decode). The file holds the decoded scene (2 bytes a pixel
 a band for uint16); it is made only where the temporary folder has four times that free.
 
-Memory: the cache holds the rows a scan's halos read again, not the scene (its reader sizes it);
-the peak RSS of a scan then stays about flat with the scene (interp 0.71–0.73 GB at 8192²,
-0.76–0.88 GB at 16384²; 2026-12-24). A pool of preallocated chunks measured the same, within the
-run-to-run spread, and was dropped as needless.
+Memory: the cache holds the rows a scan's halos read again, not the scene (its reader sizes it),
+in one buffer of ``limit`` bytes made at the first read and cut into chunk slots (an edge chunk
+fills the top-left of its slot). Held chunks kept one array each instead, evicted and made again
+row after row between a scan's large transient buffers, left glibc's heap fragmented: ``pansharp
+score``'s peak RSS grew with the scene, 0.83–0.95 GB at 4096² and 1.33 GB at 8192² of which about
+0.42 GB was live (``malloc_trim`` from a monitoring thread); with the pool 0.65 / 0.70 GB, the same
+time (2026-12-24, ``benchmarks/score_memory.py``).
 """
 
 from __future__ import annotations
@@ -66,8 +69,9 @@ class BlockCache:
         self._dtype = np.dtype(ds.dtypes[0])
         self._bands = len(indexes) if indexes else ds.count
         self.limit = limit_bytes  # may be changed before the first read
-        self._chunks: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
-        self._bytes = 0
+        self._pool: np.ndarray | None = None  # (slots, bands, ch, cw), made at the first read
+        self._chunks: OrderedDict[tuple[int, int], tuple[int, tuple[int, int]]] = OrderedDict()  # slot, shape
+        self._free: list[int] = []
         self._lock = threading.Lock()
         self.decoded = 0  # chunks read from the file (a measure for tests and benchmarks)
         self._spill = None  # the spill file (spill()), and the chunks written to it
@@ -87,7 +91,7 @@ class BlockCache:
         """Drop the cached chunks and the spill file."""
         with self._lock:
             self._chunks.clear()
-            self._bytes = 0
+            self._pool, self._free = None, []
             if self._spill is not None:
                 self._spill.close()
                 self._spill, self._spilled = None, set()
@@ -139,13 +143,29 @@ class BlockCache:
     @property
     def cached_bytes(self) -> int:
         """Bytes of the chunks held now (at most ``limit``)."""
-        return self._bytes
+        return sum(self._bands * h * w for _, (h, w) in self._chunks.values()) * self._dtype.itemsize
+
+    def _slot_for(self, key: tuple[int, int]) -> int | None:
+        """A free slot of the pool for chunk ``key`` (the least recently used chunk evicted if
+        none is free); ``None`` where the limit holds no chunk."""
+        if self._pool is None:
+            (ch, cw), item = self._chunk, self._dtype.itemsize
+            slots = self.limit // (self._bands * ch * cw * item)
+            self._pool = np.empty((slots, self._bands, ch, cw), self._dtype)
+            self._free = list(range(slots - 1, -1, -1))
+        if not self._free:
+            if not self._chunks:
+                return None
+            _, (slot, _) = self._chunks.popitem(last=False)
+            self._free.append(slot)
+        return self._free.pop()
 
     def _get(self, key: tuple[int, int]) -> np.ndarray:
-        a = self._chunks.get(key)
-        if a is not None:
+        held = self._chunks.get(key)
+        if held is not None:
             self._chunks.move_to_end(key)
-            return a
+            slot, (h, w) = held
+            return self._pool[slot, :, :h, :w]
         (ch, cw), (h, w) = self._chunk, self._shape
         r0, c0 = key[0] * ch, key[1] * cw
         shape = (min(ch, h - r0), min(cw, w - c0))
@@ -156,12 +176,10 @@ class BlockCache:
             self.decoded += 1
             if self._spill is not None:
                 self._keep(key, np.ascontiguousarray(a))
-        if a.nbytes <= self.limit:
-            self._chunks[key] = a
-            self._bytes += a.nbytes
-            while self._bytes > self.limit:
-                _, old = self._chunks.popitem(last=False)
-                self._bytes -= old.nbytes
+        slot = self._slot_for(key)
+        if slot is not None:
+            self._pool[slot, :, :shape[0], :shape[1]] = a
+            self._chunks[key] = (slot, shape)
         return a
 
     def read(self, window: Window) -> np.ndarray:
