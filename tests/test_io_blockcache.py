@@ -61,7 +61,7 @@ def test_overlapping_windows_decode_each_chunk_once_and_the_limit_holds(tmp_path
 def test_held_chunks_live_in_one_buffer_of_at_most_the_limit_made_once(tmp_path):
     # chunks kept one array each, evicted and made again row after row, left the C heap fragmented
     # between a scan's large transient buffers: score's peak RSS grew with the scene (0.85 GB at
-    # 4096², 1.33 GB at 8192²; 0.65 / 0.70 GB with the pool, 2026-12-24)
+    # 4096², 1.28–1.33 GB at 8192²; 0.63–0.67 / 0.69 GB with the pool, 2026-12-24)
     arr = np.arange(3 * 700 * 600, dtype=np.uint16).reshape(3, 700, 600)
     path = write_tif(tmp_path / "a.tif", arr, tiled=True, blockxsize=128, blockysize=128, compress="deflate")
     with rasterio.open(path) as ds:

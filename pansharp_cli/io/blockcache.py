@@ -26,8 +26,8 @@ in one buffer of ``limit`` bytes made at the first read and cut into chunk slots
 fills the top-left of its slot). Held chunks kept one array each instead, evicted and made again
 row after row between a scan's large transient buffers, left glibc's heap fragmented: ``pansharp
 score``'s peak RSS grew with the scene, 0.83–0.95 GB at 4096² and 1.33 GB at 8192² of which about
-0.42 GB was live (``malloc_trim`` from a monitoring thread); with the pool 0.65 / 0.70 GB, the same
-time (2026-12-24, ``benchmarks/score_memory.py``).
+0.42 GB was live (``malloc_trim`` from a monitoring thread); with the pool 0.63–0.67 / 0.69 GB
+(2026-12-24, ``docs/measurements/score-scale.md``; 8192² perhaps 5–15 % slower).
 """
 
 from __future__ import annotations
