@@ -75,6 +75,7 @@ class PrepareRequest:
     options: object = None  # PrepareOptions (default: the defaults)
     pan: Path | None = None
     overwrite: bool = False
+    threads: int | None = None  # CPU threads (None: from the allocation; docs/guide/scale-out.md)
 
 
 def prepare(request: PrepareRequest, progress=None):
@@ -85,7 +86,7 @@ def prepare(request: PrepareRequest, progress=None):
 
     opts = request.options if request.options is not None else PrepareOptions()
     return run(Path(request.src), Path(request.out), opts, pan=request.pan, overwrite=request.overwrite,
-               progress=progress)
+               progress=progress, cpu_threads=request.threads)
 
 
 @dataclass(frozen=True)
@@ -94,7 +95,7 @@ class ScoreRequest:
     when not from the tags ``infer`` wrote (``ms``, ``pan``, ``ref``, ``tiles``), how to read them
     (``scale``, ``ms_block``, ``bidx``, ``align``, ``ms_phase``), the MTF to score with instead of
     the recorded one (``sigma`` in pan pixels or ``"auto"``, or ``sensor``; ``padding``), and
-    ``jobs`` worker processes."""
+    ``jobs`` worker processes sharing ``threads`` CPU threads (None: from the allocation)."""
 
     paths: tuple[str, ...]
     ms: Path | None = None
@@ -110,6 +111,7 @@ class ScoreRequest:
     sensor: str | None = None
     padding: str | None = None
     jobs: int = 1
+    threads: int | None = None
 
     def options(self) -> dict:
         """The scoring options, checked (raises :class:`UsageError` for a contradiction)."""
@@ -119,6 +121,8 @@ class ScoreRequest:
             raise UsageError("no fused files given")
         if self.jobs < 1:
             raise UsageError(f"jobs {self.jobs}: at least 1")
+        if self.threads is not None and self.threads < 1:
+            raise UsageError(f"threads {self.threads}: at least 1")
         return score_options(self.sigma, self.sensor, self.padding, ms=self.ms, pan=self.pan, ref=self.ref,
                              tiles=self.tiles, scale=self.scale, ms_block=self.ms_block, bidx=self.bidx,
                              align=self.align, ms_phase=self.ms_phase)
@@ -142,7 +146,8 @@ def score(request: ScoreRequest, progress=None) -> Iterator[ScoreOutcome]:
     from .pipelines.score import score_many
 
     kwargs = request.options()
-    for path, result in zip(request.paths, score_many(list(request.paths), kwargs, request.jobs, progress)):
+    for path, result in zip(request.paths, score_many(list(request.paths), kwargs, request.jobs, progress,
+                                                                   request.threads)):
         if isinstance(result, BaseException):
             yield ScoreOutcome(path, None, result)
         else:

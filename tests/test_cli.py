@@ -309,6 +309,9 @@ def test_score_in_parallel_keeps_the_input_order_and_the_values(pair, tmp_path):
     assert serial.exit_code == parallel.exit_code == 1 and "missing.tif" in parallel.stderr
     a = [json.loads(line) for line in serial.stdout.splitlines()]
     b = [json.loads(line) for line in parallel.stdout.splitlines()]
+    # how each ran differs (the threads, shared by the workers); what each measured does not
+    assert all("shared by 2 processes" in r["config"].pop("threads") for r in b)
+    assert all(r["config"].pop("threads") for r in a)
     assert [r["path"] for r in b] == [str(f) for f in files] and a == b
 
 

@@ -307,6 +307,7 @@ AlignOpt = Annotated[Align, typer.Option("--align", help="How the MS sits on the
 MsPhase = Annotated[str, typer.Option("--ms-phase", metavar="auto|center|corner|toolbox|DY,DX", help="Where MS pixel (0, 0) is centred on the pan when the files do not say (no georeferencing, or --align pixels): auto (estimated from the pair with its blur; corner when the pair cannot tell), center (on pan pixel 0), corner (pixel-is-area: MS pixel i covers pan pixels r*i ... r*i+r-1, centre r*i+(r-1)/2), toolbox (r*i + r/2, the toolboxes' reduced datasets) or DY,DX in pan pixels.")]
 MsBlock = Annotated[int, typer.Option("--ms-block", min=1, help="The MS was nearest-upsampled by its provider into KxK blocks of equal pixels: read it at its true resolution.")]
 DeviceOpt = Annotated[Device, typer.Option("--device", help="Where the network runs.")]
+ThreadsOpt = Annotated[int | None, typer.Option("--threads", min=1, help="CPU threads to use (default: PANSHARP_THREADS, OMP_NUM_THREADS, SLURM_CPUS_PER_TASK, the cgroup CPU quota, the CPU affinity mask, else the machine's CPUs; said in a note).")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON report on stdout.")]
 SrfWeights = Annotated[str | None, typer.Option("--srf-weights", help="Comma-separated weights for --srf fixed.")]
 PanOpt = Annotated[Path | None, typer.Option("--pan", help="The pan GeoTIFF (default: found by SpaceNet conventions).")]

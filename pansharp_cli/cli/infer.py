@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..errors import UsageError
-from .common import (Align, AlignOpt, Base, MsPhase, Bidx, CreationOpt, Device, DeviceOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
+from .common import (Align, AlignOpt, Base, MsPhase, Bidx, CreationOpt, Device, DeviceOpt, ThreadsOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
                      Overwrite, Padding, PaddingOpt, PanAsset, PanOpt, Precision, Quiet, Ratio, SEED_MAX,
                      Scale, SensorOpt, Sigma, Srf, SrfWeights, _bidx, _errors, _finite,
                      _positive, _progress, _srf_weights, _warn, command, err, out)
@@ -31,6 +31,7 @@ def infer(
     fast: Annotated[bool, typer.Option("--fast", help="No learning: on a real pair the default's starting point alone, mtf-glp-hpm (seconds instead of a minute); on simulated tiles the default is the shipped model already.")] = False,
     model: Annotated[Path | None, typer.Option("--model", help="Trained model: a run folder or a .safetensors file (default: the shipped one).")] = None,
     device: DeviceOpt = Device.auto,
+    threads: ThreadsOpt = None,
     ratio: Ratio = None,
     sigma: Sigma = None,
     sensor: SensorOpt = None,
@@ -73,7 +74,7 @@ def infer(
         try:
             req = InferRequest(
                 scene=scene, output=output, pan=pan, bidx=_bidx(bidx), ms_block=ms_block, align=align.value, ms_phase=ms_phase,
-                method=method.value if method else None, model=model, device=device.value, ratio=ratio, sigma=sigma,
+                method=method.value if method else None, model=model, device=device.value, threads=threads, ratio=ratio, sigma=sigma,
                 sensor=sensor.value if sensor else None, padding=padding.value, srf=srf.value if srf else None,
                 srf_weights=_srf_weights(srf_weights), adapt=adapt, adapt_steps=adapt_steps, adapt_minutes=adapt_minutes,
                 adapt_save=adapt_save, adapt_tile=adapt_tile, adapt_balance=adapt_balance, adapt_shared=adapt_shared,

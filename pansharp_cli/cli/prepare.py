@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import (Align, AlignOpt, MsPhase, MsBlock, Overwrite, Padding, PaddingOpt, PanOpt, PrepMode, Quiet, SEED_MAX,
+from .common import (Align, AlignOpt, ThreadsOpt, MsPhase, MsBlock, Overwrite, Padding, PaddingOpt, PanOpt, PrepMode, Quiet, SEED_MAX,
                      Scale, SensorOpt, Sigma, _errors, _finite, _progress, _warn,
                      command, err)
 
@@ -37,6 +37,7 @@ def prepare(
     tile_size: Annotated[int, typer.Option("--tile-size", min=1, help="Full/reduced mode: tile side in output pan pixels (MS pixels in reduced mode).")] = 256,
     scale: Scale = None,
     overwrite: Overwrite = False,
+    threads: ThreadsOpt = None,
     quiet: Quiet = False,
 ) -> None:
     """Make training/evaluation tiles: simulate LR-MS from pan-sharpened products, or cut real pairs."""
@@ -49,7 +50,7 @@ def prepare(
                                            test_fraction=test_fraction, split_file=split, tile_size=tile_size,
                                            scale=scale)
         with _progress(quiet, "tiles") as cb:
-            report = run(PrepareRequest(src, out_dir, opts, pan=pan, overwrite=overwrite), progress=cb)
+            report = run(PrepareRequest(src, out_dir, opts, pan=pan, overwrite=overwrite, threads=threads), progress=cb)
         _warn(report.warnings, quiet)
         if not quiet:
             _prepare_summary(report)

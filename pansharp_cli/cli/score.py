@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..errors import UsageError
-from .common import (Align, Format, Padding, Quiet, Scale, SensorOpt, Sigma, _bidx, _errors,
+from .common import (Align, Format, ThreadsOpt, Padding, Quiet, Scale, SensorOpt, Sigma, _bidx, _errors,
                      _progress, _warn, command, err, out)
 
 
@@ -65,7 +65,8 @@ def score(
     ms_block: Annotated[int | None, typer.Option("--ms-block", min=1, help="As in infer (default: from the fused file's tags, else 1).")] = None,
     align: Annotated[Align | None, typer.Option("--align", help="As in infer (default: from the fused file's tags, else geo).")] = None,
     ms_phase: Annotated[str | None, typer.Option("--ms-phase", metavar="auto|center|corner|toolbox|DY,DX", help="As in infer (default: from the fused file's tags, else auto).")] = None,
-    jobs: Annotated[int, typer.Option("-j", "--jobs", min=1, help="Score N files in parallel (output stays in input order).")] = 1,
+    jobs: Annotated[int, typer.Option("-j", "--jobs", min=1, help="Score N files in parallel (output stays in input order), each process with an equal share of the CPU threads.")] = 1,
+    threads: ThreadsOpt = None,
     plot: Annotated[Path | None, typer.Option("--plot", help="Also draw every metric per file into this PNG.")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing --plot file.")] = False,
     quiet: Quiet = False,
@@ -86,7 +87,7 @@ def score(
             req = ScoreRequest(tuple(paths), ms=ms, pan=pan, ref=ref, tiles=tiles, scale=scale, ms_block=ms_block,
                                bidx=_bidx(bidx), align=align.value if align else None, ms_phase=ms_phase, sigma=sigma,
                                sensor=sensor.value if sensor else None, padding=padding.value if padding else None,
-                               jobs=jobs)
+                               jobs=jobs, threads=threads)
             kwargs = req.options()
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None

@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..errors import UsageError
-from .common import (Device, DeviceOpt, GroupName, JsonOpt, LossName, Noise, Overwrite, Quiet,
+from .common import (Device, DeviceOpt, ThreadsOpt, GroupName, JsonOpt, LossName, Noise, Overwrite, Quiet,
                      SEED_MAX, SrfWeights, TrainSrf, _LogLines, _errors, _finite, _srf_weights,
                      _warn, command, err, out)
 
@@ -30,6 +30,7 @@ def train(
     lr: Annotated[float, typer.Option("--lr", min=0.0, callback=_finite, help="Adam learning rate (× 0.9 every 500 epochs).")] = 1e-3,
     seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of initialisation, order, transforms and noise.")] = 0,
     device: DeviceOpt = Device.auto,
+    threads: ThreadsOpt = None,
     out_dir: Annotated[Path | None, typer.Option("--out", help="Run folder (default runs/LOSS-GROUP-TIME).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,
     eval_every: Annotated[int, typer.Option("--eval-every", min=1, help="Evaluate the test split every N epochs.")] = 1,
@@ -58,7 +59,7 @@ def train(
     with _errors():  # a contradiction between options: a usage error naming them
         try:
             req = TrainRequest(tiles=tiles, out=out_dir, resume=resume, steps=steps, epochs=epochs, device=device.value,
-                               overwrite=overwrite, settings=values)
+                               threads=threads, overwrite=overwrite, settings=values)
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None
     world = req.world
@@ -106,9 +107,9 @@ def train(
             losses = (f"; loss {report.first_loss:.4g} -> {report.last_loss:.4g}"
                       if report.first_loss is not None else "")
             err.print(f"trained {report.steps - report.resumed_from} steps (to step {report.steps}) in "
-                      f"{report.seconds:.1f} s{losses}"
+                      f"{report.seconds:.1f} s (CPU threads: {report.threads}){losses}"
                       + (f"; test: {shown}" if shown else "") + f"; weights: {report.run / 'model.safetensors'}")
         if as_json:
             out.print_json(json.dumps({"run": str(report.run), "steps": report.steps, "seconds": round(report.seconds, 2),
                                        "first_loss": report.first_loss, "last_loss": report.last_loss,
-                                       "test": report.final_eval}))
+                                       "test": report.final_eval, "threads": report.threads}))

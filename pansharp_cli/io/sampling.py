@@ -15,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from rasterio.windows import Window
 
+from .. import threads
 from .pairing import SceneReader
 
 SAMPLE_SIDE, SAMPLE_COUNT = 512, 16  # the sample of a scene that checks and estimates read: windows, pan pixels
@@ -51,7 +52,7 @@ def sample_windows(pair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> 
                 got.append((ms, mv, pan, pv))
         return got
 
-    if len(boxes) < 2:
+    if len(boxes) < 2 or not threads.io_thread():
         out = read(boxes)
     else:  # two readers, one a thread, each its own datasets: GDAL decodes without the GIL, on both cores
         with ThreadPoolExecutor(1) as pool:

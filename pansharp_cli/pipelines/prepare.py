@@ -32,7 +32,7 @@ import torch
 from rasterio.transform import Affine
 from rasterio.windows import Window
 
-from .. import __version__
+from .. import __version__, threads
 from ..physics import operators as physics, wald
 from ..choices import PREPARE_MODES as MODES
 from ..errors import PansharpError, UsageError
@@ -390,13 +390,12 @@ def _pair_tiles(scene: SceneFiles, opts: PrepareOptions, stage: Path, warnings: 
     return out
 
 
-def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = None,
-            overwrite: bool = False, progress: Progress | None = None) -> PrepareReport:
-    """Write a ``prepare`` folder (layout in the module docstring).
-
-    A key that fails (missing file, bad raster...) is reported in the returned rows and the
-    others are still written; the manifest records both.
-    """
+def prepare(src: Path, out: Path, opts: PrepareOptions, *, pan: Path | None = None, overwrite: bool = False,
+            progress: Progress | None = None, cpu_threads: int | None = None) -> PrepareReport:
+    """Write a ``prepare`` folder (layout in the module docstring) on ``cpu_threads`` threads
+    (:func:`.threads.resolve`'s). A key that fails (missing file, bad raster...) is reported in
+    the returned rows and the others are still written; the manifest records both."""
+    threads.apply(threads.resolve(cpu_threads))
     start = time.perf_counter()
     src, out = Path(src), Path(out)
     if not src.exists():

@@ -26,6 +26,7 @@ from rasterio.errors import RasterioError
 
 from ..metrics import tiled as assess, sources
 from ..errors import PansharpError, UsageError
+from .. import threads
 from ..io.layouts import tile_folder
 from ..physics.mtf_estimate import mtf_for_pair
 from ..physics.kernels import MTFSettings
@@ -314,6 +315,8 @@ def score_job(job: ScoreJob, progress=None) -> dict:
     config["nodata_fraction"] = round(1 - valid / total, 6)
     config["scored_window"] = {"rows": list(rows), "cols": list(cols), "pan_shape": [H, W]}
     config["skipped"] = assess.skipped(sums)
+    alloc = threads.current()
+    config["threads"] = alloc.describe() if alloc is not None else None
     record["config"] = config
     record["conventions"] = {
         **{name: assess.CONVENTIONS[name] for name in METRIC_ORDER if name in values},
@@ -385,30 +388,35 @@ def _score_one(item: tuple[str, dict], progress=None) -> dict | BaseException:
         return e
 
 
-def _init_worker(threads: int) -> None:
-    import torch
+def cpu_allocation(cpu_threads: int | None = None) -> threads.Allocation:
+    """The CPU threads a run of ``score`` takes (:func:`.threads.resolve`; raises its :class:`UsageError`)."""
+    return threads.resolve(cpu_threads)
 
-    torch.set_num_threads(threads)
+
+def _init_worker(alloc: threads.Allocation) -> None:
+    threads.apply(alloc)
 
 
-def score_many(paths: list[str], kwargs: dict, jobs: int = 1, progress=None):
+def score_many(paths: list[str], kwargs: dict, jobs: int = 1, progress=None, cpu_threads: int | None = None):
     """Yield each path's record (or its error, see :func:`_score_one`) in input order.
 
-    ``jobs`` > 1 scores in that many worker processes (spawned: no state is shared), each with
-    an equal share of the CPU threads. ``progress(done, total)`` is called per tile with one
-    job, per file with several.
+    ``cpu_threads``: the threads to use (None: from the allocation, :mod:`pansharp_cli.threads`;
+    recorded in each record's ``config.threads``). ``jobs`` > 1 scores in that many worker
+    processes (spawned: no state is shared), each with an equal share of them (``--threads`` is per
+    process). ``progress(done, total)`` is called per tile with one job, per file with several.
     """
+    alloc = cpu_allocation(cpu_threads)
     if jobs == 1 or len(paths) == 1:
+        threads.apply(alloc)
         for p in paths:
             yield _score_one((p, kwargs), progress)
         return
     import multiprocessing as mp
-    import os
     from concurrent.futures import ProcessPoolExecutor
 
-    threads = max(1, (os.cpu_count() or 1) // jobs)
-    with ProcessPoolExecutor(max_workers=min(jobs, len(paths)), mp_context=mp.get_context("spawn"),
-                             initializer=_init_worker, initargs=(threads,)) as pool:
+    workers = min(jobs, len(paths))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=_init_worker, initargs=(threads.shared(alloc, workers),)) as pool:
         for i, result in enumerate(pool.map(_score_one, [(p, kwargs) for p in paths])):
             if progress:
                 progress(i + 1, len(paths))

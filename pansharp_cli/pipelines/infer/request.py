@@ -65,6 +65,7 @@ class InferRequest:
     method: str | None = None
     model: Path | None = None
     device: str = "auto"
+    threads: int | None = None  # CPU threads (None: from the allocation, pansharp_cli/threads.py)
     ratio: int | None = None
     sigma: float | str | None = None
     sensor: str | None = None
@@ -225,7 +226,11 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
     from ...methods.classical import ClassicalOptions
     from ...methods.fusers import classical_fuser, model_fuser
 
+    from ... import threads
+
     rep = reporter or Reporter()
+    alloc = threads.apply(threads.resolve(req.threads))
+    rep.notes(alloc.note())
     creation = parse_creation_options(list(req.creation_options) if req.creation_options else None)
     check_creation_options(creation, "COG" if req.cog else "GTiff")
     settings = req.mtf

@@ -15,7 +15,6 @@ import json
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 
 from ... import __version__
+from ...threads import current as threads_now, io_executor
 from ...methods.classical import ClassicalOptions
 from ...errors import PansharpError, UsageError
 from ...physics.bandcheck import check_bands
@@ -98,6 +98,9 @@ def output_tags(pair: ScenePair, fuser: Fuser, mtf: MTF, ref: Path | None, outpu
         tags["MS_PHASE"] = f"{pair.ms_phase[0]:.4f},{pair.ms_phase[1]:.4f}"
     if ref is not None:
         tags |= input_tags("REF", ref, output)
+    alloc = threads_now()
+    if alloc is not None:  # how it ran, not what it made: not in a batch's run key
+        tags["THREADS"] = alloc.describe()
     return {TAG_PREFIX + k: v for k, v in tags.items()}
 
 
@@ -216,7 +219,7 @@ def fuse_scene(pair: ScenePair, output: Path, fuser: Fuser | ClassicalOptions, m
                               out_nodata, creation_options)
         invalid = 0
         tags = output_tags(pair, fuser, mtf, ref, output) | (tags or {})
-        with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, ThreadPoolExecutor(1) as io:
+        with RasterWriter(output, prof, overwrite, tags, pair.descriptions, shown_as=shown_as) as w, io_executor() as io:
             # One I/O thread reads (and prepares) the next group and writes the last one while this
             # one is fused (GDAL releases the GIL); it alone touches the datasets, one call at a time
             # (the reader's block cache spares a second decoding of the halos: io/blockcache.py).

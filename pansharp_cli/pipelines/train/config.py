@@ -110,6 +110,7 @@ class TrainReport:
     final_eval: dict | None
     seconds: float
     resumed_from: int = 0
+    threads: str = ""  # the CPU threads it ran on and why (threads.Allocation.describe)
 
 
 def git_commit() -> str:

@@ -5,7 +5,7 @@ and the one function that runs it (in one process or, under ``torchrun``, in eac
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ...errors import UsageError
@@ -36,6 +36,7 @@ class TrainRequest:
     steps: int | None = None
     epochs: int | None = None
     device: str = "auto"
+    threads: int | None = None  # CPU threads (None: from the allocation, pansharp_cli/threads.py)
     overwrite: bool = False
     settings: dict = field(default_factory=dict)
     world: World = field(init=False)
@@ -76,16 +77,24 @@ def run_training(req: TrainRequest, progress: Progress | None = None) -> TrainRe
     data-parallel run around it. Raises :class:`TrainingInterrupted` when stopped by a signal
     (the checkpoint holds the last step) and :class:`RunComplete` when a resumed run has nothing
     left to do."""
+    import os
+
+    from ... import threads
     from ...learn.device import resolve_device
 
     world = req.world
+    local = int(os.environ.get("LOCAL_WORLD_SIZE", "1") or 1) if world.parallel else 1
+    alloc = threads.apply(threads.shared(threads.resolve(req.threads), local))
     if world.parallel:
         distributed.init(world, resolve_device(distributed.device_for(world, req.device)))
     try:
         if req.resume:
             settings = dict(req.settings, **({"overwrite": True} if req.overwrite else {}))
-            return resume(req.run, steps=req.steps, epochs=req.epochs, device=req.device, progress=progress,
-                          tiles=req.tiles, world=world, settings=settings)
-        return train(req.config, req.run, device=req.device, overwrite=req.overwrite, progress=progress, world=world)
+            report = resume(req.run, steps=req.steps, epochs=req.epochs, device=req.device, progress=progress,
+                            tiles=req.tiles, world=world, settings=settings)
+        else:
+            report = train(req.config, req.run, device=req.device, overwrite=req.overwrite, progress=progress,
+                           world=world)
+        return replace(report, threads=alloc.describe())
     finally:
         distributed.close(world)
