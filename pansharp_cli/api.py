@@ -22,7 +22,8 @@ from pathlib import Path
 from .errors import PansharpError, UsageError
 
 __all__ = ["InferRequest", "InferResult", "PansharpError", "PrepareOptions", "PrepareRequest", "Reporter",
-           "ScoreOutcome", "ScoreRequest", "TrainRequest", "UsageError", "fuse", "prepare", "score", "train"]
+           "ScoreOutcome", "ScoreRequest", "TrainRequest", "UsageError", "fuse", "fuse_item", "prepare", "score",
+           "train"]
 
 
 def __getattr__(name: str):
@@ -51,6 +52,17 @@ def fuse(request, reporter=None):
     from .pipelines.infer import run_infer
 
     return run_infer(request, reporter)
+
+
+def fuse_item(item, out_dir, reporter=None, **options):
+    """Fuse one STAC Item's pan and MS into ``out_dir/<item id>.tif`` with its STAC Item beside it;
+    returns that Item (a ``pystac.Item``). ``item``: a ``pystac.Item``, its dict, or its JSON's
+    path or URL; ``options``: :class:`InferRequest`'s fields (``method``, ``threads``,
+    ``overwrite``...). A batch of one: a finished output of the same settings and inputs is kept and
+    its Item returned; safe to call from many processes at once (a Dask or Ray task)."""
+    from .pipelines.infer.items import fuse_item as run
+
+    return run(item, out_dir, reporter, **options)
 
 
 def train(request, progress=None):
@@ -115,7 +127,7 @@ class ScoreRequest:
 
     def options(self) -> dict:
         """The scoring options, checked (raises :class:`UsageError` for a contradiction)."""
-        from .pipelines.score import score_options
+        from .pipelines.score import cpu_allocation, score_options
 
         if not self.paths:
             raise UsageError("no fused files given")
@@ -123,6 +135,7 @@ class ScoreRequest:
             raise UsageError(f"jobs {self.jobs}: at least 1")
         if self.threads is not None and self.threads < 1:
             raise UsageError(f"threads {self.threads}: at least 1")
+        cpu_allocation(self.threads)  # a bad PANSHARP_THREADS (or the like) refused here, not mid-run
         return score_options(self.sigma, self.sensor, self.padding, ms=self.ms, pan=self.pan, ref=self.ref,
                              tiles=self.tiles, scale=self.scale, ms_block=self.ms_block, bidx=self.bidx,
                              align=self.align, ms_phase=self.ms_phase)

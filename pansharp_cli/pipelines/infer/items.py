@@ -1,0 +1,101 @@
+"""One STAC Item in, its pansharpened Item out: the function a Dask or Ray task, or a STAC task, calls.
+
+:func:`fuse_item` runs ``infer`` on the Item as a batch of one (``infer LIST -o OUT_DIR --stac``), so
+it has the batch's guarantees: the output is ``OUT_DIR/<item id>.tif`` beside its Item
+``OUT_DIR/<item id>.json``, both written to a temporary and renamed; a finished output made under
+the same settings from the same inputs (its run key, :func:`batch.run_key`) is kept and its Item
+returned without fusing again; one made under other settings is redone; a file pansharp did not
+write is refused. Re-entrant: each call reads its own copy of the Item and shares no state but the
+output folder, so many processes may call it at once (two fusing the same Item each write a whole
+output and the last rename wins).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from pathlib import Path
+
+from ...errors import PansharpError, UsageError
+
+_SAFE_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")  # an id that can name files as it is
+
+
+def _as_item(item):
+    """A ``pystac.Item`` from an Item, its dict, or the path or URL of its JSON file."""
+    import pystac
+
+    if isinstance(item, pystac.Item):
+        return item.clone()
+    if isinstance(item, dict):
+        try:
+            return pystac.Item.from_dict(item, preserve_dict=False)
+        except Exception as e:  # pystac raises several kinds for a dict that is not an Item
+            raise PansharpError(f"not a STAC Item: {e}") from None
+    try:
+        return pystac.Item.from_file(str(item))
+    except FileNotFoundError:
+        raise PansharpError(f"{item}: no such file") from None
+    except Exception as e:
+        raise PansharpError(f"{item}: not a STAC Item ({e})") from None
+
+
+def fuse_item(item, out_dir: str | Path, reporter=None, **options):
+    """Fuse the pan and MS assets of one STAC Item into ``out_dir``; returns the output's Item
+    (a ``pystac.Item``; its ``data`` asset the fused GeoTIFF, ``derived_from`` the input Item
+    where it has a location).
+
+    ``item``: a ``pystac.Item``, its dict, or the path/URL of its JSON (relative asset hrefs are
+    resolved against the Item's own location). ``options``: any :class:`InferRequest` field but
+    ``scene``, ``output``, ``stac`` and ``pan`` (``method="hcs"``, ``threads=1``, ``overwrite``...).
+    ``reporter``: a :class:`Reporter` (None: silent). Raises :class:`PansharpError` when the Item
+    cannot be fused (the reason as ``infer`` gives it), :class:`UsageError` for bad options.
+    """
+    import pystac
+
+    from ...io.fsutil import write_json
+    from ...io.stac_out import item_path_for
+    from .request import InferRequest, run_infer
+
+    taken = sorted({"scene", "output", "stac", "pan", "shard"} & set(options))
+    if taken:
+        raise UsageError(f"fuse_item sets {', '.join(taken)} itself")
+    it = _as_item(item)
+    if not _SAFE_ID.fullmatch(it.id or ""):
+        raise PansharpError(f"STAC Item id {it.id!r}: names the output file, so it must be letters, digits, "
+                            "'.', '_' or '-' (at most 200, not starting with '.')")
+    origin = it.get_self_href()
+    if origin is not None:
+        it.make_asset_hrefs_absolute()
+    relative = sorted(k for k, a in it.assets.items() if not pystac.utils.is_absolute_href(a.href))
+    if relative:
+        raise PansharpError(f"STAC Item {it.id!r}: assets {', '.join(relative)} have relative hrefs and the Item "
+                            "has no location to resolve them against")
+    out_dir = Path(out_dir)
+    with tempfile.TemporaryDirectory(prefix="pansharp-item-") as tmp:
+        copy = Path(tmp) / f"{it.id}.json"
+        copy.write_text(json.dumps(it.to_dict(include_self_link=False, transform_hrefs=False)))
+        listing = Path(tmp) / "items.txt"
+        listing.write_text(f"{copy}\n")
+        result = run_infer(InferRequest(scene=listing, output=out_dir, stac=True, **options), reporter)
+        outcome = result.outcomes[0]
+        if outcome.status == "failed":
+            raise PansharpError(outcome.reason or f"STAC Item {it.id!r}: not fused")
+        if reporter is not None:  # which it was: fused now, or kept (a finished output of the same run)
+            reporter.info(f"{it.id}: fused in {outcome.seconds:.1f} s" if outcome.status == "ok"
+                          else f"{it.id}: kept, {outcome.reason}")
+        path = item_path_for(outcome.output)
+        out = pystac.Item.from_file(str(path))
+        links = [ln for ln in out.links if ln.rel == "derived_from"
+                 and Path(ln.get_absolute_href() or "").name == copy.name]
+    if links:  # the copy read is gone: the input Item is where it came from, if it came from anywhere
+        if origin is None:
+            out.links = [ln for ln in out.links if ln not in links]
+        for ln in links:  # relative to the output's Item where both are local files, as infer --stac writes
+            local = origin is not None and "://" not in origin
+            ln.target = os.path.relpath(origin, path.resolve().parent) if local else (origin or ln.target)
+        write_json(path, out.to_dict(include_self_link=False, transform_hrefs=False), overwrite=True)
+        out = pystac.Item.from_file(str(path))
+    return out
