@@ -25,7 +25,7 @@ def _item(folder: Path, id: str = "scene-1", seed: int = 0) -> Path:
                        "eo:bands": [{"name": f"b{i}"} for i in range(4)]},
                 "pan": {"href": f"{id}/pan.tif", "type": TIFF, "roles": ["data"],
                         "eo:bands": [{"name": "pan", "common_name": "pan"}]}}}
-    p = folder / f"{id}.item.json"
+    p = folder / f"{id}.json"  # named as the copy fuse_item reads: the two must not be confused
     p.write_text(json.dumps(item))
     return p
 
@@ -47,10 +47,10 @@ def test_an_item_file_gives_the_output_named_by_its_id_with_its_item_linking_the
 def test_a_second_call_keeps_the_finished_output_and_other_settings_redo_it(tmp_path):
     src = _item(tmp_path / "in")
     first = fuse_item(src, tmp_path / "out", method="brovey")
-    tif = tmp_path / "out" / "scene-1.tif"
-    stamp = tif.stat().st_mtime_ns
+    tif, js = tmp_path / "out" / "scene-1.tif", tmp_path / "out" / "scene-1.json"
+    stamp = (tif.stat().st_mtime_ns, js.stat().st_mtime_ns)
     again = fuse_item(src, tmp_path / "out", method="brovey")
-    assert tif.stat().st_mtime_ns == stamp and again.to_dict() == first.to_dict()
+    assert (tif.stat().st_mtime_ns, js.stat().st_mtime_ns) == stamp and again.to_dict() == first.to_dict()
     other = fuse_item(src, tmp_path / "out", method="hcs")
     assert tif.stat().st_mtime_ns != stamp and other.properties["pansharp:settings"]["method"] == "hcs"
 

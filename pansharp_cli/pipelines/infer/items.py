@@ -89,7 +89,7 @@ def fuse_item(item, out_dir: str | Path, reporter=None, **options):
         path = item_path_for(outcome.output)
         out = pystac.Item.from_file(str(path))
         links = [ln for ln in out.links if ln.rel == "derived_from"
-                 and Path(ln.get_absolute_href() or "").name == copy.name]
+                 and Path(ln.get_absolute_href() or "").resolve() == copy.resolve()]
     if links:  # the copy read is gone: the input Item is where it came from, if it came from anywhere
         if origin is None:
             out.links = [ln for ln in out.links if ln not in links]
