@@ -22,7 +22,7 @@ from pathlib import Path
 from .errors import PansharpError, UsageError
 
 __all__ = ["InferRequest", "InferResult", "PansharpError", "PrepareOptions", "PrepareRequest", "Reporter",
-           "ScoreOutcome", "ScoreRequest", "TrainRequest", "UsageError", "fuse", "fuse_item", "prepare", "score",
+           "ScoreOutcome", "ScoreRequest", "TrainRequest", "UsageError", "fuse", "fuse_item", "fuse_pair", "prepare", "score",
            "train"]
 
 
@@ -63,6 +63,15 @@ def fuse_item(item, out_dir, reporter=None, **options):
     from .pipelines.infer.items import fuse_item as run
 
     return run(item, out_dir, reporter, **options)
+
+
+def fuse_pair(ms, pan, out_dir, key=None, reporter=None, **options):
+    """:func:`fuse_item`'s twin for an MS and a pan file: fused into ``out_dir/<key>.tif`` (``key``
+    default: the MS file's stem, or its folder's name for ``ms.tif``) with its STAC Item beside it,
+    which it returns; the same batch of one (a rerun keeps a finished output), options and errors."""
+    from .pipelines.infer.items import fuse_pair as run
+
+    return run(ms, pan, out_dir, key, reporter, **options)
 
 
 def train(request, progress=None):

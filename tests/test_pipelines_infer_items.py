@@ -9,8 +9,9 @@ import pystac
 import pytest
 import rasterio
 
-from pansharp_cli.api import fuse_item
+from pansharp_cli.api import fuse_item, fuse_pair
 from pansharp_cli.errors import PansharpError, UsageError
+from pansharp_cli.pipelines.infer import Reporter
 
 from conftest import make_pair
 
@@ -82,3 +83,28 @@ def test_refusals_a_bad_id_options_it_sets_itself_a_missing_file_and_a_foreign_o
     with pytest.raises(PansharpError, match="not a pansharp output"):
         fuse_item(src, tmp_path / "out", method="interp", overwrite=True)
     assert (tmp_path / "out" / "scene-1.tif").read_bytes() == b"a user's file"
+
+
+def test_the_pair_twin_names_the_output_by_the_pair_links_both_files_and_keeps_a_finished_one(tmp_path,
+                                                                                           validate_stac):
+    ms, pan = make_pair(tmp_path / "delivery-7")
+    out = fuse_pair(ms, pan, tmp_path / "out", method="hcs")
+    assert out.id == "delivery-7"  # ms.tif: named by its folder, as infer's lists name it
+    tif = tmp_path / "out" / "delivery-7.tif"
+    assert Path(out.assets["data"].get_absolute_href()) == tif.resolve()
+    derived = sorted((ln.title, Path(ln.get_absolute_href()).resolve()) for ln in out.links if ln.rel == "derived_from")
+    assert derived == [("input MS", ms.resolve()), ("input pan", pan.resolve())]
+    validate_stac(out.to_dict())
+    stamp = tif.stat().st_mtime_ns
+    said = []
+
+    class Hear(Reporter):
+        def info(self, line):
+            said.append(line)
+
+    again = fuse_pair(ms, pan, tmp_path / "out", reporter=Hear(), method="hcs")
+    assert tif.stat().st_mtime_ns == stamp and again.to_dict() == out.to_dict() and said[0].startswith("delivery-7: kept")
+    named = fuse_pair(ms, pan, tmp_path / "out", key="mine", method="hcs")
+    assert named.id == "mine" and (tmp_path / "out" / "mine.tif").is_file()
+    with pytest.raises(PansharpError, match="output name 'a b'"):
+        fuse_pair(ms, pan, tmp_path / "out", key="a b")
