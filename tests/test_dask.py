@@ -93,3 +93,25 @@ def test_six_items_once_each_a_rerun_keeps_them_and_a_killed_worker_loses_nothin
     assert sorted(p.name for p in out2.iterdir()) == sorted([f"{k}.tif" for k in KEYS] + [f"{k}.json" for k in KEYS])
     for k in KEYS:
         assert json.loads((out2 / f"{k}.json").read_text())["id"] == k
+
+
+def test_the_example_script_fuses_item_files_and_says_what_it_did(tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "fuse_items", Path(__file__).resolve().parents[1] / "examples" / "dask" / "fuse_items.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    files = []
+    for d in _items(tmp_path / "in")[:2]:
+        files.append(tmp_path / "in" / f"{d['id']}.json")
+        files[-1].write_text(json.dumps(d))
+    args = [str(f) for f in files] + ["-o", str(tmp_path / "out"), "--method", "brovey", "--workers", "1"]
+    assert example.main(args) == 0
+    said = sorted(capsys.readouterr().out.splitlines())
+    assert [line.split(":")[0] for line in said] == ["scene-0", "scene-1"] and all(": fused in" in x for x in said)
+    assert sorted((tmp_path / "out").glob("*.tif")) == [tmp_path / "out" / "scene-0.tif", tmp_path / "out" / "scene-1.tif"]
+    assert example.main(args) == 0
+    again = [line for line in capsys.readouterr().out.splitlines() if line]
+    assert len(again) == 2 and all(x.endswith("kept, written with the same settings from the same inputs")
+                                   for x in again)
