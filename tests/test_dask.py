@@ -58,6 +58,18 @@ def fuse_task(item: dict, out_dir: str, kill_marker: str | None = None) -> tuple
     return out.id, said, os.getpid()
 
 
+@pytest.fixture(autouse=True)
+def environ_kept():
+    """distributed's nanny sets OMP_NUM_THREADS=1 (and the like) in the process that starts the
+    cluster, for its workers (its pre-spawn-environ): kept out of the other tests' process."""
+    import os
+
+    before = dict(os.environ)
+    yield
+    os.environ.clear()
+    os.environ.update(before)
+
+
 @pytest.fixture
 def cluster():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
