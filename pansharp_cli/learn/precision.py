@@ -133,7 +133,10 @@ def training_layout() -> str:
     learning step took 847 ms in NCHW against 1,270 channels-last at 256², 223 against 283 at
     128², and ``--adapt``'s 150 steps 31.4 s against 39.4 (osman-urban) and 27.9 against 39.0
     (grip-wv2-8band), with ERGAS and SAM equal to 3 digits. On the AMX machine of 2026-12-15
-    channels-last training ran 1.36× deepinv's NCHW step. Inference stays channels-last
+    channels-last training ran 1.36× deepinv's NCHW step. Rerun at c749273 (2026-12-24, the result
+    file now): the learning step 535 ms in NCHW against 734 channels-last at 256², 164 against 173
+    at 128²; the forward still faster channels-last (137 against 61 GFLOP/s at 256²); the
+    conclusion stands. Inference stays channels-last
     everywhere. Decided from the CPU, not by a timing probe, so the same seed gives the same
     weights on the same machine.
     """
