@@ -49,6 +49,15 @@ def _item_if_missing(out: Path, png: Path | None, kwargs: dict, stac_source: Sta
     return "; its STAC Item written"
 
 
+GENERIC_STEMS = ("ms", "lrms", "mul")  # MS file names that say nothing of the scene: named by their folder
+
+
+def file_key(p: Path) -> str:
+    """The key (output name) of a listed file: its stem, or its folder's name where the stem is
+    generic (:data:`GENERIC_STEMS`)."""
+    return p.absolute().parent.name if p.stem.lower() in GENERIC_STEMS else p.stem
+
+
 def list_scenes(src: Path) -> list[ListedScene]:
     """The scenes of a folder (any SpaceNet layout, or a ``prepare`` output) or of a text file
     listing one MS file, tile folder or STAC Item (``.json``, :mod:`io.stac_in`) per line (``#``
@@ -71,8 +80,7 @@ def list_scenes(src: Path) -> list[ListedScene]:
         lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.strip().startswith("#")]
         for ln in lines:
             p = Path(ln) if Path(ln).is_absolute() else (src.parent / ln)
-            key = p.name if p.is_dir() else (p.absolute().parent.name if p.stem.lower() in ("ms", "lrms", "mul")
-                                              else p.stem)
+            key = p.name if p.is_dir() else file_key(p)
             try:
                 if is_stac_item(p):  # its assets (io.stac_in); named by the file, as other listed files
                     st = read_stac_scene(p)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from ...errors import PansharpError, UsageError
 
+SET_HERE = ("scene", "output", "stac", "pan", "shard")  # InferRequest fields fuse_item and fuse_pair set
 _SAFE_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")  # an id that can name files as it is
 
 
@@ -58,7 +59,7 @@ def _fuse_one(item: dict, out_dir: Path, reporter, options: dict, inputs: list[t
     from ...io.stac_out import item_path_for
     from .request import InferRequest, run_infer
 
-    taken = sorted({"scene", "output", "stac", "pan", "shard"} & set(options))
+    taken = sorted(set(SET_HERE) & set(options))
     if taken:
         raise UsageError(f"fuse_item and fuse_pair set {', '.join(taken)} themselves")
     with tempfile.TemporaryDirectory(prefix="pansharp-item-") as tmp:
@@ -101,6 +102,17 @@ def fuse_item(item, out_dir: str | Path, reporter=None, **options):
     """
     import pystac
 
+    d, origin = item_as_read(item)
+    inputs = [(origin, pystac.MediaType.GEOJSON, "input STAC Item")] if origin is not None else []
+    return _fuse_one(d, Path(out_dir), reporter, options, inputs)
+
+
+def item_as_read(item) -> tuple[dict, str | None]:
+    """``item`` (as :func:`fuse_item` takes it) as the dict it fuses, its asset hrefs made absolute,
+    and the Item's own location (None for one in memory without a self link). Raises
+    :class:`PansharpError` for an id that cannot name a file, or relative hrefs with no location."""
+    import pystac
+
     it = _as_item(item)
     _check_id(it.id, "STAC Item id")
     origin = it.get_self_href()
@@ -110,16 +122,15 @@ def fuse_item(item, out_dir: str | Path, reporter=None, **options):
     if relative:
         raise PansharpError(f"STAC Item {it.id!r}: assets {', '.join(relative)} have relative hrefs and the Item "
                             "has no location to resolve them against")
-    inputs = [(origin, pystac.MediaType.GEOJSON, "input STAC Item")] if origin is not None else []
-    return _fuse_one(it.to_dict(include_self_link=False, transform_hrefs=False), Path(out_dir), reporter, options,
-                     inputs)
+    return it.to_dict(include_self_link=False, transform_hrefs=False), origin
 
 
 def pair_key(ms: str | Path) -> str:
-    """The output name of a pair: the MS file's stem, or its folder's name where the stem is
-    generic (``ms``, ``lrms``, ``mul``: the rule of ``infer``'s lists)."""
-    p = Path(str(ms).split("?")[0])
-    return p.absolute().parent.name if p.stem.lower() in ("ms", "lrms", "mul") else p.stem
+    """The output name of a pair: the MS file named as ``infer``'s lists name it
+    (:func:`batch.file_key`; a URL by its path, without the query)."""
+    from .batch import file_key
+
+    return file_key(Path(str(ms).split("?")[0]))
 
 
 def fuse_pair(ms: str | Path, pan: str | Path, out_dir: str | Path, key: str | None = None, reporter=None,

@@ -29,14 +29,15 @@ from stactask.exceptions import FailedValidation
 from ... import __version__
 from ...errors import PansharpError, UsageError
 
-NOT_PARAMETERS = ("scene", "output", "stac", "pan", "shard", "preview")  # set by the task, or by each Item
 TASK_ONLY = ("output_dir",)  # parameters of the task itself, not of infer
 
 
 def _infer_fields() -> set[str]:
+    """infer's options a payload may set: all but what fuse_item sets, and the quicklook."""
+    from .items import SET_HERE
     from .request import InferRequest
 
-    return {f.name for f in dataclasses.fields(InferRequest) if f.init} - set(NOT_PARAMETERS)
+    return {f.name for f in dataclasses.fields(InferRequest) if f.init} - set(SET_HERE) - {"preview"}
 
 
 class PansharpTask(Task):
@@ -59,16 +60,13 @@ class PansharpTask(Task):
         items = self.payload.items_as_dicts
         if not items:
             raise FailedValidation("the payload has no Item")
-        from .items import _as_item
+        from .items import item_as_read
 
         for d in items:
             try:
-                it = _as_item(d)
-                if it.get_self_href() is not None:
-                    it.make_asset_hrefs_absolute()
                 with tempfile.TemporaryDirectory(prefix="pansharp-validate-") as tmp:
-                    p = Path(tmp) / "item.json"
-                    p.write_text(json.dumps(it.to_dict(include_self_link=False, transform_hrefs=False)))
+                    p = Path(tmp) / "item.json"  # as fuse_item will read it
+                    p.write_text(json.dumps(item_as_read(d)[0]))
                     read_stac_scene(p)
             except PansharpError as e:
                 raise FailedValidation(f"Item {d.get('id')!r}: {e}") from None
