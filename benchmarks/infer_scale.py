@@ -13,7 +13,9 @@ and wall time are recorded, beside the network's own forward rate on 256² tiles
 GDAL creation options to every `infer` (e.g. `NUM_THREADS=2`, `ZLEVEL=1`: to measure what the
 DEFLATE writing costs). The forward is measured just before and just after each run of a
 network (this machine's speed drifts by up to 1.7× between minutes) and the run is compared with
-their mean. Method `adapt` runs the default `infer --adapt` and reports its two parts, the
+their mean. Method `model` is the shipped network alone (`--method model`, or `--model PATH`: since
+issue 33 a plain `infer` of a real pair learns on it first); method `adapt` runs `infer --adapt` (1,000
+steps from the shipped model) and reports its two parts, the
 learning (a fixed number of tiles: the same at every size) and the fusing (linear in the pixels),
 from the command's `--json` report; its "of forward" is the fusing's. The classical methods are compared with the bytes any method must move
 (the MS and pan samples read, the fused samples written, uncompressed): that count over the
@@ -119,8 +121,8 @@ def main() -> None:
                    "--window", str(args.window), "--device", args.device]
             for co in args.co:
                 cmd += ["--co", co]
-            if method == "model":
-                cmd += ["--model", args.model] if args.model else []
+            if method == "model":  # the network alone: a plain `infer` of a real pair learns first (issue 33)
+                cmd += ["--method", "model"] + (["--model", args.model] if args.model else [])
             elif method == "adapt":
                 cmd += ["--adapt", "--json"] + (["--model", args.model] if args.model else [])
             else:

@@ -56,7 +56,8 @@ def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: 
     adaptations told a wrong blur and told the degradation's own."""
     out = [(m, ["--method", m]) for m in CLASSICAL]
     if (bands, ratio) == (4, 4):
-        out += [(k, ["--model", str(v)] if v else []) for k, v in MODELS.items()]
+        # the shipped model alone is `--method model`: a plain `infer` of a real pair learns first (issue 33)
+        out += [(k, ["--model", str(v)] if v else ["--method", "model"]) for k, v in MODELS.items()]
     start = ["--model", str(args.adapt_start)] if args.adapt_start and (bands, ratio) == (4, 4) else []
     adapt = ["--adapt", "--seed", str(args.seed)]  # the band-balance weight always explicit: it names the cache
     own = ["--adapt-balance", f"{BALANCE_WEIGHT:g}"] + start

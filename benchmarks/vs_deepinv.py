@@ -211,7 +211,8 @@ def main() -> None:
         ms, pan = make_scene(Path("/tmp/pansharp-bench/scene4096"), 4096, source_arrays())
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "f.tif"
-        secs = _end_to_end([pansharp, "infer", str(ms), "--pan", str(pan), "-o", str(out), "-q", "--device", "cpu"])
+        secs = _end_to_end([pansharp, "infer", str(ms), "--pan", str(pan), "-o", str(out), "-q", "--device", "cpu",
+                            "--method", "model"])  # the shipped model alone: a plain `infer` learns first (issue 33)
         rate = 4096 * 4096 / 1e6 / secs
         fwd256 = next(r["pansharp"] for r in rows if r["measure"] == "network forward" and r["size"] == 256) \
             if any(r["measure"] == "network forward" and r["size"] == 256 for r in rows) else None
