@@ -141,7 +141,8 @@ def write(rows: list[dict], out: Path, name: str, full: list[dict]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.jsonl").write_text("".join(json.dumps(stamped(r)) + "\n" for r in rows + full))
     lines = [f"# `--adapt` speed and quality ({rows[0]['date']}, {rows[0]['cpu']}, {rows[0]['threads']} threads)", "",
-             "Made by `python benchmarks/adapt_speed.py` (its docstring: the protocol). Learning: the adaptation's "
+             f"Made by `{stamped({})['command']}` (its docstring: the protocol; commit {stamped({})['commit']}"
+             f"{'-dirty' if stamped({})['dirty'] else ''}). Learning: the adaptation's "
              "own time; total: the whole `infer --adapt` command (reading, MTF estimate, learning, fusing). "
              "ERGAS / SAM against the reference at reduced resolution, degradation blur ≠ learning blur; "
              "vs 1,000: relative to today's 1,000-step run (benchmarks/results/physics_eval.jsonl).", "",

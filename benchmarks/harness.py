@@ -33,6 +33,8 @@ MEASURE = ("import resource, subprocess, sys, time; t = time.perf_counter(); "
            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, time.perf_counter() - t, r.returncode)")
 MS_GAIN, PAN_GAIN = 0.3, 0.15  # the toolboxes' generic Nyquist gains
 MARGIN = 8  # pan pixels left out at each edge when scoring in process
+# Environment variables that change what a benchmark measures: written before the command it records.
+THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "SLURM_CPUS_PER_TASK", "GDAL_CACHEMAX", "GDAL_NUM_THREADS")
 
 
 # ---------------------------------------------------------------- the record of a result
@@ -97,8 +99,14 @@ def _base() -> dict:
     here = commit()
     script = Path(sys.argv[0]).resolve()
     shown = script.relative_to(ROOT) if ROOT in script.parents else script
+    import os
+    import shlex
+
+    env = {k: v for k, v in sorted(os.environ.items()) if k.startswith("PANSHARP_") or k in THREAD_ENV}
     return {"commit": here.removesuffix("-dirty"), "dirty": here.endswith("-dirty"), "cpu": cpu(),
-            "threads": threads, "cpus": cpus(), "torch": version, "command": " ".join(["python", str(shown), *sys.argv[1:]]),
+            "threads": threads, "cpus": cpus(), "torch": version,
+            "command": " ".join([*(f"{k}={shlex.quote(v)}" for k, v in env.items()), "python", str(shown),
+                                 *map(shlex.quote, sys.argv[1:])]),
             "date": time.strftime("%Y-%m-%d")}
 
 

@@ -130,7 +130,7 @@ def main() -> None:
             "wv2_relative_expected": wv2_expected()}
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "mtf_estimates.jsonl", "w") as f:
-        f.write(json.dumps({"meta": meta}) + "\n")
+        f.write(json.dumps(stamped({"meta": meta})) + "\n")
         for r in rows:
             f.write(json.dumps(stamped(r)) + "\n")
     s, g = meta["wv2_relative_expected"]

@@ -18,6 +18,14 @@ fusing), peak RSS that process's. Beside it: the fusing alone (the report's `sec
 and the windows) and the start-up (`import` of the CLI and the classical fusers, torch among
 them), so that what remains is the checks and estimates of the pair. Results:
 OUT/vs_gdal.{jsonl,md}, with the commit, the CPU and the command.
+
+`--stages` instead times, at the first size, what a run pays before its first window, stage by
+stage in a fresh process (`--repeats` of them, medians): the imports (numpy and rasterio, torch,
+the CLI and its fusers), the pairing, the reading of the sample the checks share
+(`io/sampling.py`), the check of the georeferencing against the content (its phase search on 4 of
+the sample's windows), the band check and the MTF estimate, in `infer`'s order; then the same with
+torch imported on a thread while the torch-free stages (pairing, sample, band check) run, to say
+what overlapping them buys. Results: OUT/vs_gdal_stages.{jsonl,md}.
 """
 
 from __future__ import annotations
@@ -60,6 +68,34 @@ with rasterio.open(vrt) as src:
             dst.write(src.read(window=win), window=win)
 '''
 IMPORTS = "import pansharp_cli.cli, pansharp_cli.methods.fusers"
+STAGES = r'''
+import json, sys, threading, time
+t0 = time.perf_counter(); laps = {}
+def lap(name):
+    global t0
+    t = time.perf_counter(); laps[name] = t - t0; t0 = t
+overlap = sys.argv[3] == "overlap"
+import numpy, rasterio; lap("import numpy, rasterio")
+if overlap:
+    bg = threading.Thread(target=__import__, args=("torch",)); bg.start()
+else:
+    import torch; lap("import torch")
+from pansharp_cli.io.pairing import pair_scene
+from pansharp_cli.io.sampling import sample_windows
+from pansharp_cli.physics.bandcheck import check_bands
+pair = pair_scene(sys.argv[1], sys.argv[2]); lap("pairing")
+sample_windows(pair); lap("reading the sample")
+if overlap:
+    check_bands(pair); lap("band check"); bg.join(); lap("waiting for torch")
+import pansharp_cli.cli, pansharp_cli.methods.fusers; lap("import the CLI and fusers")
+from pansharp_cli.physics import mtf_estimate
+from pansharp_cli.physics.registration import CHECK_WINDOWS
+mtf_estimate.estimate_phase(pair, CHECK_WINDOWS); lap("georeferencing check (phase search)")
+if not overlap:
+    check_bands(pair); lap("band check")
+mtf_estimate.estimate_pair(pair); lap("MTF estimate")
+print(json.dumps(laps))
+'''
 
 
 def timed(cmd: list[str]) -> tuple[float, float, str]:
@@ -84,6 +120,35 @@ def median_run(cmd: list[str], repeats: int) -> dict:
     return summary([timed(cmd) for _ in range(repeats)])
 
 
+def stages(ms: Path, pan: Path, size: int, repeats: int, out: Path) -> None:
+    """:data:`STAGES` in fresh processes, as ``infer`` orders them and with torch imported on a thread."""
+    rows, lines = [], []
+    for mode in ("sequential", "overlap"):
+        runs = []
+        for _ in range(repeats):
+            res = subprocess.run([sys.executable, "-c", STAGES, str(ms), str(pan), mode], capture_output=True, text=True)
+            if res.returncode != 0:
+                sys.exit(f"failed: stages {mode}\n{res.stderr[-2000:]}")
+            runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+        totals = [sum(r.values()) for r in runs]
+        for name in runs[0]:
+            rows.append({"size": size, "mode": mode, "stage": name,
+                         "seconds": round(float(np.median([r[name] for r in runs])), 3)})
+        rows.append({"size": size, "mode": mode, "stage": "total", "seconds": round(float(np.median(totals)), 3),
+                     "all_seconds": [round(t, 3) for t in totals]})
+    stamp = record()
+    lines = [f"# What a classical run pays before its first window ({stamp['date']}, {stamp['cpu']}, "
+             f"commit {stamp['commit']}{' (dirty)' if stamp['dirty'] else ''})", "",
+             f"Command: `{stamp['command']}` (protocol in its docstring). Scene: the {size}² mirror-tiled "
+             f"osman-urban pair of `vs_gdal`; medians of {repeats} fresh processes, seconds. Sequential: `infer`'s "
+             "order; overlap: torch imported on a thread while the pairing, the sample and the band check run "
+             "(they need no torch).", "", "| mode | stage | seconds |", "|---|---|---|"]
+    lines += [f"| {r['mode']} | {'**total**' if r['stage'] == 'total' else r['stage']} | {r['seconds']:.3f} |"
+              for r in rows]
+    write(out, "vs_gdal_stages", rows, lines)
+    print("\n".join(lines))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="4096,8192")
@@ -91,7 +156,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-gdal"))
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--stages", action="store_true", help="time the stages before the first window instead")
     args = ap.parse_args()
+    if args.stages:
+        size = int(args.sizes.split(",")[0])
+        stages(*make_scene(args.work / f"scene{size}", size, source_arrays()), size, args.repeats, args.out)
+        return
     methods = list(METHODS) if args.methods == "all" else args.methods.split(",")
     base = source_arrays()
     print(f"scenes: {base[4]}", flush=True)
