@@ -25,8 +25,9 @@ from .fsutil import atomic_file
 DEFAULT_CREATION_OPTIONS = {"TILED": "YES", "BLOCKXSIZE": "256", "BLOCKYSIZE": "256",
                             "COMPRESS": "DEFLATE", "BIGTIFF": "IF_SAFER"}
 # DEFLATE's level when the user names none: GDAL's default is 6. On a fused 4096² × 4 uint16
-# scene with the horizontal predictor, level 1 wrote 66.5 MB in 1.0 s and level 6 64.9 MB in 4.6 s
-# (one thread, 2026-12-20, AMD EPYC AVX2): a tenth of `infer`'s time on 2 cores for 2.4 % more bytes.
+# scene with the horizontal predictor, level 1 wrote 66.5 MB in 1.2 s and level 6 64.9 MB in 4.8 s
+# (one thread, 2026-12-24 at 4d27401, AMD EPYC AVX2; 1.1 and 4.7 s on 2026-12-20; benchmarks/results/
+# deflate_levels.md): four times faster for 2.4 % more bytes.
 DEFLATE_LEVEL = "1"
 
 # No NUM_THREADS by default: GDAL's threaded compression gained nothing on 2 cores already busy

@@ -151,8 +151,8 @@ def training_layout() -> str:
 def memory_format(device: torch.device) -> torch.memory_format:
     """The layout for the network's convolutions now: :func:`training_layout` on a CPU with
     gradients on in float32, channels-last otherwise: also for bf16 learning, unless
-    ``$PANSHARP_TRAIN_LAYOUT`` says otherwise (on the AVX2 machine bf16 steps took 3.0 s
-    channels-last and 17.8 s in NCHW: ``benchmarks/results/bf16_steps.md``)."""
+    ``$PANSHARP_TRAIN_LAYOUT`` says otherwise (on the AVX2 machine bf16 steps took 3.2 s
+    channels-last and 13.2 s in NCHW, 2026-12-24: ``benchmarks/results/bf16_steps.md``)."""
     if device.type != "cpu" or not torch.is_grad_enabled():
         return torch.channels_last
     if torch.is_autocast_enabled("cpu") and not os.environ.get(LAYOUT_ENV, "").strip():
