@@ -234,7 +234,9 @@ def main() -> None:
     (args.out / "results").mkdir(exist_ok=True)
     with open(args.out / "results" / "vs_deepinv.jsonl", "w") as f:
         for r in rows:
-            f.write(json.dumps(stamped(r | meta)) + "\n")
+            # the version as deepinv_version: under "deepinv" it overwrote the row's deepinv timing (until 2026-12-25)
+            f.write(json.dumps(stamped(r | {k: v for k, v in meta.items() if k != "deepinv"}
+                                       | {"deepinv_version": meta["deepinv"]})) + "\n")
     table = _table(rows, meta, args)
     print(table)
     readme = args.out / "README.md"
