@@ -140,9 +140,10 @@ def profile(args) -> None:
 def write(rows: list[dict], out: Path, name: str, full: list[dict]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.jsonl").write_text("".join(json.dumps(stamped(r)) + "\n" for r in rows + full))
+    rec = stamped({})
     lines = [f"# `--adapt` speed and quality ({rows[0]['date']}, {rows[0]['cpu']}, {rows[0]['threads']} threads)", "",
-             f"Made by `{stamped({})['command']}` (its docstring: the protocol; commit {stamped({})['commit']}"
-             f"{'-dirty' if stamped({})['dirty'] else ''}). Learning: the adaptation's "
+             f"Made by `{rec['command']}` (its docstring: the protocol; commit {rec['commit']}"
+             f"{'-dirty' if rec['dirty'] else ''}). Learning: the adaptation's "
              "own time; total: the whole `infer --adapt` command (reading, MTF estimate, learning, fusing). "
              "ERGAS / SAM against the reference at reduced resolution, degradation blur ≠ learning blur; "
              "vs 1,000: relative to today's 1,000-step run (benchmarks/results/physics_eval.jsonl).", "",
