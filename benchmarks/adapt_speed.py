@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/adapt_speed.py [--scenes osman-urban,grip-wv2-8band,landsat89-dn,
         landsat8-reflectance] [--configs 'LABEL=INFER ARGS' 'LABEL:{"steps": 150, ...}' ...]
         [--full grip-wv2-8band] [--profile STEPS] [--work /tmp/pansharp-speed]
-        [--out benchmarks/results] [--name adapt_speed]
+        [--baseline LABEL] [--out benchmarks/results] [--name adapt_speed]
 
 The protocol of benchmarks/physics_eval.py (degradation blur ≠ learning blur): each real pair is
 degraded by `pansharp prepare --mode reduced` with its sensor's MTF (WV2 for the WorldView-2
@@ -13,10 +13,11 @@ own estimate of the blur, never told the degradation. A configuration is a label
 `learn.adapt.AdaptOptions` fields as JSON (`LABEL:{"steps": 150, "schedule": "cosine"}`: the
 adaptation runs in this process, then `infer --model` fuses with its weights). For each it prints the adaptation's wall time (learning only, from `infer
 --json`), the whole command's time, the steps, ERGAS and SAM against the reference, and both
-relative to today's 1,000-step run: the "--adapt (its own estimate)" row of
-benchmarks/results/physics_eval.jsonl, made by the same protocol (its CPU is recorded there).
+relative to a 1,000-step run: with `--baseline LABEL` that configuration's row of the same scene in
+this run (the same code and machine), else the "--adapt (its own estimate)" row of
+benchmarks/results/physics_eval.jsonl, made by the same protocol (its CPU and date are recorded there).
 
-`--full SCENE` also times the default `infer --adapt` on the full-resolution scene (the
+`--full SCENE` also times `infer --adapt` (its 1,000 steps) on the full-resolution scene (the
 issue's 1k² case: grip-wv2-8band's pan is 1280²), learning and fusing, with no reference.
 
 `--profile N` instead runs N adaptation steps in this process on the first scene's reduced pair
@@ -85,9 +86,14 @@ def full_scene(name: str, work: Path) -> dict:
 
 
 def measure(args) -> list[dict]:
-    base = baseline()
+    base = {} if args.baseline else baseline()
+    labels = [c.partition(":" if ":" in c and ("=" not in c or c.index(":") < c.index("=")) else "=")[0]
+              for c in args.configs]
+    if args.baseline and args.baseline not in labels:
+        sys.exit(f"--baseline {args.baseline!r} is not one of the --configs' labels ({', '.join(labels)})")
     rows = []
     for name in args.scenes.split(","):
+        first = len(rows)
         red, bands = reduced_pair(name, Path(args.work))
         key = next(iter(json.loads((red / "manifest.json").read_text())["tiles"]))
         for config in args.configs:
@@ -109,6 +115,12 @@ def measure(args) -> list[dict]:
             rows.append(row)
             print(json.dumps({k: row[k] for k in ("scene", "config", "adapt_seconds", "seconds", "steps", "ergas",
                                                   "sam", "ergas_vs_1000", "sam_vs_1000")}), flush=True)
+        if args.baseline:  # relative to this run's own baseline configuration on the scene
+            b = next(r for r in rows[first:] if r["config"] == args.baseline)
+            for r in rows[first:]:
+                r.update(ergas_vs_1000=r["ergas"] / b["ergas"] - 1, sam_vs_1000=r["sam"] / b["sam"] - 1,
+                         baseline={"config": args.baseline, "ergas": b["ergas"], "sam": b["sam"],
+                                   "seconds": b["seconds"], "cpu": b["cpu"], "date": b["date"]})
     return rows
 
 
@@ -137,7 +149,7 @@ def profile(args) -> None:
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
 
 
-def write(rows: list[dict], out: Path, name: str, full: list[dict]) -> None:
+def write(rows: list[dict], out: Path, name: str, full: list[dict], baseline_config: str = "") -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.jsonl").write_text("".join(json.dumps(stamped(r)) + "\n" for r in rows + full))
     rec = stamped({})
@@ -146,7 +158,8 @@ def write(rows: list[dict], out: Path, name: str, full: list[dict]) -> None:
              f"{'-dirty' if rec['dirty'] else ''}). Learning: the adaptation's "
              "own time; total: the whole `infer --adapt` command (reading, MTF estimate, learning, fusing). "
              "ERGAS / SAM against the reference at reduced resolution, degradation blur ≠ learning blur; "
-             "vs 1,000: relative to today's 1,000-step run (benchmarks/results/physics_eval.jsonl).", "",
+             "vs 1,000: relative to " + (f"this run's `{baseline_config}` row of the scene." if baseline_config else
+                                           "the 1,000-step run of benchmarks/results/physics_eval.jsonl."), "",
              "| scene | config | learning s | total s | steps | ERGAS | SAM° | ERGAS vs 1,000 | SAM vs 1,000 |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -154,7 +167,7 @@ def write(rows: list[dict], out: Path, name: str, full: list[dict]) -> None:
         lines.append(f"| {r['scene']} | {r['config']} | {r['adapt_seconds']} | {r['seconds']} | {r['steps']} | "
                      f"{r['ergas']:.3f} | {r['sam']:.3f} | {rel(r['ergas_vs_1000'])} | {rel(r['sam_vs_1000'])} |")
     for f in full:
-        lines += ["", f"Full resolution, {f['scene']} ({'x'.join(map(str, f['shape']))}): the default `infer --adapt` "
+        lines += ["", f"Full resolution, {f['scene']} ({'x'.join(map(str, f['shape']))}): `infer --adapt` "
                   f"learnt {f['steps']} steps in {f['adapt_seconds']} s; the whole command took {f['seconds']} s."]
     base = {r["scene"]: r["baseline"] for r in rows if r["baseline"]}
     if base:
@@ -174,6 +187,7 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/pansharp-speed")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--name", default="adapt_speed")
+    ap.add_argument("--baseline", default="", help="the configuration (label) the others are compared with, per scene")
     args = ap.parse_args()
     if not SHARED.is_dir():
         sys.exit(f"{SHARED} not found: the benchmark runs on the shared data")
@@ -183,7 +197,7 @@ def main() -> None:
     full = [full_scene(s, Path(args.work)) for s in args.full.split(",") if s]
     for f in full:
         print(json.dumps(f), flush=True)
-    write(measure(args), args.out, args.name, full)
+    write(measure(args), args.out, args.name, full, args.baseline)
 
 
 if __name__ == "__main__":

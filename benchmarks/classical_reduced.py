@@ -32,7 +32,7 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import commit, cpu, run, stamped  # noqa: E402
+from harness import SHIPPED_ALONE, commit, cpu, run, stamped  # noqa: E402
 
 from pansharp_cli.choices import METHODS  # noqa: E402
 
@@ -136,7 +136,7 @@ def main() -> None:
             key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
             runs = [(m, ["--method", m]) for m in METHODS]
             if scene in learned and phase in learned_variants:
-                runs.append((SHIPPED, ["--method", "model"]))
+                runs.append((SHIPPED, [*SHIPPED_ALONE]))
                 runs.append((DEFAULT, []))  # infer's default on a real pair: 300 steps on the mtf-glp-hpm base
                 for n in map(int, args.adapt_steps.split(",")):
                     runs.append(("--adapt", ["--adapt"]) if n == 1000 else

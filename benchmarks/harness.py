@@ -26,6 +26,9 @@ REAL_PAIRS = ("osman-urban", "grip-wv2-8band", "landsat89-dn", "landsat8-reflect
 # The sensor each shared scene is degraded with at reduced resolution (else `generic`): its own
 # preset where one is known, never the blur a method learns under.
 DEGRADE = {"grip-wv2-8band": "WV2", "spacenet4": "WV2"}
+# `infer`'s arguments for the shipped network alone: since issue 33 a plain `infer` of a real pair
+# learns 300 steps first, and three benchmarks kept timing that as "the shipped model" (4d27401).
+SHIPPED_ALONE = ("--method", "model")
 PANSHARP = str(Path(sys.executable).with_name("pansharp"))
 # A child's peak RSS (kB), wall seconds and exit code, printed as its last line.
 MEASURE = ("import resource, subprocess, sys, time; t = time.perf_counter(); "

@@ -44,7 +44,7 @@ from pansharp_cli.physics.registration import pair_registered
 
 from pansharp_cli.io.writing import output_profile
 
-from harness import MEASURE, PANSHARP, cpu, cpus, make_scene, source_arrays, stamped  # noqa: E402
+from harness import MEASURE, PANSHARP, SHIPPED_ALONE, cpu, cpus, make_scene, source_arrays, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,8 +121,8 @@ def main() -> None:
                    "--window", str(args.window), "--device", args.device]
             for co in args.co:
                 cmd += ["--co", co]
-            if method == "model":  # the network alone: a plain `infer` of a real pair learns first (issue 33)
-                cmd += ["--method", "model"] + (["--model", args.model] if args.model else [])
+            if method == "model":  # the network alone (harness.SHIPPED_ALONE)
+                cmd += [*SHIPPED_ALONE] + (["--model", args.model] if args.model else [])
             elif method == "adapt":
                 cmd += ["--adapt", "--json"] + (["--model", args.model] if args.model else [])
             else:

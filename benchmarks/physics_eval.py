@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DEGRADE, cpu, run, score_files, spacenet_tiles, stamped  # noqa: E402
+from harness import DEGRADE, SHIPPED_ALONE, cpu, run, score_files, spacenet_tiles, stamped  # noqa: E402
 
 from pansharp_cli.learn.losses import BALANCE_WEIGHT  # noqa: E402  (the --adapt default)
 
@@ -56,8 +56,7 @@ def methods_for(bands: int, ratio: int, sigma: float, sensor: str, args, extra: 
     adaptations told a wrong blur and told the degradation's own."""
     out = [(m, ["--method", m]) for m in CLASSICAL]
     if (bands, ratio) == (4, 4):
-        # the shipped model alone is `--method model`: a plain `infer` of a real pair learns first (issue 33)
-        out += [(k, ["--model", str(v)] if v else ["--method", "model"]) for k, v in MODELS.items()]
+        out += [(k, ["--model", str(v)] if v else [*SHIPPED_ALONE]) for k, v in MODELS.items()]  # harness.SHIPPED_ALONE
     start = ["--model", str(args.adapt_start)] if args.adapt_start and (bands, ratio) == (4, 4) else []
     adapt = ["--adapt", "--seed", str(args.seed)]  # the band-balance weight always explicit: it names the cache
     own = ["--adapt-balance", f"{BALANCE_WEIGHT:g}"] + start

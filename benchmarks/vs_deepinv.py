@@ -35,7 +35,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import cpu, cpus, make_scene, source_arrays, stamped  # noqa: E402
+from harness import SHIPPED_ALONE, cpu, cpus, make_scene, source_arrays, stamped  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- vs_deepinv:begin -->", "<!-- vs_deepinv:end -->"
@@ -212,7 +212,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "f.tif"
         secs = _end_to_end([pansharp, "infer", str(ms), "--pan", str(pan), "-o", str(out), "-q", "--device", "cpu",
-                            "--method", "model"])  # the shipped model alone: a plain `infer` learns first (issue 33)
+                            *SHIPPED_ALONE])  # the shipped model alone (harness.SHIPPED_ALONE)
         rate = 4096 * 4096 / 1e6 / secs
         fwd256 = next(r["pansharp"] for r in rows if r["measure"] == "network forward" and r["size"] == 256) \
             if any(r["measure"] == "network forward" and r["size"] == 256 for r in rows) else None

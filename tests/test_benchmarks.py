@@ -38,6 +38,18 @@ def test_the_shared_helpers_live_in_the_harness_alone():
     assert {k: v for k, v in again.items() if v} == {}
 
 
+def test_the_shipped_model_alone_is_asked_for_in_one_place():
+    # A plain `infer` of a real pair learns first (issue 33): three benchmarks kept timing that as
+    # "the shipped model" until each spelt the arguments itself again (4d27401). They take them
+    # from the harness now; a script that spells `--method model` out would drift from it.
+    spelt = {p.name for p in SCRIPTS
+             if any(isinstance(n, (ast.List, ast.Tuple)) and
+                    [getattr(e, "value", None) for e in n.elts[:2]] == ["--method", "model"]
+                    for n in ast.walk(ast.parse(p.read_text())))}
+    assert spelt == set()
+    assert "SHIPPED_ALONE" in (BENCH / "harness.py").read_text()
+
+
 def test_a_record_says_where_it_was_measured():
     sys.path.insert(0, str(BENCH))
     try:
