@@ -7,7 +7,7 @@ The CLI builds its choice types from these tuples, so that ``pansharp --version`
 
 from __future__ import annotations
 
-METHODS = ("interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc")  # methods/: classical, glp, bdsd
+METHODS = ("interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "awlp")  # methods/: classical, glp, bdsd, awlp
 BASES = ("interp", "mtf-glp-hpm")  # what a network adds its detail to (methods/glp.py: HPMBase)
 REAL_DEFAULT = "mtf-glp-hpm"  # infer's default on a real pair learns on this base; --fast gives it alone (docs/guide/infer.md: "The default")
 QUICK_STEPS = 300  # the steps of that default adaptation (docs/guide/infer.md, "The default": about a minute on 2 CPU cores)

@@ -104,7 +104,7 @@ def test_each_method_fits_the_same_on_only_its_own_moments_and_a_statistic_never
     x, ms, pan, mtf = _scene(96)
     ms_np, pan_np = ms[0].float().numpy(), pan[0].float().numpy()
     ok_lr, ok = np.ones(ms_np.shape[1:], bool), np.ones(pan_np.shape[1:], bool)
-    every = [ClassicalOptions(method=m) for m in ("gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc")]
+    every = [ClassicalOptions(method=m) for m in ("gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "awlp")]
     every += [ClassicalOptions(method="hcs", hcs_mode="naive"), ClassicalOptions(method="brovey", srf="regress")]
     whole = (slice(None), slice(None))
     for opts in every:
@@ -113,7 +113,7 @@ def test_each_method_fits_the_same_on_only_its_own_moments_and_a_statistic_never
         for needs in (classical.MOMENT_GROUPS, opts.moments):
             m = Moments(ms_np.shape[0], needs)
             fusers.accumulate(m, t, mtf, 4, whole, whole, opts)
-            fits.append(classical.describe_params(classical.fit(opts, m, ms_np.shape[0])))
+            fits.append(classical.describe_params(classical.fit(opts, m, ms_np.shape[0], ratio=4)))
         assert _close(fits[0], fits[1]), (opts.method, fits)  # float64 sums: equal but for their last bits
         assert opts.moments < classical.MOMENT_GROUPS, opts.method  # each sums less than all
     m = Moments(4, frozenset({"lr"}))

@@ -32,7 +32,7 @@ def scene(tmp_path, request):
 OPTIONS = [ClassicalOptions(method="interp"), ClassicalOptions(method="brovey", srf="regress"),
            ClassicalOptions(method="gs"), ClassicalOptions(method="hcs"),
            ClassicalOptions(method="hcs", hcs_mode="naive"), ClassicalOptions(method="mtf-glp-hpm"),
-           ClassicalOptions(method="mtf-glp-fs"), ClassicalOptions(method="bdsd-pc")]
+           ClassicalOptions(method="mtf-glp-fs"), ClassicalOptions(method="bdsd-pc"), ClassicalOptions(method="awlp")]
 
 
 @pytest.mark.parametrize("opts", OPTIONS, ids=lambda o: f"{o.method}-{o.srf}-{o.hcs_mode}")

@@ -34,7 +34,7 @@ def test_info_reports_pairing_radiometry_bands_and_what_applies(tmp_path):
     assert rep["pairing"]["ratio"] == 4 and rep["pairing"]["ms_on_grid"] and rep["pairing"]["georeferenced"]
     assert rep["ms"]["bands"] == 4 and rep["pan"]["dtype"] == "uint16" and rep["radiometry"]["ms"]["scale"] > 0
     assert rep["sample"]["pan_valid"] == 1 and len(rep["bands"]) == 4 and rep["footprint"]["wgs84"][0] < 180
-    assert set(rep["methods"]) == {"interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "model",
+    assert set(rep["methods"]) == {"interp", "brovey", "gs", "hcs", "mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "awlp", "model",
                                    "--adapt"}
     assert rep["methods"]["model"].startswith("applies (the shipped") and any(m["fits"] for m in rep["models"])
     assert rep["methods"]["mtf-glp-hpm"] == ("applies (--fast; the default, no --method, learns a correction of it: "

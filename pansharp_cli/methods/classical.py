@@ -1,5 +1,6 @@
 """Classical pansharpening baselines: interpolation, weighted Brovey, Gram-Schmidt adaptive, HCS,
-the multiresolution MTF-GLP-HPM and MTF-GLP-FS (:mod:`methods.glp`) and BDSD-PC (:mod:`methods.bdsd`).
+the multiresolution MTF-GLP-HPM and MTF-GLP-FS (:mod:`methods.glp`) and AWLP (:mod:`methods.awlp`), and
+BDSD-PC (:mod:`methods.bdsd`).
 
 Each method is split into a global **fit** (statistics over the whole scene, accumulated window
 by window in :class:`Moments`) and a local **apply** on one window, so that windowed results do
@@ -28,7 +29,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from . import bdsd, glp
+from . import awlp, bdsd, glp
 from ..physics import spectral
 from ..choices import HCS_MODES, METHODS, SRF_MODES
 from ..errors import PansharpError, UsageError, check_shape
@@ -42,7 +43,7 @@ GLP_METHODS = ("mtf-glp-hpm", "mtf-glp-fs")
 MOMENT_GROUPS = frozenset({"ms", "pan", "i2", "p4", "ps2", "low", "fs", "lr", "bdsd"})
 METHOD_MOMENTS = {"brovey": frozenset({"lr"}), "gs": frozenset({"lr", "ms", "pan"}),
                   "mtf-glp-hpm": frozenset({"ms", "pan", "low"}), "mtf-glp-fs": frozenset({"ms", "pan", "low", "fs"}),
-                  "bdsd-pc": frozenset({"bdsd"})}
+                  "bdsd-pc": frozenset({"bdsd"}), "awlp": frozenset({"ms", "pan"})}
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,8 @@ class ClassicalOptions:
         through the taps twice, after its decimation and in the MS's upsampling."""
         if self.needs_pan_low:
             return 4 * ratio + pan_kernel_radius
+        if self.method == "awlp":  # its wavelet low-pass of the pan (methods/awlp.py)
+            return 3 * ratio + pan_kernel_radius + awlp.radius(ratio)
         return 3 * ratio + pan_kernel_radius + self.hcs_smooth // 2
 
 
@@ -414,8 +417,8 @@ def from_hyperspherical(i: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
     return torch.stack(out, 1)
 
 
-def fit(opts: ClassicalOptions, m: Moments | None, bands: int):
-    """The method's global parameters (None for the purely local ones)."""
+def fit(opts: ClassicalOptions, m: Moments | None, bands: int, ratio: int | None = None):
+    """The method's global parameters (None for the purely local ones); AWLP's need the pair's ``ratio``."""
     if opts.method == "brovey":
         if opts.srf == "average":
             return spectral.srf_average(bands)
@@ -432,6 +435,10 @@ def fit(opts: ClassicalOptions, m: Moments | None, bands: int):
         return glp.fit_fs(m)
     if opts.method == "bdsd-pc":
         return bdsd.fit(m)
+    if opts.method == "awlp":
+        if ratio is None:
+            raise PansharpError("AWLP's fit needs the pair's ratio (its wavelet levels)")
+        return awlp.fit(m, ratio)
     return None
 
 
@@ -447,6 +454,8 @@ def apply(opts: ClassicalOptions, params, ms_up: torch.Tensor, pan: torch.Tensor
         return ms_up
     if opts.method == "bdsd-pc":
         return bdsd.apply(ms_up, pan, params)
+    if opts.method == "awlp":
+        return awlp.awlp(ms_up, pan, params)
     if opts.method == "brovey":
         return brovey(ms_up, pan, params)
     if opts.method == "gs":
@@ -462,6 +471,8 @@ def describe_params(params) -> dict | list | None:
         return glp.describe(params)
     if isinstance(params, bdsd.BDSDParams):
         return bdsd.describe(params)
+    if isinstance(params, awlp.AWLPParams):
+        return awlp.describe(params)
     if isinstance(params, torch.Tensor):
         return [round(float(v), 8) for v in params]
     d = {}

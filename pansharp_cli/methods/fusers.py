@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from . import classical, glp
+from . import awlp, classical, glp
 from .glp import HPMBase
 from ..physics import operators as physics, kernels
 from .classical import ClassicalOptions, Moments
@@ -162,10 +162,12 @@ class ClassicalFuser:
         widest MS kernel at each LR centre the interpolation reads (within ``3r`` pan pixels)."""
         if self.opts.needs_pan_low:
             return None, kernels.kernel_radius(self.mtf.widest_ms_sigma()) + 1 + 3 * ratio
+        if self.opts.method == "awlp":  # its wavelet low-pass of the pan
+            return None, awlp.radius(ratio)
         return None, (self.opts.hcs_smooth // 2 if self.opts.needs_smooth_pan else 0)
 
     def fit(self, m: Moments | None, bands: int) -> None:
-        self.params = classical.fit(self.opts, m, bands)
+        self.params = classical.fit(self.opts, m, bands, self.mtf.ratio)
 
     def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
         """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it."""
