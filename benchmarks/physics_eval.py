@@ -21,7 +21,7 @@ inverse crime: an upper bound, not a result).
 `pansharp score --tiles` gives PSNR, ERGAS, SAM and Q2n against the reference. On the SpaceNet
 tiles the adaptation is one `--adapt-shared` run on the 5 test tiles (learning once on all of
 them, then fusing each), and only with its own estimate unless --spacenet-extra. Each adaptation
-is 1,000 steps: 10–20 minutes on a 2-core CPU.
+is 1,000 steps: about 3 minutes on the 2-core AMD EPYC (2026-12-25; 10–20 minutes on 2026-12-17).
 
 Every command is printed; finished outputs are reused (delete --work to start over).
 Results: OUT/NAME.jsonl and OUT/NAME.md, with the CPU model and ISA.

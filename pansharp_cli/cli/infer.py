@@ -39,7 +39,7 @@ def infer(
     srf: Annotated[Srf | None, typer.Option("--srf", help="SRF of the pan: Brovey's band weights (default average), or what --adapt trains with (default regress).")] = None,
     srf_weights: SrfWeights = None,
     adapt: Annotated[bool, typer.Option("--adapt", help="Learn on the scene itself first (GDD + pan-tilt EI, no ground truth), then fuse it.", rich_help_panel="Adapting to the scene")] = False,
-    adapt_steps: Annotated[int | None, typer.Option("--adapt-steps", min=1, help="Training steps of --adapt (default 1000: 2 to 10 minutes on 2 CPU cores, by CPU; docs/measurements/adapt-speed.md), or of the default on a real pair (default 300).", rich_help_panel="Adapting to the scene")] = None,
+    adapt_steps: Annotated[int | None, typer.Option("--adapt-steps", min=1, help="Training steps of --adapt (default 1000: 150-200 s of learning on 2 AMD EPYC cores, more on slower CPUs; docs/measurements/adapt-speed.md), or of the default on a real pair (default 300).", rich_help_panel="Adapting to the scene")] = None,
     adapt_minutes: Annotated[float | None, typer.Option("--adapt-minutes", callback=_positive, help="Train for this wall time instead of a number of steps (not repeatable).", rich_help_panel="Adapting to the scene")] = None,
     adapt_save: Annotated[Path | None, typer.Option("--adapt-save", help="Also save the adapted weights (.safetensors), to fuse other scenes with --model.", rich_help_panel="Adapting to the scene")] = None,
     adapt_tile: Annotated[int | None, typer.Option("--adapt-tile", min=16, help="Side of the tiles --adapt learns on, pan pixels (default 128; a window may hold up to 5 % nodata, masked in the losses).", rich_help_panel="Adapting to the scene")] = None,
