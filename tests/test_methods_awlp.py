@@ -1,5 +1,6 @@
 """Tests of pansharp_cli.methods.awlp (AWLP, Otazu et al. 2005), by properties that fail if the
-wavelet low-pass, the gains, the luminance share or the injection are wrong."""
+wavelet low-pass, the gains, the luminance share or the injection are wrong (a pan of long waves
+only: tests/test_methods_glp.py, with the GLP methods)."""
 
 import json
 
@@ -80,22 +81,6 @@ def test_it_beats_interpolation_on_a_simulated_scene(bands, ratio):
     base = metrics.ergas(_fuse("interp", ms, pan, mtf, ratio), truth, ratio).item()
     got = metrics.ergas(_fuse("awlp", ms, pan, mtf, ratio), truth, ratio).item()
     assert got < 0.7 * base, (got, base)
-
-
-def test_a_pan_without_detail_beyond_the_ms_gives_the_upsampled_ms():
-    """A pan of long waves only: ``P − A_L P ≈ 0``, so the fused bands are the interpolated MS
-    within 1 % of their range."""
-    ratio, size = 4, 128
-    yy, xx = torch.meshgrid(torch.arange(size, dtype=torch.float64), torch.arange(size, dtype=torch.float64),
-                            indexing="ij")
-    smooth = 0.5 + 0.2 * torch.sin(2 * torch.pi * xx / 96) * torch.cos(2 * torch.pi * yy / 128)
-    truth = torch.stack([smooth * s + o for s, o in ((1.0, 0.0), (0.8, 0.1), (0.6, 0.2), (1.2, -0.1))])[None]
-    mtf = kernels.MTF(ratio=ratio, gains=QB[:4], pan_gain=0.15)
-    ms = a_sr_on(truth, mtf.ms_sigmas(4), Grid(ratio))[0]
-    pan = truth[0].mean(0, keepdim=True)
-    fused, up = _fuse("awlp", ms, pan, mtf, ratio), _fuse("interp", ms, pan, mtf, ratio)
-    core = (..., slice(16, -16), slice(16, -16))
-    assert (fused - up)[core].abs().max() < 1e-2 * float(truth.max() - truth.min())
 
 
 def test_the_detail_is_the_pans_fine_scales_in_proportion_to_each_bands_share():

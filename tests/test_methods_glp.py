@@ -52,11 +52,11 @@ def test_each_beats_interpolation_on_a_simulated_scene(method, bands, ratio):
     assert got < 0.6 * base, (method, got, base)
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", METHODS + ("awlp",))
 def test_a_pan_without_detail_beyond_the_ms_gives_the_upsampled_ms(method):
-    """A pan of long waves only (nothing above the MTF's cut-off): ``P − P_L ≈ 0`` (the blur
-    still takes about 1 % of a 96-pixel wave), so the fused bands are the interpolated MS within
-    1 % of their range."""
+    """A pan of long waves only (nothing above the MTF's cut-off, nor above AWLP's B-spline
+    low-pass, methods/awlp.py): ``P − P_L ≈ 0`` (the blur still takes about 1 % of a 96-pixel
+    wave), so the fused bands are the interpolated MS within 1 % of their range."""
     ratio, size = 4, 128
     yy, xx = torch.meshgrid(torch.arange(size, dtype=torch.float64), torch.arange(size, dtype=torch.float64),
                             indexing="ij")
