@@ -85,10 +85,17 @@ def full_scene(name: str, work: Path) -> dict:
             "cpu": cpu(), "date": time.strftime("%Y-%m-%d")}
 
 
+def parse_config(config: str) -> tuple[str, bool, str]:
+    """``LABEL=INFER ARGS`` or ``LABEL:{JSON}`` (whichever separator comes first): the label, whether
+    the configuration is library fields, and the rest."""
+    library = ":" in config and ("=" not in config or config.index(":") < config.index("="))
+    label, _, extra = config.partition(":" if library else "=")
+    return label, library, extra
+
+
 def measure(args) -> list[dict]:
     base = {} if args.baseline else baseline()
-    labels = [c.partition(":" if ":" in c and ("=" not in c or c.index(":") < c.index("=")) else "=")[0]
-              for c in args.configs]
+    labels = [parse_config(c)[0] for c in args.configs]
     if args.baseline and args.baseline not in labels:
         sys.exit(f"--baseline {args.baseline!r} is not one of the --configs' labels ({', '.join(labels)})")
     rows = []
@@ -97,8 +104,7 @@ def measure(args) -> list[dict]:
         red, bands = reduced_pair(name, Path(args.work))
         key = next(iter(json.loads((red / "manifest.json").read_text())["tiles"]))
         for config in args.configs:
-            library = ":" in config and ("=" not in config or config.index(":") < config.index("="))
-            label, _, extra = config.partition(":" if library else "=")
+            label, library, extra = parse_config(config)
             margs = json.loads(extra) if library else extra.split()
             safe = "".join(c if c.isalnum() else "_" for c in label)
             out = Path(args.work) / name / f"{safe}.tif"
