@@ -52,18 +52,21 @@ def radius(ratio: int) -> int:
 
 def atrous_lowpass(pan: torch.Tensor, ratio: int) -> torch.Tensor:
     """``A_L P``: ``pan (B, 1, H, W)`` through the B-spline cascade of :func:`levels` levels
-    (module docstring), same shape."""
-    taps = torch.tensor(B3, dtype=pan.dtype, device=pan.device)
+    (module docstring), same shape. Each 1-D pass is five shifted slices summed with the taps
+    (about 10× faster on CPU than a 1-channel dilated ``conv2d``, the same sums up to float32
+    rounding: issue 33's speed)."""
     x = pan
     for level in range(levels(ratio)):
         d = 2 ** level
         if 2 * d >= min(x.shape[-2:]):
             raise PansharpError(f"AWLP: a {tuple(x.shape[-2:])} pan is too small for its level-{level + 1} "
                                 f"wavelet ({4 * d + 1} taps)")
-        x = F.pad(x, (2 * d, 2 * d, 0, 0), mode="reflect")
-        x = F.conv2d(x, taps.view(1, 1, 1, 5), dilation=(1, d))
-        x = F.pad(x, (0, 0, 2 * d, 2 * d), mode="reflect")
-        x = F.conv2d(x, taps.view(1, 1, 5, 1), dilation=(d, 1))
+        for dim, pad in ((-1, (2 * d, 2 * d, 0, 0)), (-2, (0, 0, 2 * d, 2 * d))):
+            n, xp = x.shape[dim], F.pad(x, pad, mode="reflect")
+            out = xp.narrow(dim, 2 * d, n) * B3[2]
+            for t in (0, 1, 3, 4):
+                out.add_(xp.narrow(dim, t * d, n), alpha=B3[t])
+            x = out
     return x
 
 
