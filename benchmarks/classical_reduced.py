@@ -20,6 +20,12 @@ defaults (1,000 steps: about 200 s a scene on 2 cores), and
 for each other count of `--adapt-steps` `--adapt --adapt-steps N` (300: about a minute of learning). Every command is printed; outputs are reused (delete --work to start over).
 `--spacenet` adds the SpaceNet-4 test tiles of the paper's split, simulated (`spacenet_rows`).
 Results: OUT/classical_reduced.{jsonl,md}, with the commit, the CPU and the command.
+
+`--band-errors SCENE-DEGRADATION,...` instead breaks down, band by band, the outputs a run left in
+--work for those rows (made by nothing new): each band's ERGAS term, its RMSE over the reference
+band's mean (%), and the ratio of the fused band's standard deviation to the reference's (above 1:
+more detail than the reference holds), over the pixels valid in both. Results:
+OUT/classical_band_errors.{jsonl,md}, each row with the commit its output was made at (`timed_at`).
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import SHIPPED_ALONE, commit, cpu, run, stamped  # noqa: E402
+from harness import SHIPPED_ALONE, commit, cpu, run, stamped, write  # noqa: E402
 
 from pansharp_cli.choices import METHODS  # noqa: E402
 
@@ -109,6 +115,53 @@ def spacenet_rows(args) -> list[dict]:
     return rows
 
 
+def band_errors(args, rows: list[str]) -> None:
+    """The per-band breakdown of the outputs in ``args.work`` for ``rows`` (module docstring)."""
+    import numpy as np
+    import rasterio
+
+    out_rows = []
+    for row in rows:
+        tiles = args.work / row
+        if not (tiles / "manifest.json").is_file():
+            sys.exit(f"{tiles}: no prepared tiles (run this script without --band-errors first)")
+        key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
+        with rasterio.open(tiles / key / "ref.tif") as ds:
+            ref = ds.read(masked=True).astype(np.float64)
+        longer = [d.name for d in args.work.iterdir() if d.is_dir() and d.name.startswith(f"{row}-")]
+        for out in sorted(args.work.glob(f"{row}-*.tif")):
+            if any(out.stem.startswith(f"{d}-") for d in longer):
+                continue  # another row's (landsat8-reflectance-toolbox-protocol-… beside …-toolbox-…)
+            with rasterio.open(out) as ds:
+                fused = ds.read(masked=True).astype(np.float64) / float(ds.tags().get("PANSHARP_SCALE", 1))
+            ok = ~(np.ma.getmaskarray(ref).any(0) | np.ma.getmaskarray(fused).any(0))
+            r, f = ref.data[:, ok] / float(_scale(tiles / key / "ref.tif")), fused.data[:, ok]
+            rel = np.sqrt(((f - r) ** 2).mean(1)) / r.mean(1)
+            out_rows.append({"row": row, "output": out.name, "method": out.stem[len(row) + 1:],
+                             "rel_rmse_pct": [round(100 * float(x), 2) for x in rel],
+                             "std_ratio": [round(float(x), 3) for x in f.std(1) / r.std(1)],
+                             "pixels": int(ok.sum()), "timed_at": timing(out)[1]})
+    stamp = stamped({})
+    lines = [f"# Band by band: the outputs of classical_reduced ({stamp['date']}, {stamp['cpu']})", "",
+             f"Command: `{stamp['command']}` (protocol in the script's docstring), reading the outputs a run of "
+             "the script left in its --work (each row's `timed_at` in the jsonl: the commit that made it). Per band: "
+             "RMSE over the reference band's mean (%, the band's ERGAS term) and the fused band's standard deviation "
+             "over the reference's.", "", "| row | method | RMSE / mean (%) per band | std ratio per band |",
+             "|---|---|---|---|"]
+    lines += [f"| {r['row']} | {r['method']} | {' / '.join(f'{x:.2f}' for x in r['rel_rmse_pct'])} | "
+              f"{' / '.join(f'{x:.3f}' for x in r['std_ratio'])} |" for r in out_rows]
+    write(args.out, "classical_band_errors", out_rows, lines)
+    print("\n".join(lines))
+
+
+def _scale(path: Path) -> float:
+    """The value that maps to 1.0 in a prepared file (its PANSHARP_SCALE tag)."""
+    import rasterio
+
+    with rasterio.open(path) as ds:
+        return float(ds.tags().get("PANSHARP_SCALE", 1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/pansharp-classical"))
@@ -117,7 +170,11 @@ def main() -> None:
     ap.add_argument("--learned-variants", default="toolbox-protocol", help="their degradations (comma-separated)")
     ap.add_argument("--adapt-steps", default="1000", help="--adapt's step counts (comma-separated; 1000: its default)")
     ap.add_argument("--spacenet", action="store_true", help="also the SpaceNet-4 test tiles, simulated (docstring)")
+    ap.add_argument("--band-errors", default="", help="SCENE-DEGRADATION rows whose outputs to break down by band")
     args = ap.parse_args()
+    if args.band_errors:
+        band_errors(args, args.band_errors.split(","))
+        return
     learned = {s for s in args.learned.split(",") if s}
     learned_variants = {v for v in args.learned_variants.split(",") if v}
     rows = []
