@@ -126,8 +126,8 @@ def band_errors(args, rows: list[str]) -> None:
         if not (tiles / "manifest.json").is_file():
             sys.exit(f"{tiles}: no prepared tiles (run this script without --band-errors first)")
         key = next(iter(json.loads((tiles / "manifest.json").read_text())["tiles"]))
-        with rasterio.open(tiles / key / "ref.tif") as ds:
-            ref = ds.read(masked=True).astype(np.float64)
+        with rasterio.open(tiles / key / "ref.tif") as ds:  # both in [0, 1] units: over each one's PANSHARP_SCALE
+            ref = ds.read(masked=True).astype(np.float64) / float(ds.tags().get("PANSHARP_SCALE", 1))
         longer = [d.name for d in args.work.iterdir() if d.is_dir() and d.name.startswith(f"{row}-")]
         for out in sorted(args.work.glob(f"{row}-*.tif")):
             if any(out.stem.startswith(f"{d}-") for d in longer):
@@ -135,7 +135,7 @@ def band_errors(args, rows: list[str]) -> None:
             with rasterio.open(out) as ds:
                 fused = ds.read(masked=True).astype(np.float64) / float(ds.tags().get("PANSHARP_SCALE", 1))
             ok = ~(np.ma.getmaskarray(ref).any(0) | np.ma.getmaskarray(fused).any(0))
-            r, f = ref.data[:, ok] / float(_scale(tiles / key / "ref.tif")), fused.data[:, ok]
+            r, f = ref.data[:, ok], fused.data[:, ok]
             rel = np.sqrt(((f - r) ** 2).mean(1)) / r.mean(1)
             out_rows.append({"row": row, "output": out.name, "method": out.stem[len(row) + 1:],
                              "rel_rmse_pct": [round(100 * float(x), 2) for x in rel],
@@ -152,14 +152,6 @@ def band_errors(args, rows: list[str]) -> None:
               f"{' / '.join(f'{x:.3f}' for x in r['std_ratio'])} |" for r in out_rows]
     write(args.out, "classical_band_errors", out_rows, lines)
     print("\n".join(lines))
-
-
-def _scale(path: Path) -> float:
-    """The value that maps to 1.0 in a prepared file (its PANSHARP_SCALE tag)."""
-    import rasterio
-
-    with rasterio.open(path) as ds:
-        return float(ds.tags().get("PANSHARP_SCALE", 1))
 
 
 def main() -> None:
