@@ -22,7 +22,8 @@ a process pinned to 4 runs 4. What the user asks for (1 and 2) is taken as given
 not a positive integer is refused, naming its source.
 
 :func:`apply` gives the count to torch (``torch.set_num_threads`` where torch is imported already,
-else ``OMP_NUM_THREADS`` in the environment, which torch reads when it loads) and remembers it
+else ``OMP_NUM_THREADS`` in the environment, which torch reads when it loads) and to numpy's BLAS
+(``threadpoolctl``: the MTF estimate's products run in numpy since issue 33), and remembers it
 (:func:`current`; :meth:`Allocation.note` is what ``infer`` says, nothing where the run simply has
 every CPU of the machine): the windowed fusing and the scene's sample use a second thread for reading and
 writing only when the count is above 1; ``score -j N`` gives each of its N processes an equal share;
@@ -202,6 +203,9 @@ def apply(alloc: Allocation) -> Allocation:
             torch.set_num_threads(alloc.threads)
     else:
         os.environ[OMP] = _WROTE_OMP = str(alloc.threads)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(alloc.threads, user_api="blas")
     return alloc
 
 

@@ -176,10 +176,11 @@ def test_gaussians_at_centres_are_each_candidate_blurred_then_sampled(ratio):
     d = np.arange(-radius, radius + 1, dtype=np.float64)
     for k, (sigma, phase) in enumerate(zip(sigmas, phases)):
         alone = gaussian_at_centres(x, sigma, ratio, phase, radius, n, m)
-        assert torch.allclose(batch[:, k:k + 1], alone, atol=1e-12)
+        assert isinstance(alone, np.ndarray) and alone.dtype == np.float64
+        assert np.allclose(batch[:, k:k + 1], alone, atol=1e-12)
         (my, mx), (fy, fx) = Grid(ratio, phase).split()
         ty, tx = (np.exp(-(d - f) ** 2 / (2 * sigma**2)) for f in (fy, fx))
         kern = torch.from_numpy(np.outer(ty / ty.sum(), tx / tx.sum()))[None, None]
         full = F.conv2d(x, kern)  # full[a, b] = the blur centred at x[a + radius, b + radius]
         ref = full[..., e + my::ratio, e + mx::ratio][..., :n, :m]
-        assert torch.allclose(alone, ref, atol=1e-12)
+        assert np.allclose(alone, ref.numpy(), atol=1e-12)

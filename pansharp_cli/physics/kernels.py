@@ -11,12 +11,14 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-
-import torch
+from typing import TYPE_CHECKING
 
 from ..choices import PADDINGS
 from ..errors import PansharpError, UsageError
 from .sensors import SENSORS
+
+if TYPE_CHECKING:  # torch is imported where a kernel is built: the MTF's model and the estimate need none
+    import torch
 
 
 def sigma_from_gain(gain: float, ratio: int) -> float:
@@ -54,6 +56,8 @@ def gaussian_kernel(sigmas: tuple[float, ...], radius: int | None = None) -> tor
     if any(s <= 0 for s in sigmas):
         raise PansharpError(f"MTF sigma must be positive, got {sigmas}")
     radius = kernel_radius(max(sigmas)) if radius is None else radius
+    import torch
+
     grid = torch.arange(-radius, radius + 1, dtype=torch.float64)
     kernels = []
     for s in sigmas:
@@ -75,6 +79,8 @@ def shifted_gaussian(sigmas: tuple[float, ...], offset: tuple[float, float], rad
     if not any(offset) and radius is None:
         return gaussian_kernel(tuple(sigmas))
     radius = kernel_radius(max(sigmas)) + (1 if any(offset) else 0) if radius is None else radius
+    import torch
+
     d = torch.arange(-radius, radius + 1, dtype=torch.float64)
     out = []
     for s in sigmas:

@@ -46,8 +46,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from . import kernels
 from ..tiling.grid import sample_at
@@ -123,7 +121,7 @@ class MTFEstimate:
                 f"{self.sigma:.3f} pan px, ratio {self.ratio}, which the pan takes); {fit}")
 
 
-def _degrade(pan: torch.Tensor, sigmas, ratio: int, radius: int, phases) -> torch.Tensor:
+def _degrade(pan: np.ndarray, sigmas, ratio: int, radius: int, phases) -> np.ndarray:
     """``A_SR(pan; σ_k)`` at the LR centres ``r·i + p_k`` of a grid of phase ``p_k``, for every
     candidate ``k`` at once (:func:`tiling.grid.gaussians_at_centres`): ``(1, 1, H, W)`` →
     ``(1, K, ⌈H/r⌉, ⌈W/r⌉)``, reflect padding by ``radius`` (≥ the kernel's) plus the phase's reach."""
@@ -131,7 +129,7 @@ def _degrade(pan: torch.Tensor, sigmas, ratio: int, radius: int, phases) -> torc
 
     pad = radius + ratio + 1
     h, w = -(-pan.shape[-2] // ratio), -(-pan.shape[-1] // ratio)
-    p = F.pad(pan, (pad, pad, pad, pad), mode="reflect")
+    p = np.pad(pan, ((0, 0), (0, 0), (pad, pad), (pad, pad)), mode="reflect")
     return gaussians_at_centres(p, sigmas, phases, ratio, radius, h, w)
 
 
@@ -142,10 +140,10 @@ class _Sums:
         p = bands + 1
         self.sigmas = np.asarray(sigmas, dtype=np.float64)
         self.phases = list(phases) if phases is not None else [(0.0, 0.0)] * len(self.sigmas)
-        self.xtx = torch.zeros(len(self.sigmas), p, p, dtype=torch.float64)
-        self.xty = torch.zeros(len(self.sigmas), p, dtype=torch.float64)
-        self.yy = torch.zeros(len(self.sigmas), dtype=torch.float64)
-        self.y = torch.zeros(len(self.sigmas), dtype=torch.float64)
+        self.xtx = np.zeros((len(self.sigmas), p, p))
+        self.xty = np.zeros((len(self.sigmas), p))
+        self.yy = np.zeros(len(self.sigmas))
+        self.y = np.zeros(len(self.sigmas))
         self.n = 0
 
     def residuals(self) -> np.ndarray:
@@ -153,35 +151,37 @@ class _Sums:
         that sum is not above :data:`FLAT_VARIANCE` of the sum of squares: no detail)."""
         out = []
         for k in range(len(self.sigmas)):
-            beta = torch.linalg.lstsq(self.xtx[k], self.xty[k].unsqueeze(-1)).solution.squeeze(-1)
+            beta = np.linalg.lstsq(self.xtx[k], self.xty[k], rcond=None)[0]  # any solution: the same fit
             rss = float(self.yy[k] - self.xty[k] @ beta)
             tss = float(self.yy[k] - self.y[k] ** 2 / self.n)
             out.append(max(rss, 0.0) / tss if tss > FLAT_VARIANCE * float(self.yy[k]) else math.nan)
         return np.array(out)
 
 
-def _dilate(bad: torch.Tensor, radius: int) -> torch.Tensor:
+def _dilate(bad: np.ndarray, radius: int) -> np.ndarray:
     """``(h, w)`` bool: True within ``radius`` pixels (a square) of a True pixel; a square max
-    is separable, so two 1-D passes."""
+    is separable, so two 1-D passes (the image's outside counts as False)."""
     if radius <= 0 or not bool(bad.any()):
         return bad
-    x = bad[None, None].float()
-    x = F.max_pool2d(x, (1, 2 * radius + 1), stride=1, padding=(0, radius))
-    return F.max_pool2d(x, (2 * radius + 1, 1), stride=1, padding=(radius, 0))[0, 0] > 0
+    from numpy.lib.stride_tricks import sliding_window_view as windows
+
+    x = np.pad(bad, ((0, 0), (radius, radius)))
+    x = windows(x, 2 * radius + 1, axis=1).any(-1)
+    return windows(np.pad(x, ((radius, radius), (0, 0))), 2 * radius + 1, axis=0).any(-1)
 
 
 @dataclass
 class _Window:
     """One window ready for every candidate: the pan, the LR pixels counted and their design matrix."""
 
-    pan: torch.Tensor  # (1, 1, H, W) float32
-    keep: torch.Tensor  # (h, w) bool
-    x: torch.Tensor  # (C+1, n) float64: the MS bands and a constant
-    xtx: torch.Tensor  # (C+1, C+1)
-    ms: torch.Tensor  # (C, h, w) float64: the whole window, for the per-band fits' high-pass
+    pan: np.ndarray  # (1, 1, H, W) float32
+    keep: np.ndarray  # (h, w) bool
+    x: np.ndarray  # (C+1, n) float64: the MS bands and a constant
+    xtx: np.ndarray  # (C+1, C+1)
+    ms: np.ndarray  # (C, h, w) float64: the whole window, for the per-band fits' high-pass
 
 
-def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_valid: torch.Tensor, ratio: int,
+def _prepare(ms: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pan_valid: np.ndarray, ratio: int,
              radius: int, shift: int = 0) -> _Window | None:
     """``ms (C, h, w)``, ``ms_valid (h, w)``, ``pan (1, H, W)``, ``pan_valid (H, W)`` with
     ``H = r·h``: the LR pixels away from the window's edges and from invalid pixels by a kernel's
@@ -198,14 +198,15 @@ def _prepare(ms: torch.Tensor, ms_valid: torch.Tensor, pan: torch.Tensor, pan_va
     n = int(keep.sum())
     if n == 0:
         return None
-    x = torch.cat([ms.double()[:, keep], torch.ones(1, n, dtype=torch.float64)])
-    return _Window(pan[None].float(), keep, x, x @ x.T, ms.double())  # the blur in float32, the sums in float64
+    ms = ms.astype(np.float64)
+    x = np.concatenate([ms[:, keep], np.ones((1, n))])
+    return _Window(pan[None].astype(np.float32), keep, x, x @ x.T, ms)  # the blur in float32, the sums in float64
 
 
 def _accumulate(sums: _Sums, win: _Window, ratio: int, radius: int) -> None:
     """Add one prepared window's normal equations at every candidate of ``sums``."""
     h, w = win.keep.shape
-    y = _degrade(win.pan, sums.sigmas, ratio, radius, sums.phases)[0, :, :h, :w][:, win.keep].double()  # (K, n)
+    y = _degrade(win.pan, sums.sigmas, ratio, radius, sums.phases)[0, :, :h, :w][:, win.keep].astype(np.float64)  # (K, n)
     sums.xtx += win.xtx
     sums.xty += y @ win.x.T
     sums.yy += (y * y).sum(1)
@@ -248,10 +249,10 @@ def _phase_axis(evaluate, cur: list[float], axis: int, values: np.ndarray) -> No
 
 def estimate(windows, ratio: int, phase: tuple[float, float] | None = (0.0, 0.0), per_band: bool = True) -> MTFEstimate:
     """Estimate the relative MTF from ``windows``: a list of ``(ms (C, h, w), ms_valid (h, w),
-    pan (1, r·h, r·w), pan_valid (r·h, r·w))`` tensors (see the module docstring), the MS on a
+    pan (1, r·h, r·w), pan_valid (r·h, r·w))`` arrays (numpy, or CPU tensors; see the module docstring), the MS on a
     grid of ``phase`` (:mod:`tiling.grid`); ``phase=None`` estimates the phase with the blur.
     Without ``per_band`` no band's own blur is fitted (``bands`` empty: what a phase search needs)."""
-    windows = list(windows)
+    windows = [tuple(np.asarray(a) for a in win) for win in windows]  # numpy (CPU tensors too): no torch here
     gains = np.exp(np.linspace(math.log(GAIN_RANGE[0]), math.log(GAIN_RANGE[1]), COARSE))
     coarse = np.array([kernels.sigma_from_gain(g, ratio) for g in gains])
     bands = windows[0][0].shape[0] if windows else 1
@@ -319,17 +320,18 @@ class BandBlur:
     why: str  # why the common σ serves it, or "its own"
 
 
-def _highpass(x: torch.Tensor, var: float) -> torch.Tensor:
+def _highpass(x: np.ndarray, var: float) -> np.ndarray:
     """``(C, h, w)`` minus its blur by a Gaussian of variance ``var`` LR pixels² (reflect padding,
-    separable taps to 3 std)."""
+    separable taps to 3 std; in ``x``'s dtype)."""
+    from numpy.lib.stride_tricks import sliding_window_view as windows
+
     rad = max(1, math.ceil(3 * math.sqrt(var)))
-    d = torch.arange(-rad, rad + 1, dtype=torch.float64)
-    t = torch.exp(-d * d / (2 * var))
-    t = (t / t.sum()).to(x.dtype)
-    c = x.shape[0]
-    p = F.pad(x[None], (rad,) * 4, mode="reflect")
-    p = F.conv2d(p, t.view(1, 1, 1, -1).repeat(c, 1, 1, 1), groups=c)
-    return x - F.conv2d(p, t.view(1, 1, -1, 1).repeat(c, 1, 1, 1), groups=c)[0]
+    d = np.arange(-rad, rad + 1, dtype=np.float64)
+    t = np.exp(-d * d / (2 * var))
+    t = (t / t.sum()).astype(x.dtype)
+    p = np.pad(x, ((0, 0), (rad, rad), (rad, rad)), mode="reflect")
+    p = windows(p, 2 * rad + 1, axis=2) @ t  # (C, h + 2 rad, w): the rows
+    return x - windows(p, 2 * rad + 1, axis=1) @ t  # windows (C, h, w, taps): the columns
 
 
 def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: float,
@@ -350,9 +352,9 @@ def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: fl
     sigmas = np.geomspace(lo, hi, BAND_COARSE)
     bands = ready[0].ms.shape[0]
     rad = max(1, math.ceil(3 * math.sqrt(BAND_HIGHPASS)))
-    my = torch.zeros(2, bands, len(sigmas), dtype=torch.float64)
-    yy = torch.zeros(2, len(sigmas), dtype=torch.float64)
-    mm = torch.zeros(2, bands, bands, dtype=torch.float64)
+    my = np.zeros((2, bands, len(sigmas)))
+    yy = np.zeros((2, len(sigmas)))
+    mm = np.zeros((2, bands, bands))
     keeps = [win.keep & ~_dilate(~win.keep, rad) for win in ready]  # the high-pass reads only counted pixels
     n = int(sum(int(k.sum()) for k in keeps))
     if n < BAND_MIN_SAMPLES:  # before any blur is computed
@@ -360,24 +362,24 @@ def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: fl
                 for _ in range(bands)], None
     for win, keep in zip(ready, keeps):
         h, w = win.keep.shape
-        ii, jj = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+        ii, jj = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
         first = (((ii // BAND_BLOCK) + (jj // BAND_BLOCK)) % 2 == 0)[keep]
         m = _highpass(win.ms, BAND_HIGHPASS)[:, keep]
         parts = (first, ~first)
         for half, sel in enumerate(parts):
             mm[half] += m[:, sel] @ m[:, sel].T
-        y = _degrade(win.pan, sigmas, ratio, radius, [phase] * len(sigmas))[0, :, :h, :w].double()
+        y = _degrade(win.pan, sigmas, ratio, radius, [phase] * len(sigmas))[0, :, :h, :w].astype(np.float64)
         y = _highpass(y, BAND_HIGHPASS)[:, keep]  # (K, n)
         for half, sel in enumerate(parts):
             my[half] += m[:, sel] @ y[:, sel].T
             yy[half] += (y[:, sel] ** 2).sum(1)
 
     def fit(a, b, c):  # per band: the grid index and σ of the smallest 1 − corr², the residual there
-        res = (1 - a ** 2 / (b[None] * torch.diagonal(c)[:, None]).clamp_min(1e-300)).numpy()
+        res = 1 - a ** 2 / np.maximum(b[None] * np.diagonal(c)[:, None], 1e-300)
         return [(*_best(sigmas, r), float(r.min())) for r in res]
 
     def joint(a, b, c):  # every band at once on the same scales: σ of the smallest residual of the pan's fit
-        res = np.array([1 - float(a[:, k] @ torch.linalg.lstsq(c, a[:, k:k + 1]).solution[:, 0]) / float(b[k])
+        res = np.array([1 - float(a[:, k] @ np.linalg.lstsq(c, a[:, k], rcond=None)[0]) / float(b[k])
                         for k in range(len(sigmas))])
         return _best(sigmas, res)
 
@@ -404,10 +406,10 @@ def _band_blurs(ready: list[_Window], ratio: int, radius: int, phase, sigma0: fl
 
 
 def sample_windows(pair, side: int = WINDOW, count: int = MAX_WINDOWS):
-    """The windows :func:`estimate` takes (:func:`io.sampling.sample_windows`), as tensors."""
+    """The windows :func:`estimate` takes (:func:`io.sampling.sample_windows`), numpy."""
     from ..io.sampling import sample_windows as read_samples
 
-    return [tuple(torch.from_numpy(a) for a in w) for w in read_samples(pair, side, count)]
+    return read_samples(pair, side, count)
 
 
 def mtf_for_pair(settings: kernels.MTFSettings, pair) -> kernels.MTF:
@@ -469,6 +471,11 @@ def estimate_pair(pair) -> MTFEstimate:
 
 
 _PHASES: dict[tuple, MTFEstimate] = {}
+
+
+def cached() -> dict[str, dict]:
+    """This module's caches by name (what :mod:`physics.ahead` carries from its child)."""
+    return {"estimates": _CACHE, "phases": _PHASES}
 
 
 def estimate_phase(pair, windows: int | None = None) -> MTFEstimate:

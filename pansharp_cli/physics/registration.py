@@ -33,7 +33,7 @@ def register(pair: ScenePair, check: bool = True) -> ScenePair:
     from dataclasses import replace
 
     if pair.ms_phase_known and not (check and pair.georeferenced and pair.align == "geo"):
-        return pair  # before importing the estimate: `info` on a georeferenced pair imports no torch
+        return pair  # nothing to estimate
     from .mtf_estimate import estimate_phase
 
     if pair.ms_phase_known:

@@ -180,32 +180,48 @@ def gaussian_at_centres(x, sigma: float, ratio: int, phase: tuple[float, float],
     """``A_SR`` for one Gaussian, computed at the LR centres only (two strided 1-D passes, ``r²``
     fewer products than blurring then sampling): ``x (1, 1, A, A')`` already extended so that
     pixel ``(radius + e, radius + e)`` is pan pixel ``(0, 0)``, ``e = r + 1`` (reflect); returns
-    ``(1, 1, n, m)``, LR pixel ``(i, j)`` the blurred value at pan ``(r·i + py, r·j + px)``."""
+    numpy ``(1, 1, n, m)``, LR pixel ``(i, j)`` the blurred value at pan ``(r·i + py, r·j + px)``."""
     return gaussians_at_centres(x, [sigma], [phase], ratio, radius, n, m)
 
 
-def gaussians_at_centres(x, sigmas, phases, ratio: int, radius: int, n: int, m: int):
+def gaussians_at_centres(x, sigmas, phases, ratio: int, radius: int, n: int, m: int) -> np.ndarray:
     """:func:`gaussian_at_centres` for ``K`` candidates ``(σ_k, phase_k)`` at once: ``x`` as
-    there, returns ``(1, K, n, m)``. Two convolutions whatever ``K`` (one GEMM each instead of
-    ``K`` small ones: the MTF search's cost, issue 33): each candidate's taps sit at its whole-pixel
-    offset inside one kernel as wide as the taps plus the spread of the offsets (zeros elsewhere)."""
-    import torch
-    import torch.nn.functional as F
-
+    there (numpy, or a CPU tensor), returns numpy ``(1, K, n, m)`` in ``x``'s dtype. Two products
+    whatever ``K``, in numpy so that the MTF search needs no torch (issue 33): each candidate's taps
+    sit at its whole-pixel offset inside one kernel as wide as the taps plus the spread of the
+    offsets (zeros elsewhere); the rows of every candidate in one GEMM over the strided windows of
+    the pan's rows, then the columns of each candidate as products with a banded matrix of its
+    column taps, :data:`_BAND_ROWS` LR rows at a time (the band's nonzero span only)."""
     splits = [Grid(ratio, p).split() for p in phases]
-    e, taps = ratio + 1, 2 * radius + 1
+    e, taps, k = ratio + 1, 2 * radius + 1, len(splits)
     oy, ox = min(s[0][0] for s in splits), min(s[0][1] for s in splits)
-    wy = np.zeros((len(splits), taps + max(s[0][0] for s in splits) - oy))
-    wx = np.zeros((len(splits), taps + max(s[0][1] for s in splits) - ox))
+    wy = np.zeros((k, taps + max(s[0][0] for s in splits) - oy))
+    wx = np.zeros((k, taps + max(s[0][1] for s in splits) - ox))
     d = np.arange(-radius, radius + 1, dtype=np.float64)
-    for k, (sigma, ((my, mx), (fy, fx))) in enumerate(zip(sigmas, splits)):
+    for c, (sigma, ((my, mx), (fy, fx))) in enumerate(zip(sigmas, splits)):
         for w, off, frac in ((wy, my - oy, fy), (wx, mx - ox, fx)):
             t = np.exp(-(d - frac) ** 2 / (2 * float(sigma) ** 2))
-            w[k, off:off + taps] = t / t.sum()
-    k = len(splits)
-    p = x[..., e + oy:, e + ox:]  # the first tap of LR pixel (0, 0) of the leftmost / topmost candidate
-    p = F.conv2d(p, torch.from_numpy(wx).to(x.dtype).view(k, 1, 1, -1), stride=(1, ratio))[..., :m]
-    return F.conv2d(p, torch.from_numpy(wy).to(x.dtype).view(k, 1, -1, 1), stride=(ratio, 1), groups=k)[..., :n, :]
+            w[c, off:off + taps] = t / t.sum()
+    x = np.asarray(x)
+    ty, tx = wy.shape[1], wx.shape[1]
+    # the first tap of LR pixel (0, 0) of the leftmost / topmost candidate, to the last tap of the last
+    p = x.reshape(x.shape[-2:])[e + oy: e + oy + ratio * (n - 1) + ty, e + ox: e + ox + ratio * (m - 1) + tx]
+    if p.shape != (ratio * (n - 1) + ty, ratio * (m - 1) + tx):
+        raise PansharpError(f"{n}×{m} LR centres with {taps} taps do not fit a {tuple(x.shape[-2:])} image")
+    win = np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(p, tx, axis=1)[:, ::ratio])  # (A, m, tx)
+    rows = (wx.astype(x.dtype) @ win.reshape(-1, tx).T).reshape(k, -1, m)  # (K, A, m)
+    nb = min(_BAND_ROWS, n)
+    band = np.zeros((k, nb, ratio * (nb - 1) + ty), dtype=x.dtype)  # LR row i's taps at rows r·i …
+    band[:, np.arange(nb)[:, None], ratio * np.arange(nb)[:, None] + np.arange(ty)] = wy.astype(x.dtype)[:, None, :]
+    out = np.empty((1, k, n, m), dtype=x.dtype)
+    for i in range(0, n, nb):
+        b = min(nb, n - i)
+        span = ratio * (b - 1) + ty
+        np.matmul(band[:, :b, :span], rows[:, ratio * i: ratio * i + span], out=out[0, :, i:i + b])
+    return out
+
+
+_BAND_ROWS = 8  # LR rows per banded product in gaussians_at_centres (8: 3× faster than the whole band at once)
 
 
 def separable_at_centres(xp, row, col, grid: Grid, size: tuple[int, int]):
