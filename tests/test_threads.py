@@ -164,3 +164,10 @@ def test_the_note_is_given_where_a_setting_or_an_allocation_limits_the_run():
     assert threads.Allocation(1, "CPU affinity mask").note() == ["1 CPU thread (CPU affinity mask)"] or every == 1
     assert threads.Allocation(every, "PANSHARP_THREADS").note() == [
         f"{every} CPU thread{'s' if every > 1 else ''} (PANSHARP_THREADS)"]
+
+
+def test_numpys_blas_runs_the_count_too_in_a_fresh_process():
+    """The MTF estimate's products run in numpy (issue 33): its BLAS takes the allocation as torch does."""
+    code = ("import numpy, threadpoolctl; from pansharp_cli import threads; threads.apply(threads.resolve()); "
+            "print(sorted({i['num_threads'] for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas'}))")
+    assert _child(code, {"SLURM_CPUS_PER_TASK": "1"}).strip() == "[1]"
