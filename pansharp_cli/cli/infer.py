@@ -68,7 +68,7 @@ def infer(
 ) -> None:
     """Pansharpen scenes into GeoTIFFs on the pan grid (window by window, bounded memory)."""
     from ..api import fuse
-    from ..pipelines.infer import InferRequest
+    from ..pipelines.infer.request import InferRequest, look_ahead
 
     with _errors():  # a contradiction between options: a usage error naming them
         try:
@@ -85,6 +85,7 @@ def infer(
         except UsageError as e:
             raise typer.BadParameter(str(e)) from None
     with _errors():
+        look_ahead(req)  # the scene's checks in a forked process while the run imports torch (physics/ahead.py)
         result = fuse(req, _Shown(quiet))
     if result.outcomes is not None:
         _show_many(req, result, quiet, as_json)

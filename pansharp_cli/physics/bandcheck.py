@@ -56,14 +56,30 @@ def band_stats(windows, ratio: int, phase: tuple[float, float] = (0.0, 0.0)) -> 
     return x.min(1), x.max(1), corr
 
 
+_STATS: dict[tuple, tuple] = {}
+
+
+def pair_stats(pair) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`band_stats` of :func:`io.sampling.sample_windows` of a pair, once per pair of files
+    as they are (cached by their fingerprints and how they are read, as the MTF estimate is)."""
+    from ..io.sampling import files_key, sample_windows
+
+    key = (*files_key(pair), pair.ms_phase, pair.lr_phase)
+    if key not in _STATS:
+        _STATS[key] = band_stats(sample_windows(pair), pair.ratio, pair.lr_phase)
+    return _STATS[key]
+
+
+def cached() -> dict[str, dict]:
+    """This module's cache by name (what :mod:`physics.ahead` carries from its child)."""
+    return {"stats": _STATS}
+
+
 def check_bands(pair, windows=None) -> list[str]:
     """Refuse a pair with a constant MS band, naming the ``-b`` that selects the others; return
     a note for each band against the pan. ``pair`` is a :class:`pairing.ScenePair`; ``windows``
     default to :func:`io.sampling.sample_windows` of it."""
-    from ..io.sampling import sample_windows
-
-    windows = sample_windows(pair) if windows is None else windows
-    lo, hi, corr = band_stats(windows, pair.ratio, pair.lr_phase)
+    lo, hi, corr = pair_stats(pair) if windows is None else band_stats(windows, pair.ratio, pair.lr_phase)
     file_bands = list(pair.ms_bands) if pair.ms_bands else list(range(1, pair.bands + 1))
     constant = [b for b, a, z in zip(file_bands, lo, hi, strict=True) if np.isfinite(a) and z - a < CONSTANT]
     if constant:

@@ -14,13 +14,16 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, QUICK_STEPS, REAL_DEFAULT, SRF_MODES
 from ...errors import PansharpError, UsageError
 from ...physics.kernels import MTFSettings
-from .batch import SceneOutcome, fuse_many, list_scenes
 from .shards import parse_shard, select_shard
-from .scene import FuseReport, fuse_files
+
+if TYPE_CHECKING:  # imported where they run: building a request imports no torch (physics/ahead.py)
+    from .batch import SceneOutcome
+    from .scene import FuseReport
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -225,8 +228,12 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
     from ...io.writing import check_creation_options, parse_creation_options
     from ...methods.classical import ClassicalOptions
     from ...methods.fusers import classical_fuser, model_fuser
+    from ...physics import ahead
+    from .scene import fuse_files
 
     from ... import threads
+
+    ahead.collect()  # what look_ahead's child found while the imports above loaded torch
 
     rep = reporter or Reporter()
     alloc = threads.apply(threads.resolve(req.threads))
@@ -333,7 +340,23 @@ def batch_settings(req: InferRequest, precision: str, opts, weights: tuple[Path,
             "version": __version__}
 
 
+def look_ahead(req: InferRequest) -> bool:
+    """Start the checks and estimates of ``req``'s scene in a forked process
+    (:mod:`physics.ahead`), to run while :func:`run_infer` imports torch; it collects them. Only
+    for one scene given as files or a tile folder (not many, not a STAC Item) and where
+    :func:`physics.ahead.possible`. Returns whether it started. Changes no result."""
+    from ... import threads
+    from ...physics import ahead
+
+    if req.many or Path(req.scene).suffix.lower() == ".json":
+        return False
+    return ahead.start(Path(req.scene), req.pan, req.mtf, threads.resolve(req.threads).threads, ratio=req.ratio,
+                       scale=req.scale, bidx=req.bidx, ms_block=req.ms_block, align=req.align, ms_phase=req.ms_phase)
+
+
 def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) -> InferResult:
+    from .batch import fuse_many, list_scenes
+
     shared_ckpt = None
     if req.adapt and req.adapt_shared:
         from ...learn.adapt import checkpoint_path
@@ -365,6 +388,7 @@ def _run_many(req: InferRequest, rep: Reporter, make_fuser, opts, kwargs: dict) 
 
 def _shared_adapter(req: InferRequest, rep: Reporter, opts, checkpoint: Path | None):
     """``--adapt-shared``: pair every scene of the batch that can be paired, learn once on them."""
+    from .batch import list_scenes
     from ...physics.registration import pair_registered
     from ...methods.fusers import shared_adapt_fuser
 
