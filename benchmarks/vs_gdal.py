@@ -23,9 +23,10 @@ OUT/vs_gdal.{jsonl,md}, with the commit, the CPU and the command.
 stage in a fresh process (`--repeats` of them, medians): the imports (numpy and rasterio, torch,
 the CLI and its fusers), the pairing, the reading of the sample the checks share
 (`io/sampling.py`), the check of the georeferencing against the content (its phase search on 4 of
-the sample's windows), the band check and the MTF estimate, in `infer`'s order; then the same with
-torch imported on a thread while the torch-free stages (pairing, sample, band check) run, to say
-what overlapping them buys. Results: OUT/vs_gdal_stages.{jsonl,md}.
+the sample's windows), the band check and the MTF estimate (none of which needs torch), three
+ways: one after the other; with torch imported on a thread beside them; and with them in the
+forked process `infer` starts (`physics/ahead.py`) while torch imports, then found cached.
+Results: OUT/vs_gdal_stages.{jsonl,md}.
 """
 
 from __future__ import annotations
@@ -70,30 +71,39 @@ with rasterio.open(vrt) as src:
 IMPORTS = "import pansharp_cli.cli, pansharp_cli.methods.fusers"
 STAGES = r'''
 import json, sys, threading, time
+from pathlib import Path
 t0 = time.perf_counter(); laps = {}
 def lap(name):
     global t0
     t = time.perf_counter(); laps[name] = t - t0; t0 = t
-overlap = sys.argv[3] == "overlap"
+mode = sys.argv[3]
 import numpy, rasterio; lap("import numpy, rasterio")
-if overlap:
-    bg = threading.Thread(target=__import__, args=("torch",)); bg.start()
-else:
-    import torch; lap("import torch")
 from pansharp_cli.io.pairing import pair_scene
 from pansharp_cli.io.sampling import sample_windows
+from pansharp_cli.physics import ahead, mtf_estimate, registration
 from pansharp_cli.physics.bandcheck import check_bands
-pair = pair_scene(sys.argv[1], sys.argv[2]); lap("pairing")
-sample_windows(pair); lap("reading the sample")
-if overlap:
-    check_bands(pair); lap("band check"); bg.join(); lap("waiting for torch")
-import pansharp_cli.cli, pansharp_cli.methods.fusers; lap("import the CLI and fusers")
-from pansharp_cli.physics import mtf_estimate
-from pansharp_cli.physics.registration import CHECK_WINDOWS
-mtf_estimate.estimate_phase(pair, CHECK_WINDOWS); lap("georeferencing check (phase search)")
-if not overlap:
-    check_bands(pair); lap("band check")
-mtf_estimate.estimate_pair(pair); lap("MTF estimate")
+from pansharp_cli.physics.kernels import MTFSettings
+ms, pan = Path(sys.argv[1]), Path(sys.argv[2])
+def checks(timed):
+    pair = pair_scene(ms, pan); timed("pairing")
+    sample_windows(pair); timed("reading the sample")
+    registration.register(pair); timed("georeferencing check (phase search)")
+    check_bands(pair); timed("band check")
+    mtf_estimate.mtf_for_pair(MTFSettings(), pair); timed("MTF estimate")
+if mode == "sequential":
+    import torch; lap("import torch")
+    import pansharp_cli.cli, pansharp_cli.methods.fusers; lap("import the CLI and fusers")
+    checks(lap)
+elif mode == "thread":
+    bg = threading.Thread(target=__import__, args=("pansharp_cli.methods.fusers",)); bg.start()
+    checks(lap)
+    bg.join(); lap("waiting for torch, the CLI and fusers")
+else:
+    assert ahead.start(ms, pan, MTFSettings(), 2); lap("forking the look-ahead")
+    import torch; lap("import torch")
+    import pansharp_cli.cli, pansharp_cli.methods.fusers; lap("import the CLI and fusers")
+    ahead.collect(); lap("waiting for the look-ahead")
+    checks(lambda name: None); lap("the checks and the MTF estimate, found cached")
 print(json.dumps(laps))
 '''
 
@@ -121,9 +131,9 @@ def median_run(cmd: list[str], repeats: int) -> dict:
 
 
 def stages(ms: Path, pan: Path, size: int, repeats: int, out: Path) -> None:
-    """:data:`STAGES` in fresh processes, as ``infer`` orders them and with torch imported on a thread."""
+    """:data:`STAGES` in fresh processes, in each of its modes (the module docstring)."""
     rows, lines = [], []
-    for mode in ("sequential", "overlap"):
+    for mode in ("sequential", "thread", "ahead"):
         runs = []
         for _ in range(repeats):
             res = subprocess.run([sys.executable, "-c", STAGES, str(ms), str(pan), mode], capture_output=True, text=True)
@@ -140,9 +150,10 @@ def stages(ms: Path, pan: Path, size: int, repeats: int, out: Path) -> None:
     lines = [f"# What a classical run pays before its first window ({stamp['date']}, {stamp['cpu']}, "
              f"commit {stamp['commit']}{' (dirty)' if stamp['dirty'] else ''})", "",
              f"Command: `{stamp['command']}` (protocol in its docstring). Scene: the {size}² mirror-tiled "
-             f"osman-urban pair of `vs_gdal`; medians of {repeats} fresh processes, seconds. Sequential: `infer`'s "
-             "order; overlap: torch imported on a thread while the pairing, the sample and the band check run "
-             "(they need no torch).", "", "| mode | stage | seconds |", "|---|---|---|"]
+             f"osman-urban pair of `vs_gdal`; medians of {repeats} fresh processes, seconds. Sequential: one "
+             "after the other; thread: torch, the CLI and the fusers imported on a thread while the checks run "
+             "(they need no torch); ahead: the checks in the forked process of `physics/ahead.py` while torch "
+             "imports, what `infer` does.", "", "| mode | stage | seconds |", "|---|---|---|"]
     lines += [f"| {r['mode']} | {'**total**' if r['stage'] == 'total' else r['stage']} | {r['seconds']:.3f} |"
               for r in rows]
     write(out, "vs_gdal_stages", rows, lines)
