@@ -103,7 +103,9 @@ else:
     import torch; lap("import torch")
     import pansharp_cli.cli, pansharp_cli.methods.fusers; lap("import the CLI and fusers")
     ahead.collect(); lap("waiting for the look-ahead")
-    checks(lambda name: None); lap("the checks and the MTF estimate, found cached")
+    pair = registration.pair_registered(ms, pan)  # what the pipeline calls: each finds the child's result
+    check_bands(pair)
+    mtf_estimate.mtf_for_pair(MTFSettings(), pair); lap("the checks and the MTF estimate, found cached")
 print(json.dumps(laps))
 '''
 
