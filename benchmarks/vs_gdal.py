@@ -215,7 +215,8 @@ def main() -> None:
              "the median over the rounds of the method's time over that round's GDAL time (the machine's speed "
              "drifts between rounds), with each round's in brackets; fusing: the report's seconds (statistics "
              f"pass and windows); start-up (importing the CLI and its fusers, torch among them): {startup:.2f} s. "
-             "The rest of a pansharp run is the pair's checks and its MTF estimate.", "",
+             "Since 874a759 the pair's checks and its MTF estimate run beside that import, in the forked process "
+             "of `physics/ahead.py` (`--stages`); before, they came after it.", "",
              "| pan pixels | method | time (s) | × GDAL (rounds) | Mpx/s | fusing (s) | peak RSS (MB) |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -5,7 +5,8 @@ of a 4096² scene paid about 1.3 s importing torch and 1.1 s on the pair's check
 (the pairing, the sample they share, the georeferencing check, the band check, the MTF estimate),
 one after the other, though none of the latter needs torch. On a thread beside the import they
 gained nothing (the import holds the interpreter's lock: they ran twice as slowly); in a forked
-process, on one thread, they run beside it (2026-12-25: 2.6–2.8 s → 1.8–1.9 s to the first window).
+process, on one thread, they run beside it (`benchmarks/vs_gdal.py --stages`, 2026-12-25: 2.90 → 1.79 s to the
+first window).
 
 How: :func:`start` forks a child (Linux only; only while torch is not imported, this process runs
 no thread of its own, and the run may use two threads or more) that pairs the scene as the
