@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -44,6 +45,15 @@ MOMENT_GROUPS = frozenset({"ms", "pan", "i2", "p4", "ps2", "low", "fs", "lr", "b
 METHOD_MOMENTS = {"brovey": frozenset({"lr"}), "gs": frozenset({"lr", "ms", "pan"}),
                   "mtf-glp-hpm": frozenset({"ms", "pan", "low"}), "mtf-glp-fs": frozenset({"ms", "pan", "low", "fs"}),
                   "bdsd-pc": frozenset({"bdsd"}), "awlp": frozenset({"ms", "pan"})}
+
+
+def _float64(t: torch.Tensor) -> torch.Tensor:
+    """A float64 copy of a CPU tensor, made by numpy: torch's own conversion took 17.8 ms a 4×1080²
+    window against numpy's 5.0 (2026-12-25, the 2-core AMD EPYC; the same values, a conversion
+    to float64 is exact), a quarter of the statistics pass of ``mtf-glp-hpm`` at 4096²."""
+    if t.device.type != "cpu" or t.requires_grad:
+        return t.double()
+    return torch.from_numpy(t.numpy().astype(np.float64))
 
 
 @dataclass(frozen=True)
@@ -203,7 +213,7 @@ class Moments:
         count = float(m.numel()) if full else float(m.sum())
 
         def pick(t: torch.Tensor) -> torch.Tensor:  # (rows, N) float64 of the valid pixels, one copy when all are
-            return t.double().reshape(t.shape[0], -1) if full else t.reshape(t.shape[0], -1)[:, m].double()
+            return _float64(t).reshape(t.shape[0], -1) if full else _float64(t.reshape(t.shape[0], -1)[:, m])
 
         self.n += count
         x = pick(ms_up) if self._needs_ms64 else None
