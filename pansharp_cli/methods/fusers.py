@@ -96,6 +96,16 @@ def prepare_tensors(ms_lr: np.ndarray, ms_valid: np.ndarray, pan: np.ndarray, pa
     return with_pan_low(t, opts, mtf) if lowpass else t
 
 
+def with_ms_up(t: WindowTensors, opts: ClassicalOptions) -> WindowTensors:
+    """``t`` with its MS interpolated onto the pan grid (``opts.upsample`` at ``t``'s grid) where
+    it has none yet; ``t`` itself, changed (the fusing thread's work: :func:`read_window`)."""
+    if t.ms_up is None:
+        if t.grid is None:
+            raise PansharpError("a window without its LR grid cannot interpolate its MS")
+        t.ms_up = t.grid.upsample(t.ms_lr, opts.upsample, size=tuple(t.pan.shape[-2:]))
+    return t
+
+
 def with_pan_low(t: WindowTensors, opts: ClassicalOptions, mtf: MTF | None) -> WindowTensors:
     """``t`` with the GLP methods' low-pass pan of each band (:func:`glp.pan_lowpass` with
     ``mtf``'s kernels) where ``opts`` needs it and ``t`` has none yet; ``t`` itself, changed."""
@@ -121,6 +131,8 @@ def accumulate(m: Moments, t: WindowTensors, mtf: MTF, grid: Grid | int,
     grid, sigma = as_grid(grid), (mtf.pan_sigma(),)
     if opts is not None:
         with_pan_low(t, opts, mtf)
+        if m.needs_ms_up:
+            with_ms_up(t, opts)
     pan_lr = physics.a_sr_on(t.pan, sigma, grid, mtf.padding)
     pan_bad_lr = (torch.zeros(pan_lr.shape[-2:]) if bool(t.pan_valid.all())  # a blurred zero mask is zero
                   else physics.a_sr_on((~t.pan_valid).float()[None, None], sigma, grid, mtf.padding)[0, 0])
@@ -171,7 +183,7 @@ class ClassicalFuser:
 
     def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
         """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it."""
-        with_pan_low(t, self.opts, self.mtf)
+        with_pan_low(with_ms_up(t, self.opts), self.opts, self.mtf)
         out = classical.apply(self.opts, self.params, t.ms_up, t.pan, t.pan_smooth, t.pan_low)
         return out if inner is None else out[..., inner[0], inner[1]]
 
@@ -304,15 +316,16 @@ def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
 
 def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser,
                 moments: Moments | None = None) -> WindowTensors:
-    """One window of the scene (its halo included) as ``fuser``'s inputs, but for the GLP
-    methods' low-pass pan (:func:`with_pan_low`, added by :func:`accumulate` and
-    :meth:`ClassicalFuser.apply`); for a statistics pass into ``moments``, the MS interpolated
-    only when those moments read it."""
+    """One window of the scene (its halo included) as ``fuser``'s inputs, but for the interpolated
+    MS and the GLP methods' low-pass pan (:func:`with_ms_up`, :func:`with_pan_low`: added by
+    :func:`accumulate` where its moments read them and by :meth:`ClassicalFuser.apply`; a network
+    interpolates its MS itself). Both on the fusing thread, which has time to spare: this thread
+    also decodes the scene and encodes the output (at 4096², ``mtf-glp-hpm``'s fusing waited on it
+    for 0.6 s). ``moments``: kept for the callers' signature."""
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
     return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
-                           getattr(fuser, "mtf", None), upsample_ms=moments is None or moments.needs_ms_up,
-                           lowpass=False)  # the GLP low-pass on the fusing thread (with_pan_low): it has time to spare
+                           getattr(fuser, "mtf", None), upsample_ms=False, lowpass=False)
 
 
 def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, wins: list[SceneWindow],

@@ -127,7 +127,8 @@ def _stack(ts: list[WindowTensors]) -> WindowTensors:
         return ts[0]
     ps = None if ts[0].pan_smooth is None else torch.cat([t.pan_smooth for t in ts])
     low = None if ts[0].pan_low is None else torch.cat([t.pan_low for t in ts])
-    return WindowTensors(torch.cat([t.ms_lr for t in ts]), torch.cat([t.ms_up for t in ts]),
+    up = None if ts[0].ms_up is None else torch.cat([t.ms_up for t in ts])
+    return WindowTensors(torch.cat([t.ms_lr for t in ts]), up,
                          torch.cat([t.pan for t in ts]), ts[0].valid, ts[0].ms_valid, ts[0].pan_valid, ps,
                          ts[0].grid, low)
 
