@@ -314,14 +314,13 @@ def scene_halo(fuser: Fuser, pair: ScenePair) -> int:
     return fuser.halo(pair.ratio) + (pair.ratio if any(pair.lr_phase) else 0)
 
 
-def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser,
-                moments: Moments | None = None) -> WindowTensors:
+def read_window(reader: SceneReader, sw: SceneWindow, pair: ScenePair, fuser: Fuser) -> WindowTensors:
     """One window of the scene (its halo included) as ``fuser``'s inputs, but for the interpolated
     MS and the GLP methods' low-pass pan (:func:`with_ms_up`, :func:`with_pan_low`: added by
     :func:`accumulate` where its moments read them and by :meth:`ClassicalFuser.apply`; a network
     interpolates its MS itself). Both on the fusing thread, which has time to spare: this thread
     also decodes the scene and encodes the output (at 4096², ``mtf-glp-hpm``'s fusing waited on it
-    for 0.6 s). ``moments``: kept for the callers' signature."""
+    for about 0.6 s under cProfile)."""
     pan, pan_valid = reader.read_pan(sw.read)
     ms, ms_valid = reader.read_ms(sw.read_lr)
     return prepare_tensors(ms, ms_valid, pan, pan_valid, pair.grid, fuser.opts, fuser.support(pair.ratio),
@@ -335,10 +334,10 @@ def scene_moments(reader: SceneReader, pair: ScenePair, fuser: Fuser, mtf: MTF, 
     valid."""
     m = Moments(pair.bands, fuser.opts.moments)
     with ThreadPoolExecutor(1) as io:  # reads the next window while this one is summed
-        ahead = io.submit(read_window, reader, wins[0], pair, fuser, m) if wins else None
+        ahead = io.submit(read_window, reader, wins[0], pair, fuser) if wins else None
         for k, sw in enumerate(wins, 1):
             t = ahead.result()
-            ahead = io.submit(read_window, reader, wins[k], pair, fuser, m) if k < len(wins) else None
+            ahead = io.submit(read_window, reader, wins[k], pair, fuser) if k < len(wins) else None
             accumulate(m, t, mtf, pair.grid, sw.inner, sw.inner_lr, fuser.opts)
             if progress:
                 progress(k, len(wins))
