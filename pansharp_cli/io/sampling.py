@@ -27,7 +27,7 @@ def sample_windows(pair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> 
     grid over it; each ``(ms (C, h, w), ms_valid (h, w), pan (1, r·h, r·w), pan_valid)``, numpy,
     read with :class:`SceneReader` ([0, 1] units; two readers, one on a thread: at 4096² 0.3 s
     against 0.5 on one). What the MTF estimate and the band checks read; the last one read is kept (module docstring)."""
-    key = (*files_key(pair), pair.ms_phase, pair.lr_phase, side, count)
+    key = (*read_key(pair), side, count)
     if _LAST and _LAST[0] == key:
         return _LAST[1]
     r = pair.ratio
@@ -66,6 +66,12 @@ def sample_windows(pair, side: int = SAMPLE_SIDE, count: int = SAMPLE_COUNT) -> 
 
 
 _LAST: list = []  # [key, windows] of the last sample read
+
+
+def read_key(pair) -> tuple:
+    """:func:`files_key` and the grid the pair's MS is read on (``ms_phase``, ``lr_phase``): what
+    the sample, the band statistics and the MTF estimate of a pair are cached by."""
+    return (*files_key(pair), pair.ms_phase, pair.lr_phase)
 
 def files_key(pair) -> tuple:
     """A pair of files as they are (paths, fingerprints) and how they are read: what a sample or

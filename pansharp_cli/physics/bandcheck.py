@@ -62,9 +62,9 @@ _STATS: dict[tuple, tuple] = {}
 def pair_stats(pair) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`band_stats` of :func:`io.sampling.sample_windows` of a pair, once per pair of files
     as they are (cached by their fingerprints and how they are read, as the MTF estimate is)."""
-    from ..io.sampling import files_key, sample_windows
+    from ..io.sampling import read_key, sample_windows
 
-    key = (*files_key(pair), pair.ms_phase, pair.lr_phase)
+    key = read_key(pair)
     if key not in _STATS:
         _STATS[key] = band_stats(sample_windows(pair), pair.ratio, pair.lr_phase)
     return _STATS[key]

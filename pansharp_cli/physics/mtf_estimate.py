@@ -49,7 +49,7 @@ import numpy as np
 
 from . import kernels
 from ..tiling.grid import sample_at
-from ..io.sampling import SAMPLE_COUNT, SAMPLE_SIDE, files_key
+from ..io.sampling import SAMPLE_COUNT, SAMPLE_SIDE, files_key, read_key
 
 GAIN_RANGE = (0.95, 0.002)  # the searched relative Nyquist gains (σ from 0.10·r to 1.12·r)
 COARSE, FINE = 20, 9  # grid points: the whole range, then between the neighbours of the best
@@ -464,7 +464,7 @@ def estimate_pair(pair) -> MTFEstimate:
     """:func:`estimate` on :func:`sample_windows` of a :class:`pairing.ScenePair`, at the phase
     of the grid its MS is read on (``pair.lr_phase``), once per pair of files as they are (cached
     by their fingerprints and how they are read)."""
-    key = (*files_key(pair), pair.ms_phase, pair.lr_phase)
+    key = read_key(pair)
     if key not in _CACHE:
         _CACHE[key] = estimate(sample_windows(pair), pair.ratio, pair.lr_phase)
     return _CACHE[key]
@@ -497,13 +497,13 @@ def estimate_phase(pair, windows: int | None = None) -> MTFEstimate:
             sample = [sample[int(i)] for i in np.linspace(0, len(sample) - 1, windows).round()]
         found = estimate(sample, pair.ratio, None, per_band=False)  # the phase; the blur is estimate_pair's
         if found.fallback is None:
-            read_key = (*files_key(pair), pair.ms_phase, pair.lr_phase)  # estimate_pair's: computed once
+            as_read_key = read_key(pair)  # estimate_pair's: computed once
             if len(sample) < len(sample_windows(pair)):
                 as_read = estimate(sample, pair.ratio, pair.lr_phase, per_band=False)
-            elif read_key in _CACHE:
-                as_read = _CACHE[read_key]
+            elif as_read_key in _CACHE:
+                as_read = _CACHE[as_read_key]
             else:
-                as_read = _CACHE[read_key] = estimate(sample, pair.ratio, pair.lr_phase)
+                as_read = _CACHE[as_read_key] = estimate(sample, pair.ratio, pair.lr_phase)
             found = replace(found, residual_at_center=as_read.residual)
         _PHASES[key] = found
     return _PHASES[key]
