@@ -49,13 +49,61 @@ DEGRADE = {"grip-wv2-8band": "WV2"}  # else generic
 VARIANTS = {"center": ["--lr-phase", "center"], "toolbox": ["--lr-phase", "toolbox"],
             "toolbox-protocol": ["--protocol", "toolbox"]}  # the degradations (docstring)
 SHIPPED = "shipped model"  # `--method model`: the shipped model (the default on simulated tiles)
-DEFAULT = "default (learns on mtf-glp-hpm, 300 steps)"  # `infer` without a method on a real pair
-SLUGS = {SHIPPED: "default-model", DEFAULT: "default-hpm-300"}  # output names (the shipped model's: its old row name)
+DEFAULT = "default (learns on mtf-glp-hpm, 300 steps; nominal sharpness)"  # `infer` without a method on a real pair
+DEFAULT_PAN = "default with --sharpness pan (before 2026-12-25)"  # the default as it was: all the pan's detail
+# output names (the shipped model's: its old row name; the learnt runs at nominal sharpness: new names,
+# beside the outputs of the runs before it, which were what --sharpness pan makes)
+SLUGS = {SHIPPED: "default-model", DEFAULT: "default-hpm-300-nominal", DEFAULT_PAN: "default-hpm-300",
+         "--adapt": "adapt-nominal"}
+# The strongest classical methods also taken, after the fact, to the nominal MTF by the rule a learnt
+# default follows (physics/sharpness.py), so that the table shows what that rule alone is worth.
+POST_HOC = ("mtf-glp-hpm", "mtf-glp-fs", "bdsd-pc", "awlp")
 
 
 def slug(method: str) -> str:
     """The name of a method's outputs in --work."""
-    return SLUGS.get(method) or method.replace("--", "").strip().replace(" ", "-")
+    if method in SLUGS:
+        return SLUGS[method]
+    name = method.replace("--", "").strip().replace(" ", "-")
+    return f"{name}-nominal" if method.startswith("--adapt ") else name
+
+
+def post_hoc_label(method: str) -> str:
+    return f"{method}, taken to the nominal MTF after the fact"
+
+
+def to_nominal_file(src: Path, dst: Path) -> bool:
+    """``src`` (an output of ``infer``) with each band blurred to the nominal MTF by the rule of
+    ``--sharpness nominal`` (:func:`physics.sharpness.excess_sigmas` of the MTF its tags record:
+    an estimate's, against the generic 0.3), written at ``dst``; False (nothing written) when that
+    rule leaves it as it is or it holds nodata."""
+    import numpy as np
+    import rasterio
+    import torch
+
+    from pansharp_cli.physics import sharpness
+    from pansharp_cli.physics.kernels import MTF
+    from pansharp_cli.physics.mtf_estimate import GENERIC_MS_GAIN
+
+    with rasterio.open(src) as ds:
+        profile, tags, data = ds.profile, ds.tags(), ds.read(masked=True)
+    d = json.loads(tags["PANSHARP_MTF"])
+    if d.get("gains") is None or np.ma.getmaskarray(data).any():
+        return False
+    mtf = MTF(ratio=d["ratio"], gains=tuple(d["gains"]), pan_gain=d["pan_gain"],
+              nominal_gain=d.get("nominal_gain") or GENERIC_MS_GAIN)
+    excess = sharpness.excess_sigmas(mtf, data.shape[0])
+    if excess is None:
+        return False
+    x = torch.from_numpy(np.asarray(data.data, dtype=np.float64))[None]
+    y = sharpness.to_nominal(x, excess)[0].numpy()
+    if np.issubdtype(np.dtype(profile["dtype"]), np.integer):
+        info = np.iinfo(profile["dtype"])
+        y = np.clip(np.round(y), info.min, info.max)
+    with rasterio.open(dst, "w", **profile) as out:
+        out.write(y.astype(profile["dtype"]))
+        out.update_tags(**tags, PANSHARP_POST_HOC=json.dumps({"from": src.name, "excess_sigmas": list(excess)}))
+    return True
 
 
 def timed(out: Path, seconds: float) -> None:
@@ -187,6 +235,7 @@ def main() -> None:
             if scene in learned and phase in learned_variants:
                 runs.append((SHIPPED, [*SHIPPED_ALONE]))
                 runs.append((DEFAULT, []))  # infer's default on a real pair: 300 steps on the mtf-glp-hpm base
+                runs.append((DEFAULT_PAN, ["--sharpness", "pan"]))
                 for n in map(int, args.adapt_steps.split(",")):
                     runs.append(("--adapt", ["--adapt"]) if n == 1000 else
                                 (f"--adapt --adapt-steps {n}", ["--adapt", "--adapt-steps", str(n)]))
@@ -203,6 +252,18 @@ def main() -> None:
                 rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase, "method": method,
                              **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
                              "seconds": secs, "timed_at": at})
+            if scene in learned and phase in learned_variants:
+                for method in POST_HOC:
+                    out = args.work / f"{scene}-{phase}-{slug(method)}.tif"
+                    post = args.work / f"{scene}-{phase}-{slug(method)}-post-hoc-nominal.tif"
+                    if not post.is_file() and not to_nominal_file(out, post):
+                        continue  # the rule leaves it as it is: its row above is the same
+                    rec = json.loads(run(["score", str(post), "--tiles", str(tiles), "--format", "json"])[0]
+                                     .splitlines()[0])
+                    rows.append({"scene": scene, "degraded_with": sensor, "degradation": phase,
+                                 "method": post_hoc_label(method),
+                                 **{k: round(rec[k], 4) for k in ("psnr", "ergas", "sam", "q2n") if k in rec},
+                                 "seconds": None, "timed_at": timing(out)[1]})
     if args.spacenet:
         rows += spacenet_rows(args)
     machine, at = cpu(), commit()

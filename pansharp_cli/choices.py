@@ -22,4 +22,5 @@ PROTOCOLS = ("tool", "toolbox")  # prepare --mode reduced: pansharp's degradatio
 NOISE = ("auto", "none", "poisson")  # pipelines/train.py
 TRAIN_SRF = ("average", "fixed", "regress", "joint")  # pipelines/train.py
 PRECISIONS = ("fp32", "tf32", "bf16", "auto")  # learn/precision.py
+SHARPNESS_MODES = ("nominal", "pan")  # physics/sharpness.py: a network's product at the MS sensor's nominal MTF, or all the pan's detail
 ALIGN_MODES = ("geo", "pixels")  # io/pairing.py: by the geotransforms, or by the pixel grids alone

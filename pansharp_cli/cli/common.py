@@ -25,7 +25,7 @@ from typer.core import TyperCommand, TyperGroup
 
 from .. import __version__, signals
 from ..choices import (ALIGN_MODES, BASES, GROUPS, HCS_MODES, LOSSES, METHODS, NOISE, PADDINGS, PRECISIONS,
-                       PREPARE_MODES, SENSOR_NAMES, SRF_MODES, TRAIN_SRF)
+                       PREPARE_MODES, SENSOR_NAMES, SHARPNESS_MODES, SRF_MODES, TRAIN_SRF)
 from ..errors import PansharpError, UsageError
 
 # torch and rasterio are imported by the commands that use them, not here: `pansharp --version`
@@ -258,6 +258,7 @@ HcsMode = _choices("HcsMode", HCS_MODES)
 Format = _choices("Format", ("table", "json", "csv"))
 PrepMode = _choices("PrepMode", PREPARE_MODES)
 Precision = _choices("Precision", PRECISIONS)
+Sharpness = _choices("Sharpness", SHARPNESS_MODES)
 
 
 def _positive(value: float | None) -> float | None:

@@ -14,7 +14,7 @@ from rich.table import Table
 from ..errors import UsageError
 from .common import (Align, AlignOpt, Base, MsPhase, Bidx, CreationOpt, Device, DeviceOpt, ThreadsOpt, HcsMode, JsonOpt, Method, MsAsset, MsBlock,
                      Overwrite, Padding, PaddingOpt, PanAsset, PanOpt, Precision, Quiet, Ratio, SEED_MAX,
-                     Scale, SensorOpt, Sigma, Srf, SrfWeights, _bidx, _errors, _finite,
+                     Scale, SensorOpt, Sharpness, Sigma, Srf, SrfWeights, _bidx, _errors, _finite,
                      _positive, _progress, _srf_weights, _warn, command, err, out)
 
 
@@ -46,6 +46,7 @@ def infer(
     adapt_balance: Annotated[float | None, typer.Option("--adapt-balance", min=0.0, callback=_finite, help="Weight of the band-balance prior of --adapt (default 0, off: the paper's GDD + EI only; losses.BALANCE_WEIGHT; 0.02, the default until 2026-12-17: see docs/guide/infer.md).", rich_help_panel="Adapting to the scene")] = None,
     adapt_shared: Annotated[bool, typer.Option("--adapt-shared", help="Many scenes: learn once on tiles of all of them, instead of once per scene.", rich_help_panel="Adapting to the scene")] = False,
     adapt_base: Annotated[Base | None, typer.Option("--adapt-base", help="What --adapt's network adds its detail to: interp (the bicubic MS, PanNet's; the default of --adapt) or mtf-glp-hpm (that method's fusion of the scene: the learning starts from it and corrects it; the default without --method on a real pair; docs/guide/infer.md).", rich_help_panel="Adapting to the scene")] = None,
+    sharpness: Annotated[Sharpness | None, typer.Option("--sharpness", help="What a network's product keeps of the pan's detail: nominal (the default when it learns on the scene) the MS sensor's nominal MTF: where the MTF measured on the pair is wider than the sensor's nominal one (the toolboxes' 0.3 for an unknown sensor), the pan is sharper than the MS sensor would be at its resolution and each band is blurred by the difference (Wald's synthesis property; a note says when); pan (the default of --model and the shipped model) all the pan's detail, as the network makes it. docs/guide/infer.md: Sharpness.", rich_help_panel="Adapting to the scene")] = None,
     seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed of --adapt (tiles, initialisation, order, transforms).", rich_help_panel="Adapting to the scene")] = 0,
     gain: Annotated[float, typer.Option("--gain", min=0.0, callback=_finite, help="Poisson gain of the data in [0, 1] units: --adapt trains with SURE when above 0.", rich_help_panel="Adapting to the scene")] = 0.0,
     hcs_mode: Annotated[HcsMode, typer.Option("--hcs-mode", help="HCS variant (Padwick 2010).")] = HcsMode.smart,
@@ -78,7 +79,7 @@ def infer(
                 sensor=sensor.value if sensor else None, padding=padding.value, srf=srf.value if srf else None,
                 srf_weights=_srf_weights(srf_weights), adapt=adapt, adapt_steps=adapt_steps, adapt_minutes=adapt_minutes,
                 adapt_save=adapt_save, adapt_tile=adapt_tile, adapt_balance=adapt_balance, adapt_shared=adapt_shared,
-                adapt_base=adapt_base.value if adapt_base else None, fast=fast, seed=seed, gain=gain, hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth, window=window,
+                adapt_base=adapt_base.value if adapt_base else None, fast=fast, sharpness=sharpness.value if sharpness else None, seed=seed, gain=gain, hcs_mode=hcs_mode.value, hcs_smooth=hcs_smooth, window=window,
                 batch_windows=batch_windows, creation_options=tuple(co) if co else None, nodata=nodata, scale=scale,
                 cog=cog, preview=preview, precision=precision.value, shard=shard, stac=stac, ms_asset=ms_asset,
                 pan_asset=pan_asset, overwrite=overwrite)

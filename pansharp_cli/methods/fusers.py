@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from . import awlp, classical, glp
 from .glp import HPMBase
-from ..physics import operators as physics, kernels
+from ..physics import operators as physics, kernels, sharpness as sharp
 from .classical import ClassicalOptions, Moments
 from ..errors import PansharpError
 from ..physics.mtf_estimate import mtf_for_pair
@@ -199,11 +199,18 @@ class ModelFuser:
     ``gain`` multiplies the inputs and divides the output: ``f(g·ms, g·pan)/g``, with
     ``g = input_level / scene level`` for models that record the level they were trained at
     (:mod:`learn.adapt`), so that the network sees every scene at that level; 1 for the others.
+    ``sharpness`` (:mod:`physics.sharpness`): ``nominal`` takes the output to the MS sensor's
+    nominal MTF where ``mtf`` measured on the pair is wider (each band blurred by its ``σ_e``; the
+    halo and the validity support grow by that blur's reach); ``pan``: the output as the network
+    makes it.
     """
 
     def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
                  scene_level: float | None = None, precision: str = "fp32", adapted: dict | None = None,
-                 checkpoint: Path | None = None, mtf: MTF | None = None, base: HPMBase | None = None):
+                 checkpoint: Path | None = None, mtf: MTF | None = None, base: HPMBase | None = None,
+                 sharpness: str = "pan"):
+        if sharpness not in sharp.MODES:
+            raise PansharpError(f"sharpness {sharpness!r}: choose from {', '.join(sharp.MODES)}")
         check_precision(precision, device)
         self.model, self.info, self.device = model.to(device).eval(), info, torch.device(device)
         self.gain, self.scene_level, self.precision = float(gain), scene_level, precision
@@ -221,6 +228,10 @@ class ModelFuser:
                            if self.on_base else None)
         self._fuse_opts = ClassicalOptions(method="interp", upsample=model.config.upsample)
         self.opts = self._base_opts if self.needs_stats else self._fuse_opts
+        self.sharpness = sharpness
+        self.excess = (sharp.excess_sigmas(mtf, model.config.bands) if sharpness == "nominal" and mtf is not None
+                       else None)
+        self._reach = sharp.radius(self.excess) if self.excess is not None else 0
 
     @property
     def needs_stats(self) -> bool:
@@ -229,7 +240,8 @@ class ModelFuser:
     def halo(self, ratio: int) -> int:
         """The network's receptive field, and on a base that base's support too."""
         own = self.model.halo()
-        return max(own, ClassicalFuser(self._base_opts, self.mtf).halo(ratio)) if self.on_base else own
+        own = max(own, ClassicalFuser(self._base_opts, self.mtf).halo(ratio)) if self.on_base else own
+        return own + self._reach
 
     def support(self, ratio: int) -> tuple[int, int]:
         """The network's receptive field (its halo), on the MS and the pan alike."""
@@ -245,17 +257,38 @@ class ModelFuser:
 
     def apply(self, t: WindowTensors, inner: tuple[slice, slice] | None = None) -> torch.Tensor:
         """``(B, C, H, W)``, or only the ``inner`` (row, col) slices of it: the convolutions
-        then skip the rest of the halo (:meth:`nets.PanNet.forward`'s ``core``)."""
+        then skip the rest of the halo (:meth:`nets.PanNet.forward`'s ``core``). With a blur to
+        the nominal MTF, the network makes ``inner`` grown by the blur's reach (clipped to the
+        window: there the scene ends, as in the whole image), which the blur then crops."""
         g = self.gain
         told = {"base": self.base} if self.on_base else {}
+        core, crop = inner, None
+        if self.excess is not None:
+            size = tuple(t.pan.shape[-2:])
+            spans = [sl.indices(n)[:2] for sl, n in zip(inner or (slice(None), slice(None)), size)]
+            grown = [(max(0, a - self._reach), min(n, b + self._reach)) for (a, b), n in zip(spans, size)]
+            core = tuple(slice(a, b) for a, b in grown)
+            crop = tuple(slice(a - ga, b - ga) for (a, b), (ga, _) in zip(spans, grown))
         with torch.no_grad(), arithmetic(self.precision, self.device):
             phase = t.grid.phase if t.grid is not None else None
-            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g, inner, phase=phase,
+            out = self.model(t.ms_lr.to(self.device) * g, t.pan.to(self.device) * g, core, phase=phase,
                              **told).float().cpu()
+        if crop is not None:
+            try:
+                out = sharp.to_nominal(out, self.excess)[..., crop[0], crop[1]]
+            except ValueError as e:
+                raise PansharpError(str(e)) from None
         return out if g == 1.0 else out / g
+
+    def notes(self) -> list[str]:
+        """What the fusing changes beyond the network (the blur to the nominal MTF), for the run's notes."""
+        line = sharp.note(self.mtf, self.model.config.bands, self.sharpness) if self.mtf is not None else None
+        return [line] if line else []
 
     def tags(self) -> dict[str, str]:
         tags = {"METHOD": "model", "MODEL": json.dumps(self.info), "PRECISION": self.precision}
+        if self.mtf is not None:
+            tags["SHARPNESS"] = json.dumps(sharp.describe(self.mtf, self.model.config.bands, self.sharpness))
         if self.base is not None:
             tags["BASE"] = json.dumps(self.base.describe())
         if self.scene_level is not None:
@@ -375,11 +408,12 @@ def classical_fuser(opts: ClassicalOptions, mtf: MTFSettings) -> MakeFuser:
 
 
 def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str = "auto",
-                precision: str = "fp32") -> tuple[MakeFuser, Path]:
+                precision: str = "fp32", sharpness: str | None = None) -> tuple[MakeFuser, Path]:
     """A factory of network fusers, and the weights file it loaded (once; the shipped default
     model when ``path`` is None). Each pair's band count and ratio are checked against the
     model. The MTF recorded with the output (what ``score`` measures with) is ``mtf`` when it
-    was chosen, else the pair's sensor MTF (:func:`mtf_estimate.mtf_for_pair`)."""
+    was chosen, else the pair's sensor MTF (:func:`mtf_estimate.mtf_for_pair`). ``sharpness``
+    None: the one the model records (an adaptation's, saved by ``--adapt-save``), else ``pan``."""
     from ..learn.device import resolve_device
     from ..learn.weights import default_model, load_model
 
@@ -400,17 +434,20 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
                                 f"{cfg.ratio}, the scene's ratio is {pair.ratio}: {ways}")
         m = mtf_for_pair(mtf, pair)  # chosen, else the sensor's (not the model's training blur)
         gain, level = level_gain(info, pair)
-        return ModelFuser(net, info, dev, gain, level, precision, mtf=m), m
+        mode = sharpness or info.get("sharpness") or "pan"
+        return ModelFuser(net, info, dev, gain, level, precision, mtf=m, sharpness=mode), m
     return make, Path(info["path"])
 
 
 def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None, overwrite: bool = False,
-                progress: Callable[[int, int, float], None] | None = None, resumable: bool = True) -> MakeFuser:
+                progress: Callable[[int, int, float], None] | None = None, resumable: bool = True,
+                sharpness: str = "pan") -> MakeFuser:
     """A factory of fusers that first learn on each pair (:func:`adapt.adapt`), then fuse it
     with what they learnt, both in ``opts.precision``; ``save`` also writes the adapted weights
     (``--adapt-save``). With ``resumable``, the training checkpoints beside the output
     (:func:`adapt.checkpoint_path`), so that the identical command continues a stopped run; the
-    checkpoint goes once the output is written."""
+    checkpoint goes once the output is written. ``sharpness``: :class:`ModelFuser`'s, recorded
+    with the weights."""
     from ..learn import adapt as adapt_mod
     from ..learn.device import resolve_device
 
@@ -418,15 +455,15 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         ckpt = adapt_mod.checkpoint_path(output) if resumable and output is not None else None
-        net, info, report, bases = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite)
+        net, info, report, bases = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite, sharpness)
         level, m = report.levels[0], mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, report.input_level / level, level, precision=opts.precision,
-                           adapted=_adapted(info), checkpoint=ckpt, mtf=m, base=bases[0]), m)
+                           adapted=_adapted(info), checkpoint=ckpt, mtf=m, base=bases[0], sharpness=sharpness), m)
     return make
 
 
 def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.device, progress,
-                    checkpoint: Path | None, save: Path | None, overwrite: bool):
+                    checkpoint: Path | None, save: Path | None, overwrite: bool, sharpness: str = "pan"):
     """:func:`adapt.adapt` on ``pairs``, then ``save`` the weights (``--adapt-save``), checked
     before the first step against the adaptation's key; never over the scenes or the weights
     the adaptation starts from. Returns ``(net, info, report, bases)``: each pair's base at gain 1
@@ -443,6 +480,7 @@ def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.d
     if opts.base != "interp":  # each scene's MTF-GLP-HPM statistics, as --method mtf-glp-hpm fits them
         bases = [hpm_base(p, mtf_for_pair(mtf, p)) for p in pairs]
     net, info, report = adapt_mod.adapt(pairs, mtf, opts, str(dev), progress, checkpoint, check, bases)
+    info = info | {"sharpness": sharpness}  # how its products are fused: --model with these weights does the same
     if save is not None:
         info = info | {"path": str(Path(save).resolve()), "id": Path(save).stem}
         adapt_mod.save(save, net, info, overwrite, inputs=inputs)
@@ -451,21 +489,21 @@ def _adapt_and_save(pairs: list[ScenePair], mtf: MTFSettings, opts, dev: torch.d
 
 def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: str = "auto", save: Path | None = None,
                        overwrite: bool = False, progress: Callable[[int, int, float], None] | None = None,
-                       checkpoint: Path | None = None) -> MakeFuser:
+                       checkpoint: Path | None = None, sharpness: str = "pan") -> MakeFuser:
     """Learn once on tiles of all ``pairs`` (``--adapt-shared``), then fuse each scene with that
     model at its own level; ``save`` writes the weights; ``checkpoint`` makes the learning
     resumable (the caller removes it once the batch is done)."""
     from ..learn.device import resolve_device
 
     dev = resolve_device(device)
-    net, info, report, bases = _adapt_and_save(pairs, mtf, opts, dev, progress, checkpoint, save, overwrite)
+    net, info, report, bases = _adapt_and_save(pairs, mtf, opts, dev, progress, checkpoint, save, overwrite, sharpness)
     learnt = list(zip(pairs, bases, strict=True))  # the scenes learnt on, with their bases as learnt
 
     def make(pair: ScenePair, output: Path | None = None) -> tuple[Fuser, MTF]:
         gain, level = level_gain(info, pair)
         m = mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info), mtf=m,
-                           base=next((b for p, b in learnt if p is pair), None)), m)
+                           base=next((b for p, b in learnt if p is pair), None), sharpness=sharpness), m)
     return make
 
 

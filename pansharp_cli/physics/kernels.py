@@ -113,8 +113,13 @@ class MTF:
     # an estimate's, which degrades the pan like the MS (mtf_estimate: the same gain as the MS's)
     pan_gain: float | None = None
     origin: str | None = None  # where the kernels come from ("estimated from the pair ...", "recognised ...")
+    # the MS sensor's own Nyquist gain when the kernels are not it (an estimate's: the relative blur
+    # between the MS and the pan), what --sharpness nominal takes a product to (physics/sharpness.py)
+    nominal_gain: float | None = None
 
     def __post_init__(self) -> None:
+        if self.nominal_gain is not None and not 0 < self.nominal_gain < 1:
+            raise PansharpError(f"nominal MTF gain {self.nominal_gain}: must be in (0, 1)")
         if self.ratio < 1 or int(self.ratio) != self.ratio:
             raise PansharpError(f"ratio must be a positive integer, got {self.ratio}")
         if sum(v is not None for v in (self.sigma, self.sensor, self.gains)) > 1:

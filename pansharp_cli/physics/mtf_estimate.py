@@ -454,7 +454,7 @@ def sensor_mtf(settings: kernels.MTFSettings, pair) -> kernels.MTF:
 def _estimated(settings: kernels.MTFSettings, pair, why: str) -> kernels.MTF:
     est = estimate_pair(pair)
     return kernels.MTF(ratio=pair.ratio, padding=settings.padding, gains=est.gains, pan_gain=est.pan_gain,
-                       origin=why + est.describe_line())
+                       origin=why + est.describe_line(), nominal_gain=GENERIC_MS_GAIN)
 
 
 _CACHE: dict[tuple, MTFEstimate] = {}

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, QUICK_STEPS, REAL_DEFAULT, SRF_MODES
+from ...choices import ALIGN_MODES, HCS_MODES, METHODS, PRECISIONS, QUICK_STEPS, REAL_DEFAULT, SHARPNESS_MODES, SRF_MODES
 from ...errors import PansharpError, UsageError
 from ...physics.kernels import MTFSettings
 from .shards import parse_shard, select_shard
@@ -84,6 +84,7 @@ class InferRequest:
     adapt_shared: bool = False
     adapt_base: str | None = None  # what --adapt's network adds its detail to (methods/glp.py: HPMBase); None: its default
     fast: bool = False  # no learning: the default's base alone on a real pair (docs/guide/infer.md: "The default")
+    sharpness: str | None = None  # a network's product (physics/sharpness.py); None: nominal when it learns on the scene, else pan
     seed: int = 0
     gain: float = 0.0
     hcs_mode: str = "smart"
@@ -145,6 +146,12 @@ class InferRequest:
                                         ("--gain", self.gain or None)) if v is not None]
         if adapting_only and not self.adapt:
             raise UsageError(f"{', '.join(adapting_only)}: only with --adapt")
+        if self.sharpness is not None and self.sharpness not in SHARPNESS_MODES:
+            raise UsageError(f"--sharpness {self.sharpness!r}: choose from {', '.join(SHARPNESS_MODES)}")
+        if self.sharpness is not None and not self.use_model:
+            raise UsageError(f"--sharpness chooses what a network's product keeps of the pan's detail; "
+                             f"{self.method} is a classical method, fused as its paper defines it"
+                             + (" (--fast on a real pair runs it)" if self.fast else ""))
         if self.adapt_steps is not None and self.adapt_minutes is not None:
             raise UsageError("give --adapt-steps or --adapt-minutes, not both")
         if self.precision != "fp32" and not self.use_model:
@@ -192,6 +199,16 @@ class InferRequest:
     @property
     def srf_mode(self) -> str:
         return self.srf or ("regress" if self.adapt else "average")
+
+    @property
+    def sharpness_mode(self) -> str | None:
+        """``--sharpness``, else for a network learnt on a real pair (the default there,
+        ``--adapt``) ``nominal``, on ``prepare --mode simulate`` tiles ``pan`` (their reference is
+        the undegraded image, not an MS sensor's), and for one applied as it is (``--model``, the
+        shipped model) None: the one its weights record, else ``pan``."""
+        if self.sharpness is not None or not self.adapt:
+            return self.sharpness
+        return "nominal" if default_method(Path(self.scene)) == REAL_DEFAULT else "pan"
 
 
 def default_method(scene: Path) -> str:
@@ -270,10 +287,11 @@ def run_infer(req: InferRequest, reporter: Reporter | None = None) -> InferResul
             if progress_to.get("cb"):
                 progress_to["cb"]("adapting", step, total)
 
-        make_fuser = adapt_fuser(settings, opts, req.device, req.adapt_save, req.overwrite, adapt_progress)
+        make_fuser = adapt_fuser(settings, opts, req.device, req.adapt_save, req.overwrite, adapt_progress,
+                                 sharpness=req.sharpness_mode)
         inputs = tuple(starting_weights(opts))  # never an output, whatever --overwrite says
     elif req.use_model:
-        make_fuser, weights_file = model_fuser(req.model, settings, req.device, precision)
+        make_fuser, weights_file = model_fuser(req.model, settings, req.device, precision, req.sharpness_mode)
         inputs = (weights_file,)
     else:
         make_fuser = classical_fuser(ClassicalOptions(method=req.method, srf=req.srf_mode, srf_weights=req.srf_weights,
@@ -406,6 +424,7 @@ def _shared_adapter(req: InferRequest, rep: Reporter, opts, checkpoint: Path | N
     rep.notes(skipped)
     with rep.progress("shared model") as cb:
         make = shared_adapt_fuser(pairs, req.mtf, opts, req.device, req.adapt_save, req.overwrite,
-                                  (lambda s, n, loss: cb("adapting", s, n)) if cb else None, checkpoint)
+                                  (lambda s, n, loss: cb("adapting", s, n)) if cb else None, checkpoint,
+                                  sharpness=req.sharpness_mode)
     rep.info(f"adapted once on {len(pairs)} scenes" + (f"; weights {req.adapt_save}" if req.adapt_save else ""))
     return make
