@@ -23,7 +23,8 @@ The kernel is the band-limited Gaussian ``k[n] = ∫_{−½}^{½} exp(−2π²σ
 (``f`` in cycles per pan pixel): its frequency response is the continuous Gaussian's over the
 whole band, which a sampled Gaussian's is not below σ ≈ 0.6 (at σ = 0.3 a sampled Gaussian's
 Nyquist gain is 0.98, the continuous one's 0.64); truncated at :func:`radius` and normalised to a
-sum of 1.
+sum of 1: its response is then within 0.025 of the continuous one over the band (the truncation's
+ripple, largest near Nyquist).
 """
 
 from __future__ import annotations
@@ -54,9 +55,12 @@ def excess_sigmas(mtf: MTF, bands: int) -> tuple[float, ...] | None:
 
 
 def radius(sigmas: tuple[float, ...]) -> int:
-    """Taps each side of the widest kernel: ``max(3, ⌈4σ⌉)`` (0 for no blur)."""
+    """Taps each side of the widest kernel: ``max(6, ⌈4σ⌉)`` (0 for no blur). Six at least: the
+    band-limited kernel of a small σ has tails (its response at Nyquist is far from 0), and its
+    truncation's ripple stays within 0.025 of the continuous response over the band from 6 taps
+    (0.04 at 3, σ 0.5; measured by ``tests/test_physics_sharpness.py``)."""
     widest = max(sigmas, default=0.0)
-    return 0 if widest <= 0 else max(3, math.ceil(4 * widest))
+    return 0 if widest <= 0 else max(6, math.ceil(4 * widest))
 
 
 def kernel(sigma: float, taps: int) -> np.ndarray:
