@@ -355,7 +355,9 @@ def batch_settings(req: InferRequest, precision: str, opts, weights: tuple[Path,
             "ms_phase": req.ms_phase, "ratio": req.ratio,
             "scale": req.scale, "nodata": "nan" if nodata is not None and nodata != nodata else nodata,
             "cog": req.cog, "creation_options": dict(sorted(creation.items())), "precision": precision,
-            "version": __version__}
+            "version": __version__,
+            # a network learnt on the scenes: how sharp its products are (else the method or the weights say)
+            **({"sharpness": req.sharpness_mode} if req.sharpness_mode is not None else {})}
 
 
 def look_ahead(req: InferRequest) -> bool:
