@@ -74,8 +74,9 @@ def post_hoc_label(method: str) -> str:
 
 def to_nominal_file(src: Path, dst: Path) -> bool:
     """``src`` (an output of ``infer``) with each band blurred to the nominal MTF by the rule of
-    ``--sharpness nominal`` (:func:`physics.sharpness.excess_sigmas` of the MTF its tags record:
-    an estimate's, against the generic 0.3), written at ``dst``; False (nothing written) when that
+    ``--sharpness nominal`` (:func:`physics.sharpness.excess_sigmas` of the MTF its tags record,
+    an estimate's, against the generic 0.3, at the phase the content of the pair it names gives:
+    :func:`physics.sharpness.content_scale`), written at ``dst``; False (nothing written) when that
     rule leaves it as it is or it holds nodata."""
     import numpy as np
     import rasterio
@@ -84,6 +85,7 @@ def to_nominal_file(src: Path, dst: Path) -> bool:
     from pansharp_cli.physics import sharpness
     from pansharp_cli.physics.kernels import MTF
     from pansharp_cli.physics.mtf_estimate import GENERIC_MS_GAIN
+    from pansharp_cli.physics.registration import pair_registered
 
     with rasterio.open(src) as ds:
         profile, tags, data = ds.profile, ds.tags(), ds.read(masked=True)
@@ -92,7 +94,8 @@ def to_nominal_file(src: Path, dst: Path) -> bool:
         return False
     mtf = MTF(ratio=d["ratio"], gains=tuple(d["gains"]), pan_gain=d["pan_gain"],
               nominal_gain=d.get("nominal_gain") or GENERIC_MS_GAIN)
-    excess = sharpness.excess_sigmas(mtf, data.shape[0])
+    scale = sharpness.content_scale(pair_registered(tags["PANSHARP_MS"], tags["PANSHARP_PAN"]))
+    excess = sharpness.excess_sigmas(mtf, data.shape[0], scale)
     if excess is None:
         return False
     x = torch.from_numpy(np.asarray(data.data, dtype=np.float64))[None]
@@ -102,7 +105,8 @@ def to_nominal_file(src: Path, dst: Path) -> bool:
         y = np.clip(np.round(y), info.min, info.max)
     with rasterio.open(dst, "w", **profile) as out:
         out.write(y.astype(profile["dtype"]))
-        out.update_tags(**tags, PANSHARP_POST_HOC=json.dumps({"from": src.name, "excess_sigmas": list(excess)}))
+        out.update_tags(**tags, PANSHARP_POST_HOC=json.dumps({"from": src.name, "excess_sigmas": list(excess),
+                                                              "content_scale": scale}))
     return True
 
 

@@ -153,3 +153,28 @@ def test_the_request_takes_nominal_for_a_network_learnt_on_a_real_pair_only(tmp_
             InferRequest(scene=files["ms"], output=tmp_path / "o.tif", sharpness="nominal", **bad)
     with pytest.raises(UsageError, match="choose from nominal, pan"):
         InferRequest(scene=files["ms"], output=tmp_path / "o.tif", sharpness="sharp")
+
+
+def test_the_measured_mtf_is_taken_where_the_content_places_the_ms(tmp_path):
+    # A georeferenced pair fused where its georeferencing puts the MS: when that is off the content,
+    # the fit there is wider by the misregistration, which the rule must not read as sharpness.
+    import shutil
+
+    from pansharp_cli.physics.registration import pair_registered
+
+    files = write_synthetic_scene(tmp_path / "sn", size=256, seed=3, key="s")
+    assert sharpness.content_scale(pair_registered(files["ms"], files["pan"])) == pytest.approx(1.0, abs=1e-3)
+    shifted = tmp_path / "ms_shifted.tif"
+    shutil.copy(files["ms"], shifted)
+    with rasterio.open(shifted, "r+") as ds:  # the MS's georeferencing 1.5 and 1 pan px (0.5 m) off its content
+        t = ds.transform
+        ds.transform = rasterio.Affine(t.a, t.b, t.c + 0.75, t.d, t.e, t.f - 0.5)
+    pair = pair_registered(shifted, files["pan"])
+    assert any("content places the MS" in n for n in pair.notes)
+    scale = sharpness.content_scale(pair)
+    assert scale < 0.97
+    mtf = _estimated((2.2,) * 4, ratio=4)
+    assert sharpness.excess_sigmas(mtf, 4, scale)[0] < sharpness.excess_sigmas(mtf, 4)[0]
+    assert sharpness.describe(mtf, 4, "nominal", scale)["content_scale"] == pytest.approx(scale, abs=1e-6)
+    # placed by its content (no georeferencing used): nothing to correct
+    assert sharpness.content_scale(pair_registered(shifted, files["pan"], align="pixels")) == 1.0

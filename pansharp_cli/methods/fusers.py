@@ -200,15 +200,15 @@ class ModelFuser:
     ``g = input_level / scene level`` for models that record the level they were trained at
     (:mod:`learn.adapt`), so that the network sees every scene at that level; 1 for the others.
     ``sharpness`` (:mod:`physics.sharpness`): ``nominal`` takes the output to the MS sensor's
-    nominal MTF where ``mtf`` measured on the pair is wider (each band blurred by its ``σ_e``; the
-    halo and the validity support grow by that blur's reach); ``pan``: the output as the network
-    makes it.
+    nominal MTF where ``mtf`` measured on the pair (its σ times ``content_scale``,
+    :func:`physics.sharpness.content_scale`) is wider (each band blurred by its ``σ_e``; the halo
+    and the validity support grow by that blur's reach); ``pan``: the output as the network makes it.
     """
 
     def __init__(self, model: torch.nn.Module, info: dict, device: torch.device | str = "cpu", gain: float = 1.0,
                  scene_level: float | None = None, precision: str = "fp32", adapted: dict | None = None,
                  checkpoint: Path | None = None, mtf: MTF | None = None, base: HPMBase | None = None,
-                 sharpness: str = "pan"):
+                 sharpness: str = "pan", content_scale: float = 1.0):
         if sharpness not in sharp.MODES:
             raise PansharpError(f"sharpness {sharpness!r}: choose from {', '.join(sharp.MODES)}")
         check_precision(precision, device)
@@ -228,9 +228,9 @@ class ModelFuser:
                            if self.on_base else None)
         self._fuse_opts = ClassicalOptions(method="interp", upsample=model.config.upsample)
         self.opts = self._base_opts if self.needs_stats else self._fuse_opts
-        self.sharpness = sharpness
-        self.excess = (sharp.excess_sigmas(mtf, model.config.bands) if sharpness == "nominal" and mtf is not None
-                       else None)
+        self.sharpness, self.content_scale = sharpness, float(content_scale)
+        self.excess = (sharp.excess_sigmas(mtf, model.config.bands, self.content_scale)
+                       if sharpness == "nominal" and mtf is not None else None)
         self._reach = sharp.radius(self.excess) if self.excess is not None else 0
 
     @property
@@ -282,13 +282,15 @@ class ModelFuser:
 
     def notes(self) -> list[str]:
         """What the fusing changes beyond the network (the blur to the nominal MTF), for the run's notes."""
-        line = sharp.note(self.mtf, self.model.config.bands, self.sharpness) if self.mtf is not None else None
+        line = (sharp.note(self.mtf, self.model.config.bands, self.sharpness, self.content_scale)
+                if self.mtf is not None else None)
         return [line] if line else []
 
     def tags(self) -> dict[str, str]:
         tags = {"METHOD": "model", "MODEL": json.dumps(self.info), "PRECISION": self.precision}
         if self.mtf is not None:
-            tags["SHARPNESS"] = json.dumps(sharp.describe(self.mtf, self.model.config.bands, self.sharpness))
+            tags["SHARPNESS"] = json.dumps(sharp.describe(self.mtf, self.model.config.bands, self.sharpness,
+                                                          self.content_scale))
         if self.base is not None:
             tags["BASE"] = json.dumps(self.base.describe())
         if self.scene_level is not None:
@@ -435,7 +437,8 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
         m = mtf_for_pair(mtf, pair)  # chosen, else the sensor's (not the model's training blur)
         gain, level = level_gain(info, pair)
         mode = sharpness or info.get("sharpness") or "pan"
-        return ModelFuser(net, info, dev, gain, level, precision, mtf=m, sharpness=mode), m
+        return ModelFuser(net, info, dev, gain, level, precision, mtf=m, sharpness=mode,
+                          content_scale=_content_scale(pair, mode)), m
     return make, Path(info["path"])
 
 
@@ -458,7 +461,8 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
         net, info, report, bases = _adapt_and_save([pair], mtf, opts, dev, progress, ckpt, save, overwrite, sharpness)
         level, m = report.levels[0], mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, report.input_level / level, level, precision=opts.precision,
-                           adapted=_adapted(info), checkpoint=ckpt, mtf=m, base=bases[0], sharpness=sharpness), m)
+                           adapted=_adapted(info), checkpoint=ckpt, mtf=m, base=bases[0], sharpness=sharpness,
+                           content_scale=_content_scale(pair, sharpness)), m)
     return make
 
 
@@ -503,8 +507,14 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
         gain, level = level_gain(info, pair)
         m = mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info), mtf=m,
-                           base=next((b for p, b in learnt if p is pair), None), sharpness=sharpness), m)
+                           base=next((b for p, b in learnt if p is pair), None), sharpness=sharpness,
+                           content_scale=_content_scale(pair, sharpness)), m)
     return make
+
+
+def _content_scale(pair: ScenePair, sharpness: str) -> float:
+    """:func:`physics.sharpness.content_scale` where the sharpness is nominal (else 1: unused)."""
+    return sharp.content_scale(pair) if sharpness == "nominal" else 1.0
 
 
 def _adapted(info: dict) -> dict:

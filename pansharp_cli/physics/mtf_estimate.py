@@ -89,6 +89,7 @@ class MTFEstimate:
     residual_at_center: float | None = None  # with the phase estimated: the fit's residual at the pair's read phase
     bands: tuple = ()  # BandBlur per MS band (empty when it fell back)
     fine_sigma: float | None = None  # the joint fit of every band on the finest scales only (module docstring)
+    sigma_at_center: float | None = None  # with the phase estimated: the fit's σ at the read phase (pan px), same windows
 
     @property
     def gains(self) -> tuple[float, ...]:
@@ -483,7 +484,8 @@ def estimate_phase(pair, windows: int | None = None) -> MTFEstimate:
     phase searched, on :func:`sample_windows` (a pair placed by its pixel grids read on the file's
     own grid, as :func:`io.pairing.pair_scene` makes it before placing it; a georeferenced one on
     the grid its georeferencing gives, for :func:`physics.registration.register`'s check); ``residual_at_center`` is the fit
-    at the phase the pair is read with (``pair.lr_phase``; (0, 0) for a pair not yet placed), for the note. No band's
+    at the phase the pair is read with (``pair.lr_phase``; (0, 0) for a pair not yet placed), for the note, and
+    ``sigma_at_center`` its σ (for :func:`physics.sharpness.content_scale`). No band's
     own blur is fitted at the phase found (``bands`` empty). ``windows``: search on that many of the sample's
     windows, spread over it (the check of a georeferenced pair: a warning needs no tenth of a pixel, and the search
     costs 4× less), the fit as read on the same ones; else on all of them, where the fit as read is
@@ -504,6 +506,6 @@ def estimate_phase(pair, windows: int | None = None) -> MTFEstimate:
                 as_read = _CACHE[as_read_key]
             else:
                 as_read = _CACHE[as_read_key] = estimate(sample, pair.ratio, pair.lr_phase)
-            found = replace(found, residual_at_center=as_read.residual)
+            found = replace(found, residual_at_center=as_read.residual, sigma_at_center=as_read.sigma)
         _PHASES[key] = found
     return _PHASES[key]

@@ -18,6 +18,12 @@ consistent with the MS under the nominal MTF exactly as the fusion was under the
 one. When ``σ_m ≤ σ_n`` nothing is done (detail the pan lacks cannot be made), nor when the
 MTF is the sensor's own (a preset, ``--sigma``, ``--sensor``: ``MTF.nominal_gain`` None).
 
+``σ_m`` is measured where the pair's content places the MS (:func:`content_scale`): a
+georeferenced pair is fused where its georeferencing puts the MS, and when that is off the
+content (``landsat8-reflectance`` of ``../shared/data``: (−0.82, +0.98) pan px) the fit there is
+wider (σ 1.30 against 0.96 at the content's phase): that width is misregistration, which a blur
+would only hide, not sharpness.
+
 Conventions: σ in pan pixels; ``(B, C, H, W)`` tensors; reflect padding at the array's edges.
 The kernel is the band-limited Gaussian ``k[n] = ∫_{−½}^{½} exp(−2π²σ²f²) cos(2πfn) df``
 (``f`` in cycles per pan pixel): its frequency response is the continuous Gaussian's over the
@@ -40,15 +46,38 @@ MIN_SIGMA = math.sqrt(-2 * math.log(0.95)) / math.pi
 _QUADRATURE = 4096  # midpoints over the band for the kernel's integral
 
 
-def excess_sigmas(mtf: MTF, bands: int) -> tuple[float, ...] | None:
-    """``σ_e`` of each of ``bands`` MS bands (pan pixels; 0 where the measured MTF is not wider
-    than the nominal one by :data:`MIN_SIGMA`), or None when no band has any (or ``mtf`` is the
-    sensor's own: no ``nominal_gain``)."""
+def content_scale(pair) -> float:
+    """What the measured MTF's σ is multiplied by to be the σ at the phase where ``pair``'s content
+    places its MS: for a georeferenced pair read where its georeferencing puts the MS, the phase
+    search's σ over the σ as read, on the same windows (:func:`mtf_estimate.estimate_phase` with
+    :data:`registration.CHECK_WINDOWS`: the check :func:`registration.register` made, cached),
+    at most 1; 1 for a pair placed by its content or by ``--ms-phase``, and where the search fell
+    back."""
+    if not (pair.ms_phase_known and pair.georeferenced and pair.align == "geo"):
+        return 1.0
+    from .mtf_estimate import estimate_phase
+    from .registration import CHECK_WINDOWS
+
+    est = estimate_phase(pair, CHECK_WINDOWS)
+    if est.fallback is not None or est.sigma is None or not est.sigma_at_center:
+        return 1.0
+    return min(1.0, est.sigma / est.sigma_at_center)
+
+
+def measured_sigmas(mtf: MTF, bands: int, scale: float = 1.0) -> tuple[float, ...]:
+    """``σ_m`` of each band: ``mtf``'s, times ``scale`` (:func:`content_scale`)."""
+    return tuple(s * scale for s in mtf.ms_sigmas(bands))
+
+
+def excess_sigmas(mtf: MTF, bands: int, scale: float = 1.0) -> tuple[float, ...] | None:
+    """``σ_e`` of each of ``bands`` MS bands (pan pixels; 0 where the measured MTF, its σ times
+    ``scale``, is not wider than the nominal one by :data:`MIN_SIGMA`), or None when no band has
+    any (or ``mtf`` is the sensor's own: no ``nominal_gain``)."""
     if mtf.nominal_gain is None:
         return None
     nominal = sigma_from_gain(mtf.nominal_gain, mtf.ratio)
     out = []
-    for s in mtf.ms_sigmas(bands):
+    for s in measured_sigmas(mtf, bands, scale):
         e = math.sqrt(max(0.0, s * s - nominal * nominal))
         out.append(e if e >= MIN_SIGMA else 0.0)
     return tuple(out) if any(out) else None
@@ -101,30 +130,34 @@ def to_nominal(x, sigmas: tuple[float, ...]):
     return F.conv2d(y, k.view(c, 1, -1, 1), groups=c)
 
 
-def describe(mtf: MTF, bands: int, mode: str) -> dict:
-    """What ``mode`` did to a product under ``mtf``, for the output's tags."""
-    e = excess_sigmas(mtf, bands) if mode == "nominal" else None
+def describe(mtf: MTF, bands: int, mode: str, scale: float = 1.0) -> dict:
+    """What ``mode`` did to a product under ``mtf`` (``scale``: :func:`content_scale`), for the
+    output's tags."""
+    e = excess_sigmas(mtf, bands, scale) if mode == "nominal" else None
     d: dict = {"mode": mode}
     if mtf.nominal_gain is not None:
         d["nominal_gain"] = mtf.nominal_gain
         d["nominal_sigma"] = round(sigma_from_gain(mtf.nominal_gain, mtf.ratio), 6)
-        d["measured_sigmas"] = [round(s, 6) for s in mtf.ms_sigmas(bands)]
+        d["measured_sigmas"] = [round(s, 6) for s in measured_sigmas(mtf, bands, scale)]
+        d["content_scale"] = round(scale, 6)
     d["excess_sigmas"] = None if e is None else [round(s, 6) for s in e]
     d["rule"] = ("each band blurred by the band-limited Gaussian of sigma_e = sqrt(measured^2 - nominal^2) pan px "
-                 "where the MTF measured on the pair is wider than the sensor's nominal one (physics/sharpness.py)"
+                 "where the MTF measured on the pair (at the phase its content gives: measured = the MTF's sigma x "
+                 "content_scale) is wider than the sensor's nominal one (physics/sharpness.py)"
                  if mode == "nominal" else "the network's output as learnt: all the pan's detail")
     return d
 
 
-def note(mtf: MTF, bands: int, mode: str) -> str | None:
+def note(mtf: MTF, bands: int, mode: str, scale: float = 1.0) -> str | None:
     """One line for the run's notes when ``nominal`` changes the product, else None."""
-    e = excess_sigmas(mtf, bands) if mode == "nominal" else None
+    e = excess_sigmas(mtf, bands, scale) if mode == "nominal" else None
     if e is None:
         return None
     nominal = sigma_from_gain(mtf.nominal_gain, mtf.ratio)
-    widest = max(mtf.ms_sigmas(bands))
+    widest = max(measured_sigmas(mtf, bands, scale))
     each = (f"σ {e[0]:.2f} px" if len(set(e)) == 1 else "σ " + "/".join(f"{s:.2f}" for s in e) + " px")
-    return (f"sharpness: the MTF measured on the pair (σ up to {widest:.3f} pan px) is wider than the sensor's "
+    return (f"sharpness: the MTF measured on the pair (σ up to {widest:.3f} pan px"
+            + (" where its content places the MS" if scale < 1 else "") + f") is wider than the sensor's "
             f"nominal one (gain {mtf.nominal_gain:g}, σ {nominal:.3f}): the pan is sharper than the MS sensor would "
             f"be at its resolution, so the product is taken to the nominal MTF (each band blurred by {each}); "
             f"--sharpness pan keeps all the pan's detail")
