@@ -438,7 +438,7 @@ def model_fuser(path: Path | None, mtf: MTFSettings = MTFSettings(), device: str
         gain, level = level_gain(info, pair)
         mode = sharpness or info.get("sharpness") or "pan"
         return ModelFuser(net, info, dev, gain, level, precision, mtf=m, sharpness=mode,
-                          content_scale=_content_scale(pair, mode)), m
+                          content_scale=sharp.content_scale(pair, mode)), m
     return make, Path(info["path"])
 
 
@@ -462,7 +462,7 @@ def adapt_fuser(mtf: MTFSettings, opts, device: str = "auto", save: Path | None 
         level, m = report.levels[0], mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, report.input_level / level, level, precision=opts.precision,
                            adapted=_adapted(info), checkpoint=ckpt, mtf=m, base=bases[0], sharpness=sharpness,
-                           content_scale=_content_scale(pair, sharpness)), m)
+                           content_scale=sharp.content_scale(pair, sharpness)), m)
     return make
 
 
@@ -508,13 +508,8 @@ def shared_adapt_fuser(pairs: list[ScenePair], mtf: MTFSettings, opts, device: s
         m = mtf_for_pair(mtf, pair)
         return (ModelFuser(net, info, dev, gain, level, precision=opts.precision, adapted=_adapted(info), mtf=m,
                            base=next((b for p, b in learnt if p is pair), None), sharpness=sharpness,
-                           content_scale=_content_scale(pair, sharpness)), m)
+                           content_scale=sharp.content_scale(pair, sharpness)), m)
     return make
-
-
-def _content_scale(pair: ScenePair, sharpness: str) -> float:
-    """:func:`physics.sharpness.content_scale` where the sharpness is nominal (else 1: unused)."""
-    return sharp.content_scale(pair) if sharpness == "nominal" else 1.0
 
 
 def _adapted(info: dict) -> dict:

@@ -46,14 +46,14 @@ MIN_SIGMA = math.sqrt(-2 * math.log(0.95)) / math.pi
 _QUADRATURE = 4096  # midpoints over the band for the kernel's integral
 
 
-def content_scale(pair) -> float:
+def content_scale(pair, mode: str = "nominal") -> float:
     """What the measured MTF's σ is multiplied by to be the σ at the phase where ``pair``'s content
     places its MS: for a georeferenced pair read where its georeferencing puts the MS, the phase
     search's σ over the σ as read, on the same windows (:func:`mtf_estimate.estimate_phase` with
     :data:`registration.CHECK_WINDOWS`: the check :func:`registration.register` made, cached),
     at most 1; 1 for a pair placed by its content or by ``--ms-phase``, and where the search fell
-    back."""
-    if not (pair.ms_phase_known and pair.georeferenced and pair.align == "geo"):
+    back; 1 where ``mode`` is not ``nominal`` (the measured MTF then goes unused)."""
+    if mode != "nominal" or not (pair.ms_phase_known and pair.georeferenced and pair.align == "geo"):
         return 1.0
     from .mtf_estimate import estimate_phase
     from .registration import CHECK_WINDOWS
