@@ -191,6 +191,9 @@ class ClassicalFuser:
         return {"METHOD": self.opts.method, "OPTIONS": json.dumps(dict(self.opts.__dict__)),
                 "PARAMS": json.dumps(classical.describe_params(self.params))}
 
+    def notes(self) -> list[str]:
+        return []  # fused as its paper defines it: nothing beyond the method (ModelFuser.notes)
+
 
 class ModelFuser:
     """A trained PanNet as a fuser; runs on ``device``. A network on a classical base
@@ -282,8 +285,7 @@ class ModelFuser:
 
     def notes(self) -> list[str]:
         """What the fusing changes beyond the network (the blur to the nominal MTF), for the run's notes."""
-        line = (sharp.note(self.mtf, self.model.config.bands, self.sharpness, self.content_scale)
-                if self.mtf is not None else None)
+        line = self.mtf and sharp.note(self.mtf, self.model.config.bands, self.sharpness, self.content_scale)
         return [line] if line else []
 
     def tags(self) -> dict[str, str]:

@@ -331,10 +331,10 @@ def fuse_files(files: SceneFiles, output: Path, make_fuser: MakeFuser, *, ratio:
     band_notes = check_bands(pair)  # a constant band is refused before any learning or writing
     fuser, mtf = make_fuser(pair, output)
     notes = ([f"MTF {mtf.origin}"] if mtf.origin else []) + band_notes
-    notes += fuser.notes() if isinstance(fuser, ModelFuser) else []
     mtf.check_fits(pair.pan_shape, pair.bands, pair.pan_path)
     if isinstance(fuser, ClassicalOptions):
         fuser = ClassicalFuser(fuser, mtf)
+    notes += fuser.notes()  # what the fusing does beyond the method (a network's blur to the nominal MTF)
     if isinstance(fuser, ClassicalFuser):
         fuser.opts.check_fits(pair.pan_shape, pair.pan_path)
     least = round_up(WINDOW_HALO_FACTOR * scene_halo(fuser, pair), pair.ratio)
